@@ -1,0 +1,27 @@
+# The two commands of the README. Each makes its own virtual environment (.venv) and
+# installs the project into it, so both work on a fresh clone.
+PYTHON ?= python3
+VENV ?= .venv
+BIN := $(VENV)/bin
+export DVC_NO_ANALYTICS := 1
+export RERUN_ANALYTICS := 0
+
+.PHONY: run test venv clean
+
+$(BIN)/python:
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --upgrade pip
+
+venv: $(BIN)/python
+	$(BIN)/python -m pip install --quiet -e ".[dev]"
+
+## Set up and run the main job: the DVC pipeline on its default profile (params.yaml).
+run: venv
+	PATH="$(abspath $(BIN)):$$PATH" $(BIN)/dvc repro
+
+## Set up and run the test suite.
+test: venv
+	$(BIN)/python -m pytest -q
+
+clean:
+	rm -rf $(VENV) .pytest_cache

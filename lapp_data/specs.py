@@ -1,0 +1,128 @@
+"""Strict conversion between typed dataclasses and JSON-ready dicts.
+
+Scene specs travel through files written by other programs and by hand (real-episode
+labels). A missing or misspelled field must fail loudly with its full path
+(``scene.objects[2].pose.position``) instead of surfacing later as a pybullet traceback
+or, worse, as a silently wrong label. This module is that one strict reader, used by every
+spec in the data contract.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import types
+from typing import Any, Literal, Union, get_args, get_origin, get_type_hints
+
+
+class SpecError(ValueError):
+    """A spec (scene, label file, config) is malformed; the message names the field."""
+
+
+def to_dict(obj: Any) -> Any:
+    """Dataclass tree -> plain dicts/lists/scalars (tuples become lists)."""
+    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+        return {f.name: to_dict(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
+    if isinstance(obj, (list, tuple)):
+        return [to_dict(v) for v in obj]
+    if isinstance(obj, dict):
+        return {str(k): to_dict(v) for k, v in obj.items()}
+    return obj
+
+
+def from_dict(cls: type, data: Any, path: str) -> Any:
+    """Build ``cls`` from ``data``, checking every field against the type hints."""
+    return _convert(cls, data, path)
+
+
+def _convert(tp: Any, value: Any, path: str) -> Any:
+    origin = get_origin(tp)
+    if tp is Any:
+        return value
+    if dataclasses.is_dataclass(tp):
+        return _convert_dataclass(tp, value, path)
+    if origin in (Union, types.UnionType):
+        options = get_args(tp)
+        if value is None and type(None) in options:
+            return None
+        errors = []
+        for option in options:
+            if option is type(None):
+                continue
+            try:
+                return _convert(option, value, path)
+            except SpecError as exc:
+                errors.append(str(exc))
+        raise SpecError(errors[0] if len(errors) == 1 else f"{path}: no accepted form matches: {'; '.join(errors)}")
+    if origin is Literal:
+        allowed = get_args(tp)
+        if value not in allowed:
+            raise SpecError(f"{path}: {value!r} is not one of {', '.join(map(repr, allowed))}")
+        return value
+    if origin is tuple:
+        return _convert_tuple(tp, value, path)
+    if origin is list:
+        if not isinstance(value, (list, tuple)):
+            raise SpecError(f"{path}: expected a list, got {type(value).__name__}")
+        (item,) = get_args(tp)
+        return [_convert(item, v, f"{path}[{i}]") for i, v in enumerate(value)]
+    if origin is dict:
+        if not isinstance(value, dict):
+            raise SpecError(f"{path}: expected a mapping, got {type(value).__name__}")
+        key_t, val_t = get_args(tp)
+        return {_convert(key_t, k, f"{path}.<key>"): _convert(val_t, v, f"{path}.{k}") for k, v in value.items()}
+    if tp is bool:
+        if not isinstance(value, bool):
+            raise SpecError(f"{path}: expected true/false, got {value!r}")
+        return value
+    if tp is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise SpecError(f"{path}: expected an integer, got {value!r}")
+        return value
+    if tp is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise SpecError(f"{path}: expected a number, got {value!r}")
+        if not math.isfinite(value):
+            raise SpecError(f"{path}: must be finite, got {value!r}")
+        return float(value)
+    if tp is str:
+        if not isinstance(value, str):
+            raise SpecError(f"{path}: expected a string, got {value!r}")
+        return value
+    raise TypeError(f"{path}: unsupported spec type {tp!r}")
+
+
+def _convert_tuple(tp: Any, value: Any, path: str) -> tuple:
+    if not isinstance(value, (list, tuple)):
+        raise SpecError(f"{path}: expected a list, got {type(value).__name__}")
+    args = get_args(tp)
+    if len(args) == 2 and args[1] is Ellipsis:
+        return tuple(_convert(args[0], v, f"{path}[{i}]") for i, v in enumerate(value))
+    if len(value) != len(args):
+        raise SpecError(f"{path}: expected {len(args)} values, got {len(value)}")
+    return tuple(_convert(a, v, f"{path}[{i}]") for i, (a, v) in enumerate(zip(args, value)))
+
+
+def _convert_dataclass(cls: type, value: Any, path: str) -> Any:
+    if not isinstance(value, dict):
+        raise SpecError(f"{path}: expected a mapping for {cls.__name__}, got {type(value).__name__}")
+    hints = get_type_hints(cls)
+    fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
+    unknown = sorted(set(value) - set(fields))
+    if unknown:
+        raise SpecError(f"{path}: unknown field(s) {', '.join(unknown)} for {cls.__name__}")
+    kwargs = {}
+    for name, field in fields.items():
+        if name not in value:
+            has_default = field.default is not dataclasses.MISSING or field.default_factory is not dataclasses.MISSING
+            if has_default:
+                continue
+            raise SpecError(f"{path}.{name}: missing required field of {cls.__name__}")
+        kwargs[name] = _convert(hints[name], value[name], f"{path}.{name}")
+    try:
+        return cls(**kwargs)
+    except (ValueError, TypeError) as exc:  # __post_init__ checks; SpecError included
+        raise SpecError(f"{path}.{exc}" if isinstance(exc, SpecError) else f"{path}: {exc}") from exc
+
+
+__all__ = ["SpecError", "from_dict", "to_dict"]

@@ -1,0 +1,303 @@
+"""A headless pybullet world built from a ``SceneSpec``, and its ground-truth queries.
+
+These queries are the collision labels of the whole project: per object, whether a robot
+configuration touches it and how far away it is; whether it touches the table; whether
+the arm hits itself; and, for the ground-truth planner, the gradient of each distance
+with respect to the joints from the link Jacobians.
+
+Each ``World`` owns its own pybullet client (``DIRECT`` mode), so several can live in one
+process and worker processes never share state.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import logging
+import os
+from dataclasses import dataclass
+
+import numpy as np
+import pybullet as pb
+
+from lapp_data.scene import ObjectSpec, SceneSpec
+from lapp_data.specs import SpecError
+from lapp_sim.geometry import ObjectGeometry, Primitive
+from lapp_sim.kinematics import check_joints
+from lapp_sim.urdf import URDF_PATH, urdf_sha256
+from lapp_sim.xarm7 import JOINT_LOWER, JOINT_UPPER, LINK_NAMES, N_JOINTS, self_collision_pairs
+
+log = logging.getLogger(__name__)
+
+BASE_LINK = -1
+"""pybullet's index for a body's base link (``link_base`` of the robot)."""
+
+
+@dataclass(frozen=True)
+class WorldConfig:
+    distance_cap: float = 0.25
+    """Signed distances are exact below this (m) and reported as this value above it:
+    far-away pairs cost time and carry no information for labels or planning."""
+    object_density: float = 400.0
+    """kg/m^3 for object masses (toy-like plastic and cardboard); only dynamics use it."""
+    object_friction: float = 0.6
+
+
+@dataclass(frozen=True)
+class ContactLabels:
+    """Ground truth for a batch of B configurations against the N objects of a scene."""
+
+    object_collision: np.ndarray  # B x N bool
+    object_distance: np.ndarray  # B x N float32, signed (negative = penetration), capped
+    table_collision: np.ndarray  # B bool
+    table_distance: np.ndarray  # B float32
+    self_collision: np.ndarray | None = None  # B bool, when asked for
+
+    @property
+    def any_collision(self) -> np.ndarray:
+        """``y`` of the data contract: the state touches any object or the table."""
+        return self.object_collision.any(axis=1) | self.table_collision
+
+
+@dataclass(frozen=True)
+class DistanceGradients:
+    """Signed distances (B x N, capped) and their gradients w.r.t. the joints (B x N x 7)."""
+
+    distance: np.ndarray
+    gradient: np.ndarray
+
+
+def _convex_obj_path(part: Primitive) -> str:
+    """pybullet builds compound shapes from files only, so convex parts go to a cached OBJ."""
+    from lapp_sim.cache import cache_dir
+
+    digest = hashlib.sha256(part.vertices.tobytes()).hexdigest()[:24]
+    path = cache_dir("convex") / f"{digest}.obj"
+    if not path.exists():
+        lines = ["o hull"] + [f"v {x:.9g} {y:.9g} {z:.9g}" for x, y, z in part.vertices]
+        tmp = path.with_suffix(f".{os.getpid()}.tmp")
+        tmp.write_text("\n".join(lines) + "\n")
+        os.replace(tmp, path)
+    return str(path)
+
+
+_PB_SHAPE = {"box": pb.GEOM_BOX, "cylinder": pb.GEOM_CYLINDER, "sphere": pb.GEOM_SPHERE,
+             "capsule": pb.GEOM_CAPSULE, "convex": pb.GEOM_MESH}
+
+
+def _shape_arrays(geometry: ObjectGeometry) -> dict:
+    arrays = {"shapeTypes": [], "radii": [], "halfExtents": [], "lengths": [], "fileNames": [],
+              "meshScales": [], "framePositions": [], "frameOrientations": []}
+    for part in geometry.parts:
+        arrays["shapeTypes"].append(_PB_SHAPE[part.kind])
+        arrays["radii"].append(part.radius or 0.0)
+        arrays["halfExtents"].append(list(part.half_extents or (0.0, 0.0, 0.0)))
+        arrays["lengths"].append(part.length or 0.0)
+        arrays["fileNames"].append(_convex_obj_path(part) if part.kind == "convex" else "")
+        arrays["meshScales"].append([1.0, 1.0, 1.0])
+        arrays["framePositions"].append(list(part.position))
+        arrays["frameOrientations"].append(list(part.orientation))
+    return arrays
+
+
+def object_geometry(obj: ObjectSpec) -> ObjectGeometry:
+    """The exact geometry of a scene object, rebuilt from the catalog."""
+    from lapp_sim.catalog import get_category
+
+    return get_category(obj.category).build(obj.instance).scaled(obj.scale)
+
+
+class World:
+    """The robot, the table and the objects of one scene in a private pybullet client."""
+
+    def __init__(self, spec: SceneSpec, config: WorldConfig | None = None):
+        self.spec = spec
+        self.config = config or WorldConfig()
+        self._check_spec(spec)
+        self.client = pb.connect(pb.DIRECT)
+        try:
+            self._build()
+        except Exception:
+            pb.disconnect(self.client)
+            raise
+
+    # -- construction ------------------------------------------------------------------
+    @staticmethod
+    def _check_spec(spec: SceneSpec) -> None:
+        if spec.robot.name != "xarm7":
+            raise SpecError(f"scene.robot.name: only 'xarm7' is modelled, got {spec.robot.name!r}")
+        if len(spec.robot.home) != N_JOINTS:
+            raise SpecError(f"scene.robot.home: expected {N_JOINTS} joint values, got {len(spec.robot.home)}")
+        current = urdf_sha256()
+        if spec.robot.urdf_sha256 != current:
+            log.warning("scene seed %s was made with URDF %s, this build has %s: labels may differ",
+                        spec.seed, spec.robot.urdf_sha256[:12], current[:12])
+
+    def _build(self) -> None:
+        c = self.client
+        spec = self.spec
+        base = spec.robot.base_pose
+        self.robot = pb.loadURDF(str(URDF_PATH), basePosition=base.position, baseOrientation=base.orientation,
+                                 useFixedBase=True, flags=pb.URDF_USE_SELF_COLLISION_EXCLUDE_ALL_PARENTS,
+                                 physicsClientId=c)
+        self.joint_indices = list(range(N_JOINTS))
+        self.link_indices = [BASE_LINK] + list(range(pb.getNumJoints(self.robot, physicsClientId=c)))
+        self.link_index_by_name = dict(zip(LINK_NAMES, self.link_indices))
+
+        table = spec.table
+        half = [s / 2.0 for s in table.size]
+        top = table.pose.position
+        table_centre = [top[0], top[1], top[2] - half[2]]
+        self.table = pb.createMultiBody(
+            baseMass=0.0,
+            baseCollisionShapeIndex=pb.createCollisionShape(pb.GEOM_BOX, halfExtents=half, physicsClientId=c),
+            baseVisualShapeIndex=pb.createVisualShape(pb.GEOM_BOX, halfExtents=half,
+                                                      rgbaColor=[*table.rgb, 1.0], physicsClientId=c),
+            basePosition=table_centre, baseOrientation=table.pose.orientation, physicsClientId=c)
+        floor_z = top[2] - table.size[2] - 0.02
+        self.floor = pb.createMultiBody(
+            baseMass=0.0,
+            baseCollisionShapeIndex=pb.createCollisionShape(pb.GEOM_BOX, halfExtents=[4, 4, 0.02], physicsClientId=c),
+            baseVisualShapeIndex=pb.createVisualShape(pb.GEOM_BOX, halfExtents=[4, 4, 0.02],
+                                                      rgbaColor=[*spec.floor.rgb, 1.0], physicsClientId=c),
+            basePosition=[0, 0, floor_z], physicsClientId=c)
+
+        self.geometries: list[ObjectGeometry] = []
+        self.objects: list[int] = []
+        for index, obj in enumerate(spec.objects):
+            try:
+                geometry = object_geometry(obj)
+            except ValueError as exc:
+                raise SpecError(f"scene.objects[{index}].category: {exc}") from exc
+            self.geometries.append(geometry)
+            self.objects.append(self._add_object(obj, geometry))
+        self.set_joints(np.asarray(spec.robot.home))
+
+    def _add_object(self, obj: ObjectSpec, geometry: ObjectGeometry) -> int:
+        c = self.client
+        a = _shape_arrays(geometry)
+        collision = pb.createCollisionShapeArray(
+            shapeTypes=a["shapeTypes"], radii=a["radii"], halfExtents=a["halfExtents"], lengths=a["lengths"],
+            fileNames=a["fileNames"], meshScales=a["meshScales"], collisionFramePositions=a["framePositions"],
+            collisionFrameOrientations=a["frameOrientations"], physicsClientId=c)
+        visual = pb.createVisualShapeArray(
+            shapeTypes=a["shapeTypes"], radii=a["radii"], halfExtents=a["halfExtents"], lengths=a["lengths"],
+            fileNames=a["fileNames"], meshScales=a["meshScales"], visualFramePositions=a["framePositions"],
+            visualFrameOrientations=a["frameOrientations"], physicsClientId=c)
+        volume = float(sum(abs(p.to_trimesh().volume) for p in geometry.parts))
+        body = pb.createMultiBody(baseMass=max(volume * self.config.object_density, 0.01),
+                                  baseCollisionShapeIndex=collision, baseVisualShapeIndex=visual,
+                                  basePosition=obj.pose.position, baseOrientation=obj.pose.orientation,
+                                  physicsClientId=c)
+        pb.changeVisualShape(body, -1, rgbaColor=[*obj.rgb, 1.0], physicsClientId=c)
+        pb.changeDynamics(body, -1, lateralFriction=self.config.object_friction, physicsClientId=c)
+        return body
+
+    def close(self) -> None:
+        if self.client is not None and pb.isConnected(self.client):
+            pb.disconnect(self.client)
+        self.client = None
+
+    def __enter__(self) -> "World":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    # -- state ---------------------------------------------------------------------------
+    def set_joints(self, q: np.ndarray) -> None:
+        pb.resetJointStatesMultiDof(self.robot, self.joint_indices, [[float(v)] for v in q],
+                                    physicsClientId=self.client)
+
+    @staticmethod
+    def within_limits(q) -> np.ndarray:
+        q = check_joints(q)
+        return np.all((q >= JOINT_LOWER) & (q <= JOINT_UPPER), axis=1)
+
+    # -- queries -------------------------------------------------------------------------
+    def _min_distance(self, body: int, cap: float, exclude_base: bool = False) -> float:
+        points = pb.getClosestPoints(self.robot, body, cap, physicsClientId=self.client)
+        best = cap
+        for point in points:
+            if exclude_base and point[3] == BASE_LINK:
+                continue
+            if point[8] < best:
+                best = point[8]
+        return best
+
+    def query(self, q, self_collision: bool = False) -> ContactLabels:
+        """Ground-truth labels for configurations ``q`` (B x 7 or 7,), in radians."""
+        q = check_joints(q)
+        cap = self.config.distance_cap
+        n_obj = len(self.objects)
+        distance = np.empty((len(q), n_obj), dtype=np.float32)
+        table_distance = np.empty(len(q), dtype=np.float32)
+        selfc = np.zeros(len(q), dtype=bool) if self_collision else None
+        for row, config in enumerate(q):
+            self.set_joints(config)
+            for col, body in enumerate(self.objects):
+                distance[row, col] = self._min_distance(body, cap)
+            # The base stands on the table by design; only the moving links can hit it.
+            table_distance[row] = self._min_distance(self.table, cap, exclude_base=True)
+            if selfc is not None:
+                selfc[row] = self._in_self_collision()
+        self.set_joints(np.asarray(self.spec.robot.home))
+        return ContactLabels(object_collision=distance < 0.0, object_distance=distance,
+                             table_collision=table_distance < 0.0, table_distance=table_distance,
+                             self_collision=selfc)
+
+    def _in_self_collision(self) -> bool:
+        for a, b in self._self_pairs:
+            for point in pb.getClosestPoints(self.robot, self.robot, 0.0, a, b, physicsClientId=self.client):
+                if point[8] < 0.0:
+                    return True
+        return False
+
+    @property
+    def _self_pairs(self) -> list[tuple[int, int]]:
+        return [(self.link_index_by_name[a], self.link_index_by_name[b]) for a, b in self_collision_pairs()]
+
+    def self_collision(self, q) -> np.ndarray:
+        """Whether each configuration makes the arm (tool included) hit itself."""
+        q = check_joints(q)
+        out = np.empty(len(q), dtype=bool)
+        for row, config in enumerate(q):
+            self.set_joints(config)
+            out[row] = self._in_self_collision()
+        self.set_joints(np.asarray(self.spec.robot.home))
+        return out
+
+    def distance_gradients(self, q, bodies: list[int] | None = None) -> DistanceGradients:
+        """Signed distance from the arm to each body and its gradient w.r.t. the joints.
+
+        For the closest pair (point ``p`` on robot link ``k``, normal ``n`` from the other
+        body towards the robot), ``d dist / dq = n . J_k(p)``: moving ``p`` along ``n``
+        grows the distance one for one. Beyond the cap the gradient is zero.
+        """
+        q = check_joints(q)
+        bodies = self.objects if bodies is None else bodies
+        cap = self.config.distance_cap
+        dist = np.full((len(q), len(bodies)), cap, dtype=np.float64)
+        grad = np.zeros((len(q), len(bodies), N_JOINTS), dtype=np.float64)
+        zeros = [0.0] * N_JOINTS
+        for row, config in enumerate(q):
+            self.set_joints(config)
+            for col, body in enumerate(bodies):
+                points = pb.getClosestPoints(self.robot, body, cap, physicsClientId=self.client)
+                points = [pt for pt in points if pt[3] != BASE_LINK]
+                if not points:
+                    continue
+                best = min(points, key=lambda pt: pt[8])
+                dist[row, col] = best[8]
+                link = best[3]
+                state = pb.getLinkState(self.robot, link, computeForwardKinematics=True, physicsClientId=self.client)
+                com_pos, com_orn = state[0], state[1]
+                inv_pos, inv_orn = pb.invertTransform(com_pos, com_orn)
+                local, _ = pb.multiplyTransforms(inv_pos, inv_orn, best[5], [0, 0, 0, 1])
+                jac_lin, _ = pb.calculateJacobian(self.robot, link, list(local), [float(v) for v in config], zeros,
+                                                  zeros, physicsClientId=self.client)
+                grad[row, col] = np.asarray(best[7]) @ np.asarray(jac_lin)
+        self.set_joints(np.asarray(self.spec.robot.home))
+        return DistanceGradients(distance=dist, gradient=grad)
+
+    def object_poses(self) -> list[tuple[tuple[float, ...], tuple[float, ...]]]:
+        return [pb.getBasePositionAndOrientation(b, physicsClientId=self.client) for b in self.objects]
