@@ -82,6 +82,20 @@ class Primitive:
             vertices=None if self.vertices is None else self.vertices * factor,
         )
 
+    def volume(self) -> float:
+        """Exact volume (m^3); used for masses, so it must not depend on a triangulation."""
+        if self.kind == "box":
+            return float(8.0 * np.prod(self.half_extents))
+        if self.kind == "cylinder":
+            return float(np.pi * self.radius**2 * self.length)
+        if self.kind == "capsule":
+            return float(np.pi * self.radius**2 * self.length + 4.0 / 3.0 * np.pi * self.radius**3)
+        if self.kind == "sphere":
+            return float(4.0 / 3.0 * np.pi * self.radius**3)
+        from scipy.spatial import ConvexHull
+
+        return float(ConvexHull(self.vertices).volume)
+
     def to_trimesh(self):
         """A triangle mesh of this part in the body frame (for bounds, previews, FCL meshes)."""
         import trimesh

@@ -73,7 +73,12 @@ def _convex_obj_path(part: Primitive) -> str:
     digest = hashlib.sha256(part.vertices.tobytes()).hexdigest()[:24]
     path = cache_dir("convex") / f"{digest}.obj"
     if not path.exists():
+        from scipy.spatial import ConvexHull
+
+        # pybullet's OBJ reader keeps only vertices that faces use, so write the hull's faces.
+        hull = ConvexHull(part.vertices)
         lines = ["o hull"] + [f"v {x:.9g} {y:.9g} {z:.9g}" for x, y, z in part.vertices]
+        lines += [f"f {a + 1} {b + 1} {c + 1}" for a, b, c in hull.simplices]
         tmp = path.with_suffix(f".{os.getpid()}.tmp")
         tmp.write_text("\n".join(lines) + "\n")
         os.replace(tmp, path)
@@ -183,7 +188,7 @@ class World:
             shapeTypes=a["shapeTypes"], radii=a["radii"], halfExtents=a["halfExtents"], lengths=a["lengths"],
             fileNames=a["fileNames"], meshScales=a["meshScales"], visualFramePositions=a["framePositions"],
             visualFrameOrientations=a["frameOrientations"], physicsClientId=c)
-        volume = float(sum(abs(p.to_trimesh().volume) for p in geometry.parts))
+        volume = sum(p.volume() for p in geometry.parts)  # overlaps make this a slight overestimate
         body = pb.createMultiBody(baseMass=max(volume * self.config.object_density, 0.01),
                                   baseCollisionShapeIndex=collision, baseVisualShapeIndex=visual,
                                   basePosition=obj.pose.position, baseOrientation=obj.pose.orientation,

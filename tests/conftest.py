@@ -11,9 +11,16 @@ os.environ.setdefault("DVC_NO_ANALYTICS", "1")
 os.environ.setdefault("RERUN_ANALYTICS", "0")
 
 
-@pytest.fixture(autouse=True)
-def _isolated_cache(tmp_path_factory, monkeypatch):
-    monkeypatch.setenv("LAPP_CACHE_DIR", str(tmp_path_factory.getbasetemp() / "lapp-cache"))
+@pytest.fixture(autouse=True, scope="session")
+def _isolated_cache(tmp_path_factory):
+    """Caches (mesh decompositions, textures) go to a per-run temp dir, never ~/.cache."""
+    previous = os.environ.get("LAPP_CACHE_DIR")
+    os.environ["LAPP_CACHE_DIR"] = str(tmp_path_factory.mktemp("lapp-cache"))
+    yield
+    if previous is None:
+        os.environ.pop("LAPP_CACHE_DIR", None)
+    else:
+        os.environ["LAPP_CACHE_DIR"] = previous
 
 
 def make_scene(objects=(), seed: int = 0):
