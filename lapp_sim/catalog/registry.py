@@ -1,0 +1,81 @@
+"""The one registry of object categories, and the checks that keep it usable for language.
+
+Prompts name objects by category name, synonym or description and are matched by whole
+phrase, so a phrase that belonged to two categories would make a prompt ambiguous and its
+label wrong. The registry therefore refuses to build unless every name and synonym
+(lower-cased, stripped) is unique across all categories, and every description too.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from functools import partial
+from typing import Iterable
+
+from lapp_sim.catalog.base import Category, CategorySplit
+from lapp_sim.catalog.meshes import mesh_categories, mug_variant
+from lapp_sim.catalog.procedural import procedural_categories
+from lapp_sim.catalog.ycb import ycb_categories
+
+SPLITS: tuple[CategorySplit, ...] = ("train", "held_out", "real_twin")
+
+MIN_PHRASES = 2
+"""Each category needs at least this many synonyms and this many descriptions."""
+
+
+def _normalise(phrase: str) -> str:
+    return phrase.strip().lower()
+
+
+def check_categories(categories: Iterable[Category]) -> None:
+    """Raise ``ValueError`` if names or phrases collide, or a category lacks phrases or a split."""
+    owner: dict[str, str] = {}
+    described: dict[str, str] = {}
+    for cat in categories:
+        if cat.split not in SPLITS:
+            raise ValueError(f"Category {cat.name!r}.split: {cat.split!r} is not one of {SPLITS}")
+        if len(cat.synonyms) < MIN_PHRASES or len(cat.descriptions) < MIN_PHRASES:
+            raise ValueError(f"Category {cat.name!r}: needs >= {MIN_PHRASES} synonyms and descriptions")
+        checks = ((owner, cat.all_names, "name/synonym"), (described, cat.descriptions, "description"))
+        for table, phrases, what in checks:
+            for phrase in phrases:
+                key = _normalise(phrase)
+                if not key:
+                    raise ValueError(f"Category {cat.name!r}: empty {what}")
+                if key in table:
+                    raise ValueError(f"Category {cat.name!r}: {what} {phrase!r} already used by {table[key]!r}")
+                table[key] = cat.name
+
+
+def _with_mesh_mug(categories: list[Category]) -> list[Category]:
+    """Give the procedural mug its pybullet_data mesh instances (see ``meshes.mug_variant``)."""
+    out = []
+    for cat in categories:
+        if cat.name == "mug":
+            cat = dataclasses.replace(cat, variant_for=partial(mug_variant, cat.build_fn, cat.size_range),
+                                      source=f"{cat.source} + pybullet_data/objects/mug_col.obj (instance % 10 == 7)")
+        out.append(cat)
+    return out
+
+
+def build_catalog() -> dict[str, Category]:
+    categories = [*_with_mesh_mug(procedural_categories()), *mesh_categories(), *ycb_categories()]
+    check_categories(categories)
+    return {cat.name: cat for cat in categories}
+
+
+CATALOG: dict[str, Category] = build_catalog()
+"""Every category by name, in a fixed order: procedural, pybullet_data meshes, YCB twins."""
+
+
+def get_category(name: str) -> Category:
+    try:
+        return CATALOG[name]
+    except KeyError:
+        raise ValueError(f"unknown category {name!r}; known: {', '.join(CATALOG)}") from None
+
+
+def categories_in_split(split: str) -> tuple[Category, ...]:
+    if split not in SPLITS:
+        raise ValueError(f"unknown category split {split!r}; expected one of {', '.join(SPLITS)}")
+    return tuple(cat for cat in CATALOG.values() if cat.split == split)
