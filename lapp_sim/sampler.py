@@ -43,8 +43,9 @@ class CameraConfig:
     """The paper's fixed camera in front of the robot, with per-image jitter."""
 
     eye: tuple[float, float, float] = (1.5, 0.0, 1.5)
-    target: tuple[float, float, float] = (0.22, 0.0, 0.0)
-    """1.5 m out and 1.5 m up, looking at the workspace: about 50 deg below horizontal."""
+    target: tuple[float, float, float] = (0.22, 0.0, 0.12)
+    """1.5 m out and 1.5 m up, looking at the workspace about 47 deg below horizontal; the
+    target sits 12 cm above the table so the arm at home stays inside the frame."""
     vertical_fov_deg: float = 42.0
     width: int = 224
     height: int = 224

@@ -71,14 +71,16 @@ def _convex_obj_path(part: Primitive) -> str:
     from lapp_sim.cache import cache_dir
 
     digest = hashlib.sha256(part.vertices.tobytes()).hexdigest()[:24]
-    path = cache_dir("convex") / f"{digest}.obj"
+    path = cache_dir("convex_v2") / f"{digest}.obj"
     if not path.exists():
-        from scipy.spatial import ConvexHull
+        import trimesh
 
-        # pybullet's OBJ reader keeps only vertices that faces use, so write the hull's faces.
-        hull = ConvexHull(part.vertices)
-        lines = ["o hull"] + [f"v {x:.9g} {y:.9g} {z:.9g}" for x, y, z in part.vertices]
-        lines += [f"f {a + 1} {b + 1} {c + 1}" for a, b, c in hull.simplices]
+        # pybullet's OBJ reader keeps only vertices that faces use, and the renderer needs
+        # outward faces with normals, so write the hull itself (collision is the hull anyway).
+        hull = trimesh.convex.convex_hull(part.vertices)
+        lines = ["o hull"] + [f"v {x:.9g} {y:.9g} {z:.9g}" for x, y, z in hull.vertices]
+        lines += [f"vn {x:.6g} {y:.6g} {z:.6g}" for x, y, z in hull.face_normals]
+        lines += [f"f {a + 1}//{k + 1} {b + 1}//{k + 1} {c + 1}//{k + 1}" for k, (a, b, c) in enumerate(hull.faces)]
         tmp = path.with_suffix(f".{os.getpid()}.tmp")
         tmp.write_text("\n".join(lines) + "\n")
         os.replace(tmp, path)

@@ -1,0 +1,387 @@
+"""Headless rendering of a ``World`` with pybullet's TinyRenderer (CPU, no display).
+
+Rendering is a pure function of the ``SceneSpec``: the camera (OpenCV pose + pinhole
+intrinsics), the light and the table/floor appearance are all read from the spec, where
+the sampler has already drawn every bit of domain randomisation. The same spec therefore
+always gives the same pixels.
+
+Camera conventions
+------------------
+``CameraSpec.pose`` is the optical frame in the world, OpenCV style (x right, y down,
+z forward). OpenGL (and pybullet's view matrix) uses x right, y up, z backward, so the
+view matrix is ``diag(1, -1, -1, 1) @ inv(pose)``.
+
+Pixel coordinates follow the convention that makes ``CameraSpec.look_at``'s
+``cx = width / 2`` the exact image centre: the image spans ``u in [0, width]``,
+``v in [0, height]`` (v down), and pixel ``(row, col)`` covers ``[col, col + 1) x
+[row, row + 1)``, its centre at ``(col + 0.5, row + 0.5)``. A world point that projects
+to ``(u, v) = K (X / Z)`` therefore lands in pixel ``(floor(v), floor(u))``. (Strict
+OpenCV puts pixel centres at integers; set ``PIXEL_CENTRE`` to 0 for that.) Off-centre
+principal points and ``fx != fy`` are supported exactly (an off-axis frustum).
+
+``camera_matrices`` gives the exact matrices for a standard OpenGL rasteriser (pixel
+centres at half-integer window coordinates). TinyRenderer samples at integer window
+coordinates and flips rows with ``height - 1 - j``, i.e. with those matrices its picture
+lands half a pixel right of and half a pixel above where it belongs; ``render`` compensates (``camera_matrices(...,
+renderer=pb.ER_TINY_RENDERER)``) so the rendered pixels follow the convention above.
+
+Textures
+--------
+Table and floor textures (``checker``, ``stripes``, ``noise``; ``plain`` is the bare
+colour) are procedural images generated in numpy from ``(rgb, texture, texture_seed)``,
+a variation around the base colour, written once as PNG into the cache (named by a hash
+of what determines their pixels) and applied with ``loadTexture`` + ``changeVisualShape``.
+Pattern sizes (checker cell, stripe period, noise feature) are drawn in metres, so a
+checker square on the 8 m floor and on the 1.6 m table top are comparable in size.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import logging
+import os
+import weakref
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pybullet as pb
+
+from lapp_data.scene import CameraSpec, LightingSpec
+
+log = logging.getLogger(__name__)
+
+TEXTURE_SIZE = 512
+"""Texture images are TEXTURE_SIZE x TEXTURE_SIZE pixels (1.6 cm per texel on the 8 m floor)."""
+TEXTURE_VERSION = 1
+"""Part of every cached texture's name: bump it when ``texture_image`` changes."""
+FLOOR_EXTENT = 8.0
+"""Side length (m) of the floor box ``World`` builds (half extents 4 x 4)."""
+LIGHT_DISTANCE = 3.0
+"""How far (m) along ``LightingSpec.direction`` TinyRenderer places the light for shadows."""
+
+PIXEL_CENTRE = 0.5
+"""The ``u`` (``v``) coordinate of the centre of pixel column (row) 0."""
+
+_GL_FROM_CV = np.diag([1.0, -1.0, -1.0, 1.0])
+
+
+# -- camera ----------------------------------------------------------------------------------
+def view_matrix(camera: CameraSpec) -> np.ndarray:
+    """4 x 4 world -> OpenGL-camera transform (row-major numpy)."""
+    cam_to_world = camera.pose.matrix()
+    return _GL_FROM_CV @ np.linalg.inv(cam_to_world)
+
+
+def projection_matrix(camera: CameraSpec, renderer: int | None = None) -> np.ndarray:
+    """4 x 4 OpenGL projection reproducing the pinhole ``K`` of ``camera`` (row-major).
+
+    With OpenGL camera coordinates ``(x, y, z)`` (OpenCV ``X = x, Y = -y, Z = -z``) and
+    ``u' = u + 0.5 - PIXEL_CENTRE`` (``v'`` alike), ``u = fx X / Z + cx`` maps to
+    ``x_ndc = 2 u' / W - 1`` and ``v = fy Y / Z + cy`` to ``y_ndc = 1 - 2 v' / H`` (row 0
+    at the top of the image). ``renderer=pb.ER_TINY_RENDERER`` adds TinyRenderer's
+    sampling offset (see the module docstring).
+    """
+    w, h = float(camera.width), float(camera.height)
+    n, f = float(camera.near), float(camera.far)
+    cx = camera.cx + 0.5 - PIXEL_CENTRE
+    cy = camera.cy + 0.5 - PIXEL_CENTRE
+    if renderer == pb.ER_TINY_RENDERER:
+        cx, cy = cx - 0.5, cy + 0.5
+    p = np.zeros((4, 4))
+    p[0, 0] = 2.0 * camera.fx / w
+    p[0, 2] = 1.0 - 2.0 * cx / w
+    p[1, 1] = 2.0 * camera.fy / h
+    p[1, 2] = 2.0 * cy / h - 1.0
+    p[2, 2] = -(f + n) / (f - n)
+    p[2, 3] = -2.0 * f * n / (f - n)
+    p[3, 2] = -1.0
+    return p
+
+
+def _column_major(m: np.ndarray) -> list[float]:
+    return [float(v) for v in np.asarray(m).flatten(order="F")]
+
+
+def camera_matrices(camera: CameraSpec, renderer: int | None = None) -> tuple[list[float], list[float]]:
+    """pybullet's ``(viewMatrix, projectionMatrix)``: column-major 16-float lists.
+
+    Exact for a standard OpenGL rasteriser; pass ``renderer=pb.ER_TINY_RENDERER`` for the
+    matrices ``render`` gives TinyRenderer (half a pixel apart, see the module docstring).
+    """
+    return _column_major(view_matrix(camera)), _column_major(projection_matrix(camera, renderer))
+
+
+def project_points(camera: CameraSpec, points) -> np.ndarray:
+    """OpenCV pinhole projection of world points (N x 3) to pixel coordinates (N x 2, u v).
+
+    Points behind the camera get NaN.
+    """
+    pts = np.atleast_2d(np.asarray(points, dtype=np.float64))
+    world_to_cam = np.linalg.inv(camera.pose.matrix())
+    cam = pts @ world_to_cam[:3, :3].T + world_to_cam[:3, 3]
+    uv = np.full((len(pts), 2), np.nan)
+    front = cam[:, 2] > 0
+    hom = cam[front] @ camera.intrinsic_matrix().T
+    uv[front] = hom[:, :2] / hom[:, 2:3]
+    return uv
+
+
+# -- textures -------------------------------------------------------------------------------
+def _smooth_noise(rng: np.random.Generator, size: int, cells: int) -> np.ndarray:
+    """Bilinearly interpolated value noise in [-1, 1] with ``cells`` lattice cells across,
+    periodic so it tiles."""
+    lattice = rng.uniform(-1.0, 1.0, (cells, cells))
+    coords = np.arange(size) * cells / size
+    i0 = np.floor(coords).astype(int)
+    t = coords - i0
+    t = t * t * (3.0 - 2.0 * t)  # smoothstep
+    i1 = (i0 + 1) % cells
+    rows0, rows1 = lattice[i0], lattice[i1]
+    ty = t[:, None]
+    rows = rows0 * (1.0 - ty) + rows1 * ty
+    tx = t[None, :]
+    return rows[:, i0] * (1.0 - tx) + rows[:, i1] * tx
+
+
+def texture_image(rgb, texture: str, seed: int, extent_m: float, size: int = TEXTURE_SIZE) -> np.ndarray | None:
+    """The procedural texture (size x size x 3 uint8) for a surface ``extent_m`` across.
+
+    A variation around ``rgb``: every pixel is ``rgb`` scaled by a factor near 1 (clipped),
+    so the mean colour stays close to the spec's colour. ``plain`` gives ``None``.
+    """
+    if texture == "plain":
+        return None
+    rng = np.random.default_rng([int(seed), 0x7E47])
+    base = np.asarray(rgb, dtype=np.float64).reshape(1, 1, 3)
+    yy, xx = np.mgrid[0:size, 0:size] * (extent_m / size)  # metres across the face
+    if texture == "checker":
+        cell = rng.uniform(0.08, 0.25)
+        contrast = rng.uniform(0.15, 0.35)
+        angle = rng.choice([0.0, np.pi / 4.0])
+        u = np.cos(angle) * xx + np.sin(angle) * yy
+        v = -np.sin(angle) * xx + np.cos(angle) * yy
+        parity = (np.floor(u / cell) + np.floor(v / cell)) % 2
+        factor = 1.0 + contrast * (2.0 * parity - 1.0)
+    elif texture == "stripes":
+        period = rng.uniform(0.05, 0.3)
+        duty = rng.uniform(0.3, 0.7)
+        contrast = rng.uniform(0.15, 0.35)
+        angle = rng.uniform(0.0, np.pi)
+        u = np.cos(angle) * xx + np.sin(angle) * yy
+        phase = rng.uniform(0.0, 1.0)
+        on = ((u / period + phase) % 1.0) < duty
+        factor = 1.0 + contrast * np.where(on, 1.0, -1.0)
+    elif texture == "noise":
+        contrast = rng.uniform(0.15, 0.35)
+        feature = rng.uniform(0.05, 0.25)  # metres per lattice cell of the coarsest octave
+        cells = max(2, int(round(extent_m / feature)))
+        field = np.zeros((size, size))
+        amplitude, total = 1.0, 0.0
+        for octave in range(3):
+            c = min(cells * 2**octave, size)
+            field += amplitude * _smooth_noise(rng, size, c)
+            total += amplitude
+            amplitude *= 0.5
+        field /= total
+        field /= max(np.abs(field).max(), 1e-9)
+        factor = 1.0 + contrast * field
+    else:
+        raise ValueError(f"texture: unknown texture {texture!r}; expected plain, checker, stripes or noise")
+    factor = np.asarray(factor)[..., None]
+    # Dark base colours have no room to get darker: shift them up a little so the pattern shows.
+    img = np.clip(base * factor + (factor - 1.0) * 0.15 * (base.max() < 0.2), 0.0, 1.0)
+    return np.round(img * 255.0).astype(np.uint8)
+
+
+def save_png(rgb: np.ndarray, path) -> Path:
+    """Write an H x W x 3 (or x 4) uint8 image atomically (temp file, then rename)."""
+    from PIL import Image
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    Image.fromarray(np.asarray(rgb, dtype=np.uint8)).save(tmp, format="PNG")
+    os.replace(tmp, path)
+    return path
+
+
+def texture_path(rgb, texture: str, seed: int, extent_m: float) -> Path | None:
+    """The cached PNG of a procedural texture (written on first use); ``None`` for plain.
+
+    The file is named by a hash of everything that determines its pixels (the generator
+    version, kind, colour, seed, extent and size), so a cached texture costs nothing to
+    find; bump ``TEXTURE_VERSION`` whenever ``texture_image`` changes.
+    """
+    from lapp_sim.cache import cache_dir
+
+    if texture == "plain":
+        return None
+    key = repr((TEXTURE_VERSION, str(texture), tuple(float(c) for c in rgb), int(seed), float(extent_m),
+                TEXTURE_SIZE))
+    path = cache_dir("textures") / f"{hashlib.sha256(key.encode()).hexdigest()[:24]}.png"
+    if not path.exists():
+        save_png(texture_image(rgb, texture, seed, extent_m), path)
+    return path
+
+
+# -- appearance ------------------------------------------------------------------------------
+_APPLIED: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
+"""world -> {body: texture id} for worlds whose table/floor textures are loaded."""
+
+
+def apply_appearance(world) -> dict[int, int]:
+    """Load and apply the table and floor textures of ``world.spec`` (idempotent).
+
+    Returns ``{body id: texture id}`` for the textured bodies. Textures live in the
+    world's pybullet client, so they are remembered per ``World`` object and loaded once.
+    """
+    if world in _APPLIED:
+        return _APPLIED[world]
+    spec = world.spec
+    c = world.client
+    surfaces = [(world.table, spec.table.rgb, spec.table.texture, spec.table.texture_seed,
+                 float(max(spec.table.size[0], spec.table.size[1]))),
+                (world.floor, spec.floor.rgb, spec.floor.texture, spec.floor.texture_seed, FLOOR_EXTENT)]
+    applied: dict[int, int] = {}
+    for body, rgb, texture, seed, extent in surfaces:
+        path = texture_path(rgb, texture, seed, extent)
+        if path is None:
+            continue
+        tex = pb.loadTexture(str(path), physicsClientId=c)
+        if tex < 0:
+            raise RuntimeError(f"pybullet could not load texture {path}")
+        # The texture carries the colour; white keeps TinyRenderer from tinting it twice.
+        pb.changeVisualShape(body, -1, rgbaColor=[1.0, 1.0, 1.0, 1.0], textureUniqueId=tex, physicsClientId=c)
+        applied[body] = tex
+    _APPLIED[world] = applied
+    return applied
+
+
+# -- rendering -------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Rendering:
+    rgb: np.ndarray
+    """H x W x 3 uint8."""
+    segmentation: np.ndarray
+    """H x W int32 body ids; -1 is background."""
+    depth: np.ndarray
+    """H x W float32 metric depth along the optical axis (m); ``far`` where nothing was hit."""
+    object_ids: tuple[int, ...]
+    """Body ids of the scene objects, in scene order."""
+
+    @property
+    def height(self) -> int:
+        return int(self.rgb.shape[0])
+
+    @property
+    def width(self) -> int:
+        return int(self.rgb.shape[1])
+
+    def pixel_count(self, body_id: int) -> int:
+        """How many pixels show ``body_id`` (occlusion and the frame edge included)."""
+        return int(np.count_nonzero(self.segmentation == body_id))
+
+    def visible_fraction(self, body_id: int) -> float:
+        """Share of the image's pixels that show ``body_id`` (not of the object's own area)."""
+        return self.pixel_count(body_id) / float(self.segmentation.size)
+
+    def object_pixel_counts(self) -> list[int]:
+        """Visible pixels per scene object, in scene order."""
+        counts = np.bincount(self.segmentation[self.segmentation >= 0].ravel(),
+                             minlength=max(self.object_ids, default=-1) + 1)
+        return [int(counts[b]) for b in self.object_ids]
+
+
+def lighting_kwargs(lighting: LightingSpec) -> dict:
+    return dict(lightDirection=[float(v) for v in lighting.direction],
+                lightColor=[float(v) for v in lighting.colour],
+                lightDistance=LIGHT_DISTANCE,
+                lightAmbientCoeff=float(lighting.ambient),
+                lightDiffuseCoeff=float(lighting.diffuse),
+                lightSpecularCoeff=float(lighting.specular),
+                shadow=int(bool(lighting.shadow)))
+
+
+def render(world, camera: CameraSpec | None = None, lighting: LightingSpec | None = None) -> Rendering:
+    """Render ``world`` with TinyRenderer; camera and light default to ``world.spec``'s."""
+    camera = camera or world.spec.camera
+    lighting = lighting or world.spec.lighting
+    apply_appearance(world)
+    view, proj = camera_matrices(camera, renderer=pb.ER_TINY_RENDERER)
+    w, h, rgba, depth, seg = pb.getCameraImage(
+        camera.width, camera.height, viewMatrix=view, projectionMatrix=proj,
+        renderer=pb.ER_TINY_RENDERER, physicsClientId=world.client, **lighting_kwargs(lighting))
+    rgba = np.asarray(rgba, dtype=np.uint8).reshape(h, w, 4)
+    seg = np.asarray(seg, dtype=np.int32).reshape(h, w)
+    zbuf = np.asarray(depth, dtype=np.float64).reshape(h, w)
+    n, f = float(camera.near), float(camera.far)
+    metric = (f * n / (f - (f - n) * zbuf)).astype(np.float32)
+    return Rendering(rgb=np.ascontiguousarray(rgba[..., :3]), segmentation=seg, depth=metric,
+                     object_ids=tuple(int(b) for b in world.objects))
+
+
+def render_spec(spec, camera: CameraSpec | None = None, lighting: LightingSpec | None = None) -> Rendering:
+    """Build the scene's ``World``, render it and close it again."""
+    from lapp_sim.world import World
+
+    with World(spec) as world:
+        return render(world, camera, lighting)
+
+
+# -- previews --------------------------------------------------------------------------------
+def object_labels(spec) -> list[str]:
+    """``"<index> <colour> <category>"`` per object, in scene order (e.g. ``"0 red mug"``)."""
+    return [f"{i} {o.colour} {o.category}" for i, o in enumerate(spec.objects)]
+
+
+def labelled_tile(rgb: np.ndarray, lines: list[str], line_height: int = 12, pad: int = 3):
+    """The image with a white caption strip below it holding ``lines`` (PIL default font)."""
+    from PIL import Image, ImageDraw, ImageFont
+
+    h, w = rgb.shape[:2]
+    strip = pad * 2 + line_height * len(lines)
+    tile = Image.new("RGB", (w, h + strip), "white")
+    tile.paste(Image.fromarray(np.asarray(rgb, dtype=np.uint8)), (0, 0))
+    draw = ImageDraw.Draw(tile)
+    font = ImageFont.load_default()
+    for k, line in enumerate(lines):
+        draw.text((pad, h + pad + k * line_height), line, fill=(0, 0, 0), font=font)
+    return tile
+
+
+def contact_sheet(tiles: list, columns: int = 3, gap: int = 4):
+    """Tiles (PIL images, possibly of different heights) in a grid, row-major."""
+    from PIL import Image
+
+    if not tiles:
+        raise ValueError("contact_sheet: no tiles")
+    columns = max(1, min(columns, len(tiles)))
+    rows = [tiles[i:i + columns] for i in range(0, len(tiles), columns)]
+    cell_w = max(t.width for t in tiles)
+    row_h = [max(t.height for t in row) for row in rows]
+    sheet = Image.new("RGB", (columns * cell_w + (columns + 1) * gap, sum(row_h) + (len(rows) + 1) * gap),
+                      (128, 128, 128))
+    y = gap
+    for row, height in zip(rows, row_h):
+        for col, tile in enumerate(row):
+            sheet.paste(tile, (gap + col * (cell_w + gap), y))
+        y += height + gap
+    return sheet
+
+
+def preview_tile(spec, rendering: Rendering, max_objects: int | None = None):
+    """A rendering captioned with the scene seed and its objects (with visible pixel counts)."""
+    counts = rendering.object_pixel_counts()
+    lines = [f"seed {spec.seed}"] + [f"{label} ({n} px)" for label, n in zip(object_labels(spec), counts)]
+    if max_objects is not None:
+        # Pad so every tile in a sheet has the same caption height.
+        lines += [""] * max(0, max_objects + 1 - len(lines))
+    return labelled_tile(rendering.rgb, lines)
+
+
+__all__ = [
+    "Rendering", "apply_appearance", "camera_matrices", "contact_sheet", "labelled_tile", "lighting_kwargs",
+    "object_labels", "preview_tile", "project_points", "projection_matrix", "render", "render_spec", "save_png",
+    "texture_image", "texture_path", "view_matrix",
+]

@@ -1,0 +1,94 @@
+"""A contact sheet of sampled, rendered scenes, to eyeball the sampler and the renderer.
+
+    python -m pipelines.preview --seed 0 --scenes 6 --out preview.png [--split train] [--columns 3]
+
+Scene ``i`` is sampled with seed ``SeedSequence([seed, i]).generate_state(1)[0]``. Each
+tile is captioned with its scene seed and its objects in scene order ("0 red mug"). Next
+to the PNG, ``<out>.json`` holds the arguments, the sampler config, every ``SceneSpec``
+and each object's visible pixel count, so the sheet can be reproduced from it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import logging
+import os
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+log = logging.getLogger("pipelines.preview")
+
+
+def scene_seed(seed: int, index: int) -> int:
+    """The seed of scene ``index`` of a preview made with ``seed``."""
+    return int(np.random.SeedSequence([int(seed), int(index)]).generate_state(1)[0])
+
+
+def parse_args(argv=None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(prog="python -m pipelines.preview", description=__doc__.split("\n\n")[0])
+    parser.add_argument("--seed", type=int, default=0, help="base seed (default 0)")
+    parser.add_argument("--scenes", type=int, default=6, help="number of scenes (default 6)")
+    parser.add_argument("--out", type=Path, default=Path("preview.png"), help="PNG to write (default preview.png)")
+    parser.add_argument("--split", choices=("train", "held_out", "real_twin"), default="train",
+                        help="object category split to sample from (default train)")
+    parser.add_argument("--held-out-instances", action="store_true", help="draw held-out instance ids")
+    parser.add_argument("--columns", type=int, default=3, help="tiles per row (default 3)")
+    parser.add_argument("-v", "--verbose", action="store_true")
+    args = parser.parse_args(argv)
+    if args.scenes < 1:
+        parser.error("--scenes must be >= 1")
+    if args.columns < 1:
+        parser.error("--columns must be >= 1")
+    return args
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
+                        format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    from lapp_sim.render import contact_sheet, object_labels, preview_tile, render_spec
+    from lapp_sim.sampler import SamplerConfig, SceneSampler
+
+    config = SamplerConfig(category_split=args.split, split_name=args.split,
+                           held_out_instances=args.held_out_instances)
+    sampler = SceneSampler(config)
+    specs, renderings = [], []
+    for index in tqdm(range(args.scenes), desc="preview", unit="scene"):
+        spec = sampler.sample(scene_seed(args.seed, index))
+        specs.append(spec)
+        renderings.append(render_spec(spec))
+
+    most = max(len(s.objects) for s in specs)
+    sheet = contact_sheet([preview_tile(s, r, most) for s, r in zip(specs, renderings)], columns=args.columns)
+    out = args.out
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_name(f".{out.name}.{os.getpid()}.tmp")
+    sheet.save(tmp, format="PNG")
+    os.replace(tmp, out)
+
+    sidecar = out.with_suffix(".json")
+    record = {
+        "args": {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()},
+        "sampler_config": dataclasses.asdict(config),
+        "scenes": [{"index": i, "seed": s.seed, "objects": object_labels(s),
+                    "object_pixel_counts": r.object_pixel_counts(), "spec": s.to_dict()}
+                   for i, (s, r) in enumerate(zip(specs, renderings))],
+    }
+    tmp = sidecar.with_name(f".{sidecar.name}.{os.getpid()}.tmp")
+    tmp.write_text(json.dumps(record, indent=1) + "\n")
+    os.replace(tmp, sidecar)
+
+    hidden = [(s.seed, label) for s, r in zip(specs, renderings)
+              for label, n in zip(object_labels(s), r.object_pixel_counts()) if n == 0]
+    if hidden:
+        log.warning("%d objects not visible in their rendering: %s", len(hidden), hidden)
+    log.info("wrote %s and %s (%d scenes)", out, sidecar, len(specs))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
