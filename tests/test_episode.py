@@ -1,0 +1,375 @@
+"""Episode MCAP files: exact round trip, Foxglove-readable channels, atomic writes, strict reads."""
+
+from __future__ import annotations
+
+import io
+import json
+import os
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from lapp_data.episode import (
+    EPISODE_SCHEMA_VERSION, Contacts, EpisodeError, EpisodeWriter, is_complete_episode, read_episode,
+)
+from lapp_data.episode_schema import image_time_ns, state_time_ns
+from lapp_data.scene import CameraSpec, FloorSpec, LightingSpec, ObjectSpec, Pose, RobotSpec, SceneSpec, TableSpec
+from lapp_data.specs import SpecError
+
+PRODUCER = {"version": "0.1.0", "stage": "test", "config_hash": "abc123", "note": "hand-made"}
+HOME = (0.0, -0.2, 0.0, 0.5, 0.0, 0.7, 0.0)
+
+
+def _scene(n_objects: int = 3) -> SceneSpec:
+    objects = tuple(
+        ObjectSpec(category=cat, instance=i, colour=col, rgb=(0.8, 0.1, 0.1 + 0.1 * i),
+                   pose=Pose((0.3 + 0.1 * i, -0.1, 0.0), (0.0, 0.0, 0.3826834323650898, 0.9238795325112867)))
+        for i, (cat, col) in enumerate([("mug", "red"), ("teddy bear", "pink"), ("bowl", "blue"), ("can", "gray")])
+    )[:n_objects]
+    return SceneSpec(
+        source="sim", seed=7,
+        robot=RobotSpec(name="xarm7", urdf_sha256="0" * 64, base_pose=Pose((0.0, 0.0, 0.0)), home=HOME),
+        table=TableSpec(size=(1.4, 1.6, 0.05), pose=Pose((0.35, 0.0, 0.0)), rgb=(0.6, 0.5, 0.4)),
+        floor=FloorSpec(rgb=(0.3, 0.3, 0.3)),
+        objects=objects,
+        camera=CameraSpec.look_at((1.5, 0.0, 1.5), (0.22, 0.0, 0.0), 42.0, 64, 48),
+        lighting=LightingSpec(direction=(0.3, 0.2, 1.0), colour=(1.0, 1.0, 1.0), ambient=0.5, diffuse=0.6,
+                              specular=0.1),
+    )
+
+
+def _png(colour=(200, 30, 30), size=(64, 48)) -> bytes:
+    buf = io.BytesIO()
+    Image.new("RGB", size, colour).save(buf, format="PNG")
+    return buf.getvalue()
+
+
+def _contacts(rng, n: int, known: bool = True) -> Contacts:
+    dist = rng.normal(0.05, 0.05, n)
+    return Contacts(object_collision=tuple(bool(d < 0) for d in dist),
+                    object_distance=tuple(float(d) for d in dist) if known else None,
+                    table_collision=bool(rng.random() < 0.3),
+                    table_distance=float(rng.normal()) if known else None)
+
+
+def _write(path, scene=None, n_states=5, jitter=True):
+    """A small episode: two frames (the second with a jittered camera) and ``n_states`` states."""
+    scene = scene or _scene()
+    rng = np.random.default_rng(0)
+    n = len(scene.objects)
+    cam2 = CameraSpec.look_at((1.45, 0.05, 1.52), (0.2, 0.0, 0.0), 40.0, 64, 48)
+    states = []
+    with EpisodeWriter(path, scene, PRODUCER) as writer:
+        assert writer.write_image(_png(), "png") == 0
+        assert writer.write_image(_png((10, 200, 10)), "png", camera=cam2 if jitter else None) == 1
+        for s in range(n_states):
+            q = rng.uniform(-2, 2, 7)
+            c = _contacts(rng, n, known=s % 2 == 0)
+            assert writer.write_state(q, c) == s
+            states.append((q, c))
+    return scene, cam2, states, writer.producer
+
+
+def test_round_trip(tmp_path):
+    path = tmp_path / "episodes" / "scene_00000.mcap"
+    scene, cam2, states, producer = _write(path)
+    ep = read_episode(path)
+
+    assert ep.scene == scene
+    assert ep.producer == producer
+    assert producer == {"package": "lapp", **PRODUCER, "episode_schema_version": str(EPISODE_SCHEMA_VERSION)}
+    assert [im.data for im in ep.images] == [_png(), _png((10, 200, 10))]
+    assert [im.format for im in ep.images] == ["png", "png"]
+    assert [im.timestamp_ns for im in ep.images] == [image_time_ns(0), image_time_ns(1)]
+    assert ep.images[0].camera == scene.camera
+    assert ep.images[1].camera == cam2  # jittered pose and intrinsics survive via /tf + calibration
+
+    n = len(scene.objects)
+    assert ep.joints.dtype == np.float32 and ep.joints.shape == (5, 7)
+    np.testing.assert_array_equal(ep.joints, np.array([q for q, _ in states], dtype=np.float32))
+    np.testing.assert_array_equal(ep.object_collision, [c.object_collision for _, c in states])
+    assert ep.object_collision.shape == (5, n) and ep.object_collision.dtype == bool
+    np.testing.assert_array_equal(ep.table_collision, [c.table_collision for _, c in states])
+    for s, (_, c) in enumerate(states):
+        if c.object_distance is None:
+            assert np.isnan(ep.object_distance[s]).all() and np.isnan(ep.table_distance[s])
+        else:
+            np.testing.assert_array_equal(ep.object_distance[s], np.float32(c.object_distance))
+            assert ep.table_distance[s] == np.float32(c.table_distance)
+    np.testing.assert_array_equal(ep.state_timestamps_ns, [state_time_ns(s) for s in range(5)])
+
+
+def test_zero_states_and_zero_objects(tmp_path):
+    path = tmp_path / "e.mcap"
+    _write(path, scene=_scene(0), n_states=0)
+    ep = read_episode(path)
+    assert ep.joints.shape == (0, 7) and ep.object_collision.shape == (0, 0) and ep.table_distance.shape == (0,)
+
+
+def test_plain_mcap_reader_sees_foxglove_channels(tmp_path):
+    from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
+    from mcap.reader import make_reader
+    from mcap_protobuf.decoder import DecoderFactory
+
+    path = tmp_path / "e.mcap"
+    scene, cam2, _, _ = _write(path)
+    with EpisodeWriter(tmp_path / "with_entities.mcap", scene, PRODUCER) as writer:
+        writer.write_image(_png(), "png")
+        writer.write_scene_entities([("table", _Box(), (0.6, 0.5, 0.4, 1.0))])
+
+    with open(path, "rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        summary = reader.get_summary()
+        schemas = {c.topic: summary.schemas[c.schema_id].name for c in summary.channels.values()}
+        assert schemas["/camera/color"] == "foxglove.CompressedImage"
+        assert schemas["/camera/calibration"] == "foxglove.CameraCalibration"
+        assert schemas["/tf"] == "foxglove.FrameTransform"
+        encodings = {c.topic: c.message_encoding for c in summary.channels.values()}
+        assert encodings["/robot/joint_states"] == encodings["/labels/contacts"] == "json"
+        assert {summary.schemas[c.schema_id].encoding for c in summary.channels.values()
+                if c.message_encoding == "json"} == {"jsonschema"}
+        meta = {m.name: m.metadata for m in reader.iter_metadata()}
+        assert SceneSpec.from_json(meta["scene"]["json"]) == scene
+        assert meta["producer"]["package"] == "lapp" and meta["producer"]["config_hash"] == "abc123"
+
+        # decoded through the schema stored in the file, as Foxglove does
+        calibrations = [m for _, c, _, m in reader.iter_decoded_messages(topics=["/camera/calibration"])]
+        for calib, cam in zip(calibrations, (scene.camera, cam2)):
+            np.testing.assert_array_equal(np.reshape(calib.K, (3, 3)), cam.intrinsic_matrix())
+            assert (calib.width, calib.height, calib.distortion_model) == (cam.width, cam.height, "plumb_bob")
+            assert list(calib.D) == [0.0] * 5 and list(calib.R) == [1, 0, 0, 0, 1, 0, 0, 0, 1]
+            assert list(calib.P) == [cam.fx, 0, cam.cx, 0, 0, cam.fy, cam.cy, 0, 0, 0, 1, 0]
+        _, _, raw = next(reader.iter_messages(topics=["/camera/color"]))
+        image = CompressedImage.FromString(raw.data)
+        assert image.format == "png" and image.frame_id == "camera_color_optical_frame" and image.data == _png()
+        states = [json.loads(m.data) for _, _, m in reader.iter_messages(topics=["/robot/joint_states"])]
+        assert states[2]["state_id"] == 2 and states[2]["name"] == [f"joint{i}" for i in range(1, 8)]
+
+    with open(tmp_path / "with_entities.mcap", "rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        (_, _, _, update), = reader.iter_decoded_messages(topics=["/scene/entities"])
+        (entity,) = update.entities
+        assert entity.id == "table" and entity.frame_id == "world"
+        assert len(entity.triangles[0].points) == 8 and len(entity.triangles[0].indices) == 36
+    read_episode(tmp_path / "with_entities.mcap")  # the optional channel does not disturb reading
+
+
+class _Box:
+    """A trimesh-like unit cube (vertices + faces), without importing trimesh."""
+
+    vertices = np.array([[x, y, z] for x in (0, 1) for y in (0, 1) for z in (0, 1)], dtype=float)
+    faces = np.array([[0, 1, 3], [0, 3, 2], [4, 6, 7], [4, 7, 5], [0, 4, 5], [0, 5, 1],
+                      [2, 3, 7], [2, 7, 6], [0, 2, 6], [0, 6, 4], [1, 5, 7], [1, 7, 3]])
+
+
+def test_exception_inside_with_leaves_nothing(tmp_path):
+    path = tmp_path / "e.mcap"
+    with pytest.raises(RuntimeError, match="boom"):
+        with EpisodeWriter(path, _scene(), PRODUCER) as writer:
+            writer.write_image(_png(), "png")
+            assert any(p.name.startswith("e.mcap.partial-") for p in tmp_path.iterdir())
+            raise RuntimeError("boom")
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_existing_file_is_replaced_only_on_success(tmp_path):
+    path = tmp_path / "e.mcap"
+    _write(path, n_states=2)
+    before = path.read_bytes()
+    with pytest.raises(RuntimeError):
+        with EpisodeWriter(path, _scene(), PRODUCER) as writer:
+            writer.write_image(_png(), "png")
+            raise RuntimeError
+    assert path.read_bytes() == before and sorted(os.listdir(tmp_path)) == ["e.mcap"]
+
+
+def test_episode_without_image_is_refused_at_close(tmp_path):
+    with pytest.raises(EpisodeError, match="at least one image"):
+        with EpisodeWriter(tmp_path / "e.mcap", _scene(), PRODUCER):
+            pass
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_wrong_flag_count_on_write(tmp_path):
+    path = tmp_path / "e.mcap"
+    with pytest.raises(EpisodeError, match=r"e\.mcap: /labels/contacts state 0: expected 3 object flags, got 2"):
+        with EpisodeWriter(path, _scene(3), PRODUCER) as writer:
+            writer.write_image(_png(), "png")
+            writer.write_state(HOME, Contacts((False, True), None, False))
+    assert not path.exists()
+
+
+@pytest.mark.parametrize("q, match", [
+    ((0.0, float("nan"), 0, 0, 0, 0, 0), "position: joints must be finite"),
+    ((0.0,) * 6, "expected 7 joint values"),
+])
+def test_bad_joints_on_write(tmp_path, q, match):
+    with pytest.raises(EpisodeError, match=match):
+        with EpisodeWriter(tmp_path / "e.mcap", _scene(1), PRODUCER) as writer:
+            writer.write_image(_png(), "png")
+            writer.write_state(q, Contacts((False,), (0.1,), False, 0.2))
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_write_input_validation(tmp_path):
+    with pytest.raises(EpisodeError, match="producer: missing required field.*config_hash"):
+        EpisodeWriter(tmp_path / "e.mcap", _scene(), {"version": "0.1.0", "stage": "x"})
+    with pytest.raises(EpisodeError, match=r"producer\.n: MCAP metadata values must be strings"):
+        EpisodeWriter(tmp_path / "e.mcap", _scene(), {**PRODUCER, "n": 3})
+    with pytest.raises(SpecError, match=r"object_collision\[1\]: expected true/false"):
+        Contacts((False, "yes"), None, False)
+    with pytest.raises(SpecError, match="object_distance: expected 2 values"):
+        Contacts((False, True), (0.1,), False)
+    with pytest.raises(SpecError, match="table_distance: expected a finite distance"):
+        Contacts((), None, False, float("inf"))
+    with EpisodeWriter(tmp_path / "e.mcap", _scene(1), PRODUCER) as writer:
+        with pytest.raises(EpisodeError, match="not a jpeg image"):
+            writer.write_image(_png(), "jpeg")
+        with pytest.raises(EpisodeError, match="format must be one of png, jpeg"):
+            writer.write_image(_png(), "bmp")
+        writer.write_image(_png(), "png")  # the rejected calls wrote nothing
+    assert len(read_episode(tmp_path / "e.mcap").images) == 1
+
+
+def test_truncated_file(tmp_path):
+    path = tmp_path / "scene_00012.mcap"
+    _write(path)
+    data = path.read_bytes()
+    path.write_bytes(data[: len(data) // 2])
+    with pytest.raises(EpisodeError, match=r"scene_00012\.mcap: .*truncated or corrupt"):
+        read_episode(path)
+    assert not is_complete_episode(path)
+
+
+def test_corrupt_chunk_is_detected(tmp_path):
+    path = tmp_path / "e.mcap"
+    _write(path)
+    data = bytearray(path.read_bytes())
+    from mcap.reader import make_reader
+
+    with open(path, "rb") as f:
+        chunk = make_reader(f).get_summary().chunk_indexes[0]
+    middle = chunk.chunk_start_offset + chunk.chunk_length // 2
+    data[middle] ^= 0xFF
+    path.write_bytes(bytes(data))
+    with pytest.raises(EpisodeError, match=r"e\.mcap: "):
+        read_episode(path)
+
+
+def test_is_complete_episode(tmp_path):
+    path = tmp_path / "e.mcap"
+    assert not is_complete_episode(path)  # missing
+    _write(path, n_states=1)
+    assert is_complete_episode(path)
+    (tmp_path / "empty.mcap").write_bytes(b"")
+    assert not is_complete_episode(tmp_path / "empty.mcap")
+    (tmp_path / "junk.mcap").write_bytes(b"not an mcap file at all" * 10)
+    assert not is_complete_episode(tmp_path / "junk.mcap")
+    assert not is_complete_episode(tmp_path)  # a directory
+    _rewrite(path, tmp_path / "no_scene.mcap", metadata=lambda name, m: None if name == "scene" else m)
+    assert not is_complete_episode(tmp_path / "no_scene.mcap")
+
+
+# --- strict reading: rewrite a valid file with one defect ---------------------------------------
+
+def _rewrite(src, dst, message=lambda topic, msg: [msg], metadata=lambda name, m: m):
+    """Copy an MCAP with the plain library, letting ``message`` edit/drop/duplicate each message.
+
+    ``message(topic, msg)`` returns a list of ``(log_time, sequence, data)``-bearing records to write.
+    """
+    from mcap.reader import make_reader
+    from mcap.writer import Writer
+
+    with open(src, "rb") as f, open(dst, "wb") as out:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        writer = Writer(out)
+        writer.start()
+        for record in reader.iter_metadata():
+            data = metadata(record.name, dict(record.metadata))
+            if data is not None:
+                writer.add_metadata(record.name, data)
+        ids = {}
+        for cid, channel in summary.channels.items():
+            schema = summary.schemas[channel.schema_id]
+            sid = writer.register_schema(schema.name, schema.encoding, schema.data)
+            ids[cid] = writer.register_channel(channel.topic, channel.message_encoding, sid)
+        for _, channel, msg in reader.iter_messages():
+            for m in message(channel.topic, msg):
+                writer.add_message(ids[channel.id], m.log_time, m.data, m.publish_time, m.sequence)
+        writer.finish()
+
+
+def _edit_json(topic, state_id, edit):
+    from mcap.records import Message
+
+    def message(t, msg):
+        if t != topic:
+            return [msg]
+        body = json.loads(msg.data)
+        if body["state_id"] != state_id:
+            return [msg]
+        out = edit(body)
+        if out is None:
+            return []
+        return [Message(channel_id=msg.channel_id, sequence=msg.sequence, log_time=msg.log_time,
+                        publish_time=msg.publish_time, data=json.dumps(b).encode())
+                for b in (out if isinstance(out, list) else [out])]
+    return message
+
+
+def _scene_json_without_camera_fx(name, m):
+    if name != "scene":
+        return m
+    d = json.loads(m["json"])
+    del d["camera"]["fx"]
+    return {"json": json.dumps(d)}
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    ({"metadata": lambda name, m: None if name == "scene" else m}, "metadata scene: missing"),
+    ({"metadata": lambda name, m: None if name == "producer" else m}, "metadata producer: missing"),
+    ({"metadata": _scene_json_without_camera_fx}, r"metadata scene\.camera\.fx: missing"),
+    ({"metadata": lambda name, m: {**m, "episode_schema_version": "99"} if name == "producer" else m},
+     r"metadata producer\.episode_schema_version: this code reads 1, got .99."),
+    ({"message": _edit_json("/labels/contacts", 3, lambda b: {**b, "object_collision": b["object_collision"][:2]})},
+     "/labels/contacts state 3: expected 3 object flags, got 2"),
+    ({"message": _edit_json("/labels/contacts", 1, lambda b: {**b, "object_distance": [0.1]})},
+     "/labels/contacts state 1: object_distance: expected 3 distances"),
+    ({"message": _edit_json("/robot/joint_states", 2, lambda b: {**b, "position": [float("nan")] * 7})},
+     "/robot/joint_states state 2: position: joints must be finite"),
+    ({"message": _edit_json("/labels/contacts", 4, lambda b: None)},
+     "/labels/contacts state 4: missing"),
+    ({"message": _edit_json("/robot/joint_states", 0, lambda b: None)},
+     "/robot/joint_states state 0: missing"),
+    ({"message": _edit_json("/robot/joint_states", 1, lambda b: [b, b])},
+     "/robot/joint_states state 1: duplicate state id"),
+    ({"message": lambda t, m: [] if t == "/camera/color" else [m]}, "/camera/color: no image"),
+    ({"message": lambda t, m: [] if t == "/camera/calibration" and m.sequence == 1 else [m]},
+     "/camera/calibration frame 1: no matching calibration"),
+])
+def test_strict_reading(tmp_path, kwargs, match):
+    src, dst = tmp_path / "src.mcap", tmp_path / "scene_00012.mcap"
+    _write(src)
+    _rewrite(src, src.with_suffix(".copy.mcap"))
+    read_episode(src.with_suffix(".copy.mcap"))  # the rewrite itself is faithful
+    _rewrite(src, dst, **kwargs)
+    with pytest.raises(EpisodeError, match=r"scene_00012\.mcap: " + match):
+        read_episode(dst)
+
+
+def test_missing_file_names_the_file(tmp_path):
+    with pytest.raises(EpisodeError, match=r"nope\.mcap: cannot open"):
+        read_episode(tmp_path / "nope.mcap")
+
+
+def test_flipped_byte_in_scene_metadata_is_detected(tmp_path):
+    # metadata records have no CRC of their own: the data-section CRC is what catches this
+    path = tmp_path / "e.mcap"
+    _write(path)
+    data = path.read_bytes()
+    assert data.count(b'"seed": 7') == 1
+    path.write_bytes(data.replace(b'"seed": 7', b'"seed": 8'))
+    with pytest.raises(EpisodeError, match=r"e\.mcap: MCAP data section CRC mismatch"):
+        read_episode(path)
