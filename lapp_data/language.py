@@ -33,25 +33,36 @@ def normalise_phrase(text: str) -> str:
 
 
 @dataclass(frozen=True)
+class CategoryTerms:
+    """How language may refer to one category."""
+
+    name: str
+    synonyms: tuple[str, ...] = ()
+    descriptions: tuple[str, ...] = ()
+
+
+@dataclass(frozen=True)
 class Vocabulary:
-    """Phrase -> category name, for every name, synonym and description of every category."""
+    """Every category's terms, and the phrase -> category index they induce."""
 
-    phrases: Mapping[str, str]
+    terms: Mapping[str, CategoryTerms]
 
-    @staticmethod
-    def build(entries: Iterable[tuple[str, Sequence[str]]]) -> "Vocabulary":
-        """From ``(category, phrases)`` pairs; a phrase naming two categories is an error."""
+    def __post_init__(self) -> None:
         phrases: dict[str, str] = {}
-        for category, names in entries:
-            for phrase in (category, *names):
+        for category, terms in self.terms.items():
+            for phrase in (category, *terms.synonyms, *terms.descriptions):
                 key = normalise_phrase(phrase)
                 if phrases.get(key, category) != category:
                     raise ValueError(f"vocabulary: phrase {key!r} names both {phrases[key]!r} and {category!r}")
                 phrases[key] = category
-        return Vocabulary(phrases)
+        object.__setattr__(self, "phrases", phrases)
+
+    @staticmethod
+    def build(entries: Iterable[CategoryTerms]) -> "Vocabulary":
+        return Vocabulary({t.name: t for t in entries})
 
     def category_of(self, phrase: str) -> str | None:
-        return self.phrases.get(normalise_phrase(phrase))
+        return self.phrases.get(normalise_phrase(phrase))  # type: ignore[attr-defined]
 
 
 @dataclass(frozen=True)

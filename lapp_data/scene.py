@@ -92,7 +92,9 @@ class ObjectSpec:
     """Palette colour name (``lapp_data.colours``); prompts with a colour match this."""
     rgb: Vec3
     """The rendered colour (the palette colour, possibly perturbed by domain randomisation)."""
-    pose: Pose
+    pose: Pose | None
+    """Object frame in the world; ``None`` for a real object whose pose was not measured
+    (such a scene can be learned from but not simulated)."""
     scale: float = 1.0
 
     def __post_init__(self) -> None:
@@ -159,16 +161,23 @@ class LightingSpec:
     shadow: bool = True
 
 
+DEFAULT_LIGHTING = LightingSpec(direction=(0.4, 0.2, 0.9), colour=(1.0, 1.0, 1.0), ambient=0.55, diffuse=0.6,
+                                specular=0.1, shadow=True)
+DEFAULT_FLOOR = FloorSpec(rgb=(0.45, 0.45, 0.45))
+
+
 @dataclass(frozen=True)
 class SceneSpec:
     source: SceneSource
     seed: int
     robot: RobotSpec
     table: TableSpec
-    floor: FloorSpec
+    floor: FloorSpec | None
+    """``None`` where unknown (real scenes): the world then uses a neutral grey floor."""
     objects: tuple[ObjectSpec, ...]
     camera: CameraSpec
-    lighting: LightingSpec
+    lighting: LightingSpec | None
+    """``None`` where unknown (real scenes): the renderer then uses ``DEFAULT_LIGHTING``."""
     split: str = "train"
     """Which object split the scene was sampled from (train classes, held-out, twin...)."""
     schema_version: int = SCENE_SCHEMA_VERSION
@@ -202,6 +211,6 @@ class SceneSpec:
 
 
 __all__ = [
-    "CameraSpec", "FloorSpec", "LightingSpec", "ObjectSpec", "Pose", "RobotSpec", "SCENE_SCHEMA_VERSION",
+    "CameraSpec", "DEFAULT_FLOOR", "DEFAULT_LIGHTING", "FloorSpec", "LightingSpec", "ObjectSpec", "Pose", "RobotSpec", "SCENE_SCHEMA_VERSION",
     "SceneSpec", "SpecError", "TableSpec",
 ]

@@ -47,7 +47,7 @@ from pathlib import Path
 import numpy as np
 import pybullet as pb
 
-from lapp_data.scene import CameraSpec, LightingSpec
+from lapp_data.scene import DEFAULT_FLOOR, DEFAULT_LIGHTING, CameraSpec, LightingSpec
 
 log = logging.getLogger(__name__)
 
@@ -240,9 +240,10 @@ def apply_appearance(world) -> dict[int, int]:
         return _APPLIED[world]
     spec = world.spec
     c = world.client
+    floor = spec.floor or DEFAULT_FLOOR
     surfaces = [(world.table, spec.table.rgb, spec.table.texture, spec.table.texture_seed,
                  float(max(spec.table.size[0], spec.table.size[1]))),
-                (world.floor, spec.floor.rgb, spec.floor.texture, spec.floor.texture_seed, FLOOR_EXTENT)]
+                (world.floor, floor.rgb, floor.texture, floor.texture_seed, FLOOR_EXTENT)]
     applied: dict[int, int] = {}
     for body, rgb, texture, seed, extent in surfaces:
         path = texture_path(rgb, texture, seed, extent)
@@ -306,7 +307,7 @@ def lighting_kwargs(lighting: LightingSpec) -> dict:
 def render(world, camera: CameraSpec | None = None, lighting: LightingSpec | None = None) -> Rendering:
     """Render ``world`` with TinyRenderer; camera and light default to ``world.spec``'s."""
     camera = camera or world.spec.camera
-    lighting = lighting or world.spec.lighting
+    lighting = lighting or world.spec.lighting or DEFAULT_LIGHTING
     apply_appearance(world)
     view, proj = camera_matrices(camera, renderer=pb.ER_TINY_RENDERER)
     w, h, rgba, depth, seg = pb.getCameraImage(

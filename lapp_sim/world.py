@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 import pybullet as pb
 
-from lapp_data.scene import ObjectSpec, SceneSpec
+from lapp_data.scene import DEFAULT_FLOOR, ObjectSpec, SceneSpec
 from lapp_data.specs import SpecError
 from lapp_sim.geometry import ObjectGeometry, Primitive
 from lapp_sim.kinematics import check_joints
@@ -160,17 +160,21 @@ class World:
             baseVisualShapeIndex=pb.createVisualShape(pb.GEOM_BOX, halfExtents=half,
                                                       rgbaColor=[*table.rgb, 1.0], physicsClientId=c),
             basePosition=table_centre, baseOrientation=table.pose.orientation, physicsClientId=c)
+        floor = spec.floor or DEFAULT_FLOOR
         floor_z = top[2] - table.size[2] - 0.02
         self.floor = pb.createMultiBody(
             baseMass=0.0,
             baseCollisionShapeIndex=pb.createCollisionShape(pb.GEOM_BOX, halfExtents=[4, 4, 0.02], physicsClientId=c),
             baseVisualShapeIndex=pb.createVisualShape(pb.GEOM_BOX, halfExtents=[4, 4, 0.02],
-                                                      rgbaColor=[*spec.floor.rgb, 1.0], physicsClientId=c),
+                                                      rgbaColor=[*floor.rgb, 1.0], physicsClientId=c),
             basePosition=[0, 0, floor_z], physicsClientId=c)
 
         self.geometries: list[ObjectGeometry] = []
         self.objects: list[int] = []
         for index, obj in enumerate(spec.objects):
+            if obj.pose is None:
+                raise SpecError(f"scene.objects[{index}].pose: the object ({obj.category}) has no measured pose, "
+                                "so this scene cannot be simulated")
             try:
                 geometry = object_geometry(obj)
             except ValueError as exc:

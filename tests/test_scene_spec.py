@@ -89,3 +89,16 @@ def test_wrong_values_are_named():
 def test_bad_json_names_the_source():
     with pytest.raises(SpecError, match="episode_7.mcap: not valid JSON"):
         SceneSpec.from_json("{not json", source_name="episode_7.mcap")
+
+
+def test_real_scene_with_unknown_poses_and_light_round_trips_but_cannot_be_simulated():
+    from dataclasses import replace
+
+    from lapp_sim.world import World
+
+    spec = _scene_with_objects()
+    real = replace(spec, source="real", lighting=None, floor=None,
+                   objects=tuple(replace(o, pose=None) for o in spec.objects))
+    assert SceneSpec.from_json(real.to_json()) == real
+    with pytest.raises(SpecError, match=r"objects\[0\]\.pose: .*no measured pose"):
+        World(real)

@@ -10,6 +10,7 @@ and a deterministic ``build(instance)``). Sources, one module each:
 """
 
 from lapp_sim.catalog.base import HELD_OUT_INSTANCE_START, Category
-from lapp_sim.catalog.registry import CATALOG, SPLITS, categories_in_split, get_category
+from lapp_sim.catalog.registry import CATALOG, SPLITS, categories_in_split, get_category, vocabulary
 
-__all__ = ["CATALOG", "HELD_OUT_INSTANCE_START", "SPLITS", "Category", "categories_in_split", "get_category"]
+__all__ = ["CATALOG", "HELD_OUT_INSTANCE_START", "SPLITS", "Category", "categories_in_split", "get_category",
+           "vocabulary"]

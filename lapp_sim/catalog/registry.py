@@ -79,3 +79,10 @@ def categories_in_split(split: str) -> tuple[Category, ...]:
     if split not in SPLITS:
         raise ValueError(f"unknown category split {split!r}; expected one of {', '.join(SPLITS)}")
     return tuple(cat for cat in CATALOG.values() if cat.split == split)
+
+
+def vocabulary():
+    """The catalog's language as a ``lapp_data.language.Vocabulary`` (for labels and prompts)."""
+    from lapp_data.language import CategoryTerms, Vocabulary
+
+    return Vocabulary.build(CategoryTerms(c.name, tuple(c.synonyms), tuple(c.descriptions)) for c in CATALOG.values())
