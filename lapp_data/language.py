@@ -73,12 +73,15 @@ class PromptItem:
 
 
 def parse_prompt(prompt: str, vocabulary: Vocabulary) -> tuple[PromptItem, ...]:
-    """Split a prompt on commas (and a final "and") into (colour?, category) items."""
+    """Split a prompt on commas into (colour?, category) items.
+
+    Only commas separate items: descriptions may contain "and" ("four legs and a back").
+    """
     text = normalise_phrase(prompt)
     if not text:
         return ()
     items = []
-    for raw in re.split(r",|\band\b", text):
+    for raw in text.split(","):
         part = raw.strip()
         if not part:
             continue

@@ -1,0 +1,193 @@
+"""The label file of a real episode: ``NAME.labels.yaml`` beside the recording ``NAME.bag``.
+
+A real episode is a RealSense recording (the images) plus a hand-made label file saying
+what is on the table and, for each queried robot configuration, which objects it touches.
+This module is the file's schema, as typed dataclasses read by the strict
+``lapp_data.specs.from_dict``, and its loader. Errors name the file and the field::
+
+    scene_03.labels.yaml: contacts[2]: expected 2 flags (one per object), got 3
+
+Checks that need more than the file itself are the ingester's (``pipelines.ingest_real``):
+that each category is in the object catalog, and that the number of joint states in the
+bag or CSV equals the number of ``contacts`` rows. This module does not import ``lapp_sim``.
+
+Schema (documented for dataset users in ``datasets/README_real.md``)::
+
+    robot: xarm7
+    objects:                      # scene order = object index in every label
+      - {category: pringles, colour: red}
+      - {category: spam, colour: blue, pose: {position: [0.45, 0.1, 0.0], yaw: 0.3}}  # pose optional
+    frames: all                   # or a list of colour-frame indices to keep
+    joint_states: {topic: /xarm/joint_states}    # or {csv: NAME.joints.csv}
+    contacts:                     # one row per joint state, one flag per object
+      - [false, true]
+    table_contacts: [false]       # optional, one per joint state
+    camera_pose: {position: [x, y, z], orientation: [x, y, z, w]}   # optional
+    home: [7 joint values]        # optional, radians
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Literal
+
+from lapp_data.colours import COLOUR_NAMES
+from lapp_data.specs import SpecError, from_dict
+
+LABEL_SUFFIX = ".labels.yaml"
+N_JOINTS = 7
+_QUAT_TOLERANCE = 1e-3
+"""Hand-typed quaternions ([0.7071, 0, 0, 0.7071]) are renormalised when within this of unit norm."""
+_ROOT = "\x00labels"
+"""Placeholder path handed to ``from_dict``; stripped from its messages so fields read ``contacts[2]``."""
+
+
+@dataclass(frozen=True)
+class ObjectPoseLabel:
+    """A measured object pose: the object frame's origin in the world (m) and its yaw (rad)."""
+
+    position: tuple[float, float, float]
+    yaw: float = 0.0
+
+
+@dataclass(frozen=True)
+class ObjectLabel:
+    category: str
+    """An object catalog category (``lapp_sim.catalog``); checked by the ingester."""
+    colour: str
+    """A palette colour name (``lapp_data.colours``)."""
+    pose: ObjectPoseLabel | None = None
+    """Measured pose, if any; unmeasured objects get ``ObjectSpec.pose = None``."""
+
+    def __post_init__(self) -> None:
+        if not self.category:
+            raise SpecError("category: must be a non-empty catalog category name")
+        if self.colour not in COLOUR_NAMES:
+            raise SpecError(f"colour: unknown colour {self.colour!r}; expected one of {', '.join(COLOUR_NAMES)}")
+
+
+@dataclass(frozen=True)
+class JointStatesLabel:
+    """Where the joint states come from: a ``sensor_msgs/JointState`` topic of the bag, or a CSV
+    file (path relative to the label file) with one row of 7 joint values per state."""
+
+    topic: str | None = None
+    csv: str | None = None
+
+    def __post_init__(self) -> None:
+        if (self.topic is None) == (self.csv is None):
+            raise SpecError("topic/csv: expected exactly one of 'topic' (a JointState topic of the bag) "
+                            "or 'csv' (a file beside the label file)")
+        if self.topic is not None and not self.topic.startswith("/"):
+            raise SpecError(f"topic: expected an absolute ROS topic name, got {self.topic!r}")
+        if self.csv is not None and not self.csv:
+            raise SpecError("csv: expected a file name")
+
+
+@dataclass(frozen=True)
+class CameraPoseLabel:
+    """The colour camera's optical frame in the world (OpenCV: x right, y down, z forward)."""
+
+    position: tuple[float, float, float]
+    orientation: tuple[float, float, float, float]
+    """Quaternion (x, y, z, w); renormalised if within 1e-3 of unit norm."""
+
+    def __post_init__(self) -> None:
+        norm = math.sqrt(sum(c * c for c in self.orientation))
+        if abs(norm - 1.0) > _QUAT_TOLERANCE:
+            raise SpecError(f"orientation: expected a unit quaternion (x, y, z, w), got norm {norm:.6f}")
+        object.__setattr__(self, "orientation", tuple(c / norm for c in self.orientation))
+
+
+@dataclass(frozen=True)
+class RealLabels:
+    robot: Literal["xarm7"]
+    objects: tuple[ObjectLabel, ...]
+    """Scene order: object ``i`` is column ``i`` of every contact row."""
+    joint_states: JointStatesLabel
+    contacts: tuple[tuple[bool, ...], ...]
+    """One row per joint state, one collision flag per object."""
+    frames: Literal["all"] | tuple[int, ...] = "all"
+    """``all``, or the 0-based indices of the colour frames (recording order) to keep."""
+    table_contacts: tuple[bool, ...] | None = None
+    """One table-collision flag per joint state; all false when omitted."""
+    camera_pose: CameraPoseLabel | None = None
+    """Measured camera extrinsics; the nominal simulator camera pose when omitted."""
+    home: tuple[float, float, float, float, float, float, float] | None = None
+    """The robot's resting configuration in the images (radians); ``lapp_sim.xarm7.HOME`` when omitted."""
+
+    def __post_init__(self) -> None:
+        if not self.objects:
+            raise SpecError("objects: expected at least one object")
+        n = len(self.objects)
+        if not self.contacts:
+            raise SpecError("contacts: expected at least one row (one per joint state)")
+        for i, row in enumerate(self.contacts):
+            if len(row) != n:
+                raise SpecError(f"contacts[{i}]: expected {n} flag{'s' if n != 1 else ''} (one per object), "
+                                f"got {len(row)}")
+        if self.table_contacts is not None and len(self.table_contacts) != len(self.contacts):
+            raise SpecError(f"table_contacts: expected {len(self.contacts)} flags (one per joint state, as in "
+                            f"contacts), got {len(self.table_contacts)}")
+        if self.frames != "all":
+            if not self.frames:
+                raise SpecError("frames: expected 'all' or a non-empty list of frame indices")
+            seen: set[int] = set()
+            for i, index in enumerate(self.frames):
+                if index < 0:
+                    raise SpecError(f"frames[{i}]: frame indices are 0-based, got {index}")
+                if index in seen:
+                    raise SpecError(f"frames[{i}]: frame {index} is listed twice")
+                seen.add(index)
+
+    @property
+    def num_states(self) -> int:
+        return len(self.contacts)
+
+    def table_flags(self) -> tuple[bool, ...]:
+        return self.table_contacts if self.table_contacts is not None else (False,) * len(self.contacts)
+
+
+def _relabel(message: str) -> str:
+    return message.replace(f"{_ROOT}.", "").replace(_ROOT, "(top level)")
+
+
+def parse_labels(data: Any, name: str) -> RealLabels:
+    """``RealLabels`` from parsed YAML; SpecError messages start with ``name`` (the file name)."""
+    if not isinstance(data, dict):
+        raise SpecError(f"{name}: expected a mapping at the top level, got {type(data).__name__}")
+    try:
+        return from_dict(RealLabels, data, _ROOT)
+    except SpecError as exc:
+        raise SpecError(f"{name}: {_relabel(str(exc))}") from None
+
+
+def load_labels(path: Path) -> RealLabels:
+    """Read and validate one label file; raises SpecError naming the file and the field."""
+    import yaml
+
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise SpecError(f"{path.name}: cannot read label file ({exc})") from exc
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        raise SpecError(f"{path.name}: not valid YAML ({exc})") from exc
+    return parse_labels(data, path.name)
+
+
+def label_path_for(recording: Path) -> Path:
+    """``NAME.labels.yaml`` beside ``NAME.bag`` (or beside the ROS 2 bag folder ``NAME/``)."""
+    recording = Path(recording)
+    name = recording.stem if recording.suffix == ".bag" else recording.name
+    return recording.with_name(name + LABEL_SUFFIX)
+
+
+__all__ = [
+    "CameraPoseLabel", "JointStatesLabel", "LABEL_SUFFIX", "N_JOINTS", "ObjectLabel", "ObjectPoseLabel",
+    "RealLabels", "label_path_for", "load_labels", "parse_labels",
+]

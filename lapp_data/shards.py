@@ -1,0 +1,255 @@
+"""Episodes -> Parquet shards + manifest: the training tables of a LAPP dataset.
+
+One episode becomes rows of the four tables (``shard_schema``). Everything derived here is
+a pure function of the episodes and the config: the split of each scene comes from a hash
+of its id (or from the held-out split it was rendered for), and its prompts from a
+generator seeded by that id, so rebuilding gives byte-identical tables.
+
+Columns are assembled as numpy arrays and turned into Arrow arrays in one step per shard;
+building rows in Python would be two orders of magnitude slower at paper scale.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import zlib
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Iterable, Sequence
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from lapp_data.episode import Episode
+from lapp_data.language import Vocabulary, collision_labels
+from lapp_data.prompts import Prompt, PromptConfig, evaluation_prompts, training_prompts
+from lapp_data.shard_schema import N_JOINTS, ROW_GROUP_ROWS, SCHEMAS, SHARD_SCHEMA_VERSION
+
+HELD_OUT_SPLITS = {"unseen_instance": "test_unseen_instance", "unseen_class": "test_unseen_class"}
+"""Render-time split name -> dataset split, for scenes made only for evaluation."""
+EVAL_SPLITS = ("test", "test_unseen_instance", "test_unseen_class", "twin_test", "real_test")
+"""Splits that also get the synonym / description / colour prompt variants."""
+
+
+@dataclass(frozen=True)
+class SplitConfig:
+    val_fraction: float = 0.1
+    test_fraction: float = 0.1
+    salt: str = "lapp-split-v1"
+    """Changing the salt reshuffles which scenes land in which split."""
+
+
+@dataclass(frozen=True)
+class ShardConfig:
+    scenes_per_shard: int = 500
+    seed: int = 0
+    """Seeds prompt sampling (together with each scene id)."""
+    prompts: PromptConfig = field(default_factory=PromptConfig)
+    splits: SplitConfig = field(default_factory=SplitConfig)
+    compression: str = "zstd"
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    def hash(self) -> str:
+        return hashlib.sha256(json.dumps(self.to_dict(), sort_keys=True).encode()).hexdigest()
+
+
+def _unit_hash(text: str) -> float:
+    return int(hashlib.sha256(text.encode()).hexdigest()[:12], 16) / float(16**12)
+
+
+def assign_split(scene_id: str, render_split: str, source: str, config: SplitConfig) -> str:
+    """The dataset split of a scene: held-out renders keep theirs, the rest split by hash."""
+    if render_split in HELD_OUT_SPLITS:
+        return HELD_OUT_SPLITS[render_split]
+    u = _unit_hash(f"{config.salt}:{scene_id}")
+    base = "test" if u < config.test_fraction else "val" if u < config.test_fraction + config.val_fraction else "train"
+    prefix = {"sim": "", "twin": "twin_", "real": "real_"}[source]
+    return prefix + base
+
+
+@dataclass
+class SceneRows:
+    """One scene's rows for every table, as column arrays."""
+
+    scene_id: str
+    split: str
+    scenes: dict
+    images: dict
+    states: dict
+    samples: dict
+    n_samples: int
+
+
+def scene_prompts(episode: Episode, split: str, vocab: Vocabulary, config: ShardConfig, scene_id: str) -> list[Prompt]:
+    spec = episode.scene
+    categories = [o.category for o in spec.objects]
+    colours = [o.colour for o in spec.objects]
+    rng = np.random.default_rng([config.seed, zlib.crc32(scene_id.encode())])
+    prompts = training_prompts(categories, colours, vocab, rng, config.prompts)
+    if split in EVAL_SPLITS:
+        prompts += evaluation_prompts(categories, colours, vocab, rng, config.prompts)
+    return prompts
+
+
+def episode_rows(episode: Episode, scene_id: str, episode_name: str, episode_sha256: str, vocab: Vocabulary,
+                 config: ShardConfig) -> SceneRows:
+    spec = episode.scene
+    split = assign_split(scene_id, spec.split, spec.source, config.splits)
+    n_states, n_obj = episode.object_collision.shape
+    n_images = len(episode.images)
+    prompts = scene_prompts(episode, split, vocab, config, scene_id)
+
+    scenes = {"scene_id": [scene_id], "split": [split], "source": [spec.source], "seed": [spec.seed],
+              "n_objects": [n_obj], "categories": [[o.category for o in spec.objects]],
+              "colours": [[o.colour for o in spec.objects]], "instances": [[o.instance for o in spec.objects]],
+              "scene_json": [spec.to_json()], "episode": [episode_name], "episode_sha256": [episode_sha256]}
+    images = {"scene_id": [scene_id] * n_images, "image_id": [im.frame_index for im in episode.images],
+              "format": [im.format for im in episode.images], "width": [im.camera.width for im in episode.images],
+              "height": [im.camera.height for im in episode.images], "data": [im.data for im in episode.images]}
+    states = {"scene_id": np.full(n_states, scene_id, dtype=object), "state_id": np.arange(n_states, dtype=np.int32),
+              "joints": episode.joints.astype(np.float32).reshape(-1),
+              "object_collision": episode.object_collision.reshape(-1),
+              "object_distance": episode.object_distance.astype(np.float32).reshape(-1),
+              "n_objects": n_obj, "table_collision": episode.table_collision,
+              "table_distance": episode.table_distance.astype(np.float32)}
+
+    n_prompts = len(prompts)
+    state_ids = np.tile(np.arange(n_states, dtype=np.int32), n_prompts)
+    prompt_index = np.repeat(np.arange(n_prompts), n_states)
+    y = np.empty(n_states * n_prompts, dtype=bool)
+    y_l = np.empty_like(y)
+    for k, prompt in enumerate(prompts):
+        y[k * n_states:(k + 1) * n_states], y_l[k * n_states:(k + 1) * n_states] = collision_labels(
+            episode.object_collision, episode.table_collision, prompt.allowed)
+    samples = {"scene_id": scene_id, "state_id": state_ids,
+               "image_id": ((state_ids + prompt_index) % max(n_images, 1)).astype(np.int32),
+               "prompt_index": prompt_index, "prompts": prompts, "y": y, "y_l": y_l}
+    return SceneRows(scene_id, split, scenes, images, states, samples, n_states * n_prompts)
+
+
+def _list_array(values: np.ndarray, lengths: np.ndarray, value_type: pa.DataType) -> pa.Array:
+    offsets = np.zeros(len(lengths) + 1, dtype=np.int32)
+    np.cumsum(lengths, out=offsets[1:])
+    return pa.ListArray.from_arrays(pa.array(offsets), pa.array(values, type=value_type))
+
+
+def _states_table(rows: Sequence[SceneRows]) -> pa.Table:
+    n_obj = np.concatenate([np.full(len(r.states["state_id"]), r.states["n_objects"], dtype=np.int32) for r in rows])
+    cat = lambda key: np.concatenate([r.states[key] for r in rows])  # noqa: E731
+    joints = pa.FixedSizeListArray.from_arrays(pa.array(cat("joints"), type=pa.float32()), N_JOINTS)
+    columns = {
+        "scene_id": pa.array(cat("scene_id"), type=pa.string()),
+        "state_id": pa.array(cat("state_id"), type=pa.int32()),
+        "joints": joints,
+        "object_collision": _list_array(cat("object_collision"), n_obj, pa.bool_()),
+        "object_distance": _list_array(cat("object_distance"), n_obj, pa.float32()),
+        "table_collision": pa.array(cat("table_collision"), type=pa.bool_()),
+        "table_distance": pa.array(cat("table_distance"), type=pa.float32(), from_pandas=True),
+    }
+    return pa.table(columns, schema=SCHEMAS["states"])
+
+
+def _samples_table(rows: Sequence[SceneRows]) -> pa.Table:
+    scene_ids, texts, kinds, allowed_lengths, allowed_values, n_cond = [], [], [], [], [], []
+    for r in rows:
+        s = r.samples
+        prompts = s["prompts"]
+        idx = s["prompt_index"]
+        scene_ids.append(np.full(len(idx), r.scene_id, dtype=object))
+        texts.append(np.array([p.text for p in prompts], dtype=object)[idx])
+        kinds.append(np.array([p.kind for p in prompts], dtype=object)[idx])
+        lengths = np.array([len(p.allowed) for p in prompts], dtype=np.int32)
+        allowed_lengths.append(lengths[idx])
+        # Flattened allowed lists in sample order: prompts are contiguous blocks of states.
+        n_states = len(idx) // max(len(prompts), 1)
+        allowed_values.append(np.concatenate(
+            [np.tile(np.asarray(p.allowed, dtype=np.int32), n_states) for p in prompts] or [np.empty(0, np.int32)]))
+        n_cond.append(lengths[idx].astype(np.int8))
+    cat = lambda key: np.concatenate([r.samples[key] for r in rows])  # noqa: E731
+    columns = {
+        "scene_id": pa.array(np.concatenate(scene_ids), type=pa.string()),
+        "state_id": pa.array(cat("state_id"), type=pa.int32()),
+        "image_id": pa.array(cat("image_id"), type=pa.int32()),
+        "prompt": pa.array(np.concatenate(texts), type=pa.string()),
+        "prompt_kind": pa.array(np.concatenate(kinds), type=pa.string()),
+        "allowed": _list_array(np.concatenate(allowed_values), np.concatenate(allowed_lengths), pa.int32()),
+        "n_conditioned": pa.array(np.concatenate(n_cond), type=pa.int8()),
+        "y": pa.array(cat("y"), type=pa.bool_()),
+        "y_l": pa.array(cat("y_l"), type=pa.bool_()),
+    }
+    return pa.table(columns, schema=SCHEMAS["samples"])
+
+
+def _plain_table(name: str, rows: Sequence[SceneRows]) -> pa.Table:
+    schema = SCHEMAS[name]
+    columns = {f.name: [v for r in rows for v in getattr(r, name)[f.name]] for f in schema}
+    return pa.table({f.name: pa.array(columns[f.name], type=f.type) for f in schema}, schema=schema)
+
+
+def shard_tables(rows: Sequence[SceneRows]) -> dict[str, pa.Table]:
+    return {"scenes": _plain_table("scenes", rows), "images": _plain_table("images", rows),
+            "states": _states_table(rows), "samples": _samples_table(rows)}
+
+
+def file_sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def write_table(table: pa.Table, path: Path, name: str, compression: str) -> None:
+    """Write one shard file; the caller places it atomically (the whole build is staged)."""
+    pq.write_table(table, path, compression=compression, row_group_size=ROW_GROUP_ROWS[name],
+                   write_statistics=True)
+
+
+@dataclass
+class DatasetStats:
+    """Running counts for the manifest."""
+
+    scenes: dict = field(default_factory=dict)
+    states: dict = field(default_factory=dict)
+    samples: dict = field(default_factory=dict)
+    by_n_conditioned: dict = field(default_factory=dict)
+    by_prompt_kind: dict = field(default_factory=dict)
+    y: int = 0
+    y_l: int = 0
+    state_object_contact: int = 0
+
+    def add(self, rows: SceneRows) -> None:
+        split = rows.split
+        self.scenes[split] = self.scenes.get(split, 0) + 1
+        n_states = len(rows.states["state_id"])
+        self.states[split] = self.states.get(split, 0) + n_states
+        self.samples[split] = self.samples.get(split, 0) + rows.n_samples
+        counts = self.by_n_conditioned.setdefault(split, {})
+        kinds = self.by_prompt_kind.setdefault(split, {})
+        for prompt in rows.samples["prompts"]:
+            counts[str(prompt.n_conditioned)] = counts.get(str(prompt.n_conditioned), 0) + n_states
+            kinds[prompt.kind] = kinds.get(prompt.kind, 0) + n_states
+        self.y += int(rows.samples["y"].sum())
+        self.y_l += int(rows.samples["y_l"].sum())
+        n_obj = rows.states["n_objects"]
+        contact = rows.states["object_collision"].reshape(n_states, n_obj) if n_obj else np.zeros((n_states, 0), bool)
+        self.state_object_contact += int(contact.any(axis=1).sum())
+
+    def to_dict(self) -> dict:
+        total_samples = sum(self.samples.values())
+        total_states = sum(self.states.values())
+        return {"scenes": self.scenes, "states": self.states, "samples": self.samples,
+                "samples_by_n_conditioned": self.by_n_conditioned, "samples_by_prompt_kind": self.by_prompt_kind,
+                "collision_rate": {"y": self.y / max(total_samples, 1), "y_l": self.y_l / max(total_samples, 1),
+                                   "states_touching_an_object": self.state_object_contact / max(total_states, 1)}}
+
+
+def manifest(config: ShardConfig, stats: DatasetStats, shards: list[dict], vocabulary: dict, producer: dict,
+             skipped: Iterable[dict]) -> dict:
+    return {"schema_version": SHARD_SCHEMA_VERSION, "producer": producer, "config": config.to_dict(),
+            "config_hash": config.hash(), "counts": stats.to_dict(), "vocabulary": vocabulary, "shards": shards,
+            "skipped_episodes": list(skipped)}

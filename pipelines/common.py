@@ -1,0 +1,47 @@
+"""What every stage shares: config files, provenance, atomic small-file writes."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from pathlib import Path
+
+import yaml
+
+
+def package_version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("lapp")
+    except PackageNotFoundError:
+        return "0.0.0+local"
+
+
+def config_hash(config: dict) -> str:
+    return hashlib.sha256(json.dumps(config, sort_keys=True, default=str).encode()).hexdigest()
+
+
+def producer_info(stage: str, config_sha: str, **extra: str) -> dict[str, str]:
+    """Provenance written beside every output: which code and which config made it."""
+    return {"package": "lapp", "version": package_version(), "stage": stage, "config_hash": config_sha,
+            **{k: str(v) for k, v in extra.items()}}
+
+
+def load_yaml_config(path: Path) -> dict:
+    try:
+        data = yaml.safe_load(Path(path).read_text()) or {}
+    except (OSError, yaml.YAMLError) as exc:
+        raise SystemExit(f"--config {path}: cannot read YAML ({exc})") from exc
+    if not isinstance(data, dict):
+        raise SystemExit(f"--config {path}: expected a mapping at the top level")
+    return data
+
+
+def write_json_atomic(path: Path, data) -> None:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp.write_text(json.dumps(data, indent=2, sort_keys=False) + "\n")
+    os.replace(tmp, path)

@@ -1,0 +1,42 @@
+"""Checks a dataset directory against its manifest and the labelling rules.
+
+    python -m pipelines.validate datasets/shards
+
+Exits 0 when the dataset is sound, 1 with every violation (shard, row, field) otherwise.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+from pathlib import Path
+
+log = logging.getLogger("pipelines.validate")
+
+
+def main(argv: list[str] | None = None) -> int:
+    from lapp_data.validation import validate_dataset
+    from lapp_sim.catalog import vocabulary
+
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("dataset", type=Path)
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    report = validate_dataset(args.dataset, vocabulary())
+    for split, n in sorted(report.counts.get("scenes", {}).items()):
+        by_n = report.counts["samples_by_n_conditioned"].get(split, {})
+        log.info("%-22s %6d scenes %9d samples  by n_conditioned: %s", split, n, report.counts["samples"].get(split, 0),
+                 ", ".join(f"{k}: {v}" for k, v in sorted(by_n.items(), key=lambda kv: int(kv[0]))))
+    if not report.ok:
+        for message in report.errors:
+            log.error("%s", message)
+        log.error("%s: %d violation(s)%s", args.dataset, report.n_errors,
+                  "" if report.n_errors <= len(report.errors) else f" ({len(report.errors)} listed)")
+        return 1
+    log.info("%s: valid", args.dataset)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
