@@ -21,6 +21,7 @@ def main(argv: list[str] | None = None) -> int:
 
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("dataset", type=Path)
+    parser.add_argument("--report", type=Path, help="also write the counts and violations as JSON (a DVC metric)")
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     report = validate_dataset(args.dataset, vocabulary())
@@ -28,6 +29,11 @@ def main(argv: list[str] | None = None) -> int:
         by_n = report.counts["samples_by_n_conditioned"].get(split, {})
         log.info("%-22s %6d scenes %9d samples  by n_conditioned: %s", split, n, report.counts["samples"].get(split, 0),
                  ", ".join(f"{k}: {v}" for k, v in sorted(by_n.items(), key=lambda kv: int(kv[0]))))
+    if args.report:
+        from pipelines.common import write_json_atomic
+
+        write_json_atomic(args.report, {"valid": report.ok, "violations": report.n_errors, "errors": report.errors,
+                                        "counts": report.counts})
     if not report.ok:
         for message in report.errors:
             log.error("%s", message)

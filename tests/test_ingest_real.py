@@ -1,0 +1,647 @@
+"""Real-data ingester: ROS 1 / ROS 2 bags + label files -> episode MCAP files.
+
+Every bag is built here with the ``rosbags`` writers (no binary fixtures): RealSense Viewer
+and realsense-ros ROS 1 layouts, ROS 2 sqlite3 and ROS 2 MCAP storage.
+"""
+
+from __future__ import annotations
+
+import io
+import logging
+import os
+import struct
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+from PIL import Image
+
+pytest.importorskip("rosbags")
+
+from rosbags.rosbag1 import Writer as Writer1
+from rosbags.rosbag2 import StoragePlugin
+from rosbags.rosbag2 import Writer as Writer2
+from rosbags.typesys import Stores, get_typestore
+
+from lapp_data.episode import read_episode
+from lapp_data.real_labels import load_labels, parse_labels
+from lapp_data.rosbag_source import BagError, RosbagSource, encode_raw_image, joint_order
+from lapp_data.specs import SpecError
+from pipelines import ingest_real
+
+ROS1 = get_typestore(Stores.ROS1_NOETIC)
+ROS2 = get_typestore(Stores.ROS2_HUMBLE)
+W, H = 8, 6
+K = (50.0, 52.0, 4.5, 3.25)  # fx, fy, cx, cy
+VIEWER_COLOR = "/device_0/sensor_1/Color_0/image/data"
+VIEWER_INFO = "/device_0/sensor_1/Color_0/info/camera_info"
+VIEWER_DEPTH = "/device_0/sensor_0/Depth_0/image/data"
+ROS_COLOR = "/camera/color/image_raw"
+ROS_INFO = "/camera/color/camera_info"
+JOINTS_TOPIC = "/xarm/joint_states"
+T0 = 1_700_000_000 * 10**9
+
+
+# --- building bags ----------------------------------------------------------------------------
+
+def _frames(n: int, seed: int = 0) -> list[np.ndarray]:
+    rng = np.random.default_rng(seed)
+    return [rng.integers(0, 256, (H, W, 3), dtype=np.uint8) for _ in range(n)]
+
+
+def _joints(n: int, seed: int = 1) -> np.ndarray:
+    return np.random.default_rng(seed).uniform(-1.5, 1.5, (n, 7))
+
+
+class _Msgs:
+    """Message constructors for one ROS version."""
+
+    def __init__(self, ros2: bool):
+        self.ros2 = ros2
+        self.store = ROS2 if ros2 else ROS1
+        self.t = self.store.types
+
+    def header(self, i: int, frame_id: str = "camera_color_optical_frame"):
+        stamp = self.t["builtin_interfaces/msg/Time"](sec=1_700_000_000 + i, nanosec=0)
+        if self.ros2:
+            return self.t["std_msgs/msg/Header"](stamp=stamp, frame_id=frame_id)
+        return self.t["std_msgs/msg/Header"](seq=i, stamp=stamp, frame_id=frame_id)
+
+    def librealsense_image(self, pixels: np.ndarray, encoding: str = "rgb8", i: int = 0):
+        """As librealsense (the RealSense Viewer) writes it: header "version" (frame_id) "1" and a
+        float32 ``depth_units`` appended after the standard fields."""
+        msg = self.image(pixels, encoding, i=i)
+        msg.header = self.header(i, frame_id="1")
+        return msg, struct.pack("<f", 0.001 if encoding == "16UC1" else 0.0)
+
+    def image(self, pixels: np.ndarray, encoding: str = "rgb8", pad: int = 0, i: int = 0):
+        if encoding in ("bgr8", "bgra8"):
+            pixels = pixels[:, :, ::-1]
+        if encoding in ("rgba8", "bgra8"):
+            pixels = np.concatenate([pixels, np.full(pixels.shape[:2] + (1,), 255, np.uint8)], axis=2)
+        if encoding in ("mono8", "16UC1"):
+            pixels = pixels[:, :, :1]
+        if encoding == "16UC1":
+            pixels = np.concatenate([pixels, pixels], axis=2)
+        h, w, c = pixels.shape
+        rows = np.zeros((h, w * c + pad), np.uint8)
+        rows[:, : w * c] = pixels.reshape(h, w * c)
+        return self.t["sensor_msgs/msg/Image"](header=self.header(i), height=h, width=w, encoding=encoding,
+                                               is_bigendian=0, step=w * c + pad, data=rows.reshape(-1))
+
+    def compressed(self, data: bytes, fmt: str, i: int = 0):
+        return self.t["sensor_msgs/msg/CompressedImage"](header=self.header(i), format=fmt,
+                                                         data=np.frombuffer(data, np.uint8))
+
+    def camera_info(self, width: int = W, height: int = H, k=K):
+        fx, fy, cx, cy = k
+        kk = np.array([fx, 0.0, cx, 0.0, fy, cy, 0.0, 0.0, 1.0])
+        p = np.array([fx, 0.0, cx, 0.0, 0.0, fy, cy, 0.0, 0.0, 0.0, 1.0, 0.0])
+        roi = self.t["sensor_msgs/msg/RegionOfInterest"](x_offset=0, y_offset=0, height=0, width=0, do_rectify=False)
+        fields = dict(d=np.array([0.1, -0.05, 0.0, 0.0, 0.0]), k=kk, r=np.eye(3).reshape(-1), p=p)
+        if not self.ros2:
+            fields = {name.upper(): value for name, value in fields.items()}
+        return self.t["sensor_msgs/msg/CameraInfo"](header=self.header(0), height=height, width=width,
+                                                    distortion_model="plumb_bob", binning_x=0, binning_y=0,
+                                                    roi=roi, **fields)
+
+    def joint_state(self, q, names=None, i: int = 0):
+        names = list(names) if names is not None else [f"joint{j}" for j in range(1, 8)]
+        q = np.asarray(q, dtype=np.float64)
+        return self.t["sensor_msgs/msg/JointState"](header=self.header(i), name=names, position=q,
+                                                    velocity=np.zeros(0), effort=np.zeros(0))
+
+
+def write_bag(path: Path, topics: dict[str, list], ros2: bool = False, storage: str = "sqlite3") -> Path:
+    """``topics`` maps topic -> messages; message i of every topic is logged at T0 + i ms (+ topic offset).
+
+    A message may be ``(msg, trailer)``: ``trailer`` bytes are appended to its serialisation.
+    """
+    store = ROS2 if ros2 else ROS1
+    if ros2:
+        plugin = StoragePlugin.MCAP if storage == "mcap" else StoragePlugin.SQLITE3
+        writer = Writer2(path, version=9, storage_plugin=plugin)
+    else:
+        writer = Writer1(path)
+    with writer:
+        for offset, (topic, messages) in enumerate(topics.items()):
+            if not messages:
+                continue
+            first = messages[0][0] if isinstance(messages[0], tuple) else messages[0]
+            msgtype = first.__msgtype__
+            connection = writer.add_connection(topic, msgtype, typestore=store)
+            for i, item in enumerate(messages):
+                msg, trailer = item if isinstance(item, tuple) else (item, b"")
+                raw = store.serialize_cdr(msg, msgtype) if ros2 else store.serialize_ros1(msg, msgtype)
+                writer.write(connection, T0 + i * 10**6 + offset, bytes(raw) + trailer)
+    return path
+
+
+def write_labels(path: Path, **fields) -> Path:
+    data = {"robot": "xarm7", "objects": [{"category": "pringles", "colour": "red"},
+                                          {"category": "spam", "colour": "blue"}]}
+    data.update(fields)
+    path.write_text(yaml.safe_dump(data, sort_keys=False))
+    return path
+
+
+def _flags(n_states: int, n_objects: int = 2, seed: int = 2) -> list[list[bool]]:
+    rng = np.random.default_rng(seed)
+    return [[bool(v) for v in rng.random(n_objects) < 0.5] for _ in range(n_states)]
+
+
+def viewer_episode(folder: Path, name: str = "viewer", n_frames: int = 3, n_states: int = 4, **labels) -> dict:
+    """ROS 1 bag in RealSense Viewer layout (colour + a depth stream), joints from a CSV."""
+    m = _Msgs(ros2=False)
+    frames = _frames(n_frames, seed=10)
+    depth = [m.librealsense_image(f, "16UC1", i=i) for i, f in enumerate(_frames(n_frames, seed=11))]
+    write_bag(folder / f"{name}.bag", {
+        VIEWER_DEPTH: depth, "/device_0/sensor_0/Depth_0/info/camera_info": [m.camera_info(k=(9.0, 9.0, 1.0, 1.0))],
+        VIEWER_COLOR: [m.librealsense_image(f, "rgb8", i=i) for i, f in enumerate(frames)],
+        VIEWER_INFO: [m.camera_info()],
+    })
+    joints = _joints(n_states, seed=12)
+    csv = folder / f"{name}.joints.csv"
+    csv.write_text("joint1,joint2,joint3,joint4,joint5,joint6,joint7\n"
+                   + "".join(",".join(repr(float(v)) for v in row) + "\n" for row in joints))
+    flags = _flags(n_states, seed=13)
+    fields = dict(frames="all", joint_states={"csv": csv.name}, contacts=flags)
+    fields.update(labels)
+    write_labels(folder / f"{name}.labels.yaml", **fields)
+    return {"frames": frames, "joints": joints, "flags": flags, "name": name}
+
+
+def realsense_ros_episode(folder: Path, name: str = "rsros", n_frames: int = 3, n_states: int = 3,
+                          joint_messages=None, **labels) -> dict:
+    """ROS 1 bag in realsense-ros layout: bgr8 with row padding, aligned depth, JointState topic
+    with shuffled names and a gripper joint."""
+    m = _Msgs(ros2=False)
+    frames = _frames(n_frames, seed=20)
+    joints = _joints(n_states, seed=21)
+    names = ["joint3", "joint1", "drive_joint", "joint2", "joint7", "joint5", "joint4", "joint6"]
+    if joint_messages is None:
+        joint_messages = []
+        for i, q in enumerate(joints):
+            by_name = {f"joint{j + 1}": q[j] for j in range(7)} | {"drive_joint": 0.4}
+            joint_messages.append(m.joint_state([by_name[n] for n in names], names, i=i))
+    write_bag(folder / f"{name}.bag", {
+        "/camera/aligned_depth_to_color/image_raw": [m.image(f, "16UC1") for f in _frames(n_frames, seed=22)],
+        ROS_COLOR: [m.image(f, "bgr8", pad=5, i=i) for i, f in enumerate(frames)],
+        ROS_INFO: [m.camera_info()],
+        JOINTS_TOPIC: joint_messages,
+    })
+    flags = _flags(n_states, seed=23)
+    fields = dict(frames="all", joint_states={"topic": JOINTS_TOPIC}, contacts=flags,
+                  table_contacts=[i % 2 == 0 for i in range(n_states)])
+    fields.update(labels)
+    write_labels(folder / f"{name}.labels.yaml", **fields)
+    return {"frames": frames, "joints": joints, "flags": flags, "name": name}
+
+
+def _encoded(pixels: np.ndarray, fmt: str) -> bytes:
+    buffer = io.BytesIO()
+    Image.fromarray(pixels).save(buffer, format=fmt)
+    return buffer.getvalue()
+
+
+def ros2_episode(folder: Path, name: str, storage: str, compressed: bool, n_frames: int = 3,
+                 n_states: int = 2, **labels) -> dict:
+    m = _Msgs(ros2=True)
+    frames = _frames(n_frames, seed=30)
+    if compressed:  # PNG frames and one JPEG frame
+        images = [m.compressed(_encoded(f, "JPEG" if i == 1 else "PNG"), "jpeg" if i == 1 else "png", i=i)
+                  for i, f in enumerate(frames)]
+    else:
+        images = [m.image(f, "rgba8", pad=3, i=i) for i, f in enumerate(frames)]
+    color = "/camera/camera/color/image_raw" + ("/compressed" if compressed else "")
+    joints = _joints(n_states, seed=31)
+    write_bag(folder / name, {
+        color: images, "/camera/camera/color/camera_info": [m.camera_info()],
+        "/joint_states": [m.joint_state(q, i=i) for i, q in enumerate(joints)],
+    }, ros2=True, storage=storage)
+    flags = _flags(n_states, seed=32)
+    fields = dict(joint_states={"topic": "/joint_states"}, contacts=flags)
+    fields.update(labels)
+    write_labels(folder / f"{name}.labels.yaml", **fields)
+    return {"frames": frames, "joints": joints, "flags": flags, "name": name, "images": images}
+
+
+def run(input_dir: Path, out_dir: Path, *extra: str) -> int:
+    return ingest_real.main(["--input", str(input_dir), "--out", str(out_dir), *extra])
+
+
+def _pixels(image) -> np.ndarray:
+    return np.asarray(Image.open(io.BytesIO(image.data)).convert("RGB"))
+
+
+def _check_episode(path: Path, expected: dict, color_topic: str, frame_indices=None):
+    episode = read_episode(path)
+    assert episode.scene.source == "real"
+    assert episode.scene.split == "real"
+    assert episode.scene.floor is None and episode.scene.lighting is None
+    assert [(o.category, o.colour, o.pose, o.instance) for o in episode.scene.objects] == \
+        [("pringles", "red", None, 0), ("spam", "blue", None, 0)]
+    assert episode.producer["stage"] == "ingest_real"
+    assert episode.producer["color_topic"] == color_topic
+    assert episode.producer["bag"].startswith(expected["name"])
+    indices = frame_indices if frame_indices is not None else range(len(expected["frames"]))
+    assert len(episode.images) == len(indices)
+    for image, index in zip(episode.images, indices, strict=True):
+        if image.format == "png":
+            np.testing.assert_array_equal(_pixels(image), expected["frames"][index])
+        cam = image.camera
+        assert (cam.width, cam.height, cam.fx, cam.fy, cam.cx, cam.cy) == (W, H, *K)
+    np.testing.assert_allclose(episode.joints, expected["joints"].astype(np.float32))
+    np.testing.assert_array_equal(episode.object_collision, np.array(expected["flags"], dtype=bool))
+    assert np.isnan(episode.object_distance).all() and np.isnan(episode.table_distance).all()
+    return episode
+
+
+# --- round trips ------------------------------------------------------------------------------
+
+def test_all_four_layouts_round_trip(tmp_path):
+    src, out = tmp_path / "in", tmp_path / "out"
+    src.mkdir()
+    viewer = viewer_episode(src)
+    rsros = realsense_ros_episode(src)
+    sqlite = ros2_episode(src, "ros2_sqlite", "sqlite3", compressed=False)
+    mcap = ros2_episode(src, "ros2_mcap", "mcap", compressed=True, frames=[0, 1])
+
+    assert run(src, out) == 0
+    assert sorted(p.name for p in out.iterdir()) == ["real_ros2_mcap.mcap", "real_ros2_sqlite.mcap",
+                                                      "real_rsros.mcap", "real_viewer.mcap"]
+
+    ep = _check_episode(out / "real_viewer.mcap", viewer, VIEWER_COLOR)
+    assert ep.producer["camera_info_topic"] == VIEWER_INFO
+    assert ep.producer["joint_states"] == "joint_states.csv viewer.joints.csv"
+    assert not ep.table_collision.any()
+    # the nominal simulator camera pose, the nominal table, HOME
+    from lapp_data.scene import CameraSpec
+    from lapp_sim.sampler import CameraConfig
+    from lapp_sim.xarm7 import HOME
+
+    nominal = CameraConfig()
+    assert ep.scene.camera.pose == CameraSpec.look_at(nominal.eye, nominal.target, nominal.vertical_fov_deg, W, H).pose
+    assert ep.scene.robot.home == tuple(float(v) for v in HOME)
+    assert ep.scene.table.size == (1.4, 1.6, 0.05) and ep.scene.table.pose.position == (0.35, 0.0, 0.0)
+    assert ep.scene.seed == ingest_real.episode_seed("viewer")
+
+    ep = _check_episode(out / "real_rsros.mcap", rsros, ROS_COLOR)
+    assert ep.table_collision.tolist() == [True, False, True]
+    assert ep.state_timestamps_ns[0] == T0 + 3  # the bag's log time (topic offset 3)
+    assert ep.images[0].timestamp_ns == T0 + 1
+
+    _check_episode(out / "real_ros2_sqlite.mcap", sqlite, "/camera/camera/color/image_raw")
+
+    ep = _check_episode(out / "real_ros2_mcap.mcap", mcap, "/camera/camera/color/image_raw/compressed",
+                        frame_indices=[0, 1])
+    assert [i.format for i in ep.images] == ["png", "jpeg"]
+    assert ep.images[1].data == bytes(mcap["images"][1].data)  # JPEG passed through byte for byte
+
+
+def test_label_options_pose_camera_home_and_frames(tmp_path):
+    src, out = tmp_path / "in", tmp_path / "out"
+    src.mkdir()
+    home = [0.1, -0.5, 0.0, 0.3, 0.0, 0.8, 0.0]
+    expected = viewer_episode(
+        src, n_frames=4, frames=[3, 1],
+        objects=[{"category": "pringles", "colour": "red", "pose": {"position": [0.4, 0.1, 0.0], "yaw": 0.5}},
+                 {"category": "spam", "colour": "blue"}],
+        camera_pose={"position": [1.2, 0.0, 1.0], "orientation": [0.7071, 0.0, 0.0, 0.7071]}, home=home)
+    assert run(src, out) == 0
+    episode = read_episode(out / "real_viewer.mcap")
+    assert len(episode.images) == 2  # frames are kept in recording order
+    np.testing.assert_array_equal(_pixels(episode.images[0]), expected["frames"][1])
+    np.testing.assert_array_equal(_pixels(episode.images[1]), expected["frames"][3])
+    pose = episode.scene.objects[0].pose
+    assert pose.position == (0.4, 0.1, 0.0)
+    np.testing.assert_allclose(pose.orientation, (0.0, 0.0, np.sin(0.25), np.cos(0.25)))
+    assert episode.scene.objects[1].pose is None
+    cam = episode.images[0].camera.pose
+    assert cam.position == (1.2, 0.0, 1.0)
+    np.testing.assert_allclose(cam.orientation, (np.sqrt(0.5), 0.0, 0.0, np.sqrt(0.5)))
+    assert episode.scene.robot.home == tuple(home)
+
+
+def test_raw_encodings_and_step_padding():
+    m = _Msgs(ros2=False)
+    pixels = _frames(1, seed=5)[0]
+    for encoding in ("rgb8", "bgr8", "rgba8", "bgra8"):
+        data, w, h = encode_raw_image(m.image(pixels, encoding, pad=7), "x")
+        assert (w, h) == (W, H)
+        np.testing.assert_array_equal(np.asarray(Image.open(io.BytesIO(data))), pixels)
+    data, _, _ = encode_raw_image(m.image(pixels, "mono8", pad=1), "x")
+    np.testing.assert_array_equal(np.asarray(Image.open(io.BytesIO(data))), pixels[:, :, 0])
+    with pytest.raises(BagError, match="encoding: unsupported 'yuv422'"):
+        encode_raw_image(m.image(pixels, "yuv422"), "scene.bag: /c frame 0")
+    bad = m.image(pixels, "rgb8")
+    bad.data = bad.data[:-3]
+    with pytest.raises(BagError, match="data: expected step x height"):
+        encode_raw_image(bad, "x")
+
+
+def test_joint_order():
+    assert joint_order([f"joint{i}" for i in (7, 6, 5, 4, 3, 2, 1)], "x") == [6, 5, 4, 3, 2, 1, 0]
+    assert joint_order([f"xarm7_joint{i}" for i in range(1, 8)] + ["gripper"], "x") == list(range(7))
+    with pytest.raises(BagError, match="missing joint.*joint7"):
+        joint_order([f"joint{i}" for i in range(1, 7)], "x")
+
+
+def test_color_topic_detection_ignores_depth_and_infrared(tmp_path):
+    m = _Msgs(ros2=False)
+    f = _frames(1)[0]
+    write_bag(tmp_path / "a.bag", {
+        VIEWER_DEPTH: [m.image(f, "16UC1")], "/device_0/sensor_0/Infrared_1/image/data": [m.image(f, "mono8")],
+        VIEWER_COLOR: [m.image(f)], VIEWER_INFO: [m.camera_info()]})
+    with RosbagSource(tmp_path / "a.bag") as bag:
+        assert bag.detect_color_topic() == VIEWER_COLOR
+        assert bag.detect_camera_info_topic(VIEWER_COLOR) == VIEWER_INFO
+    write_bag(tmp_path / "b.bag", {ROS_COLOR: [m.image(f)],
+                                   ROS_COLOR + "/compressed": [m.compressed(_encoded(f, "PNG"), "png")],
+                                   ROS_INFO: [m.camera_info()]})
+    with RosbagSource(tmp_path / "b.bag") as bag:
+        assert bag.detect_color_topic() == ROS_COLOR
+        assert bag.detect_camera_info_topic(ROS_COLOR + "/compressed") == ROS_INFO
+
+
+def test_ros2_bag_without_stored_definitions(tmp_path):
+    """Humble-era rosbag2 sqlite3 bags store no message definitions: the standard ones are used."""
+    import sqlite3
+
+    src, out = tmp_path / "in", tmp_path / "out"
+    src.mkdir()
+    expected = ros2_episode(src, "old", "sqlite3", compressed=False)
+    (db,) = (src / "old").glob("*.db3")
+    with sqlite3.connect(db) as connection:
+        connection.execute("DELETE FROM message_definitions")
+    assert run(src, out) == 0
+    _check_episode(out / "real_old.mcap", expected, "/camera/camera/color/image_raw")
+
+
+def test_joint_csv_with_and_without_header(tmp_path):
+    q = _joints(3)
+    plain = tmp_path / "plain.csv"
+    plain.write_text("".join(",".join(str(v) for v in row) + "\n" for row in q) + "\n")
+    joints, where = ingest_real.read_joint_csv(plain, "x.labels.yaml")
+    np.testing.assert_array_equal(joints, q)
+    assert where[2] == "plain.csv: row 2 (line 3)"
+    shuffled = tmp_path / "shuffled.csv"
+    order = [6, 0, 1, 2, 3, 4, 5]
+    shuffled.write_text(",".join(f"joint{j + 1}" for j in order) + "\n"
+                        + "".join(",".join(str(row[j]) for j in order) + "\n" for row in q))
+    joints, _ = ingest_real.read_joint_csv(shuffled, "x.labels.yaml")
+    np.testing.assert_array_equal(joints, q)
+    bad = tmp_path / "bad.csv"
+    bad.write_text("a,b,c,d,e,f,g\n" + ",".join("0" * 7) + "\n")
+    with pytest.raises(SpecError, match="bad.csv: header \\(line 1\\): name: missing joint"):
+        ingest_real.read_joint_csv(bad, "x.labels.yaml")
+    word = tmp_path / "word.csv"
+    word.write_text("0,0,0,0,0,0,0\n0,0,zero,0,0,0,0\n")
+    with pytest.raises(SpecError, match=r"word.csv: row 1 \(line 2\): joint3: not a number: 'zero'"):
+        ingest_real.read_joint_csv(word, "x.labels.yaml")
+
+
+# --- --color-topic, resume --------------------------------------------------------------------
+
+def test_color_topic_override(tmp_path, caplog):
+    src, out = tmp_path / "in", tmp_path / "out"
+    src.mkdir()
+    m = _Msgs(ros2=False)
+    left, right = _frames(2, seed=40), _frames(2, seed=41)
+    joints = _joints(1)
+    write_bag(src / "stereo.bag", {
+        "/left/color/image_raw": [m.image(f) for f in left], "/left/color/camera_info": [m.camera_info()],
+        "/right/color/image_raw": [m.image(f) for f in right], "/right/color/camera_info": [m.camera_info()],
+        JOINTS_TOPIC: [m.joint_state(joints[0])]})
+    write_labels(src / "stereo.labels.yaml", joint_states={"topic": JOINTS_TOPIC}, contacts=[[True, False]])
+
+    with caplog.at_level(logging.ERROR):
+        assert run(src, out) == 1
+    assert "several colour image topics" in caplog.text and "--color-topic" in caplog.text
+    assert not (out / "real_stereo.mcap").exists()
+
+    assert run(src, out, "--color-topic", "/right/color/image_raw") == 0
+    episode = read_episode(out / "real_stereo.mcap")
+    assert episode.producer["color_topic"] == "/right/color/image_raw"
+    assert episode.producer["camera_info_topic"] == "/right/color/camera_info"
+    for image, pixels in zip(episode.images, right, strict=True):
+        np.testing.assert_array_equal(_pixels(image), pixels)
+
+    caplog.clear()
+    with caplog.at_level(logging.ERROR):
+        assert run(src, out, "--color-topic", "/nope", "--force") == 1
+    assert "stereo.bag: --color-topic /nope: no such topic" in caplog.text
+    assert (out / "real_stereo.mcap").exists()  # a failed redo leaves the earlier episode alone
+
+
+def test_resume_skips_finished_episodes(tmp_path, caplog):
+    src, out = tmp_path / "in", tmp_path / "out"
+    src.mkdir()
+    viewer_episode(src)
+    realsense_ros_episode(src)
+    assert run(src, out) == 0
+    stamps = {p.name: p.stat().st_mtime_ns for p in out.iterdir()}
+
+    caplog.clear()
+    with caplog.at_level(logging.INFO):
+        assert run(src, out) == 0
+    assert "0 written, 2 already done, 0 skipped" in caplog.text
+    assert {p.name: p.stat().st_mtime_ns for p in out.iterdir()} == stamps
+
+    # an incomplete output, and an edited label file, are redone; --force redoes everything
+    (out / "real_rsros.mcap").write_bytes(b"partial")
+    labels = src / "viewer.labels.yaml"
+    labels.write_text(labels.read_text().replace("colour: blue", "colour: gray"))
+    caplog.clear()
+    with caplog.at_level(logging.INFO):
+        assert run(src, out) == 0
+    assert "2 written, 0 already done" in caplog.text
+    assert read_episode(out / "real_viewer.mcap").scene.objects[1].colour == "gray"
+    read_episode(out / "real_rsros.mcap")
+    caplog.clear()
+    with caplog.at_level(logging.INFO):
+        assert run(src, out, "--force") == 0
+    assert "2 written, 0 already done" in caplog.text
+
+
+def test_stale_partial_file_is_removed(tmp_path):
+    src, out = tmp_path / "in", tmp_path / "out"
+    src.mkdir()
+    out.mkdir()
+    viewer_episode(src)
+    dead = out / "real_viewer.mcap.partial-999999999"
+    dead.write_bytes(b"junk")
+    assert run(src, out) == 0
+    assert not dead.exists()
+
+
+# --- bad input --------------------------------------------------------------------------------
+
+def _truncate(path: Path, keep: float = 0.5) -> None:
+    data = path.read_bytes()
+    path.write_bytes(data[: int(len(data) * keep)])
+
+
+def _corrupt_middle(path: Path) -> None:
+    data = bytearray(path.read_bytes())
+    start = len(data) // 3
+    data[start:start + 400] = os.urandom(400)
+    path.write_bytes(bytes(data))
+
+
+def _no_color_stream(src: Path) -> None:
+    m = _Msgs(ros2=False)
+    (src / "bad.bag").unlink()
+    write_bag(src / "bad.bag", {VIEWER_DEPTH: [m.image(f, "16UC1") for f in _frames(2)],
+                                JOINTS_TOPIC: [m.joint_state(q) for q in _joints(2)]})
+
+
+def _nan_joint_in_bag(src: Path) -> None:
+    m = _Msgs(ros2=False)
+    joints = _joints(3)
+    joints[1, 3] = np.nan
+    (src / "bad.bag").unlink()
+    (src / "bad.labels.yaml").unlink()
+    realsense_ros_episode(src, "bad", joint_messages=[m.joint_state(q, i=i) for i, q in enumerate(joints)])
+
+
+def _missing_joint_in_bag(src: Path) -> None:
+    m = _Msgs(ros2=False)
+    names = [f"joint{j}" for j in range(1, 7)]
+    (src / "bad.bag").unlink()
+    (src / "bad.labels.yaml").unlink()
+    realsense_ros_episode(src, "bad", joint_messages=[m.joint_state(q[:6], names) for q in _joints(3)])
+
+
+def _edit_labels(**changes):
+    def edit(src: Path) -> None:
+        path = src / "bad.labels.yaml"
+        data = yaml.safe_load(path.read_text())
+        for key, value in changes.items():
+            value = value(data) if callable(value) else value
+            if value is None:
+                data.pop(key, None)
+            else:
+                data[key] = value
+        path.write_text(yaml.safe_dump(data))
+    return edit
+
+
+def _edit_csv(row: int, text: str):
+    def edit(src: Path) -> None:
+        path = src / "bad.joints.csv"
+        lines = path.read_text().splitlines()
+        lines[row + 1] = text
+        path.write_text("\n".join(lines) + "\n")
+    return edit
+
+
+BAD_CASES = {
+    "truncated bag": (lambda src: _truncate(src / "bad.bag"), ["bad.bag", "truncated or corrupt"]),
+    "corrupt bag": (lambda src: _corrupt_middle(src / "bad.bag"), ["bad.bag", "corrupt"]),
+    "garbage bag": (lambda src: (src / "bad.bag").write_bytes(os.urandom(3000)), ["bad.bag: cannot open bag"]),
+    "no colour stream": (_no_color_stream, ["bad.bag: no colour stream", VIEWER_DEPTH]),
+    "unknown category": (_edit_labels(objects=[{"category": "unicorn", "colour": "red"},
+                                               {"category": "spam", "colour": "blue"}]),
+                         ["bad.labels.yaml: objects[0].category", "unknown category 'unicorn'"]),
+    "unknown colour": (_edit_labels(objects=[{"category": "spam", "colour": "teal"},
+                                             {"category": "spam", "colour": "blue"}]),
+                       ["bad.labels.yaml: objects[0].colour: unknown colour 'teal'"]),
+    "too many flags": (_edit_labels(contacts=lambda d: d["contacts"][:2] + [[True, False, True]] + d["contacts"][3:]),
+                       ["bad.labels.yaml: contacts[2]: expected 2 flags (one per object), got 3"]),
+    "too few contact rows": (_edit_labels(contacts=lambda d: d["contacts"][:-1]),
+                             ["bad.labels.yaml: contacts: 3 row(s), one per joint state", "has 4 joint state(s)"]),
+    "table_contacts length": (_edit_labels(table_contacts=[True]),
+                              ["bad.labels.yaml: table_contacts: expected 4 flags"]),
+    "frame out of range": (_edit_labels(frames=[0, 7]), ["bad.labels.yaml: frames[1]: frame 7 out of range"]),
+    "short csv row": (_edit_csv(1, "0.1,0.2,0.3,0.4,0.5,0.6"),
+                      ["bad.joints.csv: row 1 (line 3): expected 7 values (joint1..joint7), got 6"]),
+    "nan joint in csv": (_edit_csv(2, "0.1,0.2,nan,0.4,0.5,0.6,0.7"),
+                         ["bad.joints.csv: row 2 (line 4): joint3: joint value must be finite, got nan"]),
+    "inf joint in csv": (_edit_csv(0, "0.1,0.2,0.3,0.4,0.5,0.6,inf"),
+                         ["bad.joints.csv: row 0 (line 2): joint7: joint value must be finite"]),
+    "missing csv": (lambda src: (src / "bad.joints.csv").unlink(),
+                    ["bad.labels.yaml: joint_states.csv: file bad.joints.csv not found"]),
+    "nan joint in bag": (_nan_joint_in_bag,
+                         [f"bad.bag: {JOINTS_TOPIC} message 1: position: joint4: joint value must be finite, got nan"]),
+    "missing joint in bag": (_missing_joint_in_bag,
+                             [f"bad.bag: {JOINTS_TOPIC} message 0: name: missing joint(s) joint7"]),
+    "not yaml": (lambda src: (src / "bad.labels.yaml").write_text("objects: [\n"),
+                 ["bad.labels.yaml: not valid YAML"]),
+    "typo field": (_edit_labels(contact=[[True, True]]), ["bad.labels.yaml", "unknown field(s) contact"]),
+    "missing label file": (lambda src: (src / "bad.labels.yaml").unlink(),
+                           ["bad.bag: missing label file bad.labels.yaml"]),
+}
+
+
+@pytest.mark.parametrize("case", list(BAD_CASES))
+def test_bad_input_skips_that_episode_only(tmp_path, caplog, case):
+    src, out = tmp_path / "in", tmp_path / "out"
+    src.mkdir()
+    viewer_episode(src, "bad", n_frames=3, n_states=4)
+    good = realsense_ros_episode(src, "good")
+    edit, messages = BAD_CASES[case]
+    edit(src)
+
+    with caplog.at_level(logging.INFO):
+        assert run(src, out) == 1
+    _check_episode(out / "real_good.mcap", good, ROS_COLOR)
+    assert sorted(p.name for p in out.iterdir()) == ["real_good.mcap"]  # nothing at all for the bad one
+    summary = caplog.text.split("skipped 1 input(s) for bad input")[-1]
+    for message in messages:
+        assert message in summary, f"{message!r} not in {summary!r}"
+    assert "1 written, 0 already done, 1 skipped" in caplog.text
+
+
+def test_ros2_truncated_storage_and_orphan_label(tmp_path, caplog):
+    src, out = tmp_path / "in", tmp_path / "out"
+    src.mkdir()
+    ros2_episode(src, "cut", "mcap", compressed=True)
+    (mcap_file,) = (src / "cut").glob("*.mcap")
+    _truncate(mcap_file, 0.6)
+    sqlite = ros2_episode(src, "fine", "sqlite3", compressed=False)
+    write_labels(src / "orphan.labels.yaml", joint_states={"topic": "/j"}, contacts=[[True, True]])
+
+    with caplog.at_level(logging.INFO):
+        assert run(src, out) == 1
+    _check_episode(out / "real_fine.mcap", sqlite, "/camera/camera/color/image_raw")
+    assert not (out / "real_cut.mcap").exists()
+    summary = caplog.text.split("skipped 2 input(s)")[-1]
+    assert "cut: " in summary and "corrupt" in summary
+    assert "orphan.labels.yaml: no recording orphan.bag or ROS 2 bag folder orphan/" in summary
+
+
+def test_camera_info_size_must_match_frames(tmp_path, caplog):
+    src, out = tmp_path / "in", tmp_path / "out"
+    src.mkdir()
+    m = _Msgs(ros2=False)
+    write_bag(src / "odd.bag", {ROS_COLOR: [m.image(f) for f in _frames(2)],
+                                ROS_INFO: [m.camera_info(width=640, height=480)],
+                                JOINTS_TOPIC: [m.joint_state(_joints(1)[0])]})
+    write_labels(src / "odd.labels.yaml", joint_states={"topic": JOINTS_TOPIC}, contacts=[[True, False]])
+    with caplog.at_level(logging.ERROR):
+        assert run(src, out) == 1
+    assert f"odd.bag: {ROS_COLOR} frame 0: image is 8x6 but {ROS_INFO} says 640x480" in caplog.text
+    assert not out.exists() or not list(out.iterdir())
+
+
+# --- the label file on its own ----------------------------------------------------------------
+
+def test_label_loader_messages(tmp_path):
+    path = write_labels(tmp_path / "scene_03.labels.yaml", joint_states={"csv": "scene_03.joints.csv"},
+                        contacts=[[False, True], [True, True], [False, True, True]])
+    with pytest.raises(SpecError, match=r"^scene_03\.labels\.yaml: contacts\[2\]: expected 2 flags \(one per object\), "
+                                        r"got 3$"):
+        load_labels(path)
+    ok = parse_labels({"robot": "xarm7", "objects": [{"category": "spam", "colour": "red"}],
+                       "joint_states": {"topic": "/j"}, "contacts": [[True], [False]], "table_contacts": [False, True]},
+                      "x.labels.yaml")
+    assert ok.frames == "all" and ok.num_states == 2 and ok.table_flags() == (False, True)
+    with pytest.raises(SpecError, match=r"x\.labels\.yaml: joint_states\.topic/csv: expected exactly one"):
+        parse_labels({"robot": "xarm7", "objects": [{"category": "spam", "colour": "red"}],
+                      "joint_states": {"topic": "/j", "csv": "a.csv"}, "contacts": [[True]]}, "x.labels.yaml")
+    with pytest.raises(SpecError, match=r"x\.labels\.yaml: home\[2\]: must be finite"):
+        parse_labels({"robot": "xarm7", "objects": [{"category": "spam", "colour": "red"}],
+                      "joint_states": {"topic": "/j"}, "contacts": [[True]], "home": [0, 0, float("nan"), 0, 0, 0, 0]},
+                     "x.labels.yaml")
