@@ -1,5 +1,14 @@
-# Default (small, CPU) profile of the pipeline. `dvc repro` reads this; later issues add
-# the dataset, training, evaluation and planning stages.
+# Default (small, CPU) profile of the pipeline: `dvc repro` builds it in minutes on a
+# 2-core machine. Scale up by editing these numbers (the paper: 5,000 train scenes).
+seed: 0
+workers: 2
+
+sim:
+  train_scenes: 240          # hashed into train / val / test by scene id (80/10/10)
+  unseen_instance_scenes: 40 # train classes, held-out instances -> test_unseen_instance
+  unseen_class_scenes: 40    # held-out classes -> test_unseen_class
+  frames_per_scene: 1
+
 preview:
   seed: 0
   scenes: 6

@@ -1,26 +1,32 @@
 """A numpy collision check of the xArm7 against itself and the table, batched over configurations.
 
-This is the hot path of configuration sampling and motion planning (``lapp_sim.configurations``):
+This is the hot path of configuration sampling and motion planning (``lapp_sim.configurations``).
 pybullet answers the same questions (``World.self_collision``, ``World.query(...).table_collision``)
-one configuration and one link pair at a time, which costs about a millisecond per state; here a
-whole motion segment of dozens of states is one batch of array operations.
+one configuration and one link pair at a time: about 80 us per state for both on an idle core.
+Here a call costs about 100 us plus about 7 us per state, so a motion check of 20 states is one
+batch of ~0.25 ms instead of ~1.6 ms of pybullet calls. For single states pybullet is as fast.
 
 The model is the arm's own collision primitives (``xarm7.link_collision_parts``), every one a
 segment swept by a sphere: a sphere is a segment of length zero, a capsule is itself, and the two
 cylinders (the base housing and the tool) become capsules of the same radius and length, which
-enclose them (a conservative answer: never "free" where the cylinder touches). Self-collision
-checks the same link pairs as ``World`` (``xarm7.self_collision_pairs``) with exact
+enclose them (conservative: never "free" where the cylinder touches). Joint-housing spheres lying
+inside their link's first capsule add nothing and are left out (29 primitive pairs remain).
+Self-collision checks the same link pairs as ``World`` (``xarm7.self_collision_pairs``) with exact
 segment-segment distances. The table is the half-space below its top surface: exact over the
 table, conservative beyond its edges (a link below the table plane but off the table counts as a
-collision); the tool cylinder is tested exactly against it, so a tool that reaches down to an
-object standing on the table is not rejected for its rounded-off end caps. The base stands on the
-table by design and is excluded there, as in ``World``.
+collision); the tool cylinder is tested exactly against it, so a tool reaching down to an object
+on the table is not rejected for its rounded-off end caps. The base stands on the table by
+design and is excluded there, as in ``World``. ``valid`` asks for a 2 mm clearance on top
+(``margin``): pybullet's GJK distances of cylinders read up to ~1 mm deep. Against ``World`` on
+uniform configurations: self-collision agrees on ~98.7%, table on ~98.6%, and every disagreement
+is conservative (tests/test_configurations.py).
 
 Objects are deliberately absent: planning for the dataset sweeps through them.
 """
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -44,7 +50,9 @@ class _Segment:
     cylinder_half_length: float | None  # set for cylinders (exact table test)
 
 
-def _segments() -> list[_Segment]:
+@functools.lru_cache(maxsize=1)
+def _segments() -> tuple[_Segment, ...]:
+    """The arm's collision primitives as segments, those contained in another one left out."""
     out = []
     for link in LINK_NAMES:
         for part in link_collision_parts(link):
@@ -58,43 +66,67 @@ def _segments() -> list[_Segment]:
                 raise ValueError(f"{link}: unsupported arm primitive {part.kind}")
             out.append(_Segment(link, _FRAME_OF_LINK[link], p0, p1, float(part.radius),
                                 part.length / 2.0 if part.kind == "cylinder" else None))
-    return out
+    return tuple(seg for seg in out if not any(_contains(other, seg) for other in out if other is not seg))
+
+
+def _contains(big: _Segment, small: _Segment) -> bool:
+    """Whether ``small`` (a sphere) lies inside ``big`` (same link): then checking it adds nothing.
+
+    The joint housings are such spheres: each sits at the start of its link's first capsule,
+    with the same radius, so the capsule covers it.
+    """
+    if big.link != small.link or big.cylinder_half_length is not None or not np.allclose(small.p0, small.p1):
+        return False
+    axis = big.p1 - big.p0
+    length2 = float(axis @ axis)
+    t = 0.0 if length2 == 0 else float(np.clip((small.p0 - big.p0) @ axis / length2, 0.0, 1.0))
+    gap = float(np.linalg.norm(big.p0 + t * axis - small.p0))
+    return gap + small.radius <= big.radius + 1e-12 and (length2 > 0 or big.radius > small.radius)
 
 
 def segment_distances(a0: np.ndarray, a1: np.ndarray, b0: np.ndarray, b1: np.ndarray) -> np.ndarray:
-    """Exact distances between segments ``a0-a1`` and ``b0-b1`` (arrays ... x 3, broadcast).
+    """Exact distances between segments ``a0-a1`` and ``b0-b1``: arrays 3 x ... (x, y, z first).
 
-    Ericson, Real-Time Collision Detection, 5.1.9, vectorised; zero-length segments (points) are
-    handled by the same formulas with guarded divisions.
+    Ericson, Real-Time Collision Detection, 5.1.9, vectorised; zero-length segments (points)
+    and parallel segments are handled by the same formulas with guarded divisions.
+    Components come first because that makes every dot product one cheap reduction.
     """
     d1, d2, r = a1 - a0, b1 - b0, a0 - b0
-    a = np.einsum("...i,...i->...", d1, d1)
-    e = np.einsum("...i,...i->...", d2, d2)
-    f = np.einsum("...i,...i->...", d2, r)
-    c = np.einsum("...i,...i->...", d1, r)
-    b = np.einsum("...i,...i->...", d1, d2)
+    a = np.einsum("i...,i...->...", d1, d1)
+    e = np.einsum("i...,i...->...", d2, d2)
+    f = np.einsum("i...,i...->...", d2, r)
+    c = np.einsum("i...,i...->...", d1, r)
+    b = np.einsum("i...,i...->...", d1, d2)
     eps = 1e-12
     denom = a * e - b * b
-    a_safe = np.where(a > eps, a, 1.0)
-    e_safe = np.where(e > eps, e, 1.0)
-    s = np.where(denom > eps, np.clip((b * f - c * e) / np.where(denom > eps, denom, 1.0), 0.0, 1.0), 0.0)
-    t = (b * s + f) / e_safe
-    s = np.where(t < 0.0, np.clip(-c / a_safe, 0.0, 1.0), np.where(t > 1.0, np.clip((b - c) / a_safe, 0.0, 1.0), s))
-    t = np.clip(t, 0.0, 1.0)
-    diff = (a0 + d1 * s[..., None]) - (b0 + d2 * t[..., None])
-    return np.sqrt(np.einsum("...i,...i->...", diff, diff))
+    inv_a = 1.0 / np.maximum(a, eps)
+    # Closest point of the infinite lines (s), or s = 0 where they are parallel or b is a point.
+    s = np.where(denom > eps * np.maximum(a * e, eps), (b * f - c * e) / np.maximum(denom, eps), 0.0)
+    np.clip(s, 0.0, 1.0, out=s)
+    t = (b * s + f) / np.maximum(e, eps)  # = 0 where b is a point (b = f = 0)
+    # t outside [0, 1]: clamp it and take a's closest point to that end of b.
+    s = np.where(t < 0.0, -c * inv_a, np.where(t > 1.0, (b - c) * inv_a, s))
+    s = np.where(e > eps, s, -c * inv_a)  # b is a point: a's closest point to it
+    np.clip(s, 0.0, 1.0, out=s)
+    np.clip(t, 0.0, 1.0, out=t)
+    diff = r + d1 * s - d2 * t
+    return np.sqrt(np.einsum("i...,i...->...", diff, diff))
 
 
 class ArmCollisionModel:
     """Self- and table-collision of the xArm7 for batches of configurations (B x 7, radians).
 
     ``base_pose`` is the world-from-base transform (4 x 4) and ``table_top_z`` the height of the
-    table's top surface in the world; both come from the scene (``from_spec``).
+    table's top surface in the world; both come from the scene (``from_spec``). ``margin`` (m)
+    is the clearance ``valid`` asks for beyond contact: pybullet's convex (GJK) distances of
+    cylinders read up to about 1 mm deeper than the exact geometry, so a state this model
+    calls valid is also collision-free for ``World``.
     """
 
-    def __init__(self, base_pose: np.ndarray | None = None, table_top_z: float = 0.0):
+    def __init__(self, base_pose: np.ndarray | None = None, table_top_z: float = 0.0, margin: float = 0.002):
         self.base_pose = np.eye(4) if base_pose is None else np.asarray(base_pose, dtype=np.float64)
         self.table_top_z = float(table_top_z)
+        self.margin = float(margin)
         segs = _segments()
         self._segs = segs
         # Per-joint constant part RotX(alpha) TransX(a) of each DH step.
@@ -102,9 +134,11 @@ class ArmCollisionModel:
         for i in range(N_JOINTS):
             ca, sa = np.cos(DH_ALPHA[i]), np.sin(DH_ALPHA[i])
             self._const[i] = [[1, 0, 0, DH_A[i]], [0, ca, -sa, 0], [0, sa, ca, 0], [0, 0, 0, 1]]
+        self._const_col3 = self._const[:, :, 3] + DH_D[:, None] * self._const[:, :, 2]
         # Endpoints of every segment, flattened: point 2k is p0 of segment k, 2k+1 its p1.
         self._pt_frame = np.repeat([s.frame for s in segs], 2)
         self._pt_local = np.stack([p for s in segs for p in (s.p0, s.p1)])
+        self._pt_local_h = np.hstack([self._pt_local, np.ones((len(self._pt_local), 1))])[:, :, None]
         radius = np.array([s.radius for s in segs])
         index_of = {}
         for k, s in enumerate(segs):
@@ -123,16 +157,18 @@ class ArmCollisionModel:
         self._table_caps = np.array([k for k in moving if segs[k].cylinder_half_length is None])
         self._table_cyls = np.array([k for k in moving if segs[k].cylinder_half_length is not None])
         self._radius = radius
+        self._cyl_half = np.array([segs[k].cylinder_half_length for k in self._table_cyls])
 
     @classmethod
-    def from_spec(cls, spec) -> "ArmCollisionModel":
+    def from_spec(cls, spec, margin: float = 0.002) -> "ArmCollisionModel":
         """The model for a ``SceneSpec``: its robot base pose and table top height."""
         table = spec.table
         orientation = np.asarray(table.pose.orientation)
         up = quat_to_matrix(orientation)[:, 2]
         if up[2] < 1.0 - 1e-6:
-            raise ValueError(f"scene.table.pose.orientation: the fast checker needs a level table, got {tuple(orientation)}")
-        return cls(base_pose=spec.robot.base_pose.matrix(), table_top_z=float(table.pose.position[2]))
+            raise ValueError("scene.table.pose.orientation: the fast checker needs a level table, "
+                             f"got {tuple(orientation)}")
+        return cls(base_pose=spec.robot.base_pose.matrix(), table_top_z=float(table.pose.position[2]), margin=margin)
 
     @property
     def n_pairs(self) -> int:
@@ -141,48 +177,52 @@ class ArmCollisionModel:
     # -- kinematics ----------------------------------------------------------------------
     def frames(self, q: np.ndarray) -> np.ndarray:
         """World-from-frame transforms B x 8 x 4 x 4: the base (0) and DH frames 1..7."""
-        q = np.asarray(q, dtype=np.float64)
+        return self._frames(np.asarray(q, dtype=np.float64)).transpose(1, 0, 2, 3)
+
+    def _frames(self, q: np.ndarray) -> np.ndarray:
+        """The same, frame-major (8 x B x 4 x 4): every per-frame slice is contiguous."""
         batch = q.shape[0]
-        out = np.empty((batch, N_JOINTS + 1, 4, 4))
-        out[:, 0] = self.base_pose
-        cos, sin = np.cos(q), np.sin(q)
-        t = np.broadcast_to(self.base_pose, (batch, 4, 4))
+        # Step i = [RotX(alpha) TransX(a)] RotZ(q) TransZ(d), built for all joints at once.
+        c, s = np.cos(q.T)[:, :, None], np.sin(q.T)[:, :, None]  # 7 x B x 1
+        const = self._const
+        step = np.empty((N_JOINTS, batch, 4, 4))
+        step[..., 0] = c * const[:, None, :, 0] + s * const[:, None, :, 1]
+        step[..., 1] = c * const[:, None, :, 1] - s * const[:, None, :, 0]
+        step[..., 2] = const[:, None, :, 2]
+        step[..., 3] = self._const_col3[:, None]
+        out = np.empty((N_JOINTS + 1, batch, 4, 4))
+        out[0] = self.base_pose
         for i in range(N_JOINTS):
-            t = t @ self._const[i]  # then RotZ(q_i) TransZ(d_i), as column operations
-            c, s = cos[:, i, None], sin[:, i, None]
-            nxt = out[:, i + 1]
-            x, y = t[:, :, 0], t[:, :, 1]
-            nxt[:, :, 0] = c * x + s * y
-            nxt[:, :, 1] = c * y - s * x
-            nxt[:, :, 2] = t[:, :, 2]
-            nxt[:, :, 3] = t[:, :, 3] + DH_D[i] * t[:, :, 2]
-            t = nxt
+            np.matmul(out[i], step[i], out=out[i + 1])
         return out
 
-    def _points(self, frames: np.ndarray) -> np.ndarray:
-        f = frames[:, self._pt_frame]  # B x 2P x 4 x 4
-        return np.einsum("bkij,kj->bki", f[:, :, :3, :3], self._pt_local) + f[:, :, :3, 3]
+    def flange_positions(self, q: np.ndarray) -> np.ndarray:
+        """World positions of the flange (DH frame 7), B x 3."""
+        return self._frames(np.asarray(q, dtype=np.float64))[N_JOINTS, :, :3, 3]
+
+    def _points(self, q: np.ndarray) -> np.ndarray:
+        """World positions of every segment endpoint, 3 x B x 2P (components first)."""
+        f = self._frames(q)[self._pt_frame, :, :3, :]  # 2P x B x 3 x 4
+        return np.moveaxis((f @ self._pt_local_h[:, None])[..., 0], -1, 0).transpose(0, 2, 1)
 
     # -- queries -------------------------------------------------------------------------
     def self_distance(self, q: np.ndarray, points: np.ndarray | None = None) -> np.ndarray:
         """Signed clearance of every checked primitive pair, B x n_pairs (negative = overlap)."""
-        pts = self._points(self.frames(q)) if points is None else points
-        p0, p1 = pts[:, 0::2], pts[:, 1::2]
-        a, b = self._pair_a, self._pair_b
-        return segment_distances(p0[:, a], p1[:, a], p0[:, b], p1[:, b]) - self._pair_radius
+        pts = self._points(np.asarray(q, dtype=np.float64)) if points is None else points
+        a2, b2 = 2 * self._pair_a, 2 * self._pair_b
+        return segment_distances(pts[:, :, a2], pts[:, :, a2 + 1], pts[:, :, b2], pts[:, :, b2 + 1]) - self._pair_radius
 
     def table_clearance(self, q: np.ndarray, points: np.ndarray | None = None) -> np.ndarray:
         """Height of the lowest point of the moving arm above the table plane, B (negative = below)."""
-        pts = self._points(self.frames(q)) if points is None else points
-        z = pts[..., 2] - self.table_top_z
+        pts = self._points(np.asarray(q, dtype=np.float64)) if points is None else points
+        z = pts[2] - self.table_top_z
         caps = self._table_caps
         low = np.minimum(z[:, 2 * caps], z[:, 2 * caps + 1]) - self._radius[caps]
         cyl = self._table_cyls
-        zc = (z[:, 2 * cyl] + z[:, 2 * cyl + 1]) / 2.0
-        axis = pts[:, 2 * cyl + 1] - pts[:, 2 * cyl]  # length = cylinder length
-        half = np.array([self._segs[k].cylinder_half_length for k in cyl])
-        uz = np.abs(axis[..., 2]) / (2.0 * half)
-        low_cyl = zc - half * uz - self._radius[cyl] * np.sqrt(np.clip(1.0 - uz * uz, 0.0, 1.0))
+        z0, z1 = z[:, 2 * cyl], z[:, 2 * cyl + 1]
+        half = self._cyl_half
+        uz = np.abs(z1 - z0) / (2.0 * half)  # |cos| of the axis to the vertical
+        low_cyl = (z0 + z1) / 2.0 - half * uz - self._radius[cyl] * np.sqrt(np.clip(1.0 - uz * uz, 0.0, 1.0))
         return np.minimum(low.min(axis=1), low_cyl.min(axis=1))
 
     def self_collision(self, q: np.ndarray) -> np.ndarray:
@@ -191,13 +231,18 @@ class ArmCollisionModel:
     def table_collision(self, q: np.ndarray) -> np.ndarray:
         return self.table_clearance(q) < 0.0
 
-    def valid(self, q: np.ndarray, lower: np.ndarray = JOINT_LOWER, upper: np.ndarray = JOINT_UPPER) -> np.ndarray:
-        """Valid for planning: within ``lower..upper``, clear of the table and of itself (B bool)."""
+    def valid(self, q: np.ndarray, lower: np.ndarray | None = JOINT_LOWER,
+              upper: np.ndarray | None = JOINT_UPPER) -> np.ndarray:
+        """Valid for planning: within ``lower..upper`` (skipped when None), clear of the table and
+        of itself by ``margin`` (B bool)."""
         q = np.asarray(q, dtype=np.float64)
         if q.ndim == 1:
             q = q[None]
-        pts = self._points(self.frames(q))
-        ok = np.all((q >= lower) & (q <= upper), axis=1)
-        ok &= self.table_clearance(q, pts) >= 0.0
-        ok &= (self.self_distance(q, pts) >= 0.0).all(axis=1)
+        pts = self._points(q)
+        ok = self.table_clearance(q, pts) >= self.margin
+        ok &= (self.self_distance(q, pts) >= self.margin).all(axis=1)
+        if lower is not None:
+            ok &= np.all(q >= lower, axis=1)
+        if upper is not None:
+            ok &= np.all(q <= upper, axis=1)
         return ok

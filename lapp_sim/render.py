@@ -213,7 +213,7 @@ def texture_path(rgb, texture: str, seed: int, extent_m: float) -> Path | None:
     version, kind, colour, seed, extent and size), so a cached texture costs nothing to
     find; bump ``TEXTURE_VERSION`` whenever ``texture_image`` changes.
     """
-    from lapp_sim.cache import cache_dir
+    from lapp_data.cache import cache_dir
 
     if texture == "plain":
         return None

@@ -68,7 +68,7 @@ class DistanceGradients:
 
 def _convex_obj_path(part: Primitive) -> str:
     """pybullet builds compound shapes from files only, so convex parts go to a cached OBJ."""
-    from lapp_sim.cache import cache_dir
+    from lapp_data.cache import cache_dir
 
     digest = hashlib.sha256(part.vertices.tobytes()).hexdigest()[:24]
     path = cache_dir("convex_v2") / f"{digest}.obj"

@@ -1,7 +1,7 @@
 """On-disk cache of derived convex parts, keyed by the source file's content.
 
 A decomposition takes a second or two and is a pure function of (source bytes, recipe), so
-it is computed once and stored under ``lapp_sim.cache.cache_dir`` (``$LAPP_CACHE_DIR`` or
+it is computed once and stored under ``lapp_data.cache.cache_dir`` (``$LAPP_CACHE_DIR`` or
 ``~/.cache/lapp``). The key is the source's SHA-256, so a different pybullet_data version
 gets its own entry instead of a stale one. Several processes (data-generation workers) may
 miss at once; each writes a private temporary file and ``os.replace`` s it into place, which
@@ -20,7 +20,7 @@ from typing import Callable
 
 import numpy as np
 
-from lapp_sim.cache import cache_dir
+from lapp_data.cache import cache_dir
 
 log = logging.getLogger(__name__)
 
