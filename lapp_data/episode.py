@@ -500,13 +500,29 @@ def _state_id(msg: Any, where: str) -> int:
     return state_id
 
 
+_NUMBER_TYPES = frozenset({int, float})
+
+
+def _all_finite_numbers(values: list, allow_none: bool = False) -> bool:
+    """Every value a finite int/float (bools excluded) or, if allowed, None.
+
+    This runs for every number of every state when datasets are built, so it checks the
+    set of types once instead of testing each value with isinstance.
+    """
+    types = {type(v) for v in values}
+    if allow_none:
+        types.discard(type(None))
+        values = [v for v in values if v is not None]
+    return types <= _NUMBER_TYPES and all(map(math.isfinite, values))
+
+
 def _parse_joint_state(msg: dict, where: str) -> list[float]:
     if msg.get("name") != list(JOINT_NAMES):
         raise EpisodeError(f"{where}: name: expected {list(JOINT_NAMES)}, got {msg.get('name')!r}")
     position = msg.get("position")
     if not isinstance(position, list) or len(position) != len(JOINT_NAMES):
         raise EpisodeError(f"{where}: position: expected {len(JOINT_NAMES)} numbers, got {position!r}")
-    if not all(_is_number(v) and math.isfinite(v) for v in position):
+    if not _all_finite_numbers(position):
         raise EpisodeError(f"{where}: position: joints must be finite numbers, got {position!r}")
     return position
 
@@ -527,7 +543,7 @@ def _parse_contacts(msg: dict, n_objects: int, where: str) -> tuple:
         distance = [None] * n_objects
     if not isinstance(distance, list) or len(distance) != n_objects:
         raise EpisodeError(f"{where}: object_distance: expected {n_objects} distances or nulls, got {distance!r}")
-    if not all(v is None or (_is_number(v) and math.isfinite(v)) for v in distance):
+    if not _all_finite_numbers(distance, allow_none=True):
         raise EpisodeError(f"{where}: object_distance: expected finite numbers or nulls, got {distance!r}")
     table_collision, table_distance = msg["table_collision"], msg["table_distance"]
     if not isinstance(table_collision, bool):

@@ -10,6 +10,7 @@ spec in the data contract.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import types
 from typing import Any, Literal, Union, get_args, get_origin, get_type_hints
@@ -103,11 +104,16 @@ def _convert_tuple(tp: Any, value: Any, path: str) -> tuple:
     return tuple(_convert(a, v, f"{path}[{i}]") for i, (a, v) in enumerate(zip(args, value)))
 
 
+@functools.lru_cache(maxsize=None)
+def _dataclass_fields(cls: type) -> tuple[dict, dict]:
+    """Type hints and init fields of a spec class; resolving hints is slow, so once per class."""
+    return get_type_hints(cls), {f.name: f for f in dataclasses.fields(cls) if f.init}
+
+
 def _convert_dataclass(cls: type, value: Any, path: str) -> Any:
     if not isinstance(value, dict):
         raise SpecError(f"{path}: expected a mapping for {cls.__name__}, got {type(value).__name__}")
-    hints = get_type_hints(cls)
-    fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
+    hints, fields = _dataclass_fields(cls)
     unknown = sorted(set(value) - set(fields))
     if unknown:
         raise SpecError(f"{path}: unknown field(s) {', '.join(unknown)} for {cls.__name__}")

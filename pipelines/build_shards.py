@@ -34,11 +34,11 @@ _VOCAB = None
 _CONFIG = ShardConfig()
 
 
-def _init_worker(config: ShardConfig) -> None:
+def _init_worker(config: ShardConfig, vocab) -> None:
+    # The vocabulary comes from the parent: workers then need only lapp_data (no simulator
+    # import), which keeps their start-up cheap.
     global _VOCAB, _CONFIG
-    from lapp_sim.catalog import vocabulary
-
-    _VOCAB, _CONFIG = vocabulary(), config
+    _VOCAB, _CONFIG = vocab, config
 
 
 def _load(job: tuple[str, str, str]):
@@ -92,12 +92,15 @@ def build(episode_dirs: list[Path], out: Path, config: ShardConfig, workers: int
         buffer.clear()
 
     try:
+        from lapp_sim.catalog import vocabulary
+
+        vocab = vocabulary()
         if workers > 1:
-            pool = mp.get_context("spawn").Pool(workers, initializer=_init_worker, initargs=(config,))
-            results = pool.imap(_load, jobs, chunksize=8)
+            pool = mp.get_context("spawn").Pool(workers, initializer=_init_worker, initargs=(config, vocab))
+            results = pool.imap(_load, jobs, chunksize=16)
         else:
             pool = None
-            _init_worker(config)
+            _init_worker(config, vocab)
             results = map(_load, jobs)
         for result in tqdm(results, total=len(jobs), desc="build_shards", unit="episode"):
             if isinstance(result, dict):

@@ -1,0 +1,55 @@
+# The CPU profile: trains on the default dataset (`dvc repro`) in <= 15 minutes on 2 cores.
+# Frozen pretrained text encoder (all-MiniLM-L6-v2 shipped by pip, features cached once),
+# a small from-scratch image tower trained end to end, and a 2-layer 256-wide network.
+seed_everything: 0
+trainer:
+  max_steps: 3000
+  val_check_interval: 500
+  check_val_every_n_epoch: null
+  log_every_n_steps: 50
+  accelerator: cpu
+  devices: 1
+  enable_model_summary: false
+  default_root_dir: outputs/train/laco_quick
+  logger:
+    class_path: dvclive.lightning.DVCLiveLogger
+    init_args:
+      dir: outputs/train/laco_quick/dvclive
+      save_dvc_exp: false
+  callbacks:
+    - class_path: lightning.pytorch.callbacks.ModelCheckpoint
+      init_args:
+        dirpath: outputs/train/laco_quick/checkpoints
+        filename: best
+        monitor: val/loss
+        mode: min
+        save_last: true
+model:
+  image_encoder:
+    kind: scratch
+    image_size: 112
+    patch_size: 16
+    width: 128
+    layers: 2
+    heads: 4
+    trainable: true
+  text_encoder:
+    kind: sentence_transformers
+    trainable: false
+  network:
+    d_model: 256
+    n_layers: 2
+    n_heads: 8
+    state_hidden: [512, 512]
+    head_hidden: [256, 128]
+    attention: context_cached
+  lr: 3.0e-4
+  lr_min: 1.0e-6
+  weight_decay: 0.01
+  aux_weight: 1.0
+  warmup_steps: 100
+data:
+  shards: datasets/shards
+  batch_size: 64
+  num_workers: 2
+  collision_weight: 3.0

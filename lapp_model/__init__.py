@@ -1,0 +1,1 @@
+"""LACO: the language-conditioned collision function (token encoders, network, predictors)."""

@@ -1,0 +1,50 @@
+"""LACO's command line.
+
+    python -m lapp_model fit -c configs/laco_quick.yaml          # LightningCLI: fit / validate / test
+    python -m lapp_model export --ckpt CKPT --out models/NAME    # safetensors + config.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from pathlib import Path
+
+
+def export_main(argv: list[str]) -> int:
+    from lapp_model.export import export_checkpoint
+
+    parser = argparse.ArgumentParser(prog="python -m lapp_model export", description="Export a trained checkpoint.")
+    parser.add_argument("--ckpt", type=Path, required=True)
+    parser.add_argument("--out", type=Path, required=True)
+    parser.add_argument("--shards", type=Path, help="dataset the model was trained on (default: from the checkpoint)")
+    args = parser.parse_args(argv)
+    if not args.ckpt.exists():
+        raise SystemExit(f"--ckpt {args.ckpt}: no such checkpoint")
+    out = export_checkpoint(args.ckpt, args.out, args.shards)
+    print(f"exported {args.ckpt} -> {out}")
+    return 0
+
+
+def cli_main(argv: list[str] | None = None):
+    from lightning.pytorch.cli import LightningCLI
+
+    from lapp_model.data import LacoDataModule
+    from lapp_model.module import LacoModule
+
+    return LightningCLI(LacoModule, LacoDataModule, args=argv, save_config_kwargs={"overwrite": True})
+
+
+def main(argv: list[str] | None = None) -> int:
+    os.environ.setdefault("HF_HUB_OFFLINE", "1")
+    os.environ.setdefault("TRANSFORMERS_OFFLINE", "1")
+    args = sys.argv[1:] if argv is None else argv
+    if args and args[0] == "export":
+        return export_main(args[1:])
+    cli_main(argv)  # None: LightningCLI reads sys.argv itself
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,149 @@
+"""The DataModule over LAPP shards, and the feature cache for frozen encoders.
+
+Batches carry indices (which image, which prompt) plus the state and labels; the module
+turns indices into tokens. With a frozen encoder the tokens of every image and prompt are
+computed once, stored on disk under the encoder's fingerprint (so a changed backbone can
+never reuse stale features) and gathered by index; training then pays for the head only.
+With a trainable encoder the batch carries decoded pixels instead, decoded in the loader's
+worker processes.
+
+Colliding samples are drawn more often (3x in the public code) because forbidden
+collisions are the minority class the planner most needs right.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import logging
+from pathlib import Path
+from typing import Sequence
+
+import lightning as L
+import numpy as np
+import torch
+from torch.utils.data import DataLoader, Dataset, WeightedRandomSampler
+
+from lapp_data.cache import cache_dir
+from lapp_model.shard_index import ShardIndex, decode_image, load_shard_index
+
+log = logging.getLogger(__name__)
+
+
+class SampleDataset(Dataset):
+    def __init__(self, index: ShardIndex, rows: np.ndarray, with_pixels: bool):
+        self.index, self.rows, self.with_pixels = index, rows, with_pixels
+
+    def __len__(self) -> int:
+        return len(self.rows)
+
+    def __getitem__(self, i: int) -> dict:
+        r = int(self.rows[i])
+        ix = self.index
+        item = {"q": torch.from_numpy(ix.joints[ix.sample_state[r]]), "y_l": torch.tensor(float(ix.y_l[r])),
+                "y": torch.tensor(float(ix.y[r])), "n_conditioned": torch.tensor(int(ix.n_conditioned[r])),
+                "image": torch.tensor(int(ix.sample_image[r])), "prompt": torch.tensor(int(ix.sample_prompt[r])),
+                "row": torch.tensor(r)}
+        if self.with_pixels:
+            item["pixels"] = torch.from_numpy(decode_image(ix.image_bytes[ix.sample_image[r]]).copy())
+        return item
+
+
+class FeatureBank:
+    """Precomputed tokens for every image and prompt of a ShardIndex (frozen encoders only)."""
+
+    def __init__(self, image_tokens: torch.Tensor | None, text_tokens: torch.Tensor | None,
+                 text_mask: torch.Tensor | None):
+        self.image_tokens, self.text_tokens, self.text_mask = image_tokens, text_tokens, text_mask
+
+    @staticmethod
+    def _cached(path: Path, compute) -> torch.Tensor:
+        if path.exists():
+            return torch.load(path, weights_only=True)
+        value = compute()
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_suffix(f".{np.random.randint(1 << 30)}.tmp")
+        torch.save(value, tmp)
+        tmp.replace(path)
+        return value
+
+    @classmethod
+    def build(cls, index: ShardIndex, model, cache_dir: Path, batch_size: int = 64) -> "FeatureBank":
+        image_tokens = text_tokens = text_mask = None
+        if not model.image_encoder.trainable:
+            key = hashlib.sha256("".join(index.image_digest).encode()).hexdigest()[:20]
+            path = cache_dir / model.image_encoder.fingerprint[:20] / f"images-{key}.pt"
+
+            def images() -> torch.Tensor:
+                from tqdm import tqdm
+
+                out = []
+                for start in tqdm(range(0, len(index.image_bytes), batch_size), desc="image features", unit="batch"):
+                    pixels = np.stack([decode_image(b) for b in index.image_bytes[start:start + batch_size]])
+                    out.append(model.image_encoder(model.image_encoder.preprocess(pixels)).half().cpu())
+                return torch.cat(out)
+
+            image_tokens = cls._cached(path, images)
+        if not model.text_encoder.trainable:
+            key = hashlib.sha256("\n".join(index.prompts).encode()).hexdigest()[:20]
+            path = cache_dir / model.text_encoder.fingerprint[:20] / f"prompts-{key}.pt"
+
+            def prompts() -> dict:
+                toks, masks = [], []
+                for start in range(0, len(index.prompts), batch_size):
+                    t, m = model.text_encoder(index.prompts[start:start + batch_size])
+                    toks.append(t.half().cpu())
+                    masks.append(m.cpu())
+                return {"tokens": torch.cat(toks), "mask": torch.cat(masks)}
+
+            cached = cls._cached(path, prompts)
+            text_tokens, text_mask = cached["tokens"], cached["mask"]
+        return cls(image_tokens, text_tokens, text_mask)
+
+
+class LacoDataModule(L.LightningDataModule):
+    """Train / val / test loaders over a shard directory (``datasets/shards`` by default)."""
+
+    def __init__(self, shards: str = "datasets/shards", batch_size: int = 32, num_workers: int = 0,
+                 collision_weight: float = 3.0, train_splits: Sequence[str] = ("train",),
+                 val_splits: Sequence[str] = ("val",), test_splits: Sequence[str] = ("test",),
+                 feature_cache_dir: str | None = None, max_val_samples: int | None = 20000, seed: int = 0):
+        super().__init__()
+        self.save_hyperparameters()
+        self.index: ShardIndex | None = None
+        self.bank: FeatureBank | None = None
+
+    def setup(self, stage: str | None = None) -> None:
+        if self.index is not None:
+            return
+        hp = self.hparams
+        splits = {*hp.train_splits, *hp.val_splits, *hp.test_splits}
+        self.index = load_shard_index(hp.shards, splits=sorted(splits))
+        model = self.trainer.lightning_module.model if self.trainer is not None else None
+        if model is not None:
+            root = Path(hp.feature_cache_dir) if hp.feature_cache_dir else cache_dir("features")
+            self.bank = FeatureBank.build(self.index, model, root)
+            self.trainer.lightning_module.attach_data(self.index, self.bank)
+        log.info("dataset %s: %d samples in %s", hp.shards, len(self.index), sorted(splits))
+
+    def _dataset(self, splits, limit: int | None = None) -> SampleDataset:
+        rows = self.index.select(splits)
+        if limit is not None and len(rows) > limit:
+            rows = np.sort(np.random.default_rng(self.hparams.seed).choice(rows, size=limit, replace=False))
+        with_pixels = self.bank is None or self.bank.image_tokens is None
+        return SampleDataset(self.index, rows, with_pixels)
+
+    def train_dataloader(self) -> DataLoader:
+        ds = self._dataset(self.hparams.train_splits)
+        weights = np.where(self.index.y_l[ds.rows], self.hparams.collision_weight, 1.0)
+        sampler = WeightedRandomSampler(torch.as_tensor(weights, dtype=torch.double), num_samples=len(ds),
+                                        replacement=True, generator=torch.Generator().manual_seed(self.hparams.seed))
+        return DataLoader(ds, batch_size=self.hparams.batch_size, sampler=sampler, num_workers=self.hparams.num_workers,
+                          persistent_workers=self.hparams.num_workers > 0, drop_last=True)
+
+    def val_dataloader(self) -> DataLoader:
+        return DataLoader(self._dataset(self.hparams.val_splits, self.hparams.max_val_samples),
+                          batch_size=max(self.hparams.batch_size, 256), num_workers=self.hparams.num_workers)
+
+    def test_dataloader(self) -> DataLoader:
+        return DataLoader(self._dataset(self.hparams.test_splits), batch_size=max(self.hparams.batch_size, 256),
+                          num_workers=self.hparams.num_workers)

@@ -1,0 +1,123 @@
+"""The LightningModule: LACO's loss, optimiser schedule and per-``n_conditioned`` metrics.
+
+Loss: BCE(``y_l``) + ``aux_weight`` * BCE(``y``), the auxiliary unconditioned label helping
+the network learn geometry independent of language. AdamW with a cosine decay to
+``lr_min`` (the paper: 3e-5 -> 1e-7, weight decay 0.1).
+"""
+
+from __future__ import annotations
+
+import math
+
+import lightning as L
+import numpy as np
+import torch
+
+from lapp_model.backbones import ImageEncoderSpec, TextEncoderSpec
+from lapp_model.laco import LacoConfig, LacoModel
+from lapp_model.metrics import binary_metrics, grouped_metrics
+from lapp_model.network import LacoNetworkConfig, bce_loss
+
+
+class LacoModule(L.LightningModule):
+    def __init__(self, image_encoder: ImageEncoderSpec = ImageEncoderSpec(kind="scratch"),
+                 text_encoder: TextEncoderSpec = TextEncoderSpec(kind="sentence_transformers"),
+                 network: LacoNetworkConfig = LacoNetworkConfig(), lr: float = 3e-5, lr_min: float = 1e-7,
+                 weight_decay: float = 0.1, aux_weight: float = 1.0, warmup_steps: int = 0):
+        super().__init__()
+        self.save_hyperparameters()
+        self.model = LacoModel(LacoConfig(image_encoder=image_encoder, text_encoder=text_encoder, network=network))
+        self.index = None
+        self.bank = None
+        self._eval_outputs: list[dict] = []
+
+    def attach_data(self, index, bank) -> None:
+        """Called by the DataModule: the prompts and (when frozen) the precomputed tokens."""
+        self.index, self.bank = index, bank
+
+    # -- tokens ------------------------------------------------------------------------
+    def _tokens(self, batch: dict):
+        bank = self.bank
+        if bank is not None and bank.image_tokens is not None:
+            image_tokens = bank.image_tokens[batch["image"].cpu()].to(self.device, torch.float32)
+        else:
+            image_tokens = self.model.image_encoder(self.model.image_encoder.preprocess(batch["pixels"]))
+        if bank is not None and bank.text_tokens is not None:
+            idx = batch["prompt"].cpu()
+            text_tokens = bank.text_tokens[idx].to(self.device, torch.float32)
+            text_mask = bank.text_mask[idx].to(self.device)
+        else:
+            prompts = [self.index.prompts[i] for i in batch["prompt"].tolist()]
+            text_tokens, text_mask = self.model.text_encoder(prompts)
+        return image_tokens, text_tokens, text_mask
+
+    def forward(self, batch: dict):
+        image_tokens, text_tokens, text_mask = self._tokens(batch)
+        return self.model(image_tokens, text_tokens, text_mask, batch["q"].float())
+
+    # -- steps -------------------------------------------------------------------------
+    def training_step(self, batch: dict, batch_idx: int):
+        logits = self(batch)
+        loss = bce_loss(logits, batch["y_l"], batch["y"], self.hparams.aux_weight)
+        self.log("train/loss", loss, prog_bar=True, batch_size=len(batch["q"]))
+        return loss
+
+    def _eval_step(self, batch: dict) -> None:
+        logits = self(batch)
+        loss = bce_loss(logits, batch["y_l"], batch["y"], self.hparams.aux_weight)
+        self._eval_outputs.append({"p": torch.sigmoid(logits.y_l).float().cpu().numpy(),
+                                   "y_l": batch["y_l"].cpu().numpy() > 0.5,
+                                   "n": batch["n_conditioned"].cpu().numpy(), "loss": float(loss) * len(batch["q"])})
+
+    def validation_step(self, batch: dict, batch_idx: int) -> None:
+        self._eval_step(batch)
+
+    def test_step(self, batch: dict, batch_idx: int) -> None:
+        self._eval_step(batch)
+
+    def _eval_epoch_end(self, prefix: str) -> None:
+        if not self._eval_outputs:
+            return
+        p = np.concatenate([o["p"] for o in self._eval_outputs])
+        y = np.concatenate([o["y_l"] for o in self._eval_outputs])
+        n = np.concatenate([o["n"] for o in self._eval_outputs])
+        loss = sum(o["loss"] for o in self._eval_outputs) / len(p)
+        self._eval_outputs.clear()
+        overall = binary_metrics(p > 0.5, y)
+        self.log(f"{prefix}/loss", loss)
+        for key in ("accuracy", "balanced_accuracy", "f1"):
+            self.log(f"{prefix}/{key}", overall[key], prog_bar=key == "accuracy")
+        for group, m in grouped_metrics(p > 0.5, y, n).items():
+            for key in ("accuracy", "balanced_accuracy", "f1"):
+                if not math.isnan(m[key]):
+                    self.log(f"{prefix}/n{group}/{key}", m[key])
+
+    def on_validation_epoch_end(self) -> None:
+        self._eval_epoch_end("val")
+
+    def on_test_epoch_end(self) -> None:
+        self._eval_epoch_end("test")
+
+    def on_save_checkpoint(self, checkpoint: dict) -> None:
+        # The export's config.json reports the validation metrics of the weights it holds.
+        checkpoint["lapp_val_metrics"] = {k: float(v) for k, v in self.trainer.callback_metrics.items()
+                                          if k.startswith("val/")}
+
+    # -- optimiser ---------------------------------------------------------------------
+    def configure_optimizers(self):
+        params = [p for p in self.parameters() if p.requires_grad]
+        decay = [p for p in params if p.ndim >= 2]
+        no_decay = [p for p in params if p.ndim < 2]
+        optimiser = torch.optim.AdamW([{"params": decay, "weight_decay": self.hparams.weight_decay},
+                                       {"params": no_decay, "weight_decay": 0.0}], lr=self.hparams.lr)
+        total = max(int(self.trainer.estimated_stepping_batches), 1)
+        warmup, lr, lr_min = self.hparams.warmup_steps, self.hparams.lr, self.hparams.lr_min
+
+        def factor(step: int) -> float:
+            if step < warmup:
+                return (step + 1) / warmup
+            t = min((step - warmup) / max(total - warmup, 1), 1.0)
+            return (lr_min + 0.5 * (lr - lr_min) * (1 + math.cos(math.pi * t))) / lr
+
+        scheduler = torch.optim.lr_scheduler.LambdaLR(optimiser, factor)
+        return {"optimizer": optimiser, "lr_scheduler": {"scheduler": scheduler, "interval": "step"}}

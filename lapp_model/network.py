@@ -1,0 +1,439 @@
+"""LACO: the language-conditioned collision network and its conditioned predictors.
+
+LACO (paper section 3.2) predicts, from frozen image tokens, frozen prompt tokens and a
+7-DoF configuration ``q``, the logit ``y_l`` that ``q`` collides with something the prompt
+does not allow, plus the auxiliary logit ``y`` that ``q`` collides with anything.
+
+Sequence: ``[image tokens (Ti), valid text tokens (Tt'), one state token]``; each token is
+projected to ``d_model`` and gets a learned modality-type embedding (CLIP's tokens already
+carry their positions). A pre-LN transformer runs over it; its output tokens are averaged
+over the *valid* tokens (image + non-padding text + state), the mean is layer-normed (as in
+the public LACO code) and two MLP heads read it.
+
+Attention modes (``LacoNetworkConfig.attention``):
+
+``full``
+    every valid token attends to every valid token (the paper). The state changes every
+    token, so a conditioned query recomputes the whole sequence per state.
+``context_cached``
+    image and text tokens do not attend to the state token; the state token attends to
+    everything. Context outputs then do not depend on ``q``, so for one (image, prompt) the
+    context's per-layer keys/values and the sum of its final outputs are computed once,
+    and each state pays only for its own token's path:
+    ``mean = (sum of cached context outputs + state output) / (Ti + Tt' + 1)``.
+    Training (:meth:`LacoNetwork.forward`) uses the equivalent attention mask, so training
+    and cached inference compute the same function.
+
+In both modes text padding is excluded from attention (as keys) and from the mean, so
+padding tokens are exact no-ops and are trimmed before the transformer.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from lapp_model.attention import TransformerBlock
+
+__all__ = [
+    "ConditionedPredictor",
+    "LacoLogits",
+    "LacoNetwork",
+    "LacoNetworkConfig",
+    "bce_loss",
+]
+
+
+@dataclass(frozen=True)
+class LacoNetworkConfig:
+    """Sizes and modes of the LACO network; defaults are the paper's appendix table.
+
+    ``image_token_dim``/``text_token_dim`` are the frozen encoders' widths (CLIP ViT-B/16:
+    768; CLIP text: 512, MiniLM: 384). The public LACO config uses ``n_layers=2``.
+    ``state_features="sincos"`` feeds ``[q, sin q, cos q]``: joints are angles, so the
+    network sees the wrap-around of continuous joints. ``use_language=False`` is the
+    unconditioned baseline: no text tokens at all.
+    """
+
+    image_token_dim: int = 768
+    text_token_dim: int = 512
+    d_model: int = 768
+    n_layers: int = 4
+    n_heads: int = 16
+    mlp_ratio: float = 4.0
+    dropout: float = 0.0
+    state_hidden: tuple[int, ...] = (4096, 4096, 4096)
+    head_hidden: tuple[int, ...] = (512, 256)
+    attention: Literal["full", "context_cached"] = "context_cached"
+    state_features: Literal["raw", "sincos"] = "sincos"
+    use_language: bool = True
+    state_dim: int = 7
+
+    def __post_init__(self) -> None:
+        for name in ("image_token_dim", "text_token_dim", "d_model", "n_layers", "n_heads", "state_dim"):
+            if int(getattr(self, name)) < 1:
+                raise ValueError(f"LacoNetworkConfig.{name} must be >= 1; got {getattr(self, name)}")
+        if self.d_model % self.n_heads:
+            raise ValueError(f"LacoNetworkConfig.d_model ({self.d_model}) must be divisible by n_heads "
+                             f"({self.n_heads})")
+        if self.attention not in ("full", "context_cached"):
+            raise ValueError(f"LacoNetworkConfig.attention must be 'full' or 'context_cached'; got {self.attention!r}")
+        if self.state_features not in ("raw", "sincos"):
+            raise ValueError(f"LacoNetworkConfig.state_features must be 'raw' or 'sincos'; got "
+                             f"{self.state_features!r}")
+        if not 0.0 <= self.dropout < 1.0:
+            raise ValueError(f"LacoNetworkConfig.dropout must be in [0, 1); got {self.dropout}")
+        if self.mlp_ratio <= 0:
+            raise ValueError(f"LacoNetworkConfig.mlp_ratio must be > 0; got {self.mlp_ratio}")
+        # tuples, also when built from YAML/JSON lists, so the config stays hashable
+        object.__setattr__(self, "state_hidden", tuple(int(h) for h in self.state_hidden))
+        object.__setattr__(self, "head_hidden", tuple(int(h) for h in self.head_hidden))
+        if any(h < 1 for h in self.state_hidden + self.head_hidden):
+            raise ValueError("LacoNetworkConfig.state_hidden/head_hidden entries must be >= 1")
+
+
+@dataclass(frozen=True)
+class LacoLogits:
+    """Per-row logits: ``y_l`` (collision the prompt does not allow) and auxiliary ``y``
+    (any collision), both shape ``(B,)``."""
+
+    y_l: torch.Tensor
+    y: torch.Tensor
+
+
+def bce_loss(logits: LacoLogits, y_l: torch.Tensor, y: torch.Tensor, aux_weight: float = 1.0) -> torch.Tensor:
+    """``BCE(y_l) + aux_weight * BCE(y)``, means over the batch (the paper: weight 1).
+
+    Labels may be bool or float in ``[0, 1]``, shape ``(B,)``.
+    """
+    for name, target, pred in (("y_l", y_l, logits.y_l), ("y", y, logits.y)):
+        if target.shape != pred.shape:
+            raise ValueError(f"bce_loss: label {name} has shape {tuple(target.shape)}, logits have "
+                             f"{tuple(pred.shape)}")
+    lang = F.binary_cross_entropy_with_logits(logits.y_l, y_l.to(logits.y_l.dtype))
+    aux = F.binary_cross_entropy_with_logits(logits.y, y.to(logits.y.dtype))
+    return lang + aux_weight * aux
+
+
+def _mlp(sizes: Sequence[int]) -> nn.Sequential:
+    """Linear layers with GELU between them (none after the last): smooth in the input,
+    which the gradient-based planner linearises."""
+    layers: list[nn.Module] = []
+    for i, (a, b) in enumerate(zip(sizes[:-1], sizes[1:])):
+        layers.append(nn.Linear(a, b))
+        if i < len(sizes) - 2:
+            layers.append(nn.GELU())
+    return nn.Sequential(*layers)
+
+
+class StateEncoder(nn.Module):
+    """``q`` (B x state_dim) -> one state token (B x d_model) through the state MLP."""
+
+    def __init__(self, cfg: LacoNetworkConfig) -> None:
+        super().__init__()
+        self.features = cfg.state_features
+        n_in = cfg.state_dim * (3 if cfg.state_features == "sincos" else 1)
+        self.mlp = _mlp((n_in, *cfg.state_hidden, cfg.d_model))
+
+    def forward(self, q: torch.Tensor) -> torch.Tensor:
+        if self.features == "sincos":
+            q = torch.cat([q, torch.sin(q), torch.cos(q)], dim=-1)
+        return self.mlp(q)
+
+
+class LacoNetwork(nn.Module):
+    """The LACO network (see the module docstring for the sequence and the two modes)."""
+
+    IMAGE, STATE, TEXT = 0, 1, 2  # rows of ``type_embed``
+
+    def __init__(self, cfg: LacoNetworkConfig | None = None) -> None:
+        super().__init__()
+        self.cfg = cfg = cfg or LacoNetworkConfig()
+        self.image_proj = nn.Linear(cfg.image_token_dim, cfg.d_model)
+        self.text_proj = nn.Linear(cfg.text_token_dim, cfg.d_model) if cfg.use_language else None
+        self.type_embed = nn.Parameter(torch.randn(3 if cfg.use_language else 2, cfg.d_model) * 0.02)
+        self.state_encoder = StateEncoder(cfg)
+        self.blocks = nn.ModuleList(TransformerBlock(cfg.d_model, cfg.n_heads, cfg.mlp_ratio, cfg.dropout)
+                                    for _ in range(cfg.n_layers))
+        self.final_norm = nn.LayerNorm(cfg.d_model)
+        self.head_l = _mlp((cfg.d_model, *cfg.head_hidden, 1))
+        self.head_aux = _mlp((cfg.d_model, *cfg.head_hidden, 1))
+
+    # -- pieces shared by training and the predictors ------------------------------------------------
+
+    @property
+    def _dtype(self) -> torch.dtype:
+        return self.image_proj.weight.dtype
+
+    @property
+    def _device(self) -> torch.device:
+        return self.image_proj.weight.device
+
+    def _check_tokens(self, image_tokens: torch.Tensor, text_tokens: torch.Tensor | None,
+                      text_mask: torch.Tensor | None, where: str) -> tuple[torch.Tensor | None, torch.Tensor | None]:
+        """Validate batched ``(B, T, D)`` tokens; returns text tokens/mask (``None`` without language)."""
+        cfg = self.cfg
+        if image_tokens.ndim != 3 or image_tokens.shape[-1] != cfg.image_token_dim or image_tokens.shape[1] < 1:
+            raise ValueError(f"{where}: image_tokens must have shape (B, Ti>=1, {cfg.image_token_dim}); got "
+                             f"{tuple(image_tokens.shape)}")
+        if not cfg.use_language:
+            return None, None  # the unconditioned baseline ignores any text it is given
+        if text_tokens is None or text_mask is None:
+            raise ValueError(f"{where}: this network uses language (use_language=True): pass text_tokens and "
+                             f"text_mask")
+        b = image_tokens.shape[0]
+        if text_tokens.ndim != 3 or text_tokens.shape[0] != b or text_tokens.shape[-1] != cfg.text_token_dim:
+            raise ValueError(f"{where}: text_tokens must have shape ({b}, Tt, {cfg.text_token_dim}); got "
+                             f"{tuple(text_tokens.shape)}")
+        if text_mask.shape != text_tokens.shape[:2]:
+            raise ValueError(f"{where}: text_mask must have shape {tuple(text_tokens.shape[:2])} (True = real "
+                             f"token, False = padding); got {tuple(text_mask.shape)}")
+        if text_mask.dtype != torch.bool:
+            if text_mask.is_floating_point() or text_mask.is_complex():
+                raise ValueError(f"{where}: text_mask must be bool (or 0/1 integers); got {text_mask.dtype}")
+            text_mask = text_mask != 0
+        return text_tokens, text_mask
+
+    def _embed_context(self, image_tokens: torch.Tensor, text_tokens: torch.Tensor | None,
+                       text_mask: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """Projected, type-embedded context ``(B, Tc, d)`` and its key-validity ``(B, Tc)``
+        (``None`` = all valid). Text columns past the batch's last real token are trimmed:
+        masked keys that no output averages are exact no-ops."""
+        x = self.image_proj(image_tokens.to(self._dtype)) + self.type_embed[self.IMAGE]
+        if text_tokens is None or text_mask is None:
+            return x, None
+        cols = torch.nonzero(text_mask.any(0)).flatten()
+        keep = int(cols[-1]) + 1 if len(cols) else 0
+        text_tokens, text_mask = text_tokens[:, :keep], text_mask[:, :keep]
+        if keep == 0:
+            return x, None
+        t = self.text_proj(text_tokens.to(self._dtype)) + self.type_embed[self.TEXT]
+        valid = torch.cat([torch.ones(x.shape[:2], dtype=torch.bool, device=x.device), text_mask], dim=1)
+        return torch.cat([x, t], dim=1), (None if bool(text_mask.all()) else valid)
+
+    def _state_token(self, q: torch.Tensor) -> torch.Tensor:
+        return self.state_encoder(q) + self.type_embed[self.STATE]
+
+    def _heads(self, mean: torch.Tensor) -> LacoLogits:
+        return LacoLogits(y_l=self.head_l(mean).squeeze(-1), y=self.head_aux(mean).squeeze(-1))
+
+    def _forward_tokens(self, image_tokens: torch.Tensor, text_tokens: torch.Tensor | None,
+                        text_mask: torch.Tensor | None, q: torch.Tensor, dropout_active: bool) -> LacoLogits:
+        """The masked whole-sequence forward (inputs already validated)."""
+        ctx, ctx_valid = self._embed_context(image_tokens, text_tokens, text_mask)
+        b, tc, _ = ctx.shape
+        x = torch.cat([ctx, self._state_token(q).unsqueeze(1)], dim=1)  # (B, Tc+1, d)
+        t = tc + 1
+        valid = None
+        if ctx_valid is not None:
+            valid = torch.cat([ctx_valid, torch.ones(b, 1, dtype=torch.bool, device=x.device)], dim=1)
+        # boolean masks, True = the query (row) may attend to the key (column), broadcast
+        # to (B, H, T, T): padding keys are hidden from every query
+        mask = None if valid is None else valid[:, None, None, :]
+        if self.cfg.attention == "context_cached":
+            allowed = torch.ones(t, t, dtype=torch.bool, device=x.device)
+            allowed[:tc, tc:] = False  # context queries never see the state key
+            mask = allowed if mask is None else allowed & mask
+        for block in self.blocks:
+            x = block(x, mask, dropout_active)
+        if valid is None:
+            mean = x.mean(dim=1)
+        else:
+            w = valid.to(x.dtype).unsqueeze(-1)
+            mean = (x * w).sum(dim=1) / w.sum(dim=1)
+        return self._heads(self.final_norm(mean))
+
+    # -- public API ----------------------------------------------------------------------
+
+    def forward(self, image_tokens: torch.Tensor, text_tokens: torch.Tensor | None,
+                text_mask: torch.Tensor | None, q: torch.Tensor) -> LacoLogits:
+        """Training path: one (image, prompt, state) per row.
+
+        Args:
+            image_tokens: ``(B, Ti, image_token_dim)``.
+            text_tokens: ``(B, Tt, text_token_dim)``; ignored (may be ``None``) when
+                ``use_language=False``.
+            text_mask: ``(B, Tt)`` bool, ``True`` = real token; padding is excluded from
+                attention and from the mean.
+            q: ``(B, state_dim)`` configurations.
+
+        In ``context_cached`` mode the attention mask blocks context -> state attention, so
+        this is the same function that :meth:`condition`'s cached predictor evaluates.
+        """
+        text_tokens, text_mask = self._check_tokens(image_tokens, text_tokens, text_mask, "LacoNetwork.forward")
+        if q.shape != (image_tokens.shape[0], self.cfg.state_dim):
+            raise ValueError(f"LacoNetwork.forward: q must have shape ({image_tokens.shape[0]}, "
+                             f"{self.cfg.state_dim}); got {tuple(q.shape)}")
+        return self._forward_tokens(image_tokens, text_tokens, text_mask, q.to(self._dtype),
+                                    dropout_active=self.training and self.cfg.dropout > 0)
+
+    def condition(self, image_tokens: torch.Tensor, text_tokens: torch.Tensor | None = None,
+                  text_mask: torch.Tensor | None = None, *, chunk_size: int | None = None) -> ConditionedPredictor:
+        """A predictor for one (image, prompt) that many configurations are then queried against.
+
+        Args:
+            image_tokens: ``(Ti, Di)`` or ``(1, Ti, Di)``.
+            text_tokens: ``(Tt, Dt)`` or ``(1, Tt, Dt)`` (ignored without language).
+            text_mask: ``(Tt,)`` or ``(1, Tt)``.
+            chunk_size: states per network call (``None`` = a whole query batch at once).
+                ``chunk_size=1`` on a ``full`` network is what the public planner does:
+                one state per call.
+
+        ``context_cached`` networks get the cached predictor (context computed here, once);
+        ``full`` networks get one that recomputes the whole sequence for every state (B
+        copies of the context per call). Predictors never apply dropout, whatever
+        ``self.training`` says. They read the weights as they are; the cached one also
+        holds context keys/values computed now, so condition again after changing weights.
+        """
+        image_tokens = _unbatch(image_tokens, 2, "image_tokens")
+        if self.cfg.use_language:
+            if text_tokens is None or text_mask is None:
+                raise ValueError("LacoNetwork.condition: this network uses language (use_language=True): pass "
+                                 "text_tokens and text_mask")
+            text_tokens = _unbatch(text_tokens, 2, "text_tokens")
+            text_mask = _unbatch(text_mask, 1, "text_mask")
+        image_tokens = image_tokens.to(self._device)
+        if text_tokens is not None and text_mask is not None:
+            text_tokens, text_mask = text_tokens.to(self._device), text_mask.to(self._device)
+        text_tokens, text_mask = self._check_tokens(image_tokens, text_tokens, text_mask, "LacoNetwork.condition")
+        if chunk_size is not None and chunk_size < 1:
+            raise ValueError(f"LacoNetwork.condition: chunk_size must be >= 1 or None; got {chunk_size}")
+        if self.cfg.attention == "context_cached":
+            return _CachedPredictor(self, image_tokens, text_tokens, text_mask, chunk_size)
+        return _FullPredictor(self, image_tokens, text_tokens, text_mask, chunk_size)
+
+
+def _unbatch(x: torch.Tensor, ndim: int, name: str) -> torch.Tensor:
+    """``(...)`` or ``(1, ...)`` -> ``(1, ...)``: a predictor is for exactly one (image, prompt)."""
+    x = torch.as_tensor(x)
+    if x.ndim == ndim:
+        return x.unsqueeze(0)
+    if x.ndim == ndim + 1 and x.shape[0] == 1:
+        return x
+    raise ValueError(f"LacoNetwork.condition: {name} must be one example, {ndim}-D or (1, ...); got shape "
+                     f"{tuple(x.shape)} (condition once per (image, prompt))")
+
+
+class ConditionedPredictor:
+    """LACO conditioned on one (image, prompt): query it with batches of configurations.
+
+    ``q`` may be a numpy array or a torch tensor (or a nested list) of float32/float64,
+    shape ``(B, state_dim)``; it is validated (shape, finiteness) with a ``ValueError``
+    that names the problem, and cast to the network's dtype and device. Rows are
+    independent: row ``i``'s outputs depend only on ``q[i]``.
+    """
+
+    def __init__(self, network: LacoNetwork, chunk_size: int | None) -> None:
+        self.network = network
+        self.chunk_size = chunk_size
+
+    def _logits(self, q: torch.Tensor) -> LacoLogits:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def _chunks(self, q: torch.Tensor) -> list[torch.Tensor]:
+        n = self.chunk_size or max(len(q), 1)
+        return list(q.split(n)) if len(q) else [q]
+
+    def _as_states(self, q, where: str) -> torch.Tensor:
+        net = self.network
+        d = net.cfg.state_dim
+        if isinstance(q, torch.Tensor):
+            if not q.is_floating_point():
+                raise ValueError(f"{where}: q must be floating point (float32/float64); got {q.dtype}")
+            t = q.detach()
+        else:
+            a = np.asarray(q)
+            if a.dtype.kind != "f":
+                raise ValueError(f"{where}: q must be floating point (float32/float64); got {a.dtype}")
+            t = torch.from_numpy(np.ascontiguousarray(a))
+        if t.ndim != 2 or t.shape[1] != d:
+            hint = " (use q[None] for a single configuration)" if t.shape == (d,) else ""
+            raise ValueError(f"{where}: q must have shape (B, {d}); got {tuple(t.shape)}{hint}")
+        bad = ~torch.isfinite(t).all(dim=1)
+        if bool(bad.any()):
+            rows = torch.nonzero(bad).flatten()[:5].tolist()
+            raise ValueError(f"{where}: q has non-finite values (NaN or inf) in {int(bad.sum())} row(s), "
+                             f"first rows {rows}")
+        return t.to(device=net._device, dtype=net._dtype)
+
+    def logits(self, q) -> LacoLogits:
+        """Both logits for each row of ``q`` (no autograd)."""
+        q = self._as_states(q, f"{type(self).__name__}.logits")
+        with torch.inference_mode():
+            parts = [self._logits(c) for c in self._chunks(q)]
+        return LacoLogits(torch.cat([p.y_l for p in parts]), torch.cat([p.y for p in parts]))
+
+    def prob(self, q) -> torch.Tensor:
+        """``sigmoid(y_l)``: probability of a collision the prompt does not allow, ``(B,)``.
+
+        Runs under ``torch.inference_mode`` (the result cannot enter an autograd graph; use
+        :meth:`prob_and_grad` for gradients)."""
+        q = self._as_states(q, f"{type(self).__name__}.prob")
+        with torch.inference_mode():
+            return torch.cat([torch.sigmoid(self._logits(c).y_l) for c in self._chunks(q)])
+
+    def prob_and_grad(self, q) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(prob (B,), d prob / d q (B, state_dim))``, batched.
+
+        Rows are independent, so the gradient of ``prob.sum()`` is each row's own
+        gradient. Autograd is asked for ``q`` only (``torch.autograd.grad(..., inputs=q)``),
+        so the engine skips every weight-gradient product and ``.grad`` is never touched.
+        """
+        q = self._as_states(q, f"{type(self).__name__}.prob_and_grad")
+        probs, grads = [], []
+        with torch.enable_grad():
+            for c in self._chunks(q):
+                c = c.clone().requires_grad_(True)
+                p = torch.sigmoid(self._logits(c).y_l)
+                (g,) = torch.autograd.grad(p.sum(), c)
+                probs.append(p.detach())
+                grads.append(g)
+        return torch.cat(probs), torch.cat(grads)
+
+
+class _CachedPredictor(ConditionedPredictor):
+    """``context_cached``: per-layer context K/V and the context's output sum, computed once."""
+
+    def __init__(self, network: LacoNetwork, image_tokens: torch.Tensor, text_tokens: torch.Tensor | None,
+                 text_mask: torch.Tensor | None, chunk_size: int | None) -> None:
+        super().__init__(network, chunk_size)
+        with torch.no_grad():  # not inference_mode: these tensors are saved by prob_and_grad's graph
+            ctx, _ = network._embed_context(
+                image_tokens, None if text_tokens is None else text_tokens[:, text_mask[0]],
+                None if text_mask is None else text_mask[:, text_mask[0]])
+            x = ctx[0]  # (Tc, d): image + real text tokens only
+            self._kv: list[tuple[torch.Tensor, torch.Tensor]] = []
+            for block in network.blocks:
+                x, k, v = block.context_forward(x)
+                self._kv.append((k, v))
+            self._ctx_sum = x.sum(dim=0)  # (d,): the context's share of every state's mean
+        self.n_tokens = x.shape[0] + 1  # tokens averaged: context + the state
+
+    def _logits(self, q: torch.Tensor) -> LacoLogits:
+        net = self.network
+        s = net._state_token(q)
+        for block, (k, v) in zip(net.blocks, self._kv):
+            s = block.state_forward(s, k, v)
+        mean = (self._ctx_sum + s) / self.n_tokens
+        return net._heads(net.final_norm(mean))
+
+
+class _FullPredictor(ConditionedPredictor):
+    """``full``: the whole sequence per state (``B`` copies of the context per call)."""
+
+    def __init__(self, network: LacoNetwork, image_tokens: torch.Tensor, text_tokens: torch.Tensor | None,
+                 text_mask: torch.Tensor | None, chunk_size: int | None) -> None:
+        super().__init__(network, chunk_size)
+        self._image, self._text, self._mask = image_tokens, text_tokens, text_mask
+
+    def _logits(self, q: torch.Tensor) -> LacoLogits:
+        b = len(q)
+        text = None if self._text is None else self._text.expand(b, -1, -1)
+        mask = None if self._mask is None else self._mask.expand(b, -1)
+        return self.network._forward_tokens(self._image.expand(b, -1, -1), text, mask, q, dropout_active=False)
