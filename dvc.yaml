@@ -54,3 +54,68 @@ stages:
     metrics:
       - outputs/validation.json:
           cache: false
+
+  train:
+    foreach:
+      laco_quick:
+        configs: -c configs/laco_quick.yaml
+        steps: ${train.quick_steps}
+      laco_nolang:
+        configs: -c configs/laco_quick.yaml -c configs/laco_quick_nolang.yaml
+        steps: ${train.baseline_steps}
+      laco_scratch_text:
+        configs: -c configs/laco_quick.yaml -c configs/laco_scratch_text.yaml
+        steps: ${train.baseline_steps}
+    do:
+      cmd: >-
+        rm -rf outputs/train/${key} &&
+        python -m lapp_model fit ${item.configs} --trainer.max_steps ${item.steps}
+        --data.num_workers ${workers} --seed_everything ${seed}
+      deps:
+        - lapp_model
+        - configs
+        - datasets/shards
+      params:
+        - seed
+        - workers
+        - train
+      outs:
+        - outputs/train/${key}/checkpoints
+      metrics:
+        - outputs/train/${key}/dvclive/metrics.json:
+            cache: false
+      plots:
+        - outputs/train/${key}/dvclive/plots/metrics:
+            x: step
+            cache: false
+
+  export:
+    foreach: [laco_quick, laco_nolang, laco_scratch_text]
+    do:
+      cmd: python -m lapp_model export --ckpt outputs/train/${item}/checkpoints/best.ckpt --out models/${item} --shards datasets/shards
+      deps:
+        - lapp_model/export.py
+        - outputs/train/${item}/checkpoints
+      outs:
+        - models/${item}
+
+  evaluate:
+    cmd: >-
+      python -m lapp_model.evaluate --model models/laco_quick --baseline models/laco_nolang
+      --ablation "pretrained text (MiniLM)=models/laco_quick"
+      --ablation "from-scratch text=models/laco_scratch_text"
+      --shards datasets/shards --out outputs/eval
+    deps:
+      - lapp_model/evaluate.py
+      - models/laco_quick
+      - models/laco_nolang
+      - models/laco_scratch_text
+      - datasets/shards
+    outs:
+      - outputs/eval/tables.md:
+          cache: false
+      - outputs/eval/metrics.json:
+          cache: false
+    metrics:
+      - outputs/eval/summary.json:
+          cache: false

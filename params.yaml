@@ -13,3 +13,7 @@ preview:
   seed: 0
   scenes: 6
   split: train
+
+train:
+  quick_steps: 2000     # configs/laco_quick.yaml, the CPU profile (<= 15 min on 2 cores)
+  baseline_steps: 1000  # the unconditioned baseline and the from-scratch-text ablation

@@ -3,7 +3,7 @@
 # a small from-scratch image tower trained end to end, and a 2-layer 256-wide network.
 seed_everything: 0
 trainer:
-  max_steps: 3000
+  max_steps: 2500
   val_check_interval: 500
   check_val_every_n_epoch: null
   log_every_n_steps: 50
@@ -17,6 +17,9 @@ trainer:
       dir: outputs/train/laco_quick/dvclive
       save_dvc_exp: false
   callbacks:
+    - class_path: lightning.pytorch.callbacks.TQDMProgressBar
+      init_args:
+        refresh_rate: 25
     - class_path: lightning.pytorch.callbacks.ModelCheckpoint
       init_args:
         dirpath: outputs/train/laco_quick/checkpoints
@@ -27,8 +30,8 @@ trainer:
 model:
   image_encoder:
     kind: scratch
-    image_size: 112
-    patch_size: 16
+    image_size: 96
+    patch_size: 12
     width: 128
     layers: 2
     heads: 4
@@ -37,13 +40,13 @@ model:
     kind: sentence_transformers
     trainable: false
   network:
-    d_model: 256
+    d_model: 192
     n_layers: 2
-    n_heads: 8
-    state_hidden: [512, 512]
+    n_heads: 6
+    state_hidden: [256, 256]
     head_hidden: [256, 128]
     attention: context_cached
-  lr: 3.0e-4
+  lr: 5.0e-4
   lr_min: 1.0e-6
   weight_decay: 0.01
   aux_weight: 1.0

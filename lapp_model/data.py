@@ -29,9 +29,23 @@ from lapp_model.shard_index import ShardIndex, decode_image, load_shard_index
 log = logging.getLogger(__name__)
 
 
+DECODED_IMAGE_CACHE = 2048
+"""Decoded images kept per loader worker: a scene's image is paired with ~400 samples, so
+decoding it once instead of per sample removes most of the PNG work."""
+
+
 class SampleDataset(Dataset):
     def __init__(self, index: ShardIndex, rows: np.ndarray, with_pixels: bool):
         self.index, self.rows, self.with_pixels = index, rows, with_pixels
+        self._decoded: dict[int, np.ndarray] = {}
+
+    def _image(self, i: int) -> np.ndarray:
+        image = self._decoded.get(i)
+        if image is None:
+            if len(self._decoded) >= DECODED_IMAGE_CACHE:
+                self._decoded.pop(next(iter(self._decoded)))
+            image = self._decoded[i] = decode_image(self.index.image_bytes[i])
+        return image
 
     def __len__(self) -> int:
         return len(self.rows)
@@ -44,7 +58,7 @@ class SampleDataset(Dataset):
                 "image": torch.tensor(int(ix.sample_image[r])), "prompt": torch.tensor(int(ix.sample_prompt[r])),
                 "row": torch.tensor(r)}
         if self.with_pixels:
-            item["pixels"] = torch.from_numpy(decode_image(ix.image_bytes[ix.sample_image[r]]).copy())
+            item["pixels"] = torch.from_numpy(self._image(int(ix.sample_image[r])).copy())
         return item
 
 
@@ -122,7 +136,7 @@ class LacoDataModule(L.LightningDataModule):
         if model is not None:
             root = Path(hp.feature_cache_dir) if hp.feature_cache_dir else cache_dir("features")
             self.bank = FeatureBank.build(self.index, model, root)
-            self.trainer.lightning_module.attach_data(self.index, self.bank)
+            self.trainer.lightning_module.attach_data(self.index, self.bank, hp.collision_weight)
         log.info("dataset %s: %d samples in %s", hp.shards, len(self.index), sorted(splits))
 
     def _dataset(self, splits, limit: int | None = None) -> SampleDataset:

@@ -133,11 +133,19 @@ def load(path: Path | str, device: str | torch.device = "cpu") -> LacoModel:
     return model.to(device).eval()
 
 
+def fold_logit_offset(model: LacoModel, offset: float) -> None:
+    """Add a constant to the y_l logit by shifting the head's last bias (see LacoModule)."""
+    last = [m for m in model.network.head_l.modules() if isinstance(m, torch.nn.Linear)][-1]
+    with torch.no_grad():
+        last.bias += offset
+
+
 def export_checkpoint(ckpt: Path, out: Path, shards: Path | None = None) -> Path:
     """Lightning checkpoint (our own, trusted) -> exported model directory."""
     from lapp_model.module import LacoModule
 
     module = LacoModule.load_from_checkpoint(str(ckpt), map_location="cpu", weights_only=False)
+    fold_logit_offset(module.model, float(module.y_l_logit_offset))
     checkpoint = torch.load(str(ckpt), map_location="cpu", weights_only=False)
     dm = checkpoint.get("datamodule_hyper_parameters", {})
     shards = Path(shards or dm.get("shards", "datasets/shards"))

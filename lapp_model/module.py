@@ -30,10 +30,16 @@ class LacoModule(L.LightningModule):
         self.index = None
         self.bank = None
         self._eval_outputs: list[dict] = []
+        # Drawing colliding samples w times as often multiplies the odds the network learns
+        # by w; adding -log(w) to the y_l logit gives calibrated probabilities again (used
+        # in validation, and folded into the head's bias on export).
+        self.register_buffer("y_l_logit_offset", torch.zeros(()))
 
-    def attach_data(self, index, bank) -> None:
-        """Called by the DataModule: the prompts and (when frozen) the precomputed tokens."""
+    def attach_data(self, index, bank, collision_weight: float = 1.0) -> None:
+        """Called by the DataModule: the prompts, (when frozen) the precomputed tokens, and
+        the oversampling of colliding samples to correct for."""
         self.index, self.bank = index, bank
+        self.y_l_logit_offset.fill_(-math.log(collision_weight) if collision_weight > 0 else 0.0)
 
     # -- tokens ------------------------------------------------------------------------
     def _tokens(self, batch: dict):
@@ -65,7 +71,8 @@ class LacoModule(L.LightningModule):
     def _eval_step(self, batch: dict) -> None:
         logits = self(batch)
         loss = bce_loss(logits, batch["y_l"], batch["y"], self.hparams.aux_weight)
-        self._eval_outputs.append({"p": torch.sigmoid(logits.y_l).float().cpu().numpy(),
+        p = torch.sigmoid(logits.y_l + self.y_l_logit_offset)
+        self._eval_outputs.append({"p": p.float().cpu().numpy(),
                                    "y_l": batch["y_l"].cpu().numpy() > 0.5,
                                    "n": batch["n_conditioned"].cpu().numpy(), "loss": float(loss) * len(batch["q"])})
 

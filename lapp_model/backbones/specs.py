@@ -63,12 +63,17 @@ def _reject_non_defaults(spec, names: tuple[str, ...], why: str) -> None:
                 f"leave it at its default {defaults[name]!r}.")
 
 
+_PLACEHOLDERS = ("scratch", "sentence_transformers")
+
+
 def _normalise_unused_model(spec, placeholder: str) -> None:
     """For kinds that take no open_clip model, ``model``/``pretrained`` must be left at their
     defaults (the dataclass defaults describe the paper's CLIP); they are rewritten to a
     placeholder / None so the exported dict does not claim a CLIP checkpoint is involved."""
     defaults = _field_defaults(type(spec))
-    if spec.model not in (defaults["model"], placeholder):
+    # Any kind's placeholder is accepted: config layering (a YAML kind over a default of
+    # another kind) carries the old placeholder along.
+    if spec.model not in (defaults["model"], *_PLACEHOLDERS):
         raise BackboneConfigError(
             f"{type(spec).__name__}.model={spec.model!r} is only used by kind='open_clip' (got kind={spec.kind!r}).")
     if spec.pretrained not in (defaults["pretrained"], None):

@@ -1,0 +1,65 @@
+"""Inverse kinematics for task set-up: the tool tip at a point, the tool pointing along an axis.
+
+Damped least squares on the batched numpy forward kinematics (``planning.robot``), with a
+finite-difference Jacobian and a null-space pull towards a rest configuration, so solutions
+seeded from nearby configurations stay on the same branch (short joint-space paths between them).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from planning.robot import RobotModel
+from lapp_sim.xarm7 import N_JOINTS
+
+DOWN = np.array([0.0, 0.0, -1.0])
+
+
+@dataclass(frozen=True)
+class IKConfig:
+    iterations: int = 150
+    position_tolerance: float = 1e-3
+    """m"""
+    axis_tolerance_deg: float = 3.0
+    damping: float = 0.02
+    axis_weight: float = 0.3
+    """Metres of position error one unit of axis error is worth."""
+    rest_gain: float = 0.05
+    max_step: float = 0.2
+    """rad per iteration, largest joint change"""
+    fd_step: float = 1e-5
+
+
+def solve_ik(robot: RobotModel, target: np.ndarray, seed: np.ndarray, axis: np.ndarray = DOWN,
+             rest: np.ndarray | None = None, config: IKConfig | None = None) -> tuple[np.ndarray, bool]:
+    """A configuration with the tool tip at ``target`` and the tool along ``axis``: (q, converged)."""
+    cfg = config or IKConfig()
+    q = np.array(seed, dtype=np.float64)
+    rest = q.copy() if rest is None else np.asarray(rest, dtype=np.float64)
+    target = np.asarray(target, dtype=np.float64)
+    axis = np.asarray(axis, dtype=np.float64) / np.linalg.norm(axis)
+    eye = np.eye(N_JOINTS) * cfg.fd_step
+    cos_tol = np.cos(np.radians(cfg.axis_tolerance_deg))
+    w = cfg.axis_weight
+    for _ in range(cfg.iterations):
+        batch = np.vstack([q, q + eye])
+        tips, axes = robot.tool_tip(batch), robot.tool_axis(batch)
+        e_pos = target - tips[0]
+        e_ax = axis - axes[0]
+        if np.linalg.norm(e_pos) < cfg.position_tolerance and axes[0] @ axis > cos_tol:
+            return q, bool(robot.within_limits(q)[0])
+        J = np.vstack([(tips[1:] - tips[0]).T, w * (axes[1:] - axes[0]).T]) / cfg.fd_step  # 6 x 7
+        e = np.concatenate([e_pos, w * e_ax])
+        JJt = J @ J.T + cfg.damping ** 2 * np.eye(6)
+        dq = J.T @ np.linalg.solve(JJt, e)
+        J_pinv = J.T @ np.linalg.inv(JJt)
+        dq += (np.eye(N_JOINTS) - J_pinv @ J) @ (cfg.rest_gain * (rest - q))
+        big = np.abs(dq).max()
+        if big > cfg.max_step:
+            dq *= cfg.max_step / big
+        q = np.clip(q + dq, robot.plan_lower, robot.plan_upper)
+    tips, axes = robot.tool_tip(q), robot.tool_axis(q)
+    ok = np.linalg.norm(target - tips[0]) < cfg.position_tolerance and axes[0] @ axis > cos_tol
+    return q, bool(ok)

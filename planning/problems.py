@@ -1,0 +1,443 @@
+"""Tasks and seeded problem generation.
+
+Tasks (paper section 4.5):
+
+- ``reach_nolang``: reach a goal configuration avoiding every object (empty prompt);
+- ``reach_1lang``: the same, where the one object blocking the direct path is allowed by the
+  prompt (which names it: its category, with its colour where the category repeats);
+- ``push_1lang``: push an object forward; the prompt names it (contact is desired), the
+  trajectory is initialised through it, and success is judged by a physics run.
+
+Every problem is blocked: the straight joint-space path from start to goal penetrates an object
+(``min_penetration`` deep at least), and for ``reach_1lang`` exactly one object, the one the
+prompt names, while every other object stays untouched. Start and goal are valid: within the
+joint limits, free of self-collision, ``clearance`` away from every object (the tool is in no
+object) and from the table.
+
+Construction: pick a target object; put tool-tip points on either side of it (reach: at
+``reach_height`` of its height, ``reach_gap`` beyond its footprint, in a random horizontal
+direction; push: ``push_height`` above the table, behind the object along the radial push
+direction and ``push_travel`` past its back face); solve IK for the tool pointing down (the
+goal seeded from the start, so the two lie on one branch); check as above. Push problems also
+need a free lane ahead of the object and, with ``verify_push``, a physics run of the initial
+trajectory that pushes the object ``success_push`` forward.
+
+Scenes come from a dataset's test splits (``scenes_from_shards``: the ``scenes`` table's
+``scene_json`` where ``split`` starts with "test") or, without one, are sampled fresh from the
+held-out (test) classes with the world's scene sampler. Problem ``i`` of a task and seed is a pure
+function of (task, seed, i) and the scene list.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import zlib
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Iterator, Sequence
+
+import numpy as np
+
+from lapp_data.scene import SceneSpec
+from planning.collision import GroundTruthCollision, GroundTruthConfig, allowed_for_prompt
+from planning.ik import DOWN, IKConfig, solve_ik
+from planning.path import densify, straight_line
+from planning.robot import RobotModel
+from lapp_sim.xarm7 import HOME, N_JOINTS, TOOL_RADIUS
+
+log = logging.getLogger(__name__)
+
+TASKS = ("reach_nolang", "reach_1lang", "push_1lang")
+
+
+class ProblemGenerationError(RuntimeError):
+    """No valid problem could be made within the attempt budget."""
+
+
+@dataclass(frozen=True)
+class ProblemConfig:
+    n_waypoints: int = 10
+    """Waypoints of the initial trajectory (LAPP-TrajOpt's ``n_waypoints``)."""
+    max_step: float = 0.4
+    """The planner's velocity bound; the straight start-goal path must respect it with room to spare."""
+    step_slack: float = 0.6
+    """The start-goal difference of any joint is at most this share of ``(n_waypoints-1) * max_step``."""
+    clearance: float = 0.03
+    """Start and goal keep this far (m) from every object and from the table (push: from all but the target)."""
+    min_penetration: float = 0.01
+    """The straight path must penetrate its blocking object at least this deep (m)."""
+    check_step: float = 0.02
+    """Joint spacing (rad) of the dense checks during generation."""
+    reach_height: tuple[float, float] = (0.45, 0.8)
+    """Reach: tool-tip height range as a fraction of the target's height."""
+    reach_min_height: float = 0.04
+    reach_gap: tuple[float, float] = (0.03, 0.07)
+    """Reach: gap (m) between the tool and the target's footprint at the start and at the goal."""
+    reach_radius: tuple[float, float] = (0.22, 0.72)
+    """Tool-tip points must lie this far from the robot base, horizontally (m)."""
+    push_height: float = 0.035
+    """Push: tool-tip height above the table (m): above ``d_safe`` so the table stays free."""
+    push_gap: float = 0.03
+    """Push: gap (m) between the tool and the target's back face at the start."""
+    push_travel: float = 0.09
+    """Push: how far (m) the tool's front travels past the target's initial back face."""
+    push_max_angle_deg: float = 20.0
+    """Push: direction = radial (away from the base) rotated by up to this much."""
+    push_min_height: float = 0.045
+    push_max_footprint: float = 0.09
+    push_lane_clearance: float = 0.04
+    """Push: other objects keep this far (m) from the target's swept footprint."""
+    verify_push: bool = True
+    """Push: keep only problems whose initial trajectory pushes the target ``success_push`` in physics."""
+    success_push: float = 0.05
+    verify_margin: float = 0.01
+    """The initial push must beat ``success_push`` by this much (m): problems solvable with room to spare."""
+    attempts_per_scene: int = 12
+    max_scenes_per_problem: int = 40
+
+
+@dataclass
+class Problem:
+    problem_id: str
+    task: str
+    seed: int
+    scene_id: str
+    scene: SceneSpec
+    prompt: str
+    allowed: tuple[int, ...]
+    start: np.ndarray
+    goal: np.ndarray
+    init: np.ndarray
+    """The initial trajectory (n_waypoints x 7): the straight joint path, or for push the IK path
+    of the tool through the target."""
+    target: int
+    """The blocking object (reach) or the object to push."""
+    push_direction: tuple[float, float, float] | None = None
+    info: dict = field(default_factory=dict)
+
+    def to_dict(self) -> dict:
+        return dict(problem_id=self.problem_id, task=self.task, seed=self.seed, scene_id=self.scene_id,
+                    scene=self.scene.to_dict(), prompt=self.prompt, allowed=list(self.allowed),
+                    start=self.start.tolist(), goal=self.goal.tolist(), init=self.init.tolist(), target=self.target,
+                    push_direction=None if self.push_direction is None else list(self.push_direction),
+                    info=self.info)
+
+    @staticmethod
+    def from_dict(d: dict) -> "Problem":
+        return Problem(problem_id=d["problem_id"], task=d["task"], seed=int(d["seed"]), scene_id=d["scene_id"],
+                       scene=SceneSpec.from_dict(d["scene"]), prompt=d["prompt"], allowed=tuple(d["allowed"]),
+                       start=np.asarray(d["start"]), goal=np.asarray(d["goal"]), init=np.asarray(d["init"]),
+                       target=int(d["target"]),
+                       push_direction=None if d.get("push_direction") is None else tuple(d["push_direction"]),
+                       info=d.get("info", {}))
+
+
+# -- scenes ----------------------------------------------------------------------------------
+
+def scenes_from_shards(directory: Path | str) -> list[tuple[str, SceneSpec]]:
+    """(scene_id, spec) of every test-split scene of a shard directory, in scene-id order."""
+    import pyarrow.parquet as pq
+
+    directory = Path(directory)
+    files = sorted(directory.glob("scenes-*.parquet"))
+    if not files:
+        raise FileNotFoundError(f"--scenes {directory}: no scenes-*.parquet tables (is it a shard directory "
+                                "written by pipelines.build_shards?)")
+    out = []
+    for f in files:
+        table = pq.read_table(f, columns=["scene_id", "split", "scene_json"]).to_pydict()
+        for sid, split, text in zip(table["scene_id"], table["split"], table["scene_json"]):
+            if split.startswith("test"):
+                out.append((sid, SceneSpec.from_json(text, f"{f.name}:{sid}")))
+    if not out:
+        raise ValueError(f"--scenes {directory}: no scene has a split starting with 'test'")
+    return sorted(out, key=lambda x: x[0])
+
+
+class SceneSource:
+    """Scenes for problems: a fixed list (from shards), or fresh held-out-class scenes by seed."""
+
+    def __init__(self, scenes: Sequence[tuple[str, SceneSpec]] | None = None, sampler_config=None):
+        self.scenes = list(scenes) if scenes is not None else None
+        self._sampler = None
+        self._sampler_config = sampler_config
+
+    def get(self, key: int) -> tuple[str, SceneSpec]:
+        if self.scenes is not None:
+            return self.scenes[key % len(self.scenes)]
+        if self._sampler is None:
+            from lapp_sim.sampler import SamplerConfig, SceneSampler
+
+            cfg = self._sampler_config or SamplerConfig(category_split="held_out", split_name="test_unseen_class")
+            self._sampler = SceneSampler(cfg)
+        seed = int(key)
+        return f"sampled-held_out-{seed}", self._sampler.sample(seed)
+
+    def __len__(self) -> int:
+        return len(self.scenes) if self.scenes is not None else 2**31 - 1
+
+
+# -- geometry of scene objects ------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class _ObjectShape:
+    centre: np.ndarray  # footprint centre on the table (3,)
+    height: float
+    footprint: float  # radius of the origin-centred enclosing circle
+    vertices: np.ndarray  # world vertices V x 3
+
+
+def _object_shapes(gt: GroundTruthCollision) -> list[_ObjectShape]:
+    from lapp_data.scene import Pose
+
+    out = []
+    for obj, geom in zip(gt.spec.objects, gt.world.geometries):
+        mesh = geom.to_trimesh()
+        t = Pose(obj.pose.position, obj.pose.orientation).matrix()
+        v = mesh.vertices @ t[:3, :3].T + t[:3, 3]
+        out.append(_ObjectShape(centre=np.asarray(obj.pose.position, dtype=np.float64),
+                                height=float(v[:, 2].max() - obj.pose.position[2]),
+                                footprint=float(geom.footprint_radius()), vertices=v))
+    return out
+
+
+def naming_prompt(spec: SceneSpec, index: int) -> str | None:
+    """A prompt that allows exactly object ``index`` (category, or colour + category), or None."""
+    obj = spec.objects[index]
+    for prompt in (obj.category, f"{obj.colour} {obj.category}"):
+        if allowed_for_prompt(spec, prompt) == (index,):
+            return prompt
+    return None
+
+
+def _stable_seed(*parts) -> int:
+    return zlib.crc32(json.dumps([str(p) for p in parts]).encode()) & 0x7FFFFFFF
+
+
+# -- the generator ------------------------------------------------------------------------------
+
+class ProblemGenerator:
+    """Seeded problems of one task (see the module docstring)."""
+
+    def __init__(self, task: str, seed: int = 0, scenes: SceneSource | None = None,
+                 config: ProblemConfig | None = None, gt_config: GroundTruthConfig | None = None,
+                 ik_config: IKConfig | None = None, physics_config=None):
+        if task not in TASKS:
+            raise ValueError(f"task {task!r}: expected one of {', '.join(TASKS)}")
+        self.task = task
+        self.seed = int(seed)
+        self.scenes = scenes or SceneSource()
+        self.config = config or ProblemConfig()
+        self.gt_config = gt_config or GroundTruthConfig()
+        self.ik_config = ik_config or IKConfig()
+        self.physics_config = physics_config
+        self.stats = dict(scenes=0, attempts=0, rejected={})
+
+    def _reject(self, why: str) -> None:
+        self.stats["rejected"][why] = self.stats["rejected"].get(why, 0) + 1
+
+    def problems(self, n: int) -> Iterator[Problem]:
+        for i in range(n):
+            yield self.problem(i)
+
+    def problem(self, index: int) -> Problem:
+        cfg = self.config
+        rng = np.random.default_rng([self.seed, TASKS.index(self.task), index])
+        n_scenes = len(self.scenes)
+        offset = int(rng.integers(0, n_scenes)) if self.scenes.scenes is not None else None
+        for k in range(cfg.max_scenes_per_problem):
+            if offset is not None:
+                key = offset + k
+            else:
+                key = _stable_seed("planning", self.task, self.seed, index, k)
+            scene_id, spec = self.scenes.get(key)
+            self.stats["scenes"] += 1
+            problem = self._from_scene(scene_id, spec, rng, index)
+            if problem is not None:
+                return problem
+        raise ProblemGenerationError(f"task {self.task}, seed {self.seed}, problem {index}: no valid problem in "
+                                     f"{cfg.max_scenes_per_problem} scenes (rejections: {self.stats['rejected']})")
+
+    def _from_scene(self, scene_id: str, spec: SceneSpec, rng: np.random.Generator, index: int) -> Problem | None:
+        if not spec.objects:
+            self._reject("empty scene")
+            return None
+        with GroundTruthCollision(spec, allowed=(), config=self.gt_config) as gt:
+            robot = RobotModel(spec)
+            shapes = _object_shapes(gt)
+            for _ in range(self.config.attempts_per_scene):
+                self.stats["attempts"] += 1
+                target = int(rng.integers(len(spec.objects)))
+                if self.task == "push_1lang":
+                    found = self._push(spec, gt, robot, shapes, target, rng)
+                else:
+                    found = self._reach(spec, gt, robot, shapes, target, rng)
+                if found is not None:
+                    prompt, start, goal, init, info, direction = found
+                    pid = f"{self.task}-s{self.seed}-{index:04d}"
+                    return Problem(problem_id=pid, task=self.task, seed=self.seed, scene_id=scene_id, scene=spec,
+                                   prompt=prompt, allowed=allowed_for_prompt(spec, prompt), start=start, goal=goal,
+                                   init=init, target=target, push_direction=direction, info=info)
+        return None
+
+    # -- shared checks ------------------------------------------------------------------------
+    def _endpoint_ok(self, gt: GroundTruthCollision, robot: RobotModel, q: np.ndarray,
+                     skip: int | None = None) -> bool:
+        """Within the planning bounds, no self-collision, ``clearance`` from objects and table."""
+        cfg = self.config
+        if not robot.within_limits(q, plan_bounds=True)[0]:
+            self._reject("endpoint outside limits")
+            return False
+        if robot.self_collides(q)[0] or gt.world.self_collision(q)[0]:
+            self._reject("endpoint self-collision")
+            return False
+        d = gt.distances(q[None])[0]  # objects in scene order (allowed=()), then the table
+        if skip is not None:
+            d = np.delete(d, skip)
+        if d.min() < cfg.clearance:
+            self._reject("endpoint too close")
+            return False
+        return True
+
+    def _ik(self, robot: RobotModel, point: np.ndarray, seed: np.ndarray) -> np.ndarray | None:
+        q, ok = solve_ik(robot, point, seed, DOWN, rest=HOME, config=self.ik_config)
+        if not ok:
+            self._reject("ik failed")
+            return None
+        return q
+
+    def _steps_ok(self, start: np.ndarray, goal: np.ndarray) -> bool:
+        cfg = self.config
+        if np.abs(goal - start).max() > cfg.step_slack * (cfg.n_waypoints - 1) * cfg.max_step:
+            self._reject("start-goal too far in joint space")
+            return False
+        return True
+
+    # -- reach -------------------------------------------------------------------------------
+    def _reach(self, spec, gt, robot, shapes, target, rng):
+        cfg = self.config
+        one_lang = self.task == "reach_1lang"
+        prompt = naming_prompt(spec, target) if one_lang else ""
+        if prompt is None:
+            self._reject("target not nameable")
+            return None
+        shape = shapes[target]
+        theta = rng.uniform(-math.pi, math.pi)
+        u = np.array([math.cos(theta), math.sin(theta), 0.0])
+        height = max(cfg.reach_min_height, rng.uniform(*cfg.reach_height) * shape.height)
+        reach = shape.footprint + TOOL_RADIUS + rng.uniform(*cfg.reach_gap)
+        base = shape.centre + np.array([0.0, 0.0, height])
+        p_start, p_goal = base + reach * u, base - reach * u
+        for p in (p_start, p_goal):
+            r = float(np.hypot(p[0], p[1]))
+            if not cfg.reach_radius[0] <= r <= cfg.reach_radius[1]:
+                self._reject("point out of reach")
+                return None
+        start = self._ik(robot, p_start, HOME)
+        if start is None:
+            return None
+        goal = self._ik(robot, p_goal, start)
+        if goal is None or not self._steps_ok(start, goal):
+            return None
+        if not (self._endpoint_ok(gt, robot, start) and self._endpoint_ok(gt, robot, goal)):
+            return None
+        dense = densify(np.stack([start, goal]), cfg.check_step)
+        if robot.self_collides(dense).any():
+            self._reject("straight path self-collision")
+            return None
+        d = gt.distances(dense)  # S x (N + 1): objects, then table
+        d_obj, d_table = d[:, :-1], d[:, -1]
+        if (d_table < 0).any():
+            self._reject("straight path hits the table")
+            return None
+        depth = d_obj.min(axis=0)
+        if depth[target] > -cfg.min_penetration:
+            self._reject("straight path not blocked by the target")
+            return None
+        if one_lang and (np.delete(depth, target) < 0).any():
+            self._reject("straight path hits another object")
+            return None
+        info = dict(penetration=float(-depth[target]), blocking=[int(i) for i in np.flatnonzero(depth < 0)],
+                    tool_start=p_start.tolist(), tool_goal=p_goal.tolist())
+        return prompt, start, goal, straight_line(start, goal, cfg.n_waypoints), info, None
+
+    # -- push --------------------------------------------------------------------------------
+    def _push(self, spec, gt, robot, shapes, target, rng):
+        cfg = self.config
+        shape = shapes[target]
+        if shape.height < cfg.push_min_height or shape.footprint > cfg.push_max_footprint:
+            self._reject("target not pushable")
+            return None
+        prompt = naming_prompt(spec, target)
+        if prompt is None:
+            self._reject("target not nameable")
+            return None
+        c = shape.centre
+        bearing = math.atan2(c[1], c[0]) + math.radians(rng.uniform(-cfg.push_max_angle_deg, cfg.push_max_angle_deg))
+        u = np.array([math.cos(bearing), math.sin(bearing), 0.0])
+        rel = shape.vertices[:, :2] - c[:2]
+        back = float(np.max(-(rel @ u[:2])))
+        # lane: nothing within the target's swept footprint (plus clearance) ahead of it
+        for j, other in enumerate(shapes):
+            if j == target:
+                continue
+            v = other.centre[:2] - c[:2]
+            along = float(np.clip(v @ u[:2], 0.0, cfg.push_travel + 0.03))
+            gap = float(np.linalg.norm(v - along * u[:2])) - other.footprint - shape.footprint
+            if gap < cfg.push_lane_clearance:
+                self._reject("push lane blocked")
+                return None
+        z = spec.table.pose.position[2] + cfg.push_height
+        contact = c - (back + TOOL_RADIUS) * u
+        p_start = contact - cfg.push_gap * u
+        p_goal = contact + cfg.push_travel * u
+        p_start[2] = p_goal[2] = z
+        tips = p_start + np.linspace(0.0, 1.0, cfg.n_waypoints)[:, None] * (p_goal - p_start)
+        path = []
+        seed = HOME
+        for p in tips:
+            q = self._ik(robot, p, seed)
+            if q is None:
+                return None
+            path.append(q)
+            seed = q
+        init = np.array(path)
+        start, goal = init[0], init[-1]
+        if np.abs(np.diff(init, axis=0)).max() > cfg.step_slack * cfg.max_step or not self._steps_ok(start, goal):
+            self._reject("push path too fast")
+            return None
+        if not (self._endpoint_ok(gt, robot, start) and self._endpoint_ok(gt, robot, goal, skip=target)):
+            return None
+        dense = densify(init, cfg.check_step)
+        if robot.self_collides(dense).any():
+            self._reject("push path self-collision")
+            return None
+        d = gt.distances(dense)
+        others = np.delete(d, target, axis=1)  # other objects and the table
+        if (others < self.gt_config.d_safe).any():
+            self._reject("push path near another object or the table")
+            return None
+        if d[:, target].min() > -cfg.min_penetration:
+            self._reject("push path does not reach the target")
+            return None
+        info = dict(tool_start=p_start.tolist(), tool_goal=p_goal.tolist(), back_extent=back)
+        direction = tuple(float(v) for v in u)
+        if cfg.verify_push:
+            from planning.physics import PhysicsConfig, execute_path
+
+            outcome = execute_path(spec, init, target, direction, self.physics_config or PhysicsConfig())
+            info["init_push"] = outcome.displacement
+            if outcome.displacement < cfg.success_push + cfg.verify_margin or outcome.other_contacts:
+                self._reject("initial push fails in physics")
+                return None
+        return prompt, start, goal, init, info, direction
+
+
+def problem_config_dict(config: ProblemConfig) -> dict:
+    return asdict(config)
+
+
+__all__ = ["N_JOINTS", "Problem", "ProblemConfig", "ProblemGenerationError", "ProblemGenerator", "SceneSource",
+           "TASKS", "naming_prompt", "scenes_from_shards"]

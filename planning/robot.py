@@ -1,0 +1,76 @@
+"""The robot's own constraints for planning: joint limits and self-collision (numpy, batched).
+
+Collision functions answer for the scene (objects and table); whether the arm hits itself is a
+fact of the robot that LACO never learned, so both planners check it here with the capsule model
+of ``lapp_sim.fast_collision`` (conservative against pybullet). Also: arm geometry for drawing.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from lapp_sim.configurations import PLAN_LOWER, PLAN_UPPER
+from lapp_sim.fast_collision import ArmCollisionModel, _segments
+from lapp_sim.xarm7 import JOINT_LOWER, JOINT_UPPER, N_JOINTS, TOOL_LENGTH
+
+
+@dataclass(frozen=True)
+class RobotConfig:
+    self_margin: float = 0.01
+    """Required clearance (m) between link pairs checked for self-collision."""
+    fd_step: float = 1e-4
+    """Central finite-difference step (rad) for the self-clearance gradient."""
+
+
+class RobotModel:
+    """Limits, self-clearance and forward kinematics of the arm of one scene."""
+
+    def __init__(self, spec, config: RobotConfig | None = None):
+        self.config = config or RobotConfig()
+        self.arm = ArmCollisionModel.from_spec(spec, margin=self.config.self_margin)
+        self.lower = JOINT_LOWER.copy()
+        self.upper = JOINT_UPPER.copy()
+        self.plan_lower = PLAN_LOWER.copy()
+        self.plan_upper = PLAN_UPPER.copy()
+
+    def self_clearance(self, q: np.ndarray) -> np.ndarray:
+        """Smallest signed clearance between checked link pairs, B (negative = overlap)."""
+        return self.arm.self_distance(np.atleast_2d(q)).min(axis=1)
+
+    def self_constraint(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``self_margin - clearance`` (B) and its gradient (B x 7) by central differences."""
+        q = np.atleast_2d(np.asarray(q, dtype=np.float64))
+        h = self.config.fd_step
+        eye = np.eye(N_JOINTS) * h
+        batch = np.concatenate([q[:, None, :], q[:, None, :] + eye, q[:, None, :] - eye], axis=1)
+        d = self.self_clearance(batch.reshape(-1, N_JOINTS)).reshape(len(q), 1 + 2 * N_JOINTS)
+        grad = (d[:, 1:1 + N_JOINTS] - d[:, 1 + N_JOINTS:]) / (2 * h)
+        return self.config.self_margin - d[:, 0], -grad
+
+    def self_collides(self, q: np.ndarray) -> np.ndarray:
+        return self.self_clearance(q) < self.config.self_margin
+
+    def within_limits(self, q: np.ndarray, plan_bounds: bool = False) -> np.ndarray:
+        q = np.atleast_2d(q)
+        lo, hi = (self.plan_lower, self.plan_upper) if plan_bounds else (self.lower, self.upper)
+        return np.all((q >= lo - 1e-9) & (q <= hi + 1e-9), axis=1)
+
+    # -- geometry ----------------------------------------------------------------------------
+    def tool_tip(self, q: np.ndarray) -> np.ndarray:
+        """World position of the tool's tip (flange + TOOL_LENGTH along its z), B x 3."""
+        f = self.arm.frames(np.atleast_2d(q))[:, N_JOINTS]
+        return f[:, :3, 3] + TOOL_LENGTH * f[:, :3, 2]
+
+    def tool_axis(self, q: np.ndarray) -> np.ndarray:
+        """World direction of the tool (flange z axis), B x 3."""
+        return self.arm.frames(np.atleast_2d(q))[:, N_JOINTS, :3, 2]
+
+    def capsules(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The arm's collision primitives for one configuration: endpoints P x 3 (p0, p1), radii P."""
+        frames = self.arm.frames(np.atleast_2d(q))[0]
+        segs = _segments()
+        p0 = np.array([frames[s.frame] @ np.append(s.p0, 1.0) for s in segs])[:, :3]
+        p1 = np.array([frames[s.frame] @ np.append(s.p1, 1.0) for s in segs])[:, :3]
+        return p0, p1, np.array([s.radius for s in segs])

@@ -1,0 +1,162 @@
+"""LACO end to end on a tiny dataset the test makes: fit (CLI), export, load, evaluate."""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from pipelines import build_shards
+from tests.test_shards import write_test_episodes
+
+TINY_MODEL = {
+    "image_encoder": {"kind": "scratch", "image_size": 32, "patch_size": 16, "width": 32, "layers": 1, "heads": 2},
+    "text_encoder": {"kind": "scratch", "width": 32, "layers": 1, "heads": 2, "context_length": 16},
+    "network": {"d_model": 32, "n_layers": 1, "n_heads": 2, "state_hidden": [32], "head_hidden": [16]},
+    "lr": 1.0e-3,
+}
+
+
+def tiny_config(path: Path) -> Path:
+    """The quick profile with a tiny network: the same code path, seconds to train."""
+    import yaml
+
+    config = yaml.safe_load(Path("configs/laco_quick.yaml").read_text())
+    config["model"] = TINY_MODEL
+    path.write_text(yaml.safe_dump(config))
+    return path
+
+
+@pytest.fixture(scope="module")
+def tiny_shards(tmp_path_factory):
+    root = tmp_path_factory.mktemp("laco")
+    write_test_episodes(root / "train", 10)
+    write_test_episodes(root / "unseen", 2, split="unseen_class", category_split="held_out", seed=1)
+    assert build_shards.main(["--episodes", str(root / "train"), str(root / "unseen"), "--out",
+                              str(root / "shards")]) == 0
+    return root / "shards"
+
+
+@pytest.fixture(scope="module")
+def trained(tiny_shards, tmp_path_factory):
+    from lapp_model.__main__ import main
+
+    out = tmp_path_factory.mktemp("run")
+    args = ["fit", "-c", str(tiny_config(out / "tiny.yaml")), "--data.shards", str(tiny_shards),
+            "--data.val_splits", "[train]", "--data.num_workers", "0", "--trainer.max_steps", "4",
+            "--trainer.val_check_interval", "4", "--trainer.default_root_dir", str(out),
+            "--trainer.logger", "false", "--trainer.callbacks", "null",
+            "--trainer.callbacks+=lightning.pytorch.callbacks.ModelCheckpoint",
+            f"--trainer.callbacks.dirpath={out / 'ck'}", "--trainer.callbacks.save_last=true"]
+    main(args)
+    return out / "ck" / "last.ckpt"
+
+
+def test_fast_dev_run_offline(tiny_shards, tmp_path, monkeypatch):
+    import socket
+
+    from lapp_model.__main__ import main
+
+    def no_network(*a, **k):
+        raise AssertionError("LACO training tried to reach the network")
+
+    monkeypatch.setattr(socket.socket, "connect", no_network)
+    # The quick profile as shipped (pretrained MiniLM text, scratch image tower), one batch.
+    main(["fit", "-c", "configs/laco_quick.yaml", "--data.shards", str(tiny_shards), "--data.val_splits", "[train]",
+          "--data.num_workers", "0", "--trainer.fast_dev_run=true", "--trainer.logger", "false",
+          "--trainer.callbacks", "null", "--trainer.default_root_dir", str(tmp_path),
+          "--data.feature_cache_dir", str(tmp_path / "features")])
+    assert list((tmp_path / "features").rglob("prompts-*.pt")), "frozen text features were not cached"
+
+
+def test_export_load_round_trip_matches_the_trained_module(trained, tiny_shards, tmp_path):
+    from lapp_model.export import export_checkpoint, fold_logit_offset, load
+    from lapp_model.module import LacoModule
+    from lapp_model.shard_index import decode_image, load_shard_index
+
+    out = export_checkpoint(trained, tmp_path / "model", tiny_shards)
+    config = json.loads((out / "config.json").read_text())
+    assert config["dataset_manifest_sha256"] and config["image_encoder_fingerprint"]
+    assert config["network"]["d_model"] == 32
+    loaded = load(out)
+    module = LacoModule.load_from_checkpoint(str(trained), map_location="cpu", weights_only=False)
+    offset = float(module.y_l_logit_offset)
+    assert offset == pytest.approx(-np.log(3.0))  # the quick profile draws collisions 3x as often
+    module = module.model.eval()
+    fold_logit_offset(module, offset)
+    index = load_shard_index(tiny_shards, splits=["train"])
+    image = decode_image(index.image_bytes[0])
+    q = index.joints[:16]
+    a = loaded.condition(image, "airplane").prob(q)
+    b = module.condition(image, "airplane").prob(q)
+    torch.testing.assert_close(a, b, atol=1e-6, rtol=0)
+    p, g = loaded.condition(image, "").prob_and_grad(q)
+    assert p.shape == (16,) and g.shape == (16, 7) and torch.isfinite(g).all()
+
+
+def test_corrupt_or_mismatched_exports_fail_clearly(trained, tiny_shards, tmp_path):
+    from lapp_model.export import ModelLoadError, export_checkpoint, load
+
+    out = export_checkpoint(trained, tmp_path / "model", tiny_shards)
+    weights = out / "model.safetensors"
+    data = bytearray(weights.read_bytes())
+    data[-10] ^= 0xFF
+    weights.write_bytes(bytes(data))
+    with pytest.raises(ModelLoadError, match="sha256 differs"):
+        load(out)
+    out = export_checkpoint(trained, tmp_path / "model2", tiny_shards)
+    config = json.loads((out / "config.json").read_text())
+    config["network"]["d_model"] = 64
+    (out / "config.json").write_text(json.dumps(config))
+    with pytest.raises(ModelLoadError, match="do not fit the network"):
+        load(out)
+    with pytest.raises(ModelLoadError, match="no config.json"):
+        load(tmp_path)
+
+
+def test_evaluate_writes_the_paper_tables(trained, tiny_shards, tmp_path):
+    from lapp_model.evaluate import main as evaluate
+    from lapp_model.export import export_checkpoint
+
+    model = export_checkpoint(trained, tmp_path / "model", tiny_shards)
+    assert evaluate(["--model", str(model), "--shards", str(tiny_shards), "--out", str(tmp_path / "eval"),
+                     "--baseline", str(model)]) == 0
+    metrics = json.loads((tmp_path / "eval" / "metrics.json").read_text())
+    gt = metrics["ground_truth"]["by_n_conditioned"]
+    assert gt and all(m["accuracy"] == 1.0 for m in gt.values())
+    laco = metrics["models"]["LACO"]
+    assert 0.0 <= laco["overall"]["accuracy"] <= 1.0
+    assert "test_unseen_class" in laco["by_split"]
+    tables = (tmp_path / "eval" / "tables.md").read_text()
+    for heading in ("Accuracy per number of conditioned objects", "Language generalisation", "Unseen objects",
+                    "Backbones", "not run here: needs the pretrained CLIP"):
+        assert heading in tables
+
+
+def test_feature_cache_is_keyed_by_encoder_fingerprint(tiny_shards, tmp_path):
+    from lapp_model.backbones import TextEncoderSpec, build_text_encoder
+    from lapp_model.data import FeatureBank
+    from lapp_model.shard_index import load_shard_index
+
+    index = load_shard_index(tiny_shards, splits=["train"])
+
+    class Model:  # the parts of LacoModel the bank reads
+        def __init__(self, seed):
+            from lapp_model.backbones import ImageEncoderSpec, build_image_encoder
+
+            self.image_encoder = build_image_encoder(ImageEncoderSpec(kind="scratch", image_size=32, patch_size=16,
+                                                                      width=32, layers=1, heads=2))
+            self.text_encoder = build_text_encoder(TextEncoderSpec(kind="scratch", width=32, layers=1, heads=2,
+                                                                   context_length=16, seed=seed))
+            self.text_encoder.trainable = False
+
+    first = FeatureBank.build(index, Model(0), tmp_path)
+    again = FeatureBank.build(index, Model(0), tmp_path)
+    torch.testing.assert_close(first.text_tokens, again.text_tokens)
+    other = FeatureBank.build(index, Model(1), tmp_path)
+    assert not torch.equal(first.text_tokens, other.text_tokens)
+    assert len(list(tmp_path.rglob("prompts-*.pt"))) == 2
