@@ -1,59 +1,63 @@
 stages:
   preview:
-    cmd: python -m pipelines.preview --seed ${preview.seed} --scenes ${preview.scenes} --split ${preview.split} --out outputs/preview/preview.png
+    cmd: python -m pipelines.preview --seed ${preview.seed} --scenes 
+      ${preview.scenes} --split ${preview.split} --out 
+      outputs/preview/preview.png
     deps:
-      - pipelines/preview.py
-      - lapp_sim
-      - lapp_data
+    - pipelines/preview.py
+    - lapp_sim
+    - lapp_data
     params:
-      - preview
+    - preview
     outs:
-      - outputs/preview
+    - outputs/preview
 
   sim_render:
     foreach:
-      train: {scenes: "${sim.train_scenes}"}
-      unseen_instance: {scenes: "${sim.unseen_instance_scenes}"}
-      unseen_class: {scenes: "${sim.unseen_class_scenes}"}
+      train: {scenes: '${sim.train_scenes}'}
+      unseen_instance: {scenes: '${sim.unseen_instance_scenes}'}
+      unseen_class: {scenes: '${sim.unseen_class_scenes}'}
     do:
       cmd: >-
-        python -m pipelines.sim_render --split ${key} --scenes ${item.scenes} --seed ${seed}
+        python -m pipelines.sim_render --split ${key} --scenes ${item.scenes} --seed
+        ${seed}
         --frames-per-scene ${sim.frames_per_scene} --workers ${workers} --out datasets/sim_${key}
       deps:
-        - pipelines/sim_render.py
-        - lapp_sim
-        - lapp_data
+      - pipelines/sim_render.py
+      - lapp_sim
+      - lapp_data
       params:
-        - seed
-        - workers
-        - sim
+      - seed
+      - workers
+      - sim
       outs:
-        - datasets/sim_${key}
+      - datasets/sim_${key}
 
   build_shards:
     cmd: >-
       python -m pipelines.build_shards --episodes datasets/sim_train datasets/sim_unseen_instance
       datasets/sim_unseen_class --seed ${seed} --workers ${workers} --out datasets/shards
     deps:
-      - pipelines/build_shards.py
-      - lapp_data
-      - datasets/sim_train
-      - datasets/sim_unseen_instance
-      - datasets/sim_unseen_class
+    - pipelines/build_shards.py
+    - lapp_data
+    - datasets/sim_train
+    - datasets/sim_unseen_instance
+    - datasets/sim_unseen_class
     params:
-      - seed
+    - seed
     outs:
-      - datasets/shards
+    - datasets/shards
 
   validate:
-    cmd: python -m pipelines.validate datasets/shards --report outputs/validation.json
+    cmd: python -m pipelines.validate datasets/shards --report 
+      outputs/validation.json
     deps:
-      - pipelines/validate.py
-      - lapp_data
-      - datasets/shards
+    - pipelines/validate.py
+    - lapp_data
+    - datasets/shards
     metrics:
-      - outputs/validation.json:
-          cache: false
+    - outputs/validation.json:
+        cache: false
 
   train:
     foreach:
@@ -72,32 +76,34 @@ stages:
         python -m lapp_model fit ${item.configs} --trainer.max_steps ${item.steps}
         --data.num_workers ${workers} --seed_everything ${seed}
       deps:
-        - lapp_model
-        - configs
-        - datasets/shards
+      - lapp_model
+      - configs
+      - datasets/shards
       params:
-        - seed
-        - workers
-        - train
+      - seed
+      - workers
+      - train
       outs:
-        - outputs/train/${key}/checkpoints
+      - outputs/train/${key}/checkpoints
       metrics:
-        - outputs/train/${key}/dvclive/metrics.json:
-            cache: false
+      - outputs/train/${key}/dvclive/metrics.json:
+          cache: false
       plots:
-        - outputs/train/${key}/dvclive/plots/metrics:
-            x: step
-            cache: false
+      - outputs/train/${key}/dvclive/plots/metrics:
+          x: step
+          cache: false
 
   export:
     foreach: [laco_quick, laco_nolang, laco_scratch_text]
     do:
-      cmd: python -m lapp_model export --ckpt outputs/train/${item}/checkpoints/best.ckpt --out models/${item} --shards datasets/shards
+      cmd: python -m lapp_model export --ckpt 
+        outputs/train/${item}/checkpoints/best.ckpt --out models/${item} 
+        --shards datasets/shards
       deps:
-        - lapp_model/export.py
-        - outputs/train/${item}/checkpoints
+      - lapp_model/export.py
+      - outputs/train/${item}/checkpoints
       outs:
-        - models/${item}
+      - models/${item}
 
   evaluate:
     cmd: >-
@@ -106,16 +112,23 @@ stages:
       --ablation "from-scratch text=models/laco_scratch_text"
       --shards datasets/shards --out outputs/eval
     deps:
-      - lapp_model/evaluate.py
-      - models/laco_quick
-      - models/laco_nolang
-      - models/laco_scratch_text
-      - datasets/shards
+    - lapp_model/evaluate.py
+    - models/laco_quick
+    - models/laco_nolang
+    - models/laco_scratch_text
+    - datasets/shards
     outs:
-      - outputs/eval/tables.md:
-          cache: false
-      - outputs/eval/metrics.json:
-          cache: false
+    - outputs/eval/tables.md:
+        cache: false
+    - outputs/eval/metrics.json:
+        cache: false
     metrics:
-      - outputs/eval/summary.json:
-          cache: false
+    - outputs/eval/summary.json:
+        cache: false
+params:
+- ../../tmp/tr5/dvclive/params.yaml
+metrics:
+- ../../tmp/tr5/dvclive/metrics.json
+plots:
+- ../../tmp/tr5/dvclive/plots/metrics:
+    x: step

@@ -28,12 +28,30 @@ def export_main(argv: list[str]) -> int:
 
 
 def cli_main(argv: list[str] | None = None):
-    from lightning.pytorch.cli import LightningCLI
+    from lightning.pytorch.callbacks import ModelCheckpoint
+    from lightning.pytorch.cli import LightningCLI, SaveConfigCallback
 
     from lapp_model.data import LacoDataModule
     from lapp_model.module import LacoModule
 
-    return LightningCLI(LacoModule, LacoDataModule, args=argv, save_config_kwargs={"overwrite": True})
+    class SaveConfigBesideOutputs(SaveConfigCallback):
+        """The full resolved config goes beside the run and beside its checkpoints.
+
+        Loggers such as DVCLive have no ``log_dir``, so the standard place is not used.
+        """
+
+        def save_config(self, trainer, pl_module, stage: str) -> None:
+            if not trainer.is_global_zero:
+                return
+            dirs = {Path(trainer.default_root_dir)}
+            dirs |= {Path(cb.dirpath) for cb in trainer.callbacks if isinstance(cb, ModelCheckpoint) and cb.dirpath}
+            for directory in dirs:
+                directory.mkdir(parents=True, exist_ok=True)
+                self.parser.save(self.config, str(directory / self.config_filename), skip_none=False,
+                                 overwrite=True, multifile=self.multifile)
+
+    return LightningCLI(LacoModule, LacoDataModule, args=argv, save_config_callback=SaveConfigBesideOutputs,
+                        save_config_kwargs={"overwrite": True, "save_to_log_dir": False})
 
 
 def main(argv: list[str] | None = None) -> int:

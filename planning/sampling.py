@@ -44,7 +44,7 @@ class SamplingConfig:
     rrtstar_improve_iterations: int = 300
     """RRT* keeps improving its solution this many iterations after it first reaches the goal."""
     goal_bias: float = 0.2
-    rrtstar_range: float = 0.6
+    rrtstar_range: float = 0.2
     """RRT* extension length (rad): shorter than RRTConnect's, its one tree must creep up to goals near objects."""
     simplify: bool = True
     """Shortcut the solution with OMPL's ``PathSimplifier.reduceVertices`` (checked motions)."""
