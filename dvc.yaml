@@ -125,10 +125,3 @@ stages:
     metrics:
     - outputs/eval/summary.json:
         cache: false
-params:
-- ../../tmp/tr5/dvclive/params.yaml
-metrics:
-- ../../tmp/tr5/dvclive/metrics.json
-plots:
-- ../../tmp/tr5/dvclive/plots/metrics:
-    x: step

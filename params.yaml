@@ -4,7 +4,7 @@ seed: 0
 workers: 2
 
 sim:
-  train_scenes: 240          # hashed into train / val / test by scene id (80/10/10)
+  train_scenes: 800          # hashed into train / val / test by scene id (80/10/10)
   unseen_instance_scenes: 40 # train classes, held-out instances -> test_unseen_instance
   unseen_class_scenes: 40    # held-out classes -> test_unseen_class
   frames_per_scene: 1
@@ -15,5 +15,5 @@ preview:
   split: train
 
 train:
-  quick_steps: 2000     # configs/laco_quick.yaml, the CPU profile (<= 15 min on 2 cores)
-  baseline_steps: 1000  # the unconditioned baseline and the from-scratch-text ablation
+  quick_steps: 1500     # configs/laco_quick.yaml, the CPU profile (<= 15 min on 2 cores)
+  baseline_steps: 600   # the unconditioned baseline and the from-scratch-text ablation

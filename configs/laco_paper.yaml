@@ -18,6 +18,7 @@ trainer:
     init_args:
       dir: outputs/train/laco_paper/dvclive
       save_dvc_exp: false
+      dvcyaml: null
   callbacks:
     - class_path: lightning.pytorch.callbacks.ModelCheckpoint
       init_args:

@@ -3,7 +3,7 @@
 # a small from-scratch image tower trained end to end, and a 2-layer 256-wide network.
 seed_everything: 0
 trainer:
-  max_steps: 2500
+  max_steps: 1500
   val_check_interval: 500
   check_val_every_n_epoch: null
   log_every_n_steps: 50
@@ -16,6 +16,7 @@ trainer:
     init_args:
       dir: outputs/train/laco_quick/dvclive
       save_dvc_exp: false
+      dvcyaml: null
   callbacks:
     - class_path: lightning.pytorch.callbacks.TQDMProgressBar
       init_args:
@@ -56,3 +57,4 @@ data:
   batch_size: 64
   num_workers: 2
   collision_weight: 3.0
+  max_val_samples: 5000

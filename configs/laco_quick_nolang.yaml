@@ -10,6 +10,7 @@ trainer:
     init_args:
       dir: outputs/train/laco_nolang/dvclive
       save_dvc_exp: false
+      dvcyaml: null
   callbacks:
     - class_path: lightning.pytorch.callbacks.TQDMProgressBar
       init_args:

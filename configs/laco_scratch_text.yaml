@@ -15,6 +15,7 @@ trainer:
     init_args:
       dir: outputs/train/laco_scratch_text/dvclive
       save_dvc_exp: false
+      dvcyaml: null
   callbacks:
     - class_path: lightning.pytorch.callbacks.TQDMProgressBar
       init_args:
