@@ -125,3 +125,24 @@ stages:
     metrics:
     - outputs/eval/summary.json:
         cache: false
+
+  plan_eval:
+    cmd: >-
+      python -m planning.plan_eval --problems ${plan_eval.problems} --seed ${plan_eval.seed}
+      --planners ${plan_eval.planners} --workers ${workers} --model models/laco_quick
+      --scenes datasets/shards --out outputs/plan_eval --metrics outputs/plan_eval.json
+    deps:
+      - planning
+      - lapp_sim
+      - lapp_data
+      - lapp_model
+      - models/laco_quick
+      - datasets/shards
+    params:
+      - workers
+      - plan_eval
+    outs:
+      - outputs/plan_eval
+    metrics:
+      - outputs/plan_eval.json:
+          cache: false

@@ -17,3 +17,8 @@ preview:
 train:
   quick_steps: 1500     # configs/laco_quick.yaml, the CPU profile (<= 15 min on 2 cores)
   baseline_steps: 600   # the unconditioned baseline and the from-scratch-text ablation
+
+plan_eval:
+  seed: 0
+  problems: 30            # per task and planner; success judged by the ground truth
+  planners: trajopt,rrtconnect

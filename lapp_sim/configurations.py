@@ -259,7 +259,7 @@ class _ObjectBoxes:
 # -- OMPL ----------------------------------------------------------------------------------
 
 @contextlib.contextmanager
-def _ompl_log_level(level_name: str):
+def ompl_log_level(level_name: str):
     """OMPL logs every plan at INFO: quieter while we plan, restored afterwards."""
     from ompl import util as ou
 
@@ -271,7 +271,7 @@ def _ompl_log_level(level_name: str):
         ou.setLogLevel(previous)
 
 
-def _seed_ompl(seed: int) -> None:
+def seed_ompl(seed: int) -> None:
     """Re-seed OMPL's process-wide seed generator; RNGs created afterwards are deterministic.
 
     OMPL logs an error once seeds were handed out ("changing seed now will not lead to
@@ -280,11 +280,11 @@ def _seed_ompl(seed: int) -> None:
     """
     from ompl import util as ou
 
-    with _ompl_log_level("LOG_NONE"):
+    with ompl_log_level("LOG_NONE"):
         ou.RNG.setSeed(int(seed))
 
 
-def _to_array(state) -> np.ndarray:
+def ompl_state_to_array(state) -> np.ndarray:
     return np.array([state[i] for i in range(N_JOINTS)])
 
 
@@ -311,7 +311,7 @@ class _Planning:
         si.setStateValidityChecker(lambda state: me()._state_valid(state))
         # The same resolution for anything that still checks motions OMPL's discrete way.
         si.setStateValidityCheckingResolution(config.motion_resolution / space.getMaximumExtent())
-        self._validator = _make_motion_validator(si, me)
+        self._validator = make_motion_validator(si, me)
         si.setMotionValidator(self._validator)
         si.setup()
         self.si = si
@@ -322,7 +322,7 @@ class _Planning:
         return self.model.valid(q, PLAN_LOWER, PLAN_UPPER)
 
     def _state_valid(self, state) -> bool:
-        return bool(self.valid(_to_array(state)[None])[0])
+        return bool(self.valid(ompl_state_to_array(state)[None])[0])
 
     def motion_valid(self, a: np.ndarray, b: np.ndarray) -> bool:
         """Whether the straight joint-space motion from ``a`` (valid) to ``b`` is valid: the states
@@ -340,7 +340,7 @@ class _Planning:
 
         cfg = self.config
         t0 = time.perf_counter()
-        _seed_ompl(seed)  # before the planner and everything it allocates
+        seed_ompl(seed)  # before the planner and everything it allocates
         pdef = ob.ProblemDefinition(self.si)
         for i in range(N_JOINTS):
             self._start[i] = float(start[i])
@@ -377,19 +377,19 @@ class _Planning:
             # One motion check per step, at most one step per waypoint; its RNG was created after
             # the re-seeding above, so it is as deterministic as the planner.
             og.PathSimplifier(self.si).reduceVertices(path, path.getStateCount())
-        waypoints = np.array([_to_array(st) for st in path.getStates()])
+        waypoints = np.array([ompl_state_to_array(st) for st in path.getStates()])
         planner.clear()
         return waypoints, exact, time.perf_counter() - t0
 
 
-def _make_motion_validator(si, planning: "weakref.ref[_Planning]"):
+def make_motion_validator(si, planning: "weakref.ref[_Planning]"):
     from ompl import base as ob
 
     class _BatchMotionValidator(ob.MotionValidator):
         """Checks a whole motion as one numpy batch instead of one OMPL callback per state."""
 
         def checkMotion(self, s1, s2, *last_valid) -> bool:  # noqa: N802 - OMPL's name
-            return planning().motion_valid(_to_array(s1), _to_array(s2))
+            return planning().motion_valid(ompl_state_to_array(s1), ompl_state_to_array(s2))
 
     return _BatchMotionValidator(si)
 
@@ -546,7 +546,7 @@ def sample_configurations(spec: "SceneSpec", rng: np.random.Generator,
     picked: list[np.ndarray] = []
     n_picked = rejected = attempted = solved = 0
     planning_time = 0.0
-    with _ompl_log_level("LOG_WARN"):
+    with ompl_log_level("LOG_WARN"):
         while n_picked < n_path and attempted < cfg.max_plans and len(targets):
             goal = _draw_goal(pool, targets, rng, cfg)
             if goal is None:

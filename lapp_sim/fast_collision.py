@@ -51,7 +51,7 @@ class _Segment:
 
 
 @functools.lru_cache(maxsize=1)
-def _segments() -> tuple[_Segment, ...]:
+def arm_segments() -> tuple[_Segment, ...]:
     """The arm's collision primitives as segments, those contained in another one left out."""
     out = []
     for link in LINK_NAMES:
@@ -127,7 +127,7 @@ class ArmCollisionModel:
         self.base_pose = np.eye(4) if base_pose is None else np.asarray(base_pose, dtype=np.float64)
         self.table_top_z = float(table_top_z)
         self.margin = float(margin)
-        segs = _segments()
+        segs = arm_segments()
         self._segs = segs
         # Per-joint constant part RotX(alpha) TransX(a) of each DH step.
         self._const = np.zeros((N_JOINTS, 4, 4))

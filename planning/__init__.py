@@ -4,8 +4,14 @@ the reach/push tasks with their ground-truth success checks, Rerun logging and a
 ``python -m planning.run --help`` runs the tasks; see ``planning/README.md``.
 """
 
-from planning.collision import (CollisionFunction, ConstraintValues, GroundTruthCollision, GroundTruthConfig,
-                                LacoCollision, allowed_for_prompt)
+from planning.collision import (
+                                CollisionFunction,
+                                ConstraintValues,
+                                GroundTruthCollision,
+                                GroundTruthConfig,
+                                LacoCollision,
+                                allowed_for_prompt,
+)
 
 __all__ = ["CollisionFunction", "ConstraintValues", "GroundTruthCollision", "GroundTruthConfig", "LacoCollision",
            "allowed_for_prompt"]

@@ -80,7 +80,7 @@ class CollisionFunction(Protocol):
     def constraints(self, q) -> ConstraintValues: ...
 
 
-def allowed_for_prompt(spec: "SceneSpec", prompt: str) -> tuple[int, ...]:
+def allowed_for_prompt(spec: SceneSpec, prompt: str) -> tuple[int, ...]:
     """Indices of the scene objects the prompt allows, by the dataset's labelling rules."""
     from lapp_sim.catalog import vocabulary
 
@@ -92,8 +92,11 @@ def allowed_for_prompt(spec: "SceneSpec", prompt: str) -> tuple[int, ...]:
 
 @dataclass(frozen=True)
 class GroundTruthConfig:
-    d_safe: float = 0.02
-    """TrajOpt's safety distance (m): the constraint is ``d_safe - dist(q) <= 0`` per forbidden body."""
+    d_safe: float = 0.03
+    """TrajOpt's safety distance (m): the constraint is ``d_safe - dist(q) <= 0`` per forbidden body.
+    TrajOpt stops once every row is within ``ctol`` (1 cm), i.e. 2 cm clear at the constrained states;
+    with 2 cm (1 cm after ``ctol``) a 0.4 rad segment dipped 2 mm into an object between its sub-steps
+    (1 of 40 reach problems); with 3 cm: 165/165 (the same as 6 sub-steps at 2 cm, at 35 states per call)."""
     check_distance: float = 0.10
     """Distances (and gradients) are exact below this (m), reported as this above it: bodies
     further away are inactive in the constraint (``d_safe - check_distance < 0``) and cost time."""
@@ -122,7 +125,7 @@ class GroundTruthCollision:
 
     name = "ground_truth"
 
-    def __init__(self, spec: "SceneSpec", prompt: str = "", config: GroundTruthConfig | None = None,
+    def __init__(self, spec: SceneSpec, prompt: str = "", config: GroundTruthConfig | None = None,
                  allowed: tuple[int, ...] | None = None):
         from lapp_sim.world import World, WorldConfig
 
@@ -153,7 +156,7 @@ class GroundTruthCollision:
     def close(self) -> None:
         self.world.close()
 
-    def __enter__(self) -> "GroundTruthCollision":
+    def __enter__(self) -> GroundTruthCollision:
         return self
 
     def __exit__(self, *exc) -> None:
@@ -294,7 +297,7 @@ class LacoCollision:
     name = "laco"
     n_constraints = 1
 
-    def __init__(self, predictor: "ConditionedPredictor", prompt: str = "", threshold: float = 0.5,
+    def __init__(self, predictor: ConditionedPredictor, prompt: str = "", threshold: float = 0.5,
                  constraint: str = "prob"):
         if not 0.0 < threshold < 1.0:
             raise ValueError(f"LacoCollision.threshold must be in (0, 1); got {threshold}")
@@ -308,8 +311,8 @@ class LacoCollision:
         self.states_queried = 0
 
     @classmethod
-    def from_model(cls, model: "LacoModel", image: np.ndarray, prompt: str, chunk_size: int | None = None,
-                   **kwargs) -> "LacoCollision":
+    def from_model(cls, model: LacoModel, image: np.ndarray, prompt: str, chunk_size: int | None = None,
+                   **kwargs) -> LacoCollision:
         """Condition ``model`` once on ``image`` (H x W x 3 uint8) and ``prompt``."""
         image = np.asarray(image)
         if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
@@ -318,8 +321,8 @@ class LacoCollision:
         return cls(model.condition(image, prompt, chunk_size=chunk_size), prompt=prompt, **kwargs)
 
     @classmethod
-    def from_scene(cls, model: "LacoModel", spec: "SceneSpec", prompt: str, world: "World | None" = None,
-                   **kwargs) -> "LacoCollision":
+    def from_scene(cls, model: LacoModel, spec: SceneSpec, prompt: str, world: World | None = None,
+                   **kwargs) -> LacoCollision:
         """Render the scene's camera image (robot at home, as in the dataset) and condition on it."""
         return cls.from_model(model, scene_image(spec, world), prompt, **kwargs)
 
@@ -351,7 +354,7 @@ class LacoCollision:
         return ConstraintValues(value=value[:, None], grad=(g / (pc * (1.0 - pc))[:, None])[:, None, :])
 
 
-def scene_image(spec: "SceneSpec", world: "World | None" = None) -> np.ndarray:
+def scene_image(spec: SceneSpec, world: World | None = None) -> np.ndarray:
     """The scene's camera image (H x W x 3 uint8) with the robot at its home configuration."""
     from lapp_sim.render import render, render_spec
 

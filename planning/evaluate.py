@@ -10,13 +10,13 @@
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
+from lapp_sim.xarm7 import JOINT_LOWER, JOINT_UPPER
 from planning.path import densify
 from planning.physics import PhysicsConfig, execute_path
-from lapp_sim.xarm7 import JOINT_LOWER, JOINT_UPPER
 
 
 @dataclass(frozen=True)
@@ -25,7 +25,7 @@ class JudgeConfig:
     """Largest joint step (rad) between densely checked states."""
     endpoint_tolerance: float = 1e-4
     push_distance: float = 0.05
-    physics: PhysicsConfig = PhysicsConfig()
+    physics: PhysicsConfig = field(default_factory=PhysicsConfig)
 
 
 @dataclass

@@ -11,8 +11,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from planning.robot import RobotModel
 from lapp_sim.xarm7 import N_JOINTS
+from planning.robot import RobotModel
 
 DOWN = np.array([0.0, 0.0, -1.0])
 

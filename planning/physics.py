@@ -15,8 +15,8 @@ from dataclasses import dataclass, field
 import numpy as np
 import pybullet as pb
 
-from planning.path import densify
 from lapp_sim.xarm7 import N_JOINTS
+from planning.path import densify
 
 
 @dataclass(frozen=True)

@@ -34,18 +34,18 @@ import json
 import logging
 import math
 import zlib
+from collections.abc import Iterator, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Iterator, Sequence
 
 import numpy as np
 
 from lapp_data.scene import SceneSpec
+from lapp_sim.xarm7 import HOME, N_JOINTS, TOOL_RADIUS
 from planning.collision import GroundTruthCollision, GroundTruthConfig, allowed_for_prompt
 from planning.ik import DOWN, IKConfig, solve_ik
 from planning.path import densify, straight_line
 from planning.robot import RobotModel
-from lapp_sim.xarm7 import HOME, N_JOINTS, TOOL_RADIUS
 
 log = logging.getLogger(__name__)
 
@@ -66,11 +66,11 @@ class ProblemConfig:
     """The start-goal difference of any joint is at most this share of ``(n_waypoints-1) * max_step``."""
     clearance: float = 0.03
     """Start and goal keep this far (m) from every object and from the table (push: from all but the target)."""
-    min_penetration: float = 0.01
+    min_penetration: float = 0.03
     """The straight path must penetrate its blocking object at least this deep (m)."""
     check_step: float = 0.02
     """Joint spacing (rad) of the dense checks during generation."""
-    reach_height: tuple[float, float] = (0.45, 0.8)
+    reach_height: tuple[float, float] = (0.3, 0.7)
     """Reach: tool-tip height range as a fraction of the target's height."""
     reach_min_height: float = 0.04
     reach_gap: tuple[float, float] = (0.03, 0.07)
@@ -125,7 +125,7 @@ class Problem:
                     info=self.info)
 
     @staticmethod
-    def from_dict(d: dict) -> "Problem":
+    def from_dict(d: dict) -> Problem:
         return Problem(problem_id=d["problem_id"], task=d["task"], seed=int(d["seed"]), scene_id=d["scene_id"],
                        scene=SceneSpec.from_dict(d["scene"]), prompt=d["prompt"], allowed=tuple(d["allowed"]),
                        start=np.asarray(d["start"]), goal=np.asarray(d["goal"]), init=np.asarray(d["init"]),
@@ -156,13 +156,37 @@ def scenes_from_shards(directory: Path | str) -> list[tuple[str, SceneSpec]]:
     return sorted(out, key=lambda x: x[0])
 
 
+def shard_image(directory: Path | str, scene_id: str) -> np.ndarray | None:
+    """The first camera image (``image_id`` 0) of ``scene_id`` in a shard directory, H x W x 3 uint8."""
+    import io
+
+    import pyarrow.parquet as pq
+    from PIL import Image
+
+    for f in sorted(Path(directory).glob("images-*.parquet")):
+        table = pq.read_table(f, columns=["scene_id", "image_id", "data"],
+                              filters=[("scene_id", "=", scene_id)])
+        if table.num_rows:
+            table = table.sort_by([("image_id", "ascending")])
+            data = table.column("data")[0].as_py()
+            return np.array(Image.open(io.BytesIO(data)).convert("RGB"), dtype=np.uint8)
+    return None
+
+
 class SceneSource:
     """Scenes for problems: a fixed list (from shards), or fresh held-out-class scenes by seed."""
 
-    def __init__(self, scenes: Sequence[tuple[str, SceneSpec]] | None = None, sampler_config=None):
+    def __init__(self, scenes: Sequence[tuple[str, SceneSpec]] | None = None, sampler_config=None,
+                 shard_dir: Path | str | None = None):
         self.scenes = list(scenes) if scenes is not None else None
         self._sampler = None
         self._sampler_config = sampler_config
+        self.shard_dir = shard_dir
+        """Where the scenes came from: their recorded camera images are read from there."""
+
+    def image(self, scene_id: str) -> np.ndarray | None:
+        """The dataset's camera image of a shard scene (None for sampled scenes: render them)."""
+        return shard_image(self.shard_dir, scene_id) if self.shard_dir is not None else None
 
     def get(self, key: int) -> tuple[str, SceneSpec]:
         if self.scenes is not None:
@@ -439,5 +463,14 @@ def problem_config_dict(config: ProblemConfig) -> dict:
     return asdict(config)
 
 
-__all__ = ["N_JOINTS", "Problem", "ProblemConfig", "ProblemGenerationError", "ProblemGenerator", "SceneSource",
-           "TASKS", "naming_prompt", "scenes_from_shards"]
+__all__ = [
+    "N_JOINTS",
+    "TASKS",
+    "Problem",
+    "ProblemConfig",
+    "ProblemGenerationError",
+    "ProblemGenerator",
+    "SceneSource",
+    "naming_prompt",
+    "scenes_from_shards",
+]

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from lapp_sim.configurations import PLAN_LOWER, PLAN_UPPER
-from lapp_sim.fast_collision import ArmCollisionModel, _segments
+from lapp_sim.fast_collision import ArmCollisionModel, arm_segments
 from lapp_sim.xarm7 import JOINT_LOWER, JOINT_UPPER, N_JOINTS, TOOL_LENGTH
 
 
@@ -70,7 +70,7 @@ class RobotModel:
     def capsules(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The arm's collision primitives for one configuration: endpoints P x 3 (p0, p1), radii P."""
         frames = self.arm.frames(np.atleast_2d(q))[0]
-        segs = _segments()
+        segs = arm_segments()
         p0 = np.array([frames[s.frame] @ np.append(s.p0, 1.0) for s in segs])[:, :3]
         p1 = np.array([frames[s.frame] @ np.append(s.p1, 1.0) for s in segs])[:, :3]
         return p0, p1, np.array([s.radius for s in segs])

@@ -23,11 +23,11 @@ from typing import Literal
 
 import numpy as np
 
+from lapp_sim.configurations import make_motion_validator, ompl_log_level, seed_ompl, ompl_state_to_array
+from lapp_sim.xarm7 import N_JOINTS
 from planning.collision import CollisionFunction
 from planning.robot import RobotModel
 from planning.types import PlanResult
-from lapp_sim.configurations import _make_motion_validator, _ompl_log_level, _seed_ompl, _to_array
-from lapp_sim.xarm7 import N_JOINTS
 
 
 @dataclass(frozen=True)
@@ -76,7 +76,7 @@ class SamplingPlanner:
         me = weakref.ref(self)  # OMPL holds the callbacks from C++: no strong cycle through them
         si.setStateValidityChecker(lambda state: me()._state_valid(state))
         si.setStateValidityCheckingResolution(self.config.motion_resolution / space.getMaximumExtent())
-        self._validator = _make_motion_validator(si, me)
+        self._validator = make_motion_validator(si, me)
         si.setMotionValidator(self._validator)
         si.setup()
         self.si = si
@@ -94,7 +94,7 @@ class SamplingPlanner:
 
     def _state_valid(self, state) -> bool:
         self.state_checks += 1
-        return bool(self.valid(_to_array(state)[None])[0])
+        return bool(self.valid(ompl_state_to_array(state)[None])[0])
 
     def motion_valid(self, a: np.ndarray, b: np.ndarray) -> bool:
         """The straight motion ``a`` (valid) -> ``b``: states every ``motion_resolution``, ``b`` included,
@@ -121,8 +121,8 @@ class SamplingPlanner:
             return PlanResult(path=np.stack([start, goal]), status="invalid_" + "_".join(bad), solved=False,
                               plan_time=time.perf_counter() - t0, info=info)
         checks0 = self.motion_checks
-        with _ompl_log_level("LOG_WARN"):
-            _seed_ompl(cfg.seed)
+        with ompl_log_level("LOG_WARN"):
+            seed_ompl(cfg.seed)
             pdef = ob.ProblemDefinition(self.si)
             for i in range(N_JOINTS):
                 self._start[i] = float(start[i])
@@ -145,7 +145,9 @@ class SamplingPlanner:
 
             def out_of_budget() -> bool:
                 used[0] += 1
-                if cfg.planner == "rrtstar" and budget[0] > used[0] + improve and pdef.hasExactSolution():
+                # RRT* hands its path to the problem definition only when solve() returns: ask its best cost
+                if (cfg.planner == "rrtstar" and budget[0] > used[0] + improve
+                        and math.isfinite(planner.bestCost().value())):
                     budget[0] = used[0] + improve  # found: improve a while, then stop
                 return used[0] > budget[0]
 
@@ -158,7 +160,7 @@ class SamplingPlanner:
                 solution = pdef.getSolutionPath()
                 if cfg.simplify and solution.getStateCount() > 2:
                     og.PathSimplifier(self.si).reduceVertices(solution, solution.getStateCount())
-                path = np.array([_to_array(st) for st in solution.getStates()])
+                path = np.array([ompl_state_to_array(st) for st in solution.getStates()])
                 status = "exact" if exact else "approximate"
             planner.clear()
         if status == "exact":

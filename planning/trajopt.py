@@ -43,11 +43,11 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
+from lapp_sim.xarm7 import JOINT_LOWER, JOINT_UPPER, N_JOINTS
 from planning.collision import CollisionFunction
 from planning.path import straight_line
 from planning.robot import RobotModel
 from planning.types import PlanResult
-from lapp_sim.xarm7 import JOINT_LOWER, JOINT_UPPER, N_JOINTS
 
 log = logging.getLogger(__name__)
 
@@ -157,6 +157,21 @@ class ConvexSubproblem:
         self.n_solves = 0
         ConvexSubproblem.builds += 1
 
+    def compile(self, solver: str) -> float:
+        """Solve once with neutral parameters so that cvxpy's one-time DPP compilation happens now,
+        not inside the first plan; returns the seconds it took."""
+        t0 = time.perf_counter()
+        T, m = self.shape
+        self.W0.value = np.zeros((m, N_JOINTS))
+        self.W1.value = np.zeros((m, N_JOINTS))
+        self.b.value = -np.ones(m)
+        self.xk.value = np.zeros((T, N_JOINTS))
+        self.trust.value, self.mu.value = 1.0, 1.0
+        self.start.value = self.goal.value = np.zeros(N_JOINTS)
+        self.problem.solve(solver=solver)
+        self.compile_time = time.perf_counter() - t0
+        return self.compile_time
+
     def solve(self, solver: str, max_iters: int) -> tuple[np.ndarray | None, float, str]:
         """Solve with the current parameter values: (X or None, model value, status)."""
         import cvxpy as cp
@@ -176,13 +191,14 @@ _SUBPROBLEMS: dict[tuple, ConvexSubproblem] = {}
 
 
 def subproblem_for(n_waypoints: int, rows_t: np.ndarray, lower: np.ndarray, upper: np.ndarray,
-                   max_step: float) -> ConvexSubproblem:
-    """The cached subproblem of this shape (built on first use)."""
+                   max_step: float, solver: str = "ECOS") -> ConvexSubproblem:
+    """The cached subproblem of this shape (built and compiled on first use)."""
     key = (n_waypoints, tuple(int(t) for t in rows_t), tuple(np.round(lower, 9)), tuple(np.round(upper, 9)),
            float(max_step))
     sub = _SUBPROBLEMS.get(key)
     if sub is None:
         sub = _SUBPROBLEMS[key] = ConvexSubproblem(n_waypoints, rows_t, lower, upper, max_step)
+        sub.compile(solver)
     return sub
 
 
@@ -209,7 +225,7 @@ class TrajOpt:
         self.n_rows_per_state = collision.n_constraints + (1 if cfg.self_collision else 0)
         rows_t = np.repeat(self.t_idx, self.n_rows_per_state)
         self.lower, self.upper = JOINT_LOWER.copy(), JOINT_UPPER.copy()
-        self.subproblem = subproblem_for(cfg.n_waypoints, rows_t, self.lower, self.upper, cfg.max_step)
+        self.subproblem = subproblem_for(cfg.n_waypoints, rows_t, self.lower, self.upper, cfg.max_step, cfg.solver)
         self.evaluations = 0
 
     # -- pieces ------------------------------------------------------------------------------

@@ -1,0 +1,69 @@
+"""``python -m planning.plan_eval``: the planning evaluation matrix, for the DVC stage ``plan_eval``.
+
+    python -m planning.plan_eval --problems 10 --seed 0 --workers 2 --out outputs/plan_eval \
+        [--model models/laco_quick] [--scenes datasets/shards]
+
+Every task (``reach_nolang``, ``reach_1lang``, ``push_1lang``) is planned by every combination of
+``--planners`` (default ``trajopt,rrtconnect``) with the ground truth, and with LAPP-TrajOpt on
+LACO when ``--model`` is given, on the same seeded problems. Writes ``<out>/metrics.json``
+(success rate and plan times per task and combination, the DVC metrics), ``<out>/success_table.md``
+and one ``planning.run``-style directory per combination, ``<out>/<task>-<planner>-<collision>/``
+(results, summary, config and the Rerun recordings).
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import os
+import sys
+import time
+from pathlib import Path
+
+os.environ.setdefault("RERUN_ANALYTICS", "0")
+
+from planning.problems import TASKS
+from planning.run import add_common_arguments, config_from_args
+from planning.runner import PLANNERS, _write_json, run_matrix, success_table, summarise, versions
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m planning.plan_eval", description=__doc__.split("\n\n")[0])
+    parser.add_argument("--tasks", default=",".join(TASKS), help="comma-separated tasks (default: all three)")
+    parser.add_argument("--planners", default="trajopt,rrtconnect",
+                        help=f"comma-separated planners with the ground truth (from {', '.join(PLANNERS)})")
+    parser.add_argument("--laco-planners", default="trajopt",
+                        help="comma-separated planners with LACO (only with --model; default trajopt)")
+    parser.add_argument("--metrics", type=Path, default=None, help="metrics JSON (default <out>/metrics.json)")
+    add_common_arguments(parser)
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
+                        format="%(levelname)s %(name)s: %(message)s")
+    cfg = config_from_args(args)
+    tasks = [t for t in args.tasks.split(",") if t]
+    combos = [(p, "ground_truth") for p in args.planners.split(",") if p]
+    if args.model is not None:
+        combos += [(p, "laco") for p in args.laco_planners.split(",") if p]
+    t0 = time.perf_counter()
+    rows = run_matrix(tasks, combos, cfg, args.out)
+    wall = time.perf_counter() - t0
+    summaries = [summarise([r for r in rows if r["task"] == t and r["planner"] == p and r["collision"] == k], t, p, k)
+                 for t in tasks for p, k in combos]
+    metrics = {t: {f"{s['planner']}-{s['collision']}": {key: s[key] for key in
+                   ("problems", "successes", "success_rate", "planner_solved_rate", "median_plan_time",
+                    "mean_plan_time", "p90_plan_time", "max_plan_time")}
+                   for s in summaries if s["task"] == t} for t in tasks}
+    metrics["wall_time_s"] = wall
+    metrics["problems_per_task"] = cfg.problems
+    metrics["seed"] = cfg.seed
+    _write_json(args.metrics or args.out / "metrics.json", metrics)
+    (args.out / "success_table.md").write_text(success_table(summaries))
+    _write_json(args.out / "run.json", dict(argv=sys.argv[1:] if argv is None else argv, versions=versions(),
+                                            wall_time_s=wall))
+    sys.stdout.write(success_table(summaries))
+    sys.stdout.write(f"wall time {wall:.1f} s\n")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,162 @@
+"""One Rerun recording (``.rrd``) per planned problem; ``rerun DIR/<problem_id>.rrd`` opens it.
+
+Written with a ``RecordingStream`` saved to a file (``save``): no viewer is spawned, no server
+is contacted, and analytics are off (``RERUN_ANALYTICS=0``). Entity paths (``ENTITY_PATHS``):
+
+- ``prompt``: the prompt, the task and the verdict (markdown);
+- ``scene/image``: the camera image LACO is conditioned on;
+- ``world/table``, ``world/objects/<i>``: the scene, objects green where the prompt allows
+  them, red where they are forbidden, ``world/labels`` names them;
+- ``world/robot``: the arm's collision capsules along the path (timeline ``path_step``);
+  ``world/tool_path`` / ``world/init_tool_path``: the tool tip along the final and the initial path;
+- ``collision/ground_truth`` (1 = forbidden collision, the label ``y_l``) and
+  ``collision/laco_prob`` (LACO's probability, when a model is given) per waypoint
+  (timeline ``waypoint``), with ``collision/min_distance`` to a forbidden body (m);
+- ``trajopt/merit``, ``trajopt/trust_size``, ``trajopt/violation``, ``trajopt/solve_time``:
+  TrajOpt's iterations (timeline ``iteration``).
+"""
+
+from __future__ import annotations
+
+import os
+import uuid
+from pathlib import Path
+
+import numpy as np
+
+os.environ.setdefault("RERUN_ANALYTICS", "0")
+
+ENTITY_PATHS = ("prompt", "scene/image", "world/table", "world/objects", "world/labels", "world/robot",
+                "world/tool_path", "world/init_tool_path", "collision/ground_truth", "collision/laco_prob",
+                "collision/min_distance", "trajopt/merit", "trajopt/trust_size", "trajopt/violation",
+                "trajopt/solve_time")
+
+ALLOWED_RGBA = (40, 190, 70, 230)
+FORBIDDEN_RGBA = (215, 50, 45, 230)
+ROBOT_RGBA = (200, 200, 210, 255)
+MAX_ROBOT_FRAMES = 60
+
+
+def _blueprint():
+    import rerun.blueprint as rrb
+
+    return rrb.Blueprint(
+        rrb.Horizontal(
+            rrb.Spatial3DView(origin="world", name="scene and path"),
+            rrb.Vertical(
+                rrb.Spatial2DView(origin="scene", name="camera image"),
+                rrb.TimeSeriesView(origin="collision", name="collision per waypoint"),
+                rrb.TimeSeriesView(origin="trajopt", name="TrajOpt iterations"),
+                rrb.TextDocumentView(origin="prompt", name="prompt"),
+            ),
+            column_shares=[3, 2],
+        ),
+        collapse_panels=True,
+    )
+
+
+def _quat_from_z(direction: np.ndarray) -> np.ndarray:
+    """Unit quaternion (x, y, z, w) turning +z onto ``direction``."""
+    z = np.array([0.0, 0.0, 1.0])
+    d = direction / max(np.linalg.norm(direction), 1e-12)
+    c = float(z @ d)
+    if c < -1.0 + 1e-9:
+        return np.array([1.0, 0.0, 0.0, 0.0])
+    axis = np.cross(z, d)
+    q = np.array([*axis, 1.0 + c])
+    return q / np.linalg.norm(q)
+
+
+def write_recording(path: Path | str, problem, result, verdict=None, *, image: np.ndarray | None = None,
+                    world=None, robot=None, gt_flags: np.ndarray | None = None,
+                    gt_distance: np.ndarray | None = None, laco_prob: np.ndarray | None = None,
+                    planner: str = "", collision: str = "") -> Path:
+    """Write ``path`` (.rrd) for one problem and its plan (see the module docstring)."""
+    import rerun as rr
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    rid = uuid.uuid5(uuid.NAMESPACE_URL, f"lapp-planning/{problem.problem_id}/{planner}/{collision}")
+    rec = rr.RecordingStream("lapp_planning", recording_id=rid, send_properties=True)
+    tmp = path.with_suffix(f".rrd.{os.getpid()}.tmp")
+    rec.save(str(tmp), default_blueprint=_blueprint())
+
+    names = [f"{i} {o.colour} {o.category}" for i, o in enumerate(problem.scene.objects)]
+    allowed = set(problem.allowed)
+    lines = [f"# {problem.problem_id}", "", f"**prompt:** `{problem.prompt or '(empty: nothing allowed)'}`", "",
+             f"task `{problem.task}`, planner `{planner}`, collision function `{collision}`", "",
+             "objects: " + ", ".join(f"{n} ({'allowed' if i in allowed else 'forbidden'})" for i, n in enumerate(names))]
+    if verdict is not None:
+        lines += ["", (f"**success:** {verdict.success} ({verdict.reason}); planner status `{result.status}`, "
+                       f"{result.plan_time:.3f} s")]
+        if verdict.push:
+            lines.append(f"push: {verdict.push['displacement'] * 100:.1f} cm, other contacts "
+                         f"{verdict.push['other_contacts']}")
+    rec.log("prompt", rr.TextDocument("\n".join(lines), media_type=rr.MediaType.MARKDOWN), static=True)
+    if image is not None:
+        rec.log("scene/image", rr.Image(np.asarray(image)), static=True)
+
+    rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+    table = problem.scene.table
+    top = np.asarray(table.pose.position)
+    rec.log("world/table", rr.Boxes3D(centers=[top - [0.0, 0.0, table.size[2] / 2.0]],
+                                      half_sizes=[np.asarray(table.size) / 2.0],
+                                      colors=[(*(int(255 * c) for c in table.rgb), 255)],
+                                      fill_mode=rr.components.FillMode.Solid), static=True)
+    if world is not None:
+        from lapp_data.scene import Pose
+
+        label_points = []
+        for i, (obj, geom) in enumerate(zip(problem.scene.objects, world.geometries)):
+            mesh = geom.to_trimesh()
+            t = Pose(obj.pose.position, obj.pose.orientation).matrix()
+            v = mesh.vertices @ t[:3, :3].T + t[:3, 3]
+            n = mesh.vertex_normals @ t[:3, :3].T
+            rec.log(f"world/objects/{i}", rr.Mesh3D(vertex_positions=v, triangle_indices=mesh.faces, vertex_normals=n,
+                                                   albedo_factor=ALLOWED_RGBA if i in allowed else FORBIDDEN_RGBA),
+                    static=True)
+            label_points.append([v[:, 0].mean(), v[:, 1].mean(), v[:, 2].max() + 0.03])
+        if label_points:
+            rec.log("world/labels", rr.Points3D(label_points, labels=names, radii=0.005,
+                                                colors=[ALLOWED_RGBA if i in allowed else FORBIDDEN_RGBA
+                                                        for i in range(len(names))]), static=True)
+
+    if robot is not None:
+        from planning.path import densify
+
+        dense = densify(result.path, 0.02)
+        rec.log("world/tool_path", rr.LineStrips3D([robot.tool_tip(dense)], colors=[(30, 120, 230, 255)],
+                                                   radii=0.004), static=True)
+        init = densify(problem.init, 0.02)
+        rec.log("world/init_tool_path", rr.LineStrips3D([robot.tool_tip(init)], colors=[(240, 170, 30, 255)],
+                                                        radii=0.003), static=True)
+        frames = dense[np.unique(np.linspace(0, len(dense) - 1, min(len(dense), MAX_ROBOT_FRAMES)).round().astype(int))]
+        for k, q in enumerate(frames):
+            p0, p1, radii = robot.capsules(q)
+            axis = p1 - p0
+            lengths = np.linalg.norm(axis, axis=1)
+            quats = [_quat_from_z(a) if l > 1e-9 else np.array([0.0, 0.0, 0.0, 1.0]) for a, l in zip(axis, lengths)]
+            rec.set_time("path_step", sequence=k)
+            rec.log("world/robot", rr.Capsules3D(lengths=lengths, radii=radii, translations=p0, quaternions=quats,
+                                                 colors=[ROBOT_RGBA] * len(radii)))
+
+    for k in range(len(result.path)):
+        rec.set_time("waypoint", sequence=k)
+        if gt_flags is not None:
+            rec.log("collision/ground_truth", rr.Scalars(float(gt_flags[k])))
+        if laco_prob is not None:
+            rec.log("collision/laco_prob", rr.Scalars(float(laco_prob[k])))
+        if gt_distance is not None:
+            rec.log("collision/min_distance", rr.Scalars(float(gt_distance[k])))
+
+    for row in result.iterations:
+        rec.set_time("iteration", sequence=int(row["iteration"]))
+        for key, entity in (("merit", "trajopt/merit"), ("trust_size", "trajopt/trust_size"),
+                            ("violation", "trajopt/violation"), ("solve_time", "trajopt/solve_time")):
+            value = row.get(key)
+            if value is not None and np.isfinite(value):
+                rec.log(entity, rr.Scalars(float(value)))
+    rec.flush()
+    rec.disconnect()
+    os.replace(tmp, path)
+    return path
