@@ -30,6 +30,7 @@ padding tokens are exact no-ops and are trimmed before the transformer.
 
 from __future__ import annotations
 
+import abc
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Literal
@@ -320,7 +321,7 @@ def _unbatch(x: torch.Tensor, ndim: int, name: str) -> torch.Tensor:
                      f"{tuple(x.shape)} (condition once per (image, prompt))")
 
 
-class ConditionedPredictor:
+class ConditionedPredictor(abc.ABC):
     """LACO conditioned on one (image, prompt): query it with batches of configurations.
 
     ``q`` may be a numpy array or a torch tensor (or a nested list) of float32/float64,
@@ -333,8 +334,9 @@ class ConditionedPredictor:
         self.network = network
         self.chunk_size = chunk_size
 
-    def _logits(self, q: torch.Tensor) -> LacoLogits:  # pragma: no cover - abstract
-        raise NotImplementedError
+    @abc.abstractmethod
+    def _logits(self, q: torch.Tensor) -> LacoLogits:
+        """Logits for validated states (cached or full-sequence, per subclass)."""
 
     def _chunks(self, q: torch.Tensor) -> list[torch.Tensor]:
         n = self.chunk_size or max(len(q), 1)

@@ -11,6 +11,7 @@ writes through ``.data`` do not, so call :meth:`refresh_fingerprint` after those
 
 from __future__ import annotations
 
+import abc
 import hashlib
 import json
 from typing import Any
@@ -40,7 +41,7 @@ def _versions(module: nn.Module) -> tuple[int, ...]:
     return tuple(t._version for t in module.state_dict(keep_vars=True).values())
 
 
-class _TokenEncoder(nn.Module):
+class _TokenEncoder(nn.Module, abc.ABC):
     """Shared plumbing: freezing and the fingerprint. Subclasses set ``self.tower`` (the module
     whose weights define the outputs), ``kind``, ``name`` and ``identity`` (the config that,
     with the weights, determines the outputs) and call :meth:`_finish_build`."""
@@ -178,8 +179,9 @@ class ImageEncoder(_TokenEncoder):
                              f"(use .preprocess), got {tuple(pixels.shape)}.")
         return self._run(self._tokens, pixels)
 
+    @abc.abstractmethod
     def _tokens(self, pixels: torch.Tensor) -> torch.Tensor:
-        raise NotImplementedError
+        """The tower's forward: pixels -> tokens (each backbone family defines it)."""
 
 
 class TextEncoder(_TokenEncoder):
@@ -206,8 +208,9 @@ class TextEncoder(_TokenEncoder):
             raise ValueError(f"{self.name}: prompts is empty; pass at least one (possibly empty) prompt.")
         return self._run(self._tokens, list(prompts))
 
+    @abc.abstractmethod
     def _tokens(self, prompts: list[str]) -> tuple[torch.Tensor, torch.Tensor]:
-        raise NotImplementedError
+        """The tower's forward: prompts -> (tokens, mask) (each backbone family defines it)."""
 
     def _device(self) -> torch.device:
         for t in self.tower.parameters():
