@@ -289,9 +289,10 @@ class World:
         cap = self.config.distance_cap
         dist = np.full((len(q), len(bodies)), cap, dtype=np.float64)
         grad = np.zeros((len(q), len(bodies), N_JOINTS), dtype=np.float64)
-        zeros = [0.0] * N_JOINTS
         for row, config in enumerate(q):
             self.set_joints(config)
+            joints = [float(v) for v in config]
+            frames: dict[int, tuple] = {}
             for col, body in enumerate(bodies):
                 points = pb.getClosestPoints(self.robot, body, cap, physicsClientId=self.client)
                 points = [pt for pt in points if pt[3] != BASE_LINK]
@@ -299,16 +300,26 @@ class World:
                     continue
                 best = min(points, key=lambda pt: pt[8])
                 dist[row, col] = best[8]
-                link = best[3]
-                state = pb.getLinkState(self.robot, link, computeForwardKinematics=True, physicsClientId=self.client)
-                com_pos, com_orn = state[0], state[1]
-                inv_pos, inv_orn = pb.invertTransform(com_pos, com_orn)
-                local, _ = pb.multiplyTransforms(inv_pos, inv_orn, best[5], [0, 0, 0, 1])
-                jac_lin, _ = pb.calculateJacobian(self.robot, link, list(local), [float(v) for v in config], zeros,
-                                                  zeros, physicsClientId=self.client)
-                grad[row, col] = np.asarray(best[7]) @ np.asarray(jac_lin)
+                grad[row, col] = self.contact_gradient(best, joints, frames)
         self.set_joints(np.asarray(self.spec.robot.home))
         return DistanceGradients(distance=dist, gradient=grad)
+
+    def contact_gradient(self, point: tuple, joints: list[float], frames: dict[int, tuple]) -> np.ndarray:
+        """``d dist / dq`` of one ``getClosestPoints`` result whose body A is the robot.
+
+        ``n . J_k(p)`` with ``p`` on robot link ``k`` and ``n`` the normal from the other body
+        towards the robot. The robot must be set to ``joints``; ``frames`` caches each link's
+        inverse centre-of-mass pose for this configuration (pass a fresh dict per config).
+        """
+        link = point[3]
+        if link not in frames:
+            state = pb.getLinkState(self.robot, link, computeForwardKinematics=True, physicsClientId=self.client)
+            frames[link] = pb.invertTransform(state[0], state[1])
+        inv_pos, inv_orn = frames[link]
+        local, _ = pb.multiplyTransforms(inv_pos, inv_orn, point[5], [0, 0, 0, 1])
+        zeros = [0.0] * N_JOINTS
+        jac, _ = pb.calculateJacobian(self.robot, link, list(local), joints, zeros, zeros, physicsClientId=self.client)
+        return np.asarray(point[7]) @ np.asarray(jac)
 
     def object_poses(self) -> list[tuple[tuple[float, ...], tuple[float, ...]]]:
         return [pb.getBasePositionAndOrientation(b, physicsClientId=self.client) for b in self.objects]

@@ -202,7 +202,6 @@ class GroundTruthCollision:
         slot = {link: k for k, link in enumerate(self.links)}
         dist = np.full((len(q), len(self.bodies) * n_links), cap, dtype=np.float64)
         grad = np.zeros((*dist.shape, N_JOINTS), dtype=np.float64)
-        zeros = [0.0] * N_JOINTS
         for row, config in enumerate(q):
             w.set_joints(config)
             joints = [float(v) for v in config]
@@ -216,13 +215,7 @@ class GroundTruthCollision:
                 for link, pt in best.items():
                     r = col * n_links + slot[link]
                     dist[row, r] = pt[8]
-                    if link not in frames:
-                        state = pb.getLinkState(w.robot, link, computeForwardKinematics=True, physicsClientId=c)
-                        frames[link] = pb.invertTransform(state[0], state[1])
-                    inv_pos, inv_orn = frames[link]
-                    local, _ = pb.multiplyTransforms(inv_pos, inv_orn, pt[5], [0, 0, 0, 1])
-                    jac, _ = pb.calculateJacobian(w.robot, link, list(local), joints, zeros, zeros, physicsClientId=c)
-                    grad[row, r] = np.asarray(pt[7]) @ np.asarray(jac)
+                    grad[row, r] = w.contact_gradient(pt, joints, frames)
         return dist, grad
 
     def pair_distance_gradients(self, q) -> tuple[np.ndarray, np.ndarray]:
@@ -236,7 +229,6 @@ class GroundTruthCollision:
         n = self.config.max_pairs
         dist = np.full((len(q), n), cap, dtype=np.float64)
         grad = np.zeros((len(q), n, N_JOINTS), dtype=np.float64)
-        zeros = [0.0] * N_JOINTS
         for row, config in enumerate(q):
             w.set_joints(config)
             points = [pt for body in self.bodies for pt in pb.getClosestPoints(w.robot, body, cap, physicsClientId=c)
@@ -245,15 +237,8 @@ class GroundTruthCollision:
             joints = [float(v) for v in config]
             frames: dict[int, tuple] = {}
             for k, pt in enumerate(points[:n]):
-                link = pt[3]
-                if link not in frames:
-                    state = pb.getLinkState(w.robot, link, computeForwardKinematics=True, physicsClientId=c)
-                    frames[link] = pb.invertTransform(state[0], state[1])
-                inv_pos, inv_orn = frames[link]
-                local, _ = pb.multiplyTransforms(inv_pos, inv_orn, pt[5], [0, 0, 0, 1])
-                jac, _ = pb.calculateJacobian(w.robot, link, list(local), joints, zeros, zeros, physicsClientId=c)
                 dist[row, k] = pt[8]
-                grad[row, k] = np.asarray(pt[7]) @ np.asarray(jac)
+                grad[row, k] = w.contact_gradient(pt, joints, frames)
         return dist, grad
 
     # -- the protocol ---------------------------------------------------------------------
