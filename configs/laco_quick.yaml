@@ -47,6 +47,16 @@ model:
     state_hidden: [256, 256]
     head_hidden: [256, 128]
     attention: context_cached
+    readout: state         # heads read the state token (lapp_model.network explains why)
+    # Link positions from the xArm7's DH table beside [q, sin q, cos q] (not in the paper;
+    # lapp_model.kinematic_features explains why; tests check the numbers against lapp_sim).
+    state_features: kinematic
+    kinematics:
+      d: [0.267, 0.0, 0.293, 0.0, 0.3425, 0.0, 0.097]
+      a: [0.0, 0.0, 0.0, 0.0525, 0.0775, 0.0, 0.076]
+      alpha: [0.0, -1.5707963267948966, 1.5707963267948966, 1.5707963267948966, 1.5707963267948966,
+              1.5707963267948966, -1.5707963267948966]
+      tool_length: 0.12
   lr: 5.0e-4
   lr_min: 1.0e-6
   weight_decay: 0.01
@@ -55,6 +65,7 @@ model:
 data:
   shards: datasets/shards
   batch_size: 64
+  contexts_per_batch: 32   # grouped training: 32 (image, prompt) contexts x all ~40 states
   num_workers: 2
   collision_weight: 3.0
   max_val_samples: 5000

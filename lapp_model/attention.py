@@ -81,24 +81,30 @@ class TransformerBlock(nn.Module):
 
     # -- cached inference path -----------------------------------------------------------
 
-    def context_forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """The context tokens of one (image, prompt), attending only among themselves.
+    def context_forward(self, x: torch.Tensor, key_valid: torch.Tensor | None = None
+                        ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """The context tokens of one (image, prompt) -- or of a batch of them -- attending
+        only among themselves.
 
         Args:
-            x: ``(Tc, d)`` context tokens, all valid (text padding already removed: padding
-                keys are masked out of every query and padding outputs are not averaged,
-                so dropping them is exact).
+            x: ``(Tc, d)`` context tokens, or ``(G, Tc, d)`` for ``G`` contexts at once.
+            key_valid: ``None`` (every token real: the single-context predictor removes text
+                padding first, which is exact because padding keys are masked out of every
+                query and padding outputs are not averaged) or ``(G, Tc)`` bool, ``True`` =
+                real token, for batched contexts whose prompts pad to a common length.
 
         Returns:
-            ``(x_out, k, v)``: the block's output ``(Tc, d)`` and this layer's keys and
-            values ``(H, Tc, dh)``, which every state token's query attends to.
+            ``(x_out, k, v)``: the block's output (shape of ``x``) and this layer's keys and
+            values ``([G,] H, Tc, dh)``, which every state token's query attends to.
         """
         q, k, v = self._heads(x)
-        a = F.scaled_dot_product_attention(q, k, v)
+        mask = None if key_valid is None else key_valid[..., None, None, :]
+        a = F.scaled_dot_product_attention(q, k, v, attn_mask=mask)
         x = x + self.proj(self._merge(a))
         return x + self._mlp(x), k, v
 
-    def state_forward(self, s: torch.Tensor, k_ctx: torch.Tensor, v_ctx: torch.Tensor) -> torch.Tensor:
+    def state_forward(self, s: torch.Tensor, k_ctx: torch.Tensor, v_ctx: torch.Tensor,
+                      key_valid: torch.Tensor | None = None) -> torch.Tensor:
         """A batch of state tokens, each attending to ``[cached context, itself]``.
 
         The state tokens of different rows never see each other (each row is one
@@ -107,19 +113,24 @@ class TransformerBlock(nn.Module):
         is avoided: context scores are one batched matmul ``(H, B, dh) @ (H, dh, Tc)``.
 
         Args:
-            s: ``(B, d)`` state tokens entering this block.
-            k_ctx, v_ctx: ``(H, Tc, dh)`` from :meth:`context_forward`.
+            s: ``(B, d)`` state tokens entering this block, or ``(G, B, d)``: ``B`` states
+                for each of ``G`` contexts (grouped training).
+            k_ctx, v_ctx: ``([G,] H, Tc, dh)`` from :meth:`context_forward`.
+            key_valid: ``None`` or ``(G, Tc)`` bool, as in :meth:`context_forward`.
 
         Returns:
-            ``(B, d)`` state tokens leaving this block.
+            state tokens leaving this block, the shape of ``s``.
         """
-        b = s.shape[0]
-        qkv = self.qkv(self.norm1(s)).view(b, 3, self.n_heads, self.head_dim)
-        q, k, v = qkv.transpose(0, 2).unbind(1)  # each (H, B, dh)
+        *lead, b, _ = s.shape
+        qkv = self.qkv(self.norm1(s)).view(*lead, b, 3, self.n_heads, self.head_dim)
+        q, k, v = (t.transpose(-3, -2) for t in qkv.unbind(-3))  # each ([G,] H, B, dh)
         q = q * (1.0 / math.sqrt(self.head_dim))
-        scores = torch.cat([q @ k_ctx.transpose(-1, -2), (q * k).sum(-1, keepdim=True)], dim=-1)  # (H, B, Tc+1)
+        ctx_scores = q @ k_ctx.transpose(-1, -2)  # ([G,] H, B, Tc)
+        if key_valid is not None:
+            ctx_scores = ctx_scores.masked_fill(~key_valid[..., None, None, :], float("-inf"))
+        scores = torch.cat([ctx_scores, (q * k).sum(-1, keepdim=True)], dim=-1)
         w = torch.softmax(scores, dim=-1)
         tc = k_ctx.shape[-2]
-        a = w[..., :tc] @ v_ctx + w[..., tc:] * v  # (H, B, dh)
-        s = s + self.proj(a.transpose(0, 1).reshape(b, self.d_model))
+        a = w[..., :tc] @ v_ctx + w[..., tc:] * v  # ([G,] H, B, dh)
+        s = s + self.proj(a.transpose(-3, -2).reshape(*lead, b, self.d_model))
         return s + self._mlp(s)

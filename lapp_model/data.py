@@ -8,7 +8,9 @@ With a trainable encoder the batch carries decoded pixels instead, decoded in th
 worker processes.
 
 Colliding samples are drawn more often (3x in the public code) because forbidden
-collisions are the minority class the planner most needs right.
+collisions are the minority class the planner most needs right. With grouped batches
+(``contexts_per_batch``: every state of an (image, prompt) context at once) they are
+weighted 3x in the loss instead, which has the same optimum.
 """
 
 from __future__ import annotations
@@ -34,18 +36,28 @@ DECODED_IMAGE_CACHE = 2048
 decoding it once instead of per sample removes most of the PNG work."""
 
 
-class SampleDataset(Dataset):
-    def __init__(self, index: ShardIndex, rows: np.ndarray, with_pixels: bool):
-        self.index, self.rows, self.with_pixels = index, rows, with_pixels
+class DecodedImages:
+    """The dataset's images decoded on first use and kept (up to ``DECODED_IMAGE_CACHE``)."""
+
+    def __init__(self, index: ShardIndex) -> None:
+        self.index = index
         self._decoded: dict[int, np.ndarray] = {}
 
-    def _image(self, i: int) -> np.ndarray:
+    def __getitem__(self, i: int) -> np.ndarray:
         image = self._decoded.get(i)
         if image is None:
             if len(self._decoded) >= DECODED_IMAGE_CACHE:
                 self._decoded.pop(next(iter(self._decoded)))
             image = self._decoded[i] = decode_image(self.index.image_bytes[i])
         return image
+
+
+class SampleDataset(Dataset):
+    """One item = one sample: (image, prompt, state) and its labels."""
+
+    def __init__(self, index: ShardIndex, rows: np.ndarray, with_pixels: bool):
+        self.index, self.rows, self.with_pixels = index, rows, with_pixels
+        self.images = DecodedImages(index)
 
     def __len__(self) -> int:
         return len(self.rows)
@@ -58,8 +70,64 @@ class SampleDataset(Dataset):
                 "image": torch.tensor(int(ix.sample_image[r])), "prompt": torch.tensor(int(ix.sample_prompt[r])),
                 "row": torch.tensor(r)}
         if self.with_pixels:
-            item["pixels"] = torch.from_numpy(self._image(int(ix.sample_image[r])).copy())
+            item["pixels"] = torch.from_numpy(self.images[int(ix.sample_image[r])].copy())
         return item
+
+
+class ContextDataset(Dataset):
+    """One item = one (image, prompt) context with all of its states (grouped training).
+
+    A scene's ~40 states are paired with each of its ~10 prompts, so grouping by context
+    lets a ``context_cached`` network encode the image and run the context once for ~40
+    labels (``LacoNetwork.forward_grouped``): an order of magnitude more labels per second
+    of training than one context per sample.
+    """
+
+    def __init__(self, index: ShardIndex, rows: np.ndarray, with_pixels: bool, max_states: int | None = None):
+        """``max_states``: draw at most this many of a context's states (a fresh random subset
+        each time it is drawn), bounding the cost of a batch when scenes hold many states."""
+        self.index, self.with_pixels, self.max_states = index, with_pixels, max_states
+        self.images = DecodedImages(index)
+        key = index.sample_image[rows] * max(len(index.prompts), 1) + index.sample_prompt[rows]
+        order = np.argsort(key, kind="stable")
+        self.rows = rows[order]
+        _, starts = np.unique(key[order], return_index=True)
+        self.bounds = np.append(starts, len(self.rows))
+
+    def __len__(self) -> int:
+        return len(self.bounds) - 1
+
+    def __getitem__(self, i: int) -> dict:
+        ix = self.index
+        rows = self.rows[self.bounds[i]:self.bounds[i + 1]]
+        if self.max_states is not None and len(rows) > self.max_states:
+            rows = rows[np.sort(torch.randperm(len(rows))[:self.max_states].numpy())]
+        image = int(ix.sample_image[rows[0]])
+        item = {"q": torch.from_numpy(ix.joints[ix.sample_state[rows]]), "y_l": torch.from_numpy(ix.y_l[rows]),
+                "y": torch.from_numpy(ix.y[rows]), "image": torch.tensor(image),
+                "prompt": torch.tensor(int(ix.sample_prompt[rows[0]]))}
+        if self.with_pixels:
+            item["pixels"] = torch.from_numpy(self.images[image].copy())
+        return item
+
+
+def collate_contexts(items: list[dict]) -> dict:
+    """Contexts -> a batch padded to the longest: ``q (G, K, 7)``, labels ``(G, K)`` and
+    ``valid (G, K)`` marking real states (padding states are zeros and carry no loss)."""
+    k = max(len(it["q"]) for it in items)
+    g = len(items)
+    q = torch.zeros(g, k, items[0]["q"].shape[-1], dtype=items[0]["q"].dtype)
+    y_l = torch.zeros(g, k)
+    y = torch.zeros(g, k)
+    valid = torch.zeros(g, k, dtype=torch.bool)
+    for i, it in enumerate(items):
+        n = len(it["q"])
+        q[i, :n], y_l[i, :n], y[i, :n], valid[i, :n] = it["q"], it["y_l"].float(), it["y"].float(), True
+    batch = {"q": q, "y_l": y_l, "y": y, "valid": valid, "image": torch.stack([it["image"] for it in items]),
+             "prompt": torch.stack([it["prompt"] for it in items])}
+    if "pixels" in items[0]:
+        batch["pixels"] = torch.stack([it["pixels"] for it in items])
+    return batch
 
 
 class FeatureBank:
@@ -120,7 +188,12 @@ class LacoDataModule(L.LightningDataModule):
     def __init__(self, shards: str = "datasets/shards", batch_size: int = 32, num_workers: int = 0,
                  collision_weight: float = 3.0, train_splits: Sequence[str] = ("train",),
                  val_splits: Sequence[str] = ("val",), test_splits: Sequence[str] = ("test",),
-                 feature_cache_dir: str | None = None, max_val_samples: int | None = 20000, seed: int = 0):
+                 feature_cache_dir: str | None = None, max_val_samples: int | None = 20000, seed: int = 0,
+                 contexts_per_batch: int | None = None, states_per_context: int | None = None):
+        """``contexts_per_batch``: when set, training batches are that many (image, prompt)
+        contexts with all of their states (``ContextDataset``; ``context_cached`` networks),
+        or a random ``states_per_context`` of them, and ``batch_size`` applies to validation
+        and testing only."""
         super().__init__()
         self.save_hyperparameters()
         self.index: ShardIndex | None = None
@@ -147,6 +220,16 @@ class LacoDataModule(L.LightningDataModule):
         return SampleDataset(self.index, rows, with_pixels)
 
     def train_dataloader(self) -> DataLoader:
+        hp = self.hparams
+        if hp.contexts_per_batch:
+            ds = self._dataset(hp.train_splits)
+            contexts = ContextDataset(self.index, ds.rows, ds.with_pixels, hp.states_per_context)
+            # a partial last batch is dropped unless it is the only one (tiny datasets)
+            return DataLoader(contexts, batch_size=hp.contexts_per_batch, shuffle=True,
+                              drop_last=len(contexts) > hp.contexts_per_batch,
+                              collate_fn=collate_contexts, num_workers=hp.num_workers,
+                              persistent_workers=hp.num_workers > 0,
+                              generator=torch.Generator().manual_seed(hp.seed))
         ds = self._dataset(self.hparams.train_splits)
         weights = np.where(self.index.y_l[ds.rows], self.hparams.collision_weight, 1.0)
         sampler = WeightedRandomSampler(torch.as_tensor(weights, dtype=torch.double), num_samples=len(ds),

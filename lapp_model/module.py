@@ -29,6 +29,7 @@ class LacoModule(L.LightningModule):
         self.model = LacoModel(LacoConfig(image_encoder=image_encoder, text_encoder=text_encoder, network=network))
         self.index = None
         self.bank = None
+        self.collision_weight = 1.0
         self._eval_outputs: list[dict] = []
         # Drawing colliding samples w times as often multiplies the odds the network learns
         # by w; adding -log(w) to the y_l logit gives calibrated probabilities again (used
@@ -39,6 +40,7 @@ class LacoModule(L.LightningModule):
         """Called by the DataModule: the prompts, (when frozen) the precomputed tokens, and
         the oversampling of colliding samples to correct for."""
         self.index, self.bank = index, bank
+        self.collision_weight = collision_weight
         self.y_l_logit_offset.fill_(-math.log(collision_weight) if collision_weight > 0 else 0.0)
 
     # -- tokens ------------------------------------------------------------------------
@@ -63,9 +65,18 @@ class LacoModule(L.LightningModule):
 
     # -- steps -------------------------------------------------------------------------
     def training_step(self, batch: dict, batch_idx: int):
-        logits = self(batch)
-        loss = bce_loss(logits, batch["y_l"], batch["y"], self.hparams.aux_weight)
-        self.log("train/loss", loss, prog_bar=True, batch_size=len(batch["q"]))
+        if "valid" in batch:  # grouped: (G contexts, K states each), see ContextDataset
+            image_tokens, text_tokens, text_mask = self._tokens(batch)
+            logits = self.model.network.forward_grouped(image_tokens, text_tokens, text_mask, batch["q"].float())
+            # colliding states weighted as the per-sample loader would oversample them
+            weight = batch["valid"] * torch.where(batch["y_l"] > 0.5, self.collision_weight, 1.0)
+            loss = bce_loss(logits, batch["y_l"], batch["y"], self.hparams.aux_weight, weight=weight)
+            n = int(batch["valid"].sum())
+        else:
+            logits = self(batch)
+            loss = bce_loss(logits, batch["y_l"], batch["y"], self.hparams.aux_weight)
+            n = len(batch["q"])
+        self.log("train/loss", loss, prog_bar=True, batch_size=n)
         return loss
 
     def _eval_step(self, batch: dict) -> None:

@@ -20,7 +20,8 @@ Attention modes (``LacoNetworkConfig.attention``):
     everything. Context outputs then do not depend on ``q``, so for one (image, prompt) the
     context's per-layer keys/values and the sum of its final outputs are computed once,
     and each state pays only for its own token's path:
-    ``mean = (sum of cached context outputs + state output) / (Ti + Tt' + 1)``.
+    ``mean = (sum of cached context outputs + state output) / (Ti + Tt' + 1)``
+    (or, with ``readout="state"``, the state output alone).
     Training (:meth:`LacoNetwork.forward`) uses the equivalent attention mask, so training
     and cached inference compute the same function.
 
@@ -41,6 +42,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from lapp_model.attention import TransformerBlock
+from lapp_model.kinematic_features import KinematicChain, LinkPoints
 
 __all__ = [
     "ConditionedPredictor",
@@ -58,8 +60,15 @@ class LacoNetworkConfig:
     ``image_token_dim``/``text_token_dim`` are the frozen encoders' widths (CLIP ViT-B/16:
     768; CLIP text: 512, MiniLM: 384). The public LACO config uses ``n_layers=2``.
     ``state_features="sincos"`` feeds ``[q, sin q, cos q]``: joints are angles, so the
-    network sees the wrap-around of continuous joints. ``use_language=False`` is the
-    unconditioned baseline: no text tokens at all.
+    network sees the wrap-around of continuous joints; ``"kinematic"`` adds the link
+    positions that ``kinematics`` (the robot's DH chain) gives for ``q``
+    (:mod:`lapp_model.kinematic_features`; not in the paper, which feeds joints only).
+    ``use_language=False`` is the unconditioned baseline: no text tokens at all.
+    ``readout="mean"`` feeds the heads the mean of the output tokens (the paper);
+    ``"state"`` feeds them the state token's output alone. With ``context_cached``
+    attention the context outputs do not depend on ``q``, so in the mean the state's
+    share is one token in ~Ti + Tt: the heads then mostly see a per-context constant, and
+    training is slow to find the state; the state readout has no such dilution.
     """
 
     image_token_dim: int = 768
@@ -72,7 +81,9 @@ class LacoNetworkConfig:
     state_hidden: tuple[int, ...] = (4096, 4096, 4096)
     head_hidden: tuple[int, ...] = (512, 256)
     attention: Literal["full", "context_cached"] = "context_cached"
-    state_features: Literal["raw", "sincos"] = "sincos"
+    readout: Literal["mean", "state"] = "mean"
+    state_features: Literal["raw", "sincos", "kinematic"] = "sincos"
+    kinematics: KinematicChain | None = None
     use_language: bool = True
     state_dim: int = 7
 
@@ -83,11 +94,21 @@ class LacoNetworkConfig:
         if self.d_model % self.n_heads:
             raise ValueError(f"LacoNetworkConfig.d_model ({self.d_model}) must be divisible by n_heads "
                              f"({self.n_heads})")
+        if self.readout not in ("mean", "state"):
+            raise ValueError(f"LacoNetworkConfig.readout must be 'mean' or 'state'; got {self.readout!r}")
         if self.attention not in ("full", "context_cached"):
             raise ValueError(f"LacoNetworkConfig.attention must be 'full' or 'context_cached'; got {self.attention!r}")
-        if self.state_features not in ("raw", "sincos"):
-            raise ValueError(f"LacoNetworkConfig.state_features must be 'raw' or 'sincos'; got "
+        if self.state_features not in ("raw", "sincos", "kinematic"):
+            raise ValueError(f"LacoNetworkConfig.state_features must be 'raw', 'sincos' or 'kinematic'; got "
                              f"{self.state_features!r}")
+        if isinstance(self.kinematics, dict):  # from YAML / JSON
+            object.__setattr__(self, "kinematics", KinematicChain(**self.kinematics))
+        if (self.state_features == "kinematic") != (self.kinematics is not None):
+            raise ValueError("LacoNetworkConfig: state_features='kinematic' needs `kinematics` (the robot's DH "
+                             "chain) and `kinematics` is only used with state_features='kinematic'")
+        if self.kinematics is not None and self.kinematics.n_joints != self.state_dim:
+            raise ValueError(f"LacoNetworkConfig.kinematics has {self.kinematics.n_joints} joints but state_dim is "
+                             f"{self.state_dim}")
         if not 0.0 <= self.dropout < 1.0:
             raise ValueError(f"LacoNetworkConfig.dropout must be in [0, 1); got {self.dropout}")
         if self.mlp_ratio <= 0:
@@ -108,18 +129,28 @@ class LacoLogits:
     y: torch.Tensor
 
 
-def bce_loss(logits: LacoLogits, y_l: torch.Tensor, y: torch.Tensor, aux_weight: float = 1.0) -> torch.Tensor:
+def bce_loss(logits: LacoLogits, y_l: torch.Tensor, y: torch.Tensor, aux_weight: float = 1.0,
+             weight: torch.Tensor | None = None) -> torch.Tensor:
     """``BCE(y_l) + aux_weight * BCE(y)``, means over the batch (the paper: weight 1).
 
-    Labels may be bool or float in ``[0, 1]``, shape ``(B,)``.
+    Labels may be bool or float in ``[0, 1]``, any shape matching the logits. ``weight``
+    (same shape, >= 0) makes both means weighted: zero for padding, ``w`` for a sample that
+    stands for ``w`` draws.
     """
     for name, target, pred in (("y_l", y_l, logits.y_l), ("y", y, logits.y)):
         if target.shape != pred.shape:
             raise ValueError(f"bce_loss: label {name} has shape {tuple(target.shape)}, logits have "
                              f"{tuple(pred.shape)}")
-    lang = F.binary_cross_entropy_with_logits(logits.y_l, y_l.to(logits.y_l.dtype))
-    aux = F.binary_cross_entropy_with_logits(logits.y, y.to(logits.y.dtype))
-    return lang + aux_weight * aux
+    if weight is None:
+        lang = F.binary_cross_entropy_with_logits(logits.y_l, y_l.to(logits.y_l.dtype))
+        aux = F.binary_cross_entropy_with_logits(logits.y, y.to(logits.y.dtype))
+        return lang + aux_weight * aux
+    if weight.shape != logits.y_l.shape:
+        raise ValueError(f"bce_loss: weight has shape {tuple(weight.shape)}, logits have {tuple(logits.y_l.shape)}")
+    w = weight.to(logits.y_l.dtype)
+    lang = F.binary_cross_entropy_with_logits(logits.y_l, y_l.to(logits.y_l.dtype), reduction="none")
+    aux = F.binary_cross_entropy_with_logits(logits.y, y.to(logits.y.dtype), reduction="none")
+    return ((lang + aux_weight * aux) * w).sum() / w.sum().clamp_min(1e-12)
 
 
 def _mlp(sizes: Sequence[int]) -> nn.Sequential:
@@ -139,13 +170,19 @@ class StateEncoder(nn.Module):
     def __init__(self, cfg: LacoNetworkConfig) -> None:
         super().__init__()
         self.features = cfg.state_features
-        n_in = cfg.state_dim * (3 if cfg.state_features == "sincos" else 1)
+        self.link_points = LinkPoints(cfg.kinematics) if cfg.kinematics is not None else None
+        n_in = cfg.state_dim * (1 if cfg.state_features == "raw" else 3)
+        if self.link_points is not None:
+            n_in += 3 * cfg.kinematics.n_points
         self.mlp = _mlp((n_in, *cfg.state_hidden, cfg.d_model))
 
     def forward(self, q: torch.Tensor) -> torch.Tensor:
-        if self.features == "sincos":
-            q = torch.cat([q, torch.sin(q), torch.cos(q)], dim=-1)
-        return self.mlp(q)
+        features = [q]
+        if self.features != "raw":
+            features += [torch.sin(q), torch.cos(q)]
+        if self.link_points is not None:
+            features.append(self.link_points(q))
+        return self.mlp(torch.cat(features, dim=-1))
 
 
 class LacoNetwork(nn.Module):
@@ -243,6 +280,8 @@ class LacoNetwork(nn.Module):
             mask = allowed if mask is None else allowed & mask
         for block in self.blocks:
             x = block(x, mask, dropout_active)
+        if self.cfg.readout == "state":
+            return self._heads(self.final_norm(x[:, -1]))
         if valid is None:
             mean = x.mean(dim=1)
         else:
@@ -273,6 +312,52 @@ class LacoNetwork(nn.Module):
                              f"{self.cfg.state_dim}); got {tuple(q.shape)}")
         return self._forward_tokens(image_tokens, text_tokens, text_mask, q.to(self._dtype),
                                     dropout_active=self.training and self.cfg.dropout > 0)
+
+    def forward_grouped(self, image_tokens: torch.Tensor, text_tokens: torch.Tensor | None,
+                        text_mask: torch.Tensor | None, q: torch.Tensor) -> LacoLogits:
+        """Training path for ``context_cached`` networks: ``K`` states per (image, prompt).
+
+        Every row of a scene's samples shares its context, and in ``context_cached`` mode the
+        context does not depend on the state, so it is computed once per group and each
+        state pays only for its own token (the cached predictor's arithmetic, batched over
+        groups). Per state this is the function :meth:`forward` computes (tests check it).
+
+        Args:
+            image_tokens: ``(G, Ti, image_token_dim)``.
+            text_tokens, text_mask: ``(G, Tt, text_token_dim)`` and ``(G, Tt)``, as in
+                :meth:`forward` (ignored without language).
+            q: ``(G, K, state_dim)``; pad groups with fewer states with any finite values
+                and ignore those logits.
+
+        Returns:
+            logits of shape ``(G, K)``.
+        """
+        if self.cfg.attention != "context_cached":
+            raise ValueError("LacoNetwork.forward_grouped needs attention='context_cached' (a 'full' network's "
+                             "context depends on the state; use forward)")
+        if self.training and self.cfg.dropout > 0:
+            raise ValueError("LacoNetwork.forward_grouped applies no dropout; train networks with dropout > 0 "
+                             "through forward")
+        text_tokens, text_mask = self._check_tokens(image_tokens, text_tokens, text_mask,
+                                                    "LacoNetwork.forward_grouped")
+        g = image_tokens.shape[0]
+        if q.ndim != 3 or q.shape[0] != g or q.shape[-1] != self.cfg.state_dim:
+            raise ValueError(f"LacoNetwork.forward_grouped: q must have shape ({g}, K, {self.cfg.state_dim}); got "
+                             f"{tuple(q.shape)}")
+        x, valid = self._embed_context(image_tokens, text_tokens, text_mask)
+        s = self._state_token(q.to(self._dtype))  # (G, K, d)
+        for block in self.blocks:
+            x, k, v = block.context_forward(x, valid)
+            s = block.state_forward(s, k, v, valid)
+        if self.cfg.readout == "state":
+            return self._heads(self.final_norm(s))
+        if valid is None:
+            ctx_sum, n_tokens = x.sum(dim=1), x.shape[1] + 1
+        else:
+            w = valid.to(x.dtype).unsqueeze(-1)
+            ctx_sum, n_tokens = (x * w).sum(dim=1), w.sum(dim=1) + 1  # (G, d), (G, 1)
+        mean = (ctx_sum.unsqueeze(1) + s) / (n_tokens if valid is None else n_tokens.unsqueeze(1))
+        return self._heads(self.final_norm(mean))
 
     def condition(self, image_tokens: torch.Tensor, text_tokens: torch.Tensor | None = None,
                   text_mask: torch.Tensor | None = None, *, chunk_size: int | None = None) -> ConditionedPredictor:
@@ -422,6 +507,8 @@ class _CachedPredictor(ConditionedPredictor):
         s = net._state_token(q)
         for block, (k, v) in zip(net.blocks, self._kv):
             s = block.state_forward(s, k, v)
+        if net.cfg.readout == "state":
+            return net._heads(net.final_norm(s))
         mean = (self._ctx_sum + s) / self.n_tokens
         return net._heads(net.final_norm(mean))
 

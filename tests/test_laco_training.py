@@ -160,3 +160,41 @@ def test_feature_cache_is_keyed_by_encoder_fingerprint(tiny_shards, tmp_path):
     other = FeatureBank.build(index, Model(1), tmp_path)
     assert not torch.equal(first.text_tokens, other.text_tokens)
     assert len(list(tmp_path.rglob("prompts-*.pt"))) == 2
+
+
+def test_context_batches_hold_every_state_of_each_context(tiny_shards):
+    """Grouped training sees exactly the per-sample dataset, regrouped by (image, prompt)."""
+    from lapp_model.data import ContextDataset, collate_contexts
+    from lapp_model.shard_index import load_shard_index
+
+    index = load_shard_index(tiny_shards, splits=["train"])
+    rows = index.select(["train"])
+    contexts = ContextDataset(index, rows, with_pixels=True)
+    seen = []
+    for i in range(len(contexts)):
+        item = contexts[i]
+        members = rows[(index.sample_image[rows] == int(item["image"])) & (index.sample_prompt[rows] == int(item["prompt"]))]
+        assert len(item["q"]) == len(members)
+        np.testing.assert_array_equal(item["q"].numpy(), index.joints[index.sample_state[members]])
+        np.testing.assert_array_equal(item["y_l"].numpy(), index.y_l[members])
+        seen.extend(members.tolist())
+    assert sorted(seen) == sorted(rows.tolist())
+    batch = collate_contexts([contexts[0], contexts[1]])
+    k = max(len(contexts[0]["q"]), len(contexts[1]["q"]))
+    assert batch["q"].shape == (2, k, 7) and batch["pixels"].shape[0] == 2
+    assert batch["valid"].sum() == len(contexts[0]["q"]) + len(contexts[1]["q"])
+    assert not batch["y_l"][~batch["valid"]].any()
+
+
+def test_context_state_subsets_are_drawn_from_the_context(tiny_shards):
+    from lapp_model.data import ContextDataset
+    from lapp_model.shard_index import load_shard_index
+
+    index = load_shard_index(tiny_shards, splits=["train"])
+    rows = index.select(["train"])
+    full = ContextDataset(index, rows, with_pixels=False)
+    sub = ContextDataset(index, rows, with_pixels=False, max_states=3)
+    item, whole = sub[0], full[0]
+    assert len(item["q"]) == min(3, len(whole["q"]))
+    whole_q = {tuple(q) for q in whole["q"].numpy().tolist()}
+    assert all(tuple(q) in whole_q for q in item["q"].numpy().tolist())

@@ -60,8 +60,9 @@ def forward_prob_and_grad(net: LacoNetwork, image, text, mask, q):
 
 @pytest.mark.parametrize("n_valid", [TT, 5, 1])  # no padding, padding, the empty prompt (one valid token)
 @pytest.mark.parametrize("dtype,tol", [(torch.float32, 1e-5), (torch.float64, 1e-10)])
-def test_cached_predictor_matches_masked_full_forward(n_valid, dtype, tol):
-    net = make_net(dtype)
+@pytest.mark.parametrize("readout", ["mean", "state"])
+def test_cached_predictor_matches_masked_full_forward(n_valid, dtype, tol, readout):
+    net = make_net(dtype, readout=readout)
     image, text, mask = tokens(n_valid, dtype)
     q = states(16, dtype)
     ref_logits, ref_p, ref_g = forward_prob_and_grad(net, image, text, mask, q)
@@ -245,3 +246,82 @@ def test_bad_tokens_and_configs_raise_value_errors():
         small_config(d_model=30, n_heads=4)
     with pytest.raises(ValueError, match="attention"):
         small_config(attention="sparse")
+
+
+@pytest.mark.parametrize("readout", ["mean", "state"])
+def test_grouped_forward_equals_the_per_sample_forward(readout):
+    """Grouped training (K states per context, contexts with different prompt lengths) is the
+    per-sample training forward, state by state, values and gradients."""
+    net = make_net(torch.float64, readout=readout)
+    g, k = 3, 6
+    image = torch.stack([tokens(TT, torch.float64, seed=s)[0] for s in range(g)])
+    text = torch.stack([tokens(TT, torch.float64, seed=s)[1] for s in range(g)])
+    mask = torch.zeros(g, TT, dtype=torch.bool)
+    for i, n in enumerate((TT, 4, 1)):
+        mask[i, :n] = True
+    q = (torch.rand(g, k, 7, dtype=torch.float64, generator=torch.Generator().manual_seed(3)) * 2 - 1).requires_grad_()
+    grouped = net.forward_grouped(image, text, mask, q)
+    assert grouped.y_l.shape == (g, k)
+    flat_q = q.detach().reshape(-1, 7).clone().requires_grad_()
+    flat = net(image.repeat_interleave(k, 0), text.repeat_interleave(k, 0), mask.repeat_interleave(k, 0), flat_q)
+    torch.testing.assert_close(grouped.y_l.reshape(-1), flat.y_l, atol=1e-10, rtol=1e-10)
+    torch.testing.assert_close(grouped.y.reshape(-1), flat.y, atol=1e-10, rtol=1e-10)
+    (gq,) = torch.autograd.grad(grouped.y_l.sum(), q)
+    (fq,) = torch.autograd.grad(flat.y_l.sum(), flat_q)
+    torch.testing.assert_close(gq.reshape(-1, 7), fq, atol=1e-10, rtol=1e-10)
+    with pytest.raises(ValueError, match="context_cached"):
+        make_net(attention="full").forward_grouped(image.float(), text.float(), mask, q.detach().float())
+
+
+def test_weighted_bce_loss_is_the_weighted_mean():
+    from lapp_model.network import LacoLogits
+
+    logits = LacoLogits(y_l=torch.tensor([[0.5, -1.0], [2.0, 0.0]]), y=torch.tensor([[1.0, 0.0], [-1.0, 3.0]]))
+    y_l, y = torch.tensor([[1.0, 0.0], [0.0, 1.0]]), torch.tensor([[1.0, 1.0], [0.0, 1.0]])
+    w = torch.tensor([[3.0, 1.0], [1.0, 0.0]])  # a weighted positive and a padding entry
+    bce = torch.nn.functional.binary_cross_entropy_with_logits
+    per = bce(logits.y_l, y_l, reduction="none") + 0.5 * bce(logits.y, y, reduction="none")
+    torch.testing.assert_close(bce_loss(logits, y_l, y, 0.5, weight=w), (per * w).sum() / w.sum())
+
+
+def xarm7_chain():
+    from lapp_model.kinematic_features import KinematicChain
+    from lapp_sim.xarm7 import DH_A, DH_ALPHA, DH_D, TOOL_LENGTH
+
+    return KinematicChain(d=tuple(DH_D), a=tuple(DH_A), alpha=tuple(DH_ALPHA), tool_length=TOOL_LENGTH)
+
+
+def test_link_points_are_the_dh_forward_kinematics_of_lapp_sim():
+    from lapp_model.kinematic_features import LinkPoints
+    from lapp_sim.kinematics import dh_transforms
+
+    q = np.random.default_rng(0).uniform(-np.pi, np.pi, (64, 7))
+    points = LinkPoints(xarm7_chain())(torch.from_numpy(q)).numpy().reshape(64, 8, 3)
+    frames = dh_transforms(q)
+    np.testing.assert_allclose(points[:, :7], frames[:, :, :3, 3], atol=1e-12)
+    tool_tip = frames[:, 6, :3, 3] + 0.12 * frames[:, 6, :3, 2]
+    np.testing.assert_allclose(points[:, 7], tool_tip, atol=1e-12)
+
+
+def test_quick_profile_kinematics_are_the_xarm7s():
+    """The CPU profile's DH numbers are typed in YAML (lapp_model knows no simulator): they
+    must be the robot's own."""
+    import yaml
+    from pathlib import Path
+
+    network = yaml.safe_load(Path("configs/laco_quick.yaml").read_text())["model"]["network"]
+    assert network["state_features"] == "kinematic"
+    cfg = small_config(state_features="kinematic", kinematics=network["kinematics"])
+    assert cfg.kinematics == xarm7_chain()
+
+
+def test_kinematic_state_features_keep_the_cached_predictor_exact():
+    net = make_net(torch.float64, state_features="kinematic", kinematics=xarm7_chain())
+    image, text, mask = tokens(5, torch.float64)
+    q = states(8, torch.float64)
+    _, ref_p, ref_g = forward_prob_and_grad(net, image, text, mask, q)
+    p, g = net.condition(image, text, mask).prob_and_grad(q)
+    torch.testing.assert_close(p, ref_p, atol=1e-10, rtol=1e-10)
+    torch.testing.assert_close(g, ref_g, atol=1e-10, rtol=1e-10)
+    with pytest.raises(ValueError, match="kinematics"):
+        small_config(state_features="kinematic")

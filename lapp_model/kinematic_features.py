@@ -1,0 +1,83 @@
+"""Link positions from the robot's DH table, as state features for the state MLP.
+
+Whether a configuration touches an object is a question about where the links are, and a
+state MLP given only joint angles must first learn forward kinematics from the labels:
+with a few thousand scenes that is most of what it learns. Feeding the positions of the
+DH frame origins and the tool tip (differentiable torch FK, so planners still get
+``d prob / d q`` by autograd) lets the network spend its capacity on the scene instead.
+
+``lapp_model`` knows no simulator (DESIGN.md layering): the kinematic chain arrives as
+plain numbers in the network config; a test checks them against ``lapp_sim``'s robot.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import nn
+
+
+@dataclass(frozen=True)
+class KinematicChain:
+    """A serial arm in modified (Craig) DH: frame ``i`` is ``RotX(alpha_i) TransX(a_i)
+    RotZ(q_i) TransZ(d_i)`` of frame ``i-1`` (metres, radians; theta offsets 0).
+
+    ``tool_length`` adds one more point that far along the last frame's z axis (the tool
+    tip, which is what usually touches things first).
+    """
+
+    d: tuple[float, ...]
+    a: tuple[float, ...]
+    alpha: tuple[float, ...]
+    tool_length: float = 0.0
+
+    def __post_init__(self) -> None:
+        for name in ("d", "a", "alpha"):
+            object.__setattr__(self, name, tuple(float(v) for v in getattr(self, name)))
+        if not len(self.d) == len(self.a) == len(self.alpha) >= 1:
+            raise ValueError(f"KinematicChain: d, a and alpha must have one entry per joint; got lengths "
+                             f"{len(self.d)}, {len(self.a)}, {len(self.alpha)}")
+
+    @property
+    def n_joints(self) -> int:
+        return len(self.d)
+
+    @property
+    def n_points(self) -> int:
+        return self.n_joints + (1 if self.tool_length else 0)
+
+
+class LinkPoints(nn.Module):
+    """``q (..., n_joints)`` -> positions of frames 1..n (and the tool tip), ``(..., 3 * n_points)``
+    in the robot base frame."""
+
+    def __init__(self, chain: KinematicChain) -> None:
+        super().__init__()
+        self.chain = chain
+        for name in ("d", "a", "alpha"):
+            self.register_buffer(name, torch.tensor(getattr(chain, name), dtype=torch.float64), persistent=False)
+
+    def forward(self, q: torch.Tensor) -> torch.Tensor:
+        lead = q.shape[:-1]
+        dtype = q.dtype
+        rot = torch.eye(3, dtype=dtype, device=q.device).expand(*lead, 3, 3)
+        pos = torch.zeros(*lead, 3, dtype=dtype, device=q.device)
+        points = []
+        cq, sq = torch.cos(q), torch.sin(q)
+        for i in range(self.chain.n_joints):
+            ca, sa = float(torch.cos(self.alpha[i])), float(torch.sin(self.alpha[i]))
+            a, d = float(self.a[i]), float(self.d[i])
+            ct, st = cq[..., i], sq[..., i]
+            zero = torch.zeros_like(ct)
+            # rotation of RotX(alpha) RotZ(q) and the offset RotX(alpha) (a, 0, d) in frame i-1
+            step = torch.stack([torch.stack([ct, -st, zero], -1),
+                                torch.stack([st * ca, ct * ca, zero - sa], -1),
+                                torch.stack([st * sa, ct * sa, zero + ca], -1)], -2)
+            offset = torch.tensor([a, -sa * d, ca * d], dtype=dtype, device=q.device)
+            pos = pos + (rot @ offset.expand(*lead, 3).unsqueeze(-1)).squeeze(-1)
+            rot = rot @ step
+            points.append(pos)
+        if self.chain.tool_length:
+            points.append(pos + self.chain.tool_length * rot[..., :, 2])
+        return torch.cat(points, dim=-1)
