@@ -8,6 +8,8 @@ sim:
   unseen_instance_scenes: 40 # train classes, held-out instances -> test_unseen_instance
   unseen_class_scenes: 40    # held-out classes -> test_unseen_class
   frames_per_scene: 1
+  states_per_scene: 160      # the paper: ~40; states are cheap next to scenes, and LACO's
+                             # geometry is what the small default dataset starves (issue 4 note)
 
 preview:
   seed: 0

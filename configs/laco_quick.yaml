@@ -57,6 +57,7 @@ model:
       alpha: [0.0, -1.5707963267948966, 1.5707963267948966, 1.5707963267948966, 1.5707963267948966,
               1.5707963267948966, -1.5707963267948966]
       tool_length: 0.12
+      subdivisions: 3      # two more points along each link
   lr: 5.0e-4
   lr_min: 1.0e-6
   weight_decay: 0.01

@@ -24,15 +24,20 @@ class KinematicChain:
     RotZ(q_i) TransZ(d_i)`` of frame ``i-1`` (metres, radians; theta offsets 0).
 
     ``tool_length`` adds one more point that far along the last frame's z axis (the tool
-    tip, which is what usually touches things first).
+    tip, which is what usually touches things first). ``subdivisions`` > 1 adds evenly
+    spaced points between consecutive ones: the links are long (the xArm7's forearm is
+    34 cm), and an object touched mid-link is far from both of its frame origins.
     """
 
     d: tuple[float, ...]
     a: tuple[float, ...]
     alpha: tuple[float, ...]
     tool_length: float = 0.0
+    subdivisions: int = 1
 
     def __post_init__(self) -> None:
+        if int(self.subdivisions) < 1:
+            raise ValueError(f"KinematicChain.subdivisions must be >= 1; got {self.subdivisions}")
         for name in ("d", "a", "alpha"):
             object.__setattr__(self, name, tuple(float(v) for v in getattr(self, name)))
         if not len(self.d) == len(self.a) == len(self.alpha) >= 1:
@@ -45,12 +50,13 @@ class KinematicChain:
 
     @property
     def n_points(self) -> int:
-        return self.n_joints + (1 if self.tool_length else 0)
+        corners = self.n_joints + (1 if self.tool_length else 0)
+        return corners + (corners - 1) * (self.subdivisions - 1)
 
 
 class LinkPoints(nn.Module):
-    """``q (..., n_joints)`` -> positions of frames 1..n (and the tool tip), ``(..., 3 * n_points)``
-    in the robot base frame."""
+    """``q (..., n_joints)`` -> positions of frames 1..n (and the tool tip, and the points
+    between them), ``(..., 3 * n_points)`` in the robot base frame."""
 
     def __init__(self, chain: KinematicChain) -> None:
         super().__init__()
@@ -80,4 +86,8 @@ class LinkPoints(nn.Module):
             points.append(pos)
         if self.chain.tool_length:
             points.append(pos + self.chain.tool_length * rot[..., :, 2])
+        n = self.chain.subdivisions
+        if n > 1:  # corners first (as with n == 1), then the points between them
+            between = [a + (b - a) * (k / n) for a, b in zip(points[:-1], points[1:]) for k in range(1, n)]
+            points = points + between
         return torch.cat(points, dim=-1)

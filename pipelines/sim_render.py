@@ -61,6 +61,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--workers", type=int, default=1)
     parser.add_argument("--split", choices=["train", "unseen_instance", "unseen_class", "twin"])
     parser.add_argument("--frames-per-scene", type=int)
+    parser.add_argument("--states-per-scene", type=int,
+                        help="joint states per scene (configurations.n_states; the paper: about 40)")
     parser.add_argument("--config", type=Path, help="YAML with EpisodeConfig fields (sampler, configurations, ...)")
     parser.add_argument("--start", type=int, default=0, help="first scene index (to extend a dataset)")
     parser.add_argument("-v", "--verbose", action="store_true")
@@ -73,6 +75,8 @@ def main(argv: list[str] | None = None) -> int:
         config = replace(config, split=args.split)
     if args.frames_per_scene:
         config = replace(config, frames_per_scene=args.frames_per_scene)
+    if args.states_per_scene:
+        config = replace(config, configurations=replace(config.configurations, n_states=args.states_per_scene))
     config_dict = {"seed": args.seed, "episode": to_dict(config)}
     sha = config_hash(config_dict)
     producer = producer_info("sim_render", sha)

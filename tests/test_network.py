@@ -301,6 +301,13 @@ def test_link_points_are_the_dh_forward_kinematics_of_lapp_sim():
     np.testing.assert_allclose(points[:, :7], frames[:, :, :3, 3], atol=1e-12)
     tool_tip = frames[:, 6, :3, 3] + 0.12 * frames[:, 6, :3, 2]
     np.testing.assert_allclose(points[:, 7], tool_tip, atol=1e-12)
+    from dataclasses import replace
+
+    dense = LinkPoints(replace(xarm7_chain(), subdivisions=3))(torch.from_numpy(q)).numpy().reshape(64, -1, 3)
+    assert dense.shape[1] == 8 + 7 * 2
+    np.testing.assert_allclose(dense[:, :8], points, atol=1e-12)
+    np.testing.assert_allclose(dense[:, 8], points[:, 0] + (points[:, 1] - points[:, 0]) / 3, atol=1e-12)
+    np.testing.assert_allclose(dense[:, -1], points[:, 6] + 2 * (points[:, 7] - points[:, 6]) / 3, atol=1e-12)
 
 
 def test_quick_profile_kinematics_are_the_xarm7s():
@@ -312,7 +319,9 @@ def test_quick_profile_kinematics_are_the_xarm7s():
     network = yaml.safe_load(Path("configs/laco_quick.yaml").read_text())["model"]["network"]
     assert network["state_features"] == "kinematic"
     cfg = small_config(state_features="kinematic", kinematics=network["kinematics"])
-    assert cfg.kinematics == xarm7_chain()
+    from dataclasses import replace
+
+    assert replace(cfg.kinematics, subdivisions=1) == xarm7_chain()
 
 
 def test_kinematic_state_features_keep_the_cached_predictor_exact():

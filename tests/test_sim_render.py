@@ -58,3 +58,11 @@ def test_held_out_splits_draw_the_right_objects(tmp_path):
         scene = read_episode(path).scene
         assert all(get_category(o.category).split == "train" and o.instance >= HELD_OUT_INSTANCE_START
                    for o in scene.objects)
+
+
+def test_states_per_scene_sets_how_many_states_each_episode_holds(tmp_path):
+    assert sim_render.main(["--scenes", "1", "--seed", "5", "--out", str(tmp_path), "--states-per-scene", "12"]) == 0
+    episode = read_episode(sorted(tmp_path.glob("*.mcap"))[0])
+    assert len(episode.joints) == 12
+    summary = json.loads((tmp_path / "sim_render.json").read_text())
+    assert summary["config"]["episode"]["configurations"]["n_states"] == 12
