@@ -18,14 +18,15 @@ Two properties matter to the pipeline:
 
 from __future__ import annotations
 
-import io
+import hashlib
 import json
 import math
 import os
 import struct
 import zlib
 from collections.abc import Iterable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from itertools import chain
 from pathlib import Path
 from typing import IO, Any, Literal
 
@@ -116,6 +117,8 @@ class EpisodeImage:
 @dataclass(frozen=True)
 class Episode:
     path: Path
+    sha256: str
+    """Hex SHA-256 of the file's bytes as read: the dataset records which episode it was built from."""
     scene: SceneSpec
     producer: dict[str, str]
     images: list[EpisodeImage]
@@ -377,50 +380,179 @@ class EpisodeWriter:
         self._add(TOPIC_ENTITIES, update.SerializeToString(), t, 0)
 
 
-# --- reading ----------------------------------------------------------------------------------
+# --- reading: MCAP records --------------------------------------------------------------------
+#
+# Episodes are parsed record by record with ``struct`` rather than through ``mcap.reader``:
+# that library decodes every field through a Python-level stream read, which made it most of
+# build_shards' time per episode. The whole file is in memory anyway (one read serves the
+# CRCs, the hash and the parse). Only what an episode needs is parsed (https://mcap.dev/spec):
+# schema, channel, message, chunk (uncompressed, zstd or lz4) and metadata records, and the
+# summary's metadata index for ``is_complete_episode``; every other record is skipped by its
+# length, as the spec asks of readers.
 
-def _open_summary(stream: IO[bytes], path: Path):
-    """SeekingReader and summary, or EpisodeError: a file without a summary was never finished."""
-    from mcap.reader import SeekingReader
-
-    try:
-        reader = SeekingReader(stream, validate_crcs=True)
-        summary = reader.get_summary()
-    except Exception as exc:  # the mcap library raises many types (McapError, struct.error, EOF...) on bad bytes
-        raise EpisodeError(f"{path}: not a readable MCAP file: truncated or corrupt ({type(exc).__name__}: {exc})") \
-            from exc
-    if summary is None:
-        raise EpisodeError(f"{path}: MCAP summary missing (unfinished write?)")
-    return reader, summary
-
-
+_MCAP_MAGIC = b"\x89MCAP0\r\n"
+_RECORD = struct.Struct("<BQ")  # opcode, record length
 _FOOTER = struct.Struct("<BQQQI")  # opcode, record length, summary_start, summary_offset_start, summary_crc
 _DATA_END = struct.Struct("<BQI")  # opcode, record length, data_section_crc
-_OP_FOOTER, _OP_DATA_END = 0x02, 0x0F
+_MESSAGE = struct.Struct("<HIQQ")  # channel_id, sequence, log_time, publish_time; the data follows
+_CHANNEL = struct.Struct("<HH")  # channel id, schema id; topic, message encoding, metadata follow
+_SCHEMA = struct.Struct("<H")  # schema id; name, encoding, data follow
+_CHUNK = struct.Struct("<QQQI")  # message start/end time, uncompressed size, uncompressed CRC
+_U32, _U64 = struct.Struct("<I"), struct.Struct("<Q")
+_METADATA_INDEX_NAME_AT = 16  # after the metadata record's offset and length (two uint64)
+_OP_FOOTER, _OP_SCHEMA, _OP_CHANNEL, _OP_MESSAGE, _OP_CHUNK = 0x02, 0x03, 0x04, 0x05, 0x06
+_OP_METADATA, _OP_METADATA_INDEX, _OP_DATA_END = 0x0C, 0x0D, 0x0F
+_TAIL = _FOOTER.size + len(_MCAP_MAGIC)
+_SUMMARY_CRC_EXCLUDES = 4 + len(_MCAP_MAGIC)  # the CRC covers the footer up to its own CRC field
 
 
-def _check_crcs(data: bytes, path: Path) -> None:
-    """Verify the data-section and summary CRCs (where the writer recorded them).
+class _CorruptRecord(ValueError):
+    """A record that does not parse; the callers name the file."""
 
-    The mcap reader checks chunk CRCs only; this also covers the metadata records and the
-    summary, so a flipped bit in the scene JSON cannot pass as a different, valid scene.
-    """
-    footer_at = len(data) - 8 - _FOOTER.size
-    if footer_at < 8:
+
+def _string(body: memoryview, pos: int) -> tuple[str, int]:
+    (n,) = _U32.unpack_from(body, pos)
+    end = pos + _U32.size + n
+    if end > len(body):
+        raise _CorruptRecord("a string runs past the end of its record")
+    return str(body[pos + _U32.size:end], "utf-8"), end
+
+
+def _string_map(body: memoryview, pos: int) -> dict[str, str]:
+    (n,) = _U32.unpack_from(body, pos)
+    pos += _U32.size
+    end = pos + n
+    entries = {}
+    while pos < end:
+        key, pos = _string(body, pos)
+        entries[key], pos = _string(body, pos)
+    if pos != end:
+        raise _CorruptRecord("a map's entries do not fill its length")
+    return entries
+
+
+def _records(view: memoryview) -> Iterable[tuple[int, memoryview]]:
+    """(opcode, body) of each record in ``view``, a section of an MCAP file or a chunk's records."""
+    pos, end = 0, len(view)
+    while pos < end:
+        opcode, length = _RECORD.unpack_from(view, pos)
+        start = pos + _RECORD.size
+        pos = start + length
+        if pos > end:
+            raise _CorruptRecord(f"record (opcode 0x{opcode:02x}) runs past the end of its section")
+        yield opcode, view[start:pos]
+
+
+def _chunk_records(body: memoryview) -> memoryview:
+    """The decompressed, CRC-checked records of a chunk record."""
+    _, _, size, crc = _CHUNK.unpack_from(body)
+    compression, pos = _string(body, _CHUNK.size)
+    (n,) = _U64.unpack_from(body, pos)
+    compressed = body[pos + _U64.size:pos + _U64.size + n]
+    if len(compressed) != n:
+        raise _CorruptRecord("chunk records run past the end of the chunk")
+    if compression == "zstd":
+        import zstandard
+
+        records = zstandard.ZstdDecompressor().decompress(compressed, max_output_size=size)
+    elif compression == "lz4":
+        import lz4.frame
+
+        records = lz4.frame.decompress(compressed)
+    elif compression == "":
+        records = bytes(compressed)
+    else:
+        raise _CorruptRecord(f"chunk compression {compression!r} is not supported (zstd, lz4 or none)")
+    if len(records) != size:
+        raise _CorruptRecord(f"chunk decompresses to {len(records)} bytes, its header says {size}")
+    if crc and zlib.crc32(records) != crc:
+        raise _CorruptRecord("chunk CRC mismatch")
+    return memoryview(records)
+
+
+@dataclass
+class _DataSection:
+    """What an episode needs from an MCAP data section, messages in file order."""
+
+    metadata: list[tuple[str, dict[str, str]]] = field(default_factory=list)
+    schemas: dict[int, tuple[str, str]] = field(default_factory=dict)
+    """id -> (name, encoding)"""
+    channels: dict[int, tuple[str, str, int]] = field(default_factory=dict)
+    """id -> (topic, message encoding, schema id)"""
+    messages: list[tuple[int, int, int, bytes]] = field(default_factory=list)
+    """(channel id, sequence, log time, data)"""
+
+    def read(self, view: memoryview, in_chunk: bool = False) -> None:
+        for opcode, body in _records(view):
+            if opcode == _OP_MESSAGE:
+                channel_id, sequence, log_time, _ = _MESSAGE.unpack_from(body)
+                self.messages.append((channel_id, sequence, log_time, bytes(body[_MESSAGE.size:])))
+            elif opcode == _OP_CHANNEL:
+                channel_id, schema_id = _CHANNEL.unpack_from(body)
+                topic, pos = _string(body, _CHANNEL.size)
+                encoding, _ = _string(body, pos)
+                self._define(self.channels, "channel", channel_id, (topic, encoding, schema_id))
+            elif opcode == _OP_SCHEMA:
+                (schema_id,) = _SCHEMA.unpack_from(body)
+                name, pos = _string(body, _SCHEMA.size)
+                encoding, _ = _string(body, pos)
+                self._define(self.schemas, "schema", schema_id, (name, encoding))
+            elif opcode == _OP_CHUNK and not in_chunk:
+                self.read(_chunk_records(body), in_chunk=True)
+            elif opcode == _OP_METADATA and not in_chunk:
+                name, pos = _string(body, 0)
+                self.metadata.append((name, _string_map(body, pos)))
+
+    @staticmethod
+    def _define(table: dict, kind: str, key: int, value: tuple) -> None:
+        # writers repeat a schema or channel record in every chunk that uses it; that is fine, a change is not
+        if table.setdefault(key, value) != value:
+            raise _CorruptRecord(f"{kind} id {key} is defined twice, differently: {table[key]} and {value}")
+
+
+def _footer(tail: bytes | memoryview, path: Path) -> tuple[int, int]:
+    """(summary_start, summary_crc) from a file's last ``_TAIL`` bytes."""
+    if len(tail) < _TAIL:
         raise EpisodeError(f"{path}: not a readable MCAP file: truncated or corrupt (too short)")
-    opcode, length, summary_start, _, summary_crc = _FOOTER.unpack_from(data, footer_at)
-    if opcode != _OP_FOOTER or length != _FOOTER.size - 9 or not 8 <= summary_start <= footer_at:
+    opcode, length, summary_start, _, summary_crc = _FOOTER.unpack_from(tail, len(tail) - _TAIL)
+    if opcode != _OP_FOOTER or length != _FOOTER.size - _RECORD.size:
         raise EpisodeError(f"{path}: not a readable MCAP file: truncated or corrupt (bad footer)")
-    if summary_crc and zlib.crc32(data[summary_start:footer_at + _FOOTER.size - 4]) != summary_crc:
-        raise EpisodeError(f"{path}: MCAP summary CRC mismatch: corrupt file")
-    if data[-8:] != data[:8]:
+    if tail[-len(_MCAP_MAGIC):] != _MCAP_MAGIC:
         raise EpisodeError(f"{path}: not a readable MCAP file: truncated or corrupt (bad trailing magic)")
+    if summary_start == 0:
+        raise EpisodeError(f"{path}: MCAP summary missing (unfinished write?)")
+    return summary_start, summary_crc
+
+
+def _summary(rest: memoryview, summary_crc: int, path: Path) -> memoryview:
+    """The summary section's records; ``rest`` is the file from ``summary_start`` to its end."""
+    if summary_crc and zlib.crc32(rest[:len(rest) - _SUMMARY_CRC_EXCLUDES]) != summary_crc:
+        raise EpisodeError(f"{path}: MCAP summary CRC mismatch: corrupt file")
+    return rest[:len(rest) - _TAIL]
+
+
+def _data_section(data: bytes, path: Path) -> memoryview:
+    """The data section's records, once magic, footer, summary and both CRCs check out.
+
+    The mcap format puts CRCs on chunks only by default; the writer also records the
+    data-section and summary CRCs, which cover the metadata records, so a flipped bit in the
+    scene JSON cannot pass as a different, valid scene.
+    """
+    view = memoryview(data)
+    if not data.startswith(_MCAP_MAGIC):
+        raise EpisodeError(f"{path}: not a readable MCAP file: truncated or corrupt (bad magic)")
+    footer_at = len(data) - _TAIL
+    summary_start, summary_crc = _footer(view[max(footer_at, 0):], path)
+    if not len(_MCAP_MAGIC) + _DATA_END.size <= summary_start <= footer_at:
+        raise EpisodeError(f"{path}: not a readable MCAP file: truncated or corrupt (bad footer)")
+    _summary(view[summary_start:], summary_crc, path)
     data_end_at = summary_start - _DATA_END.size  # the Data End record closes the data section
-    opcode, length, data_crc = _DATA_END.unpack_from(data, data_end_at) if data_end_at >= 8 else (0, 0, 0)
-    if opcode != _OP_DATA_END or length != 4:
+    opcode, length, data_crc = _DATA_END.unpack_from(data, data_end_at)
+    if opcode != _OP_DATA_END or length != _DATA_END.size - _RECORD.size:
         raise EpisodeError(f"{path}: not a readable MCAP file: truncated or corrupt (no Data End record)")
-    if data_crc and zlib.crc32(data[:data_end_at]) != data_crc:
+    if data_crc and zlib.crc32(view[:data_end_at]) != data_crc:
         raise EpisodeError(f"{path}: MCAP data section CRC mismatch: corrupt file")
+    return view[len(_MCAP_MAGIC):data_end_at]
 
 
 def is_complete_episode(path: Path) -> bool:
@@ -431,35 +563,42 @@ def is_complete_episode(path: Path) -> bool:
     path = Path(path)
     try:
         with open(path, "rb") as stream:
-            _, summary = _open_summary(stream, path)
-    except (OSError, EpisodeError):
+            size = stream.seek(0, os.SEEK_END)
+            stream.seek(0)
+            if stream.read(len(_MCAP_MAGIC)) != _MCAP_MAGIC:
+                return False
+            stream.seek(max(size - _TAIL, 0))
+            summary_start, summary_crc = _footer(stream.read(), path)
+            if not len(_MCAP_MAGIC) <= summary_start <= size - _TAIL:
+                return False
+            stream.seek(summary_start)
+            summary = _summary(memoryview(stream.read()), summary_crc, path)
+        names = {_string(body, _METADATA_INDEX_NAME_AT)[0]
+                 for opcode, body in _records(summary) if opcode == _OP_METADATA_INDEX}
+    except (OSError, EpisodeError, _CorruptRecord, struct.error, UnicodeDecodeError):
         return False
-    names = {index.name for index in summary.metadata_indexes}
     return SCENE_METADATA in names and PRODUCER_METADATA in names
 
 
-def _read_metadata(reader: Any, path: Path) -> tuple[SceneSpec, dict[str, str]]:
-    records: dict[str, dict[str, str]] = {}
-    try:
-        for record in reader.iter_metadata():
-            if record.name in records and record.name in (SCENE_METADATA, PRODUCER_METADATA):
-                raise EpisodeError(f"{path}: metadata {record.name}: appears more than once")
-            records[record.name] = dict(record.metadata)
-    except EpisodeError:
-        raise
-    except Exception as exc:
-        raise EpisodeError(f"{path}: metadata: corrupt record ({type(exc).__name__}: {exc})") from exc
-    if SCENE_METADATA not in records:
+# --- reading: episode contents ----------------------------------------------------------------
+
+def _read_metadata(records: list[tuple[str, dict[str, str]]], path: Path) -> tuple[SceneSpec, dict[str, str]]:
+    found: dict[str, dict[str, str]] = {}
+    for name, metadata in records:
+        if name in found and name in (SCENE_METADATA, PRODUCER_METADATA):
+            raise EpisodeError(f"{path}: metadata {name}: appears more than once")
+        found[name] = metadata
+    if SCENE_METADATA not in found:
         raise EpisodeError(f"{path}: metadata {SCENE_METADATA}: missing")
-    if "json" not in records[SCENE_METADATA]:
+    if "json" not in found[SCENE_METADATA]:
         raise EpisodeError(f"{path}: metadata {SCENE_METADATA}: missing key 'json'")
     try:
-        scene = SceneSpec.from_json(records[SCENE_METADATA]["json"], source_name="scene")
+        scene = SceneSpec.from_json(found[SCENE_METADATA]["json"], source_name="scene")
     except SpecError as exc:
         raise EpisodeError(f"{path}: metadata {exc}") from exc
-    if PRODUCER_METADATA not in records:
+    if PRODUCER_METADATA not in found:
         raise EpisodeError(f"{path}: metadata {PRODUCER_METADATA}: missing")
-    producer = records[PRODUCER_METADATA]
+    producer = found[PRODUCER_METADATA]
     version = producer.get("episode_schema_version")
     if version != str(EPISODE_SCHEMA_VERSION):
         raise EpisodeError(f"{path}: metadata {PRODUCER_METADATA}.episode_schema_version: this code reads "
@@ -467,91 +606,109 @@ def _read_metadata(reader: Any, path: Path) -> tuple[SceneSpec, dict[str, str]]:
     return scene, producer
 
 
-def _check_channels(summary: Any, path: Path) -> dict[int, str]:
+def _check_channels(section: _DataSection, path: Path) -> dict[int, str]:
     """Channel id -> known topic, checking encodings and schema names; unknown topics are ignored."""
     by_topic: dict[str, int] = {}
     topics: dict[int, str] = {}
-    for channel_id, channel in summary.channels.items():
-        spec = CHANNELS.get(channel.topic)
+    for channel_id, (topic, message_encoding, schema_id) in section.channels.items():
+        spec = CHANNELS.get(topic)
         if spec is None:
             continue
-        if channel.topic in by_topic:
-            raise EpisodeError(f"{path}: {channel.topic}: more than one channel with this topic")
-        schema = summary.schemas.get(channel.schema_id)
-        got = (channel.message_encoding, schema.encoding if schema else None, schema.name if schema else None)
+        if topic in by_topic:
+            raise EpisodeError(f"{path}: {topic}: more than one channel with this topic")
+        schema_name, schema_encoding = section.schemas.get(schema_id, (None, None))
+        got = (message_encoding, schema_encoding, schema_name)
         want = (spec.message_encoding, spec.schema_encoding, spec.schema_name)
         if got != want:
-            raise EpisodeError(f"{path}: {channel.topic}: expected (message encoding, schema encoding, schema) "
+            raise EpisodeError(f"{path}: {topic}: expected (message encoding, schema encoding, schema) "
                                f"{want}, got {got}")
-        by_topic[channel.topic] = channel_id
-        topics[channel_id] = channel.topic
+        by_topic[topic] = channel_id
+        topics[channel_id] = topic
     for topic, spec in CHANNELS.items():
         if spec.required and topic not in by_topic:
             raise EpisodeError(f"{path}: {topic}: channel missing")
     return topics
 
 
-def _state_id(msg: Any, where: str) -> int:
-    if not isinstance(msg, dict):
-        raise EpisodeError(f"{where}: expected a JSON object, got {type(msg).__name__}")
-    state_id = msg.get("state_id")
-    if isinstance(state_id, bool) or not isinstance(state_id, int) or state_id < 0:
-        raise EpisodeError(f"{where}: state_id: expected a non-negative integer, got {state_id!r}")
-    return state_id
+class _BadField(ValueError):
+    """One field of one message is malformed; the reader adds the file, topic and state."""
 
 
 _NUMBER_TYPES = frozenset({int, float})
+_JOINT_NAMES = list(JOINT_NAMES)
+_CONTACT_FIELDS = ("object_collision", "object_distance", "table_collision", "table_distance")
+_JSON = json.JSONDecoder()  # json.loads without its per-call encoding sniffing (MCAP JSON is UTF-8)
 
 
 def _all_finite_numbers(values: list, allow_none: bool = False) -> bool:
     """Every value a finite int/float (bools excluded) or, if allowed, None.
 
-    This runs for every number of every state when datasets are built, so it checks the
-    set of types once instead of testing each value with isinstance.
+    It checks the set of types once instead of testing each value with isinstance: it runs
+    over every number of every state when datasets are built.
     """
-    types = {type(v) for v in values}
-    if allow_none:
+    types = set(map(type, values))
+    if allow_none and type(None) in types:
         types.discard(type(None))
         values = [v for v in values if v is not None]
     return types <= _NUMBER_TYPES and all(map(math.isfinite, values))
 
 
-def _parse_joint_state(msg: dict, where: str) -> list[float]:
-    if msg.get("name") != list(JOINT_NAMES):
-        raise EpisodeError(f"{where}: name: expected {list(JOINT_NAMES)}, got {msg.get('name')!r}")
+def _all_bools(values: list) -> bool:
+    return set(map(type, values)) <= {bool}
+
+
+def _state_id(msg: Any) -> int:
+    if not isinstance(msg, dict):
+        raise _BadField(f"expected a JSON object, got {type(msg).__name__}")
+    state_id = msg.get("state_id")
+    if type(state_id) is not int or state_id < 0:  # JSON integers are exactly int; true/false are bool
+        raise _BadField(f"state_id: expected a non-negative integer, got {state_id!r}")
+    return state_id
+
+
+def _joint_position(msg: dict) -> list:
+    """The message's position list, its shape checked; its values are checked per episode."""
+    if msg.get("name") != _JOINT_NAMES:
+        raise _BadField(f"name: expected {_JOINT_NAMES}, got {msg.get('name')!r}")
     position = msg.get("position")
     if not isinstance(position, list) or len(position) != len(JOINT_NAMES):
-        raise EpisodeError(f"{where}: position: expected {len(JOINT_NAMES)} numbers, got {position!r}")
-    if not _all_finite_numbers(position):
-        raise EpisodeError(f"{where}: position: joints must be finite numbers, got {position!r}")
+        raise _BadField(f"position: expected {len(JOINT_NAMES)} numbers, got {position!r}")
     return position
 
 
-def _parse_contacts(msg: dict, n_objects: int, where: str) -> tuple:
-    missing = [k for k in ("object_collision", "object_distance", "table_collision", "table_distance") if k not in msg]
-    if missing:
-        raise EpisodeError(f"{where}: missing field(s) {', '.join(missing)}")
-    flags = msg["object_collision"]
+def _contact_fields(msg: dict, n_objects: int) -> tuple[list, list, bool, float | None]:
+    """(flags, distances, table flag, table distance), shapes and scalars checked; the per-object
+    values are checked per episode."""
+    try:
+        flags, distance = msg["object_collision"], msg["object_distance"]
+        table_collision, table_distance = msg["table_collision"], msg["table_distance"]
+    except KeyError:
+        raise _BadField(f"missing field(s) {', '.join(k for k in _CONTACT_FIELDS if k not in msg)}") from None
     if not isinstance(flags, list):
-        raise EpisodeError(f"{where}: object_collision: expected a list, got {flags!r}")
+        raise _BadField(f"object_collision: expected a list, got {flags!r}")
     if len(flags) != n_objects:
-        raise EpisodeError(f"{where}: expected {n_objects} object flags, got {len(flags)}")
-    if not all(isinstance(v, bool) for v in flags):
-        raise EpisodeError(f"{where}: object_collision: expected booleans, got {flags!r}")
-    distance = msg["object_distance"]
+        raise _BadField(f"expected {n_objects} object flags, got {len(flags)}")
     if distance is None:
         distance = [None] * n_objects
     if not isinstance(distance, list) or len(distance) != n_objects:
-        raise EpisodeError(f"{where}: object_distance: expected {n_objects} distances or nulls, got {distance!r}")
-    if not _all_finite_numbers(distance, allow_none=True):
-        raise EpisodeError(f"{where}: object_distance: expected finite numbers or nulls, got {distance!r}")
-    table_collision, table_distance = msg["table_collision"], msg["table_distance"]
+        raise _BadField(f"object_distance: expected {n_objects} distances or nulls, got {distance!r}")
     if not isinstance(table_collision, bool):
-        raise EpisodeError(f"{where}: table_collision: expected true/false, got {table_collision!r}")
+        raise _BadField(f"table_collision: expected true/false, got {table_collision!r}")
     if not (table_distance is None or (_is_number(table_distance) and math.isfinite(table_distance))):
-        raise EpisodeError(f"{where}: table_distance: expected a finite number or null, got {table_distance!r}")
-    return flags, [math.nan if v is None else v for v in distance], table_collision, \
-        math.nan if table_distance is None else table_distance
+        raise _BadField(f"table_distance: expected a finite number or null, got {table_distance!r}")
+    return flags, distance, table_collision, table_distance
+
+
+def _check_column(rows: dict[int, list], valid: Any, topic: str, problem: str, path: Path) -> None:
+    """Check one per-state list field of every state in one call of ``valid``.
+
+    ``valid`` holds for a concatenation exactly when it holds for every part, so only a
+    failing column is searched, message by message, for the first state to name.
+    """
+    if valid(list(chain.from_iterable(rows.values()))):
+        return
+    state_id, values = next((s, v) for s, v in rows.items() if not valid(v))
+    raise EpisodeError(f"{path}: {topic} state {state_id}: {problem}, got {values!r}")
 
 
 def _check_contiguous(ids: Iterable[int], what: str, path: Path) -> None:
@@ -562,71 +719,79 @@ def _check_contiguous(ids: Iterable[int], what: str, path: Path) -> None:
         expected += 1
 
 
-def read_episode(path: Path) -> Episode:
-    """Read and validate a whole episode (images stay encoded); raises EpisodeError on any defect."""
+def _read_states(messages: list[tuple[str, int, bytes]], n_objects: int, path: Path) -> dict[str, np.ndarray]:
+    """The state columns of an Episode from the (topic, log time, JSON payload) state messages."""
+    positions: dict[int, list] = {}
+    times: dict[int, int] = {}
+    contacts: dict[int, tuple] = {}
+    for topic, log_time, payload in messages:
+        state_id = None
+        try:
+            msg = _JSON.decode(str(payload, "utf-8"))
+            state_id = _state_id(msg)
+            if state_id in (positions if topic == TOPIC_JOINT_STATES else contacts):
+                raise _BadField("duplicate state id")
+            if topic == TOPIC_JOINT_STATES:
+                positions[state_id], times[state_id] = _joint_position(msg), log_time
+            else:
+                contacts[state_id] = _contact_fields(msg, n_objects)
+        except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+            raise EpisodeError(f"{path}: {topic} message at log_time {log_time}: not valid JSON ({exc})") from exc
+        except _BadField as exc:
+            where = f"message at log_time {log_time}" if state_id is None else f"state {state_id}"
+            raise EpisodeError(f"{path}: {topic} {where}: {exc}") from None
+
+    _check_column(positions, _all_finite_numbers, TOPIC_JOINT_STATES, "position: joints must be finite numbers",
+                  path)
+    _check_column({s: c[0] for s, c in contacts.items()}, _all_bools, TOPIC_CONTACTS,
+                  "object_collision: expected booleans", path)
+    _check_column({s: c[1] for s, c in contacts.items()}, lambda v: _all_finite_numbers(v, allow_none=True),
+                  TOPIC_CONTACTS, "object_distance: expected finite numbers or nulls", path)
+    # joints and contacts pair up one to one
+    for state_id in sorted(set(positions) ^ set(contacts)):
+        topic, other = ((TOPIC_CONTACTS, TOPIC_JOINT_STATES) if state_id in positions
+                        else (TOPIC_JOINT_STATES, TOPIC_CONTACTS))
+        raise EpisodeError(f"{path}: {topic} state {state_id}: missing (the state has a {other} message)")
+    _check_contiguous(positions, f"{TOPIC_JOINT_STATES} state", path)
+
+    n = len(positions)
+    ordered = [contacts[s] for s in range(n)]
+    # float32 columns: numpy turns the JSON nulls (unknown distances) into NaN
+    return dict(
+        joints=np.array([positions[s] for s in range(n)], dtype=np.float32).reshape(n, len(JOINT_NAMES)),
+        object_collision=np.array([c[0] for c in ordered], dtype=bool).reshape(n, n_objects),
+        object_distance=np.array([c[1] for c in ordered], dtype=np.float32).reshape(n, n_objects),
+        table_collision=np.array([c[2] for c in ordered], dtype=bool).reshape(n),
+        table_distance=np.array([c[3] for c in ordered], dtype=np.float32).reshape(n),
+        state_timestamps_ns=np.array([times[s] for s in range(n)], dtype=np.int64),
+    )
+
+
+def _read_frames(messages: list[tuple[str, int, int, bytes]], default_camera: CameraSpec, has_tf: bool,
+                 path: Path) -> list[EpisodeImage]:
+    """The frames of an Episode from the (topic, sequence, log time, protobuf payload) frame messages."""
     from foxglove_schemas_protobuf.CameraCalibration_pb2 import CameraCalibration
     from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
     from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
     from google.protobuf.message import DecodeError
 
-    path = Path(path)
-    try:
-        data = path.read_bytes()  # episodes are small (a few frames); one read serves the CRCs and the parse
-    except OSError as exc:
-        raise EpisodeError(f"{path}: cannot open episode ({exc})") from exc
-    with io.BytesIO(data) as stream:
-        reader, summary = _open_summary(stream, path)
-        _check_crcs(data, path)
-        scene, producer = _read_metadata(reader, path)
-        topics = _check_channels(summary, path)
-        has_tf = TOPIC_TF in topics.values()
-        n_objects = len(scene.objects)
-
-        images: dict[int, tuple[int, Any]] = {}
-        calibrations: dict[int, Any] = {}
-        transforms: dict[int, Any] = {}
-        joint_states: dict[int, tuple[int, list[float]]] = {}
-        contacts: dict[int, tuple] = {}
-        per_frame = {TOPIC_COLOR: (images, CompressedImage), TOPIC_CALIBRATION: (calibrations, CameraCalibration),
-                     TOPIC_TF: (transforms, FrameTransform)}
+    images: dict[int, tuple[int, Any]] = {}
+    calibrations: dict[int, Any] = {}
+    transforms: dict[int, Any] = {}
+    per_frame = {TOPIC_COLOR: (images, CompressedImage), TOPIC_CALIBRATION: (calibrations, CameraCalibration),
+                 TOPIC_TF: (transforms, FrameTransform)}
+    for topic, frame, log_time, payload in messages:
+        table, cls = per_frame[topic]
+        where = f"{path}: {topic} frame {frame}"
+        if frame in table:
+            raise EpisodeError(f"{where}: duplicate frame index")
         try:
-            messages = reader.iter_messages(topics=list(set(topics.values()) - {TOPIC_ENTITIES}),
-                                            log_time_order=False)
-            for _, channel, message in messages:
-                topic = channel.topic
-                if topic in per_frame:
-                    table, cls = per_frame[topic]
-                    frame = message.sequence
-                    where = f"{path}: {topic} frame {frame}"
-                    if frame in table:
-                        raise EpisodeError(f"{where}: duplicate frame index")
-                    try:
-                        decoded = cls.FromString(message.data)
-                    except DecodeError as exc:
-                        raise EpisodeError(f"{where}: corrupt protobuf message ({exc})") from exc
-                    table[frame] = (message.log_time, decoded) if topic == TOPIC_COLOR else decoded
-                    continue
-                where = f"{path}: {topic} message at log_time {message.log_time}"
-                try:
-                    msg = json.loads(message.data)
-                except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-                    raise EpisodeError(f"{where}: not valid JSON ({exc})") from exc
-                state_id = _state_id(msg, where)
-                where = f"{path}: {topic} state {state_id}"
-                if topic == TOPIC_JOINT_STATES:
-                    if state_id in joint_states:
-                        raise EpisodeError(f"{where}: duplicate state id")
-                    joint_states[state_id] = (message.log_time, _parse_joint_state(msg, where))
-                else:
-                    if state_id in contacts:
-                        raise EpisodeError(f"{where}: duplicate state id")
-                    contacts[state_id] = _parse_contacts(msg, n_objects, where)
-        except EpisodeError:
-            raise
-        except Exception as exc:  # chunk CRC mismatch, bad compression, short read: all mean a corrupt file
-            raise EpisodeError(f"{path}: corrupt message data ({type(exc).__name__}: {exc})") from exc
+            decoded = cls.FromString(payload)
+        except DecodeError as exc:
+            raise EpisodeError(f"{where}: corrupt protobuf message ({exc})") from exc
+        table[frame] = (log_time, decoded) if topic == TOPIC_COLOR else decoded
 
-    # frames: every image needs its calibration (and pose, when the file has /tf), and vice versa
+    # every image needs its calibration (and pose, when the file has /tf), and vice versa
     if not images:
         raise EpisodeError(f"{path}: {TOPIC_COLOR}: no image")
     for topic, table in ((TOPIC_CALIBRATION, calibrations), (TOPIC_TF, transforms)):
@@ -643,28 +808,48 @@ def read_episode(path: Path) -> Episode:
         if image.format not in IMAGE_FORMATS:
             raise EpisodeError(f"{where}: format must be one of {', '.join(IMAGE_FORMATS)}, got {image.format!r}")
         try:
-            camera = camera_from_messages(calibrations[frame], transforms.get(frame), scene.camera)
+            camera = camera_from_messages(calibrations[frame], transforms.get(frame), default_camera)
         except ValueError as exc:
             raise EpisodeError(f"{path}: {TOPIC_CALIBRATION} frame {frame}: {exc}") from exc
         episode_images.append(EpisodeImage(frame, log_time, image.format, image.data, camera))
+    return episode_images
 
-    # states: joints and contacts pair up one to one
-    for state_id in sorted(set(joint_states) ^ set(contacts)):
-        topic, other = ((TOPIC_CONTACTS, TOPIC_JOINT_STATES) if state_id in joint_states
-                        else (TOPIC_JOINT_STATES, TOPIC_CONTACTS))
-        raise EpisodeError(f"{path}: {topic} state {state_id}: missing (the state has a {other} message)")
-    _check_contiguous(joint_states, f"{TOPIC_JOINT_STATES} state", path)
-    n_states = len(joint_states)
-    ordered = [contacts[s] for s in range(n_states)]
-    return Episode(
-        path=path, scene=scene, producer=producer, images=episode_images,
-        joints=np.array([joint_states[s][1] for s in range(n_states)], dtype=np.float32).reshape(n_states, 7),
-        object_collision=np.array([c[0] for c in ordered], dtype=bool).reshape(n_states, n_objects),
-        object_distance=np.array([c[1] for c in ordered], dtype=np.float32).reshape(n_states, n_objects),
-        table_collision=np.array([c[2] for c in ordered], dtype=bool).reshape(n_states),
-        table_distance=np.array([c[3] for c in ordered], dtype=np.float32).reshape(n_states),
-        state_timestamps_ns=np.array([joint_states[s][0] for s in range(n_states)], dtype=np.int64),
-    )
+
+_FRAME_TOPICS = frozenset({TOPIC_COLOR, TOPIC_CALIBRATION, TOPIC_TF})
+_STATE_TOPICS = frozenset({TOPIC_JOINT_STATES, TOPIC_CONTACTS})
+
+
+def read_episode(path: Path) -> Episode:
+    """Read and validate a whole episode (images stay encoded); raises EpisodeError on any defect."""
+    path = Path(path)
+    try:
+        data = path.read_bytes()  # episodes are small (a few frames); one read serves CRCs, hash and parse
+    except OSError as exc:
+        raise EpisodeError(f"{path}: cannot open episode ({exc})") from exc
+    section = _DataSection()
+    try:
+        section.read(_data_section(data, path))
+    except EpisodeError:
+        raise
+    except Exception as exc:  # struct.error, bad compression, a chunk CRC: all mean a corrupt file
+        raise EpisodeError(f"{path}: not a readable MCAP file: corrupt record ({type(exc).__name__}: {exc})") \
+            from exc
+    scene, producer = _read_metadata(section.metadata, path)
+    topics = _check_channels(section, path)
+    frames, states = [], []
+    for channel_id, sequence, log_time, payload in section.messages:
+        topic = topics.get(channel_id)
+        if topic in _STATE_TOPICS:
+            states.append((topic, log_time, payload))
+        elif topic in _FRAME_TOPICS:
+            frames.append((topic, sequence, log_time, payload))
+        elif channel_id not in section.channels:
+            raise EpisodeError(f"{path}: message at log_time {log_time} on channel id {channel_id}, "
+                               f"which no channel record declares")
+        # else: /scene/entities (for viewing only) or a topic readers do not use
+    images = _read_frames(frames, scene.camera, TOPIC_TF in topics.values(), path)
+    return Episode(path=path, sha256=hashlib.sha256(data).hexdigest(), scene=scene, producer=producer,
+                   images=images, **_read_states(states, len(scene.objects), path))
 
 
 __all__ = [

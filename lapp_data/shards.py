@@ -95,7 +95,7 @@ def scene_prompts(episode: Episode, split: str, vocab: Vocabulary, config: Shard
     return prompts
 
 
-def episode_rows(episode: Episode, scene_id: str, episode_name: str, episode_sha256: str, vocab: Vocabulary,
+def episode_rows(episode: Episode, scene_id: str, episode_name: str, vocab: Vocabulary,
                  config: ShardConfig) -> SceneRows:
     spec = episode.scene
     split = assign_split(scene_id, spec.split, spec.source, config.splits)
@@ -106,11 +106,11 @@ def episode_rows(episode: Episode, scene_id: str, episode_name: str, episode_sha
     scenes = {"scene_id": [scene_id], "split": [split], "source": [spec.source], "seed": [spec.seed],
               "n_objects": [n_obj], "categories": [[o.category for o in spec.objects]],
               "colours": [[o.colour for o in spec.objects]], "instances": [[o.instance for o in spec.objects]],
-              "scene_json": [spec.to_json()], "episode": [episode_name], "episode_sha256": [episode_sha256]}
+              "scene_json": [spec.to_json()], "episode": [episode_name], "episode_sha256": [episode.sha256]}
     images = {"scene_id": [scene_id] * n_images, "image_id": [im.frame_index for im in episode.images],
               "format": [im.format for im in episode.images], "width": [im.camera.width for im in episode.images],
               "height": [im.camera.height for im in episode.images], "data": [im.data for im in episode.images]}
-    states = {"scene_id": np.full(n_states, scene_id, dtype=object), "state_id": np.arange(n_states, dtype=np.int32),
+    states = {"state_id": np.arange(n_states, dtype=np.int32),
               "joints": episode.joints.astype(np.float32).reshape(-1),
               "object_collision": episode.object_collision.reshape(-1),
               "object_distance": episode.object_distance.astype(np.float32).reshape(-1),
@@ -125,9 +125,8 @@ def episode_rows(episode: Episode, scene_id: str, episode_name: str, episode_sha
     for k, prompt in enumerate(prompts):
         y[k * n_states:(k + 1) * n_states], y_l[k * n_states:(k + 1) * n_states] = collision_labels(
             episode.object_collision, episode.table_collision, prompt.allowed)
-    samples = {"scene_id": scene_id, "state_id": state_ids,
-               "image_id": ((state_ids + prompt_index) % max(n_images, 1)).astype(np.int32),
-               "prompt_index": prompt_index, "prompts": prompts, "y": y, "y_l": y_l}
+    samples = {"state_id": state_ids, "image_id": ((state_ids + prompt_index) % max(n_images, 1)).astype(np.int32),
+               "prompts": prompts, "y": y, "y_l": y_l}
     return SceneRows(scene_id, split, scenes, images, states, samples, n_states * n_prompts)
 
 
@@ -137,12 +136,23 @@ def _list_array(values: np.ndarray, lengths: np.ndarray, value_type: pa.DataType
     return pa.ListArray.from_arrays(pa.array(offsets), pa.array(values, type=value_type))
 
 
+def _repeat_per_row(values: list, counts: Sequence[int], value_type: pa.DataType) -> pa.Array:
+    """``values[i]`` repeated ``counts[i]`` times, as one Arrow array.
+
+    Strings and lists repeat per state (scene ids) and per sample (prompt text, kind and
+    allowed set): converting each Python value once and letting Arrow ``take`` copy it is
+    far cheaper than converting every repetition.
+    """
+    return pa.array(values, type=value_type).take(pa.array(np.repeat(np.arange(len(values)), counts)))
+
+
 def _states_table(rows: Sequence[SceneRows]) -> pa.Table:
-    n_obj = np.concatenate([np.full(len(r.states["state_id"]), r.states["n_objects"], dtype=np.int32) for r in rows])
+    n_states = [len(r.states["state_id"]) for r in rows]
+    n_obj = np.repeat([r.states["n_objects"] for r in rows], n_states).astype(np.int32)
     cat = lambda key: np.concatenate([r.states[key] for r in rows])  # noqa: E731
     joints = pa.FixedSizeListArray.from_arrays(pa.array(cat("joints"), type=pa.float32()), N_JOINTS)
     columns = {
-        "scene_id": pa.array(cat("scene_id"), type=pa.string()),
+        "scene_id": _repeat_per_row([r.scene_id for r in rows], n_states, pa.string()),
         "state_id": pa.array(cat("state_id"), type=pa.int32()),
         "joints": joints,
         "object_collision": _list_array(cat("object_collision"), n_obj, pa.bool_()),
@@ -154,30 +164,19 @@ def _states_table(rows: Sequence[SceneRows]) -> pa.Table:
 
 
 def _samples_table(rows: Sequence[SceneRows]) -> pa.Table:
-    scene_ids, texts, kinds, allowed_lengths, allowed_values, n_cond = [], [], [], [], [], []
-    for r in rows:
-        s = r.samples
-        prompts = s["prompts"]
-        idx = s["prompt_index"]
-        scene_ids.append(np.full(len(idx), r.scene_id, dtype=object))
-        texts.append(np.array([p.text for p in prompts], dtype=object)[idx])
-        kinds.append(np.array([p.kind for p in prompts], dtype=object)[idx])
-        lengths = np.array([len(p.allowed) for p in prompts], dtype=np.int32)
-        allowed_lengths.append(lengths[idx])
-        # Flattened allowed lists in sample order: prompts are contiguous blocks of states.
-        n_states = len(idx) // max(len(prompts), 1)
-        allowed_values.append(np.concatenate(
-            [np.tile(np.asarray(p.allowed, dtype=np.int32), n_states) for p in prompts] or [np.empty(0, np.int32)]))
-        n_cond.append(lengths[idx].astype(np.int8))
+    # Samples are contiguous blocks of one prompt (a scene's states in order), so every
+    # per-prompt column is that prompt's value repeated over the scene's states.
+    prompts = [p for r in rows for p in r.samples["prompts"]]
+    block = [len(r.states["state_id"]) for r in rows for _ in r.samples["prompts"]]
     cat = lambda key: np.concatenate([r.samples[key] for r in rows])  # noqa: E731
     columns = {
-        "scene_id": pa.array(np.concatenate(scene_ids), type=pa.string()),
+        "scene_id": _repeat_per_row([r.scene_id for r in rows], [r.n_samples for r in rows], pa.string()),
         "state_id": pa.array(cat("state_id"), type=pa.int32()),
         "image_id": pa.array(cat("image_id"), type=pa.int32()),
-        "prompt": pa.array(np.concatenate(texts), type=pa.string()),
-        "prompt_kind": pa.array(np.concatenate(kinds), type=pa.string()),
-        "allowed": _list_array(np.concatenate(allowed_values), np.concatenate(allowed_lengths), pa.int32()),
-        "n_conditioned": pa.array(np.concatenate(n_cond), type=pa.int8()),
+        "prompt": _repeat_per_row([p.text for p in prompts], block, pa.string()),
+        "prompt_kind": _repeat_per_row([p.kind for p in prompts], block, pa.string()),
+        "allowed": _repeat_per_row([p.allowed for p in prompts], block, pa.list_(pa.int32())),
+        "n_conditioned": pa.array(np.repeat([p.n_conditioned for p in prompts], block).astype(np.int8)),
         "y": pa.array(cat("y"), type=pa.bool_()),
         "y_l": pa.array(cat("y_l"), type=pa.bool_()),
     }

@@ -29,14 +29,12 @@ from pipelines.common import load_yaml_config, producer_info, write_json_atomic
 
 log = logging.getLogger("pipelines.build_shards")
 
-# Per-process state of the episode readers: set once per worker by ``_init_worker``.
+# What ``_load`` needs besides its job, set by ``_set_context`` before workers fork (they inherit it).
 _VOCAB = None
 _CONFIG = ShardConfig()
 
 
-def _init_worker(config: ShardConfig, vocab) -> None:
-    # The vocabulary comes from the parent: workers then need only lapp_data (no simulator
-    # import), which keeps their start-up cheap.
+def _set_context(config: ShardConfig, vocab) -> None:
     global _VOCAB, _CONFIG
     _VOCAB, _CONFIG = vocab, config
 
@@ -46,7 +44,7 @@ def _load(job: tuple[str, str, str]):
     path, scene_id, name = job
     try:
         episode = read_episode(Path(path))
-        return episode_rows(episode, scene_id, name, file_sha256(Path(path)), _VOCAB, _CONFIG)
+        return episode_rows(episode, scene_id, name, _VOCAB, _CONFIG)
     except (EpisodeError, SpecError, ValueError) as exc:
         return {"episode": name, "reason": str(exc)}
 
@@ -94,13 +92,15 @@ def build(episode_dirs: list[Path], out: Path, config: ShardConfig, workers: int
     try:
         from lapp_sim.catalog import vocabulary
 
-        vocab = vocabulary()
+        _set_context(config, vocabulary())
         if workers > 1:
-            pool = mp.get_context("spawn").Pool(workers, initializer=_init_worker, initargs=(config, vocab))
+            # fork, not spawn: a forked worker has the parent's imports (numpy, pyarrow, protobuf)
+            # and context and starts in milliseconds; a spawned one re-imports them, ~0.3 s per
+            # worker, as long as reading hundreds of episodes. Workers only read files and compute.
+            pool = mp.get_context("fork").Pool(workers)
             results = pool.imap(_load, jobs, chunksize=16)
         else:
             pool = None
-            _init_worker(config, vocab)
             results = map(_load, jobs)
         for result in tqdm(results, total=len(jobs), desc="build_shards", unit="episode"):
             if isinstance(result, dict):

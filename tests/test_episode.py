@@ -273,10 +273,11 @@ def test_is_complete_episode(tmp_path):
 
 # --- strict reading: rewrite a valid file with one defect ---------------------------------------
 
-def _rewrite(src, dst, message=lambda topic, msg: [msg], metadata=lambda name, m: m):
+def _rewrite(src, dst, message=lambda topic, msg: [msg], metadata=lambda name, m: m, **writer_options):
     """Copy an MCAP with the plain library, letting ``message`` edit/drop/duplicate each message.
 
-    ``message(topic, msg)`` returns a list of ``(log_time, sequence, data)``-bearing records to write.
+    ``message(topic, msg)`` returns a list of ``(log_time, sequence, data)``-bearing records to write;
+    ``writer_options`` go to ``mcap.writer.Writer`` (compression, chunking, CRCs).
     """
     from mcap.reader import make_reader
     from mcap.writer import Writer
@@ -284,7 +285,7 @@ def _rewrite(src, dst, message=lambda topic, msg: [msg], metadata=lambda name, m
     with open(src, "rb") as f, open(dst, "wb") as out:
         reader = make_reader(f)
         summary = reader.get_summary()
-        writer = Writer(out)
+        writer = Writer(out, **writer_options)
         writer.start()
         for record in reader.iter_metadata():
             data = metadata(record.name, dict(record.metadata))
@@ -341,6 +342,14 @@ def _scene_json_without_camera_fx(name, m):
      "/robot/joint_states state 2: position: joints must be finite"),
     ({"message": _edit_json("/labels/contacts", 4, lambda b: None)},
      "/labels/contacts state 4: missing"),
+    ({"message": _edit_json("/labels/contacts", 2, lambda b: {k: v for k, v in b.items() if k != "table_distance"})},
+     "/labels/contacts state 2: missing field.s. table_distance"),
+    ({"message": _edit_json("/labels/contacts", 3, lambda b: {**b, "object_collision": [False, 1, False]})},
+     r"/labels/contacts state 3: object_collision: expected booleans, got \[False, 1, False\]"),
+    ({"message": _edit_json("/labels/contacts", 4, lambda b: {**b, "object_distance": [0.1, "far", None]})},
+     "/labels/contacts state 4: object_distance: expected finite numbers or nulls"),
+    ({"message": _edit_json("/robot/joint_states", 3, lambda b: {**b, "state_id": True})},
+     "/robot/joint_states message at log_time [0-9]+: state_id: expected a non-negative integer, got True"),
     ({"message": _edit_json("/robot/joint_states", 0, lambda b: None)},
      "/robot/joint_states state 0: missing"),
     ({"message": _edit_json("/robot/joint_states", 1, lambda b: [b, b])},
@@ -372,4 +381,93 @@ def test_flipped_byte_in_scene_metadata_is_detected(tmp_path):
     assert data.count(b'"seed": 7') == 1
     path.write_bytes(data.replace(b'"seed": 7', b'"seed": 8'))
     with pytest.raises(EpisodeError, match=r"e\.mcap: MCAP data section CRC mismatch"):
+        read_episode(path)
+
+
+# --- the reader parses MCAP records itself: any layout a writer may choose, and its defects ------
+
+@pytest.mark.parametrize("options", [
+    {"compression": "NONE"}, {"compression": "LZ4"}, {"compression": "ZSTD", "chunk_size": 256},
+    {"use_chunking": False}, {"enable_crcs": False, "use_summary_offsets": False, "use_statistics": False},
+])
+def test_reader_accepts_every_mcap_layout(tmp_path, options):
+    from mcap.writer import CompressionType
+
+    src, dst = tmp_path / "src.mcap", tmp_path / "copy.mcap"
+    _write(src)
+    if "compression" in options:
+        options = {**options, "compression": CompressionType[options["compression"]]}
+    _rewrite(src, dst, **options)
+    a, b = read_episode(src), read_episode(dst)
+    assert b.scene == a.scene and b.producer == a.producer
+    assert [(i.frame_index, i.timestamp_ns, i.format, i.data, i.camera) for i in b.images] == \
+        [(i.frame_index, i.timestamp_ns, i.format, i.data, i.camera) for i in a.images]
+    for name in ("joints", "object_collision", "object_distance", "table_collision", "table_distance",
+                 "state_timestamps_ns"):
+        np.testing.assert_array_equal(getattr(b, name), getattr(a, name))
+    assert b.sha256 != a.sha256 and is_complete_episode(dst)
+
+
+def test_sha256_is_of_the_file_as_read(tmp_path):
+    import hashlib
+
+    path = tmp_path / "e.mcap"
+    _write(path)
+    assert read_episode(path).sha256 == hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def _flip(path, offset):
+    data = bytearray(path.read_bytes())
+    data[offset] ^= 0xFF
+    path.write_bytes(bytes(data))
+
+
+def test_chunk_crc_catches_corruption_without_a_data_section_crc(tmp_path):
+    from mcap.writer import CompressionType
+
+    src, path = tmp_path / "src.mcap", tmp_path / "e.mcap"
+    _write(src)
+    _rewrite(src, path, compression=CompressionType.NONE)  # no data-section CRC: the chunk CRC must catch it
+    _flip(path, path.read_bytes().index(b'{"state_id": 2, "name"') + 3)  # a message inside the chunk
+    with pytest.raises(EpisodeError, match=r"e\.mcap: not a readable MCAP file: corrupt record .*chunk CRC mismatch"):
+        read_episode(path)
+
+
+def test_summary_crc_mismatch_is_detected(tmp_path):
+    path = tmp_path / "e.mcap"
+    _write(path)
+    data = path.read_bytes()
+    summary_start = int.from_bytes(data[-28:-20], "little")  # the footer's first field (then 2 fields + magic)
+    assert data.rindex(b"/camera/color") > summary_start  # the channel record repeated in the summary
+    _flip(path, data.rindex(b"/camera/color"))
+    with pytest.raises(EpisodeError, match=r"e\.mcap: MCAP summary CRC mismatch"):
+        read_episode(path)
+    assert not is_complete_episode(path)
+
+
+def test_message_on_undeclared_channel_is_refused(tmp_path):
+    from mcap.writer import CompressionType
+
+    src, path = tmp_path / "src.mcap", tmp_path / "e.mcap"
+    _write(src)
+    _rewrite(src, path, use_chunking=False, compression=CompressionType.NONE)  # messages in the data section
+    data = bytearray(path.read_bytes())
+    payload = data.index(b'{"state_id": 3, "name"')
+    data[payload - 22:payload - 20] = (999).to_bytes(2, "little")  # the record's channel id
+    path.write_bytes(bytes(data))
+    with pytest.raises(EpisodeError, match=r"e\.mcap: message at log_time \d+ on channel id 999, which no channel"):
+        read_episode(path)
+
+
+def test_record_running_past_its_section_is_refused(tmp_path):
+    from mcap.writer import CompressionType
+
+    src, path = tmp_path / "src.mcap", tmp_path / "e.mcap"
+    _write(src)
+    _rewrite(src, path, use_chunking=False, compression=CompressionType.NONE)
+    data = bytearray(path.read_bytes())
+    payload = data.index(b'{"state_id": 3, "name"')
+    data[payload - 30:payload - 22] = (1 << 40).to_bytes(8, "little")  # the message record's length
+    path.write_bytes(bytes(data))
+    with pytest.raises(EpisodeError, match=r"e\.mcap: not a readable MCAP file: corrupt record .*runs past the end"):
         read_episode(path)

@@ -5,7 +5,6 @@ from __future__ import annotations
 import io
 import json
 import shutil
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -156,6 +155,27 @@ def test_build_is_deterministic(episode_dirs, dataset, tmp_path):
     a = json.loads((dataset / "manifest.json").read_text())
     b = json.loads((again / "manifest.json").read_text())
     assert [s["sha256"] for s in a["shards"]] == [s["sha256"] for s in b["shards"]]
+
+
+def test_shards_do_not_depend_on_the_worker_count(episode_dirs, tmp_path):
+    # a skipped episode in the middle shifts every later shard boundary: that must not depend on workers
+    mixed = tmp_path / "mixed"
+    shutil.copytree(episode_dirs[0], mixed)
+    victim = sorted(mixed.glob("*.mcap"))[5]
+    victim.write_bytes(victim.read_bytes()[:100])
+    config = tmp_path / "shards.yaml"
+    config.write_text("scenes_per_shard: 4\n")
+    checksums = []
+    for workers in (1, 2):
+        out = tmp_path / f"workers_{workers}"
+        args = ["--episodes", str(mixed), str(episode_dirs[1]), "--out", str(out), "--config", str(config)]
+        assert build_shards.main([*args, "--workers", str(workers)]) == 1
+        card = json.loads((out / "manifest.json").read_text())
+        assert [s["episode"] for s in card["skipped_episodes"]] == [f"mixed/{victim.name}"]
+        checksums.append([(s["path"], s["rows"], s["sha256"]) for s in card["shards"]])
+    assert len(checksums[0]) == 4 * 4  # 14 scenes, 4 per shard: 4 shards of the 4 tables
+    assert checksums[0] == checksums[1]
+    assert validate.main([str(tmp_path / "workers_2")]) == 0
 
 
 def test_validate_catches_tampered_labels(dataset, tmp_path):
