@@ -66,7 +66,8 @@ model:
 data:
   shards: datasets/shards
   batch_size: 64
-  contexts_per_batch: 32   # grouped training: 32 (image, prompt) contexts x all ~40 states
+  contexts_per_batch: 32   # grouped training: 32 (image, prompt) contexts ...
+  states_per_context: 32   # ... x 32 of each context's states (drawn afresh every time)
   num_workers: 2
   collision_weight: 3.0
   max_val_samples: 5000

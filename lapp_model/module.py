@@ -23,10 +23,21 @@ class LacoModule(L.LightningModule):
     def __init__(self, image_encoder: ImageEncoderSpec = ImageEncoderSpec(kind="scratch"),
                  text_encoder: TextEncoderSpec = TextEncoderSpec(kind="sentence_transformers"),
                  network: LacoNetworkConfig = LacoNetworkConfig(), lr: float = 3e-5, lr_min: float = 1e-7,
-                 weight_decay: float = 0.1, aux_weight: float = 1.0, warmup_steps: int = 0):
+                 weight_decay: float = 0.1, aux_weight: float = 1.0, warmup_steps: int = 0,
+                 image_objectness_weight: float = 0.0):
+        """``image_objectness_weight`` > 0 adds a training-only per-patch "object centre here"
+        loss on a trainable ViT image tower (:mod:`lapp_model.image_targets` says why)."""
         super().__init__()
         self.save_hyperparameters()
         self.model = LacoModel(LacoConfig(image_encoder=image_encoder, text_encoder=text_encoder, network=network))
+        self.objectness = None
+        if image_objectness_weight > 0:
+            encoder = self.model.image_encoder
+            if not encoder.trainable:
+                raise ValueError("LacoModule.image_objectness_weight > 0 needs a trainable image encoder (a frozen "
+                                 "one cannot learn from it)")
+            self.objectness = torch.nn.Linear(encoder.token_dim, 1)
+        self.image_targets = None
         self.index = None
         self.bank = None
         self.collision_weight = 1.0
@@ -41,6 +52,14 @@ class LacoModule(L.LightningModule):
         the oversampling of colliding samples to correct for."""
         self.index, self.bank = index, bank
         self.collision_weight = collision_weight
+        if self.objectness is not None:
+            from lapp_model.image_targets import image_patch_targets
+
+            grid = round((self.model.image_encoder.num_tokens - 1) ** 0.5)
+            if grid * grid + 1 != self.model.image_encoder.num_tokens:
+                raise ValueError("image_objectness_weight needs a ViT tower (CLS + a square grid of patch tokens)")
+            self.image_targets = tuple(torch.from_numpy(a) for a in
+                                       image_patch_targets(index.scene_json, index.image_scene, grid))
         self.y_l_logit_offset.fill_(-math.log(collision_weight) if collision_weight > 0 else 0.0)
 
     # -- tokens ------------------------------------------------------------------------
@@ -72,11 +91,24 @@ class LacoModule(L.LightningModule):
             weight = batch["valid"] * torch.where(batch["y_l"] > 0.5, self.collision_weight, 1.0)
             loss = bce_loss(logits, batch["y_l"], batch["y"], self.hparams.aux_weight, weight=weight)
             n = int(batch["valid"].sum())
+            if self.objectness is not None:
+                loss = loss + self.hparams.image_objectness_weight * self._objectness_loss(image_tokens, batch)
         else:
             logits = self(batch)
             loss = bce_loss(logits, batch["y_l"], batch["y"], self.hparams.aux_weight)
             n = len(batch["q"])
         self.log("train/loss", loss, prog_bar=True, batch_size=n)
+        return loss
+
+    def _objectness_loss(self, image_tokens: torch.Tensor, batch: dict) -> torch.Tensor:
+        targets, has = self.image_targets
+        idx = batch["image"].cpu()
+        logits = self.objectness(image_tokens[:, 1:]).squeeze(-1)
+        per = torch.nn.functional.binary_cross_entropy_with_logits(
+            logits, targets[idx].to(logits), reduction="none").mean(-1)
+        w = has[idx].to(logits)
+        loss = (per * w).sum() / w.sum().clamp_min(1.0)
+        self.log("train/objectness_loss", loss, batch_size=len(idx))
         return loss
 
     def _eval_step(self, batch: dict) -> None:

@@ -45,6 +45,7 @@ class ShardIndex:
     prompt_kind: np.ndarray  # object array of str
     split: np.ndarray  # object array of str
     scene: np.ndarray  # object array of scene ids
+    scene_json: dict[str, str]  # the SceneSpec JSON of every loaded scene
 
     def __len__(self) -> int:
         return len(self.y)
@@ -87,9 +88,13 @@ def load_shard_index(root: Path | str, splits: Sequence[str] | None = None) -> S
         raise DatasetError(f"{root}/manifest.json: cannot read the dataset manifest ({exc})") from exc
 
     scene_split: dict[str, str] = {}
+    scene_json: dict[str, str] = {}
     for table in _tables(root, manifest, "scenes"):
-        scene_split.update(zip(table.column("scene_id").to_pylist(), table.column("split").to_pylist()))
+        ids = table.column("scene_id").to_pylist()
+        scene_split.update(zip(ids, table.column("split").to_pylist()))
+        scene_json.update(zip(ids, table.column("scene_json").to_pylist()))
     wanted = set(scene_split.values()) if splits is None else set(splits)
+    scene_json = {k: v for k, v in scene_json.items() if scene_split[k] in wanted}
 
     image_row: dict[tuple[str, int], int] = {}
     image_scene, image_bytes, image_digest = [], [], []
@@ -143,7 +148,7 @@ def load_shard_index(root: Path | str, splits: Sequence[str] | None = None) -> S
         sample_prompt=np.asarray(cols["prompt"], dtype=np.int64), y=np.asarray(cols["y"], dtype=bool),
         y_l=np.asarray(cols["y_l"], dtype=bool), n_conditioned=np.asarray(cols["n"], dtype=np.int8),
         prompt_kind=np.asarray(cols["kind"], dtype=object), split=np.asarray(cols["split"], dtype=object),
-        scene=np.asarray(cols["scene"], dtype=object))
+        scene=np.asarray(cols["scene"], dtype=object), scene_json=scene_json)
 
 
 def decode_image(data: bytes) -> np.ndarray:

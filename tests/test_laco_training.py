@@ -198,3 +198,22 @@ def test_context_state_subsets_are_drawn_from_the_context(tiny_shards):
     assert len(item["q"]) == min(3, len(whole["q"]))
     whole_q = {tuple(q) for q in whole["q"].numpy().tolist()}
     assert all(tuple(q) in whole_q for q in item["q"].numpy().tolist())
+
+
+def test_objectness_loss_trains_the_image_tower(tiny_shards, tmp_path):
+    """The training-only objectness head: fit runs with it, logs it, and it is not exported."""
+    from lapp_model.__main__ import main
+    from lapp_model.export import export_checkpoint, load
+
+    main(["fit", "-c", str(tiny_config(tmp_path / "tiny.yaml")), "--data.shards", str(tiny_shards),
+          "--data.val_splits", "[train]", "--data.num_workers", "0", "--trainer.max_steps", "2",
+          "--trainer.val_check_interval", "2", "--trainer.default_root_dir", str(tmp_path),
+          "--trainer.logger", "false", "--trainer.callbacks", "null",
+          "--trainer.callbacks+=lightning.pytorch.callbacks.ModelCheckpoint",
+          f"--trainer.callbacks.dirpath={tmp_path / 'ck'}", "--trainer.callbacks.save_last=true",
+          "--model.image_objectness_weight", "1.0", "--model.image_encoder.trainable", "true"])
+    ckpt = torch.load(tmp_path / "ck" / "last.ckpt", weights_only=False)
+    assert any(k.startswith("objectness.") for k in ckpt["state_dict"])
+    out = export_checkpoint(tmp_path / "ck" / "last.ckpt", tmp_path / "model", shards=tiny_shards)
+    model = load(out)
+    assert not any("objectness" in k for k in model.state_dict())
