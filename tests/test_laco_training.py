@@ -26,7 +26,10 @@ def tiny_config(path: Path) -> Path:
     import yaml
 
     config = yaml.safe_load(Path("configs/laco_quick.yaml").read_text())
-    config["model"] = TINY_MODEL
+    quick_network = config["model"]["network"]
+    config["model"] = json.loads(json.dumps(TINY_MODEL))
+    for key in ("attention", "readout", "state_features", "kinematics"):  # the quick profile's choices
+        config["model"]["network"][key] = quick_network[key]
     path.write_text(yaml.safe_dump(config))
     return path
 
@@ -82,6 +85,7 @@ def test_export_load_round_trip_matches_the_trained_module(trained, tiny_shards,
     config = json.loads((out / "config.json").read_text())
     assert config["dataset_manifest_sha256"] and config["image_encoder_fingerprint"]
     assert config["network"]["d_model"] == 32
+    assert config["network"]["kinematics"]["subdivisions"] >= 1  # nested config survives the round trip
     loaded = load(out)
     module = LacoModule.load_from_checkpoint(str(trained), map_location="cpu", weights_only=False)
     offset = float(module.y_l_logit_offset)
