@@ -292,31 +292,11 @@ class _Planning:
     """One scene's OMPL setup: the joint space, the validity checks, a fresh planner per query."""
 
     def __init__(self, model: ArmCollisionModel, config: ConfigurationSamplerConfig):
-        from ompl import base as ob
-
         self.model = model
         self.config = config
         self.motion_checks = 0
-        space = ob.RealVectorStateSpace(N_JOINTS)
-        bounds = ob.RealVectorBounds(N_JOINTS)
-        for i in range(N_JOINTS):
-            bounds.setLow(i, float(PLAN_LOWER[i]))
-            bounds.setHigh(i, float(PLAN_UPPER[i]))
-        space.setBounds(bounds)
-        self.space = space
-        si = ob.SpaceInformation(space)
-        # OMPL keeps the checker and the validator alive from C++, out of sight of Python's
-        # garbage collector: they must not hold this object strongly, or every scene's setup leaks.
-        me = weakref.ref(self)
-        si.setStateValidityChecker(lambda state: me()._state_valid(state))
-        # The same resolution for anything that still checks motions OMPL's discrete way.
-        si.setStateValidityCheckingResolution(config.motion_resolution / space.getMaximumExtent())
-        self._validator = make_motion_validator(si, me)
-        si.setMotionValidator(self._validator)
-        si.setup()
-        self.si = si
-        # Allocated once: the bindings free a State but not its values, so each leaks 56 bytes.
-        self._start, self._goal = space.allocState(), space.allocState()
+        self.joint_space = OmplJointSpace(self, PLAN_LOWER, PLAN_UPPER, config.motion_resolution)
+        self.si = self.joint_space.si
 
     def valid(self, q: np.ndarray) -> np.ndarray:
         return self.model.valid(q, PLAN_LOWER, PLAN_UPPER)
@@ -341,11 +321,7 @@ class _Planning:
         cfg = self.config
         t0 = time.perf_counter()
         seed_ompl(seed)  # before the planner and everything it allocates
-        pdef = ob.ProblemDefinition(self.si)
-        for i in range(N_JOINTS):
-            self._start[i] = float(start[i])
-            self._goal[i] = float(goal[i])
-        pdef.setStartAndGoalStates(self._start, self._goal)
+        pdef = self.joint_space.problem(start, goal)
         if cfg.planner == "rrtstar":
             planner = og.RRTstar(self.si)
             planner.setGoalBias(cfg.goal_bias)
@@ -382,16 +358,51 @@ class _Planning:
         return waypoints, exact, time.perf_counter() - t0
 
 
-def make_motion_validator(si, planning: "weakref.ref[_Planning]"):
-    from ompl import base as ob
+class OmplJointSpace:
+    """OMPL's 7-D joint space with its validity checks handed to ``owner`` in numpy batches.
 
-    class _BatchMotionValidator(ob.MotionValidator):
-        """Checks a whole motion as one numpy batch instead of one OMPL callback per state."""
+    ``owner`` answers ``_state_valid(ompl_state) -> bool`` and ``motion_valid(a, b) -> bool``
+    (the whole straight motion as one batch instead of one OMPL callback per state). OMPL
+    keeps the checker and the validator alive from C++, out of sight of Python's garbage
+    collector, so they hold the owner weakly: a strong reference would leak every setup.
+    """
 
-        def checkMotion(self, s1, s2, *last_valid) -> bool:  # noqa: N802 - OMPL's name
-            return planning().motion_valid(ompl_state_to_array(s1), ompl_state_to_array(s2))
+    def __init__(self, owner, lower: np.ndarray, upper: np.ndarray, motion_resolution: float):
+        from ompl import base as ob
 
-    return _BatchMotionValidator(si)
+        space = ob.RealVectorStateSpace(N_JOINTS)
+        bounds = ob.RealVectorBounds(N_JOINTS)
+        for i in range(N_JOINTS):
+            bounds.setLow(i, float(lower[i]))
+            bounds.setHigh(i, float(upper[i]))
+        space.setBounds(bounds)
+        si = ob.SpaceInformation(space)
+        me = weakref.ref(owner)
+        si.setStateValidityChecker(lambda state: me()._state_valid(state))
+        # The same resolution for anything that still checks motions OMPL's discrete way.
+        si.setStateValidityCheckingResolution(motion_resolution / space.getMaximumExtent())
+
+        class _BatchMotionValidator(ob.MotionValidator):
+            def checkMotion(self, s1, s2, *last_valid) -> bool:  # noqa: N802 - OMPL's name
+                return me().motion_valid(ompl_state_to_array(s1), ompl_state_to_array(s2))
+
+        self._validator = _BatchMotionValidator(si)
+        si.setMotionValidator(self._validator)
+        si.setup()
+        self.space, self.si = space, si
+        # Allocated once: the bindings free a State but not its values, so each leaks 56 bytes.
+        self._start, self._goal = space.allocState(), space.allocState()
+
+    def problem(self, start: np.ndarray, goal: np.ndarray):
+        """An ``ompl.base.ProblemDefinition`` from ``start`` to ``goal`` (7-vectors)."""
+        from ompl import base as ob
+
+        pdef = ob.ProblemDefinition(self.si)
+        for i in range(N_JOINTS):
+            self._start[i] = float(start[i])
+            self._goal[i] = float(goal[i])
+        pdef.setStartAndGoalStates(self._start, self._goal)
+        return pdef
 
 
 # -- sampling ------------------------------------------------------------------------------

@@ -17,14 +17,12 @@ from __future__ import annotations
 
 import math
 import time
-import weakref
 from dataclasses import asdict, dataclass
 from typing import Literal
 
 import numpy as np
 
-from lapp_sim.configurations import make_motion_validator, ompl_log_level, seed_ompl, ompl_state_to_array
-from lapp_sim.xarm7 import N_JOINTS
+from lapp_sim.configurations import OmplJointSpace, ompl_log_level, ompl_state_to_array, seed_ompl
 from planning.collision import CollisionFunction
 from planning.robot import RobotModel
 from planning.types import PlanResult
@@ -55,8 +53,6 @@ class SamplingPlanner:
     """OMPL over one collision function (see the module docstring)."""
 
     def __init__(self, collision: CollisionFunction, robot: RobotModel, config: SamplingConfig | None = None):
-        from ompl import base as ob
-
         self.collision = collision
         self.robot = robot
         self.config = config or SamplingConfig()
@@ -65,22 +61,8 @@ class SamplingPlanner:
             raise ValueError(f"SamplingConfig.planner must be 'rrtconnect' or 'rrtstar'; got {self.config.planner!r}")
         self.motion_checks = 0
         self.state_checks = 0
-        space = ob.RealVectorStateSpace(N_JOINTS)
-        bounds = ob.RealVectorBounds(N_JOINTS)
-        for i in range(N_JOINTS):
-            bounds.setLow(i, float(robot.plan_lower[i]))
-            bounds.setHigh(i, float(robot.plan_upper[i]))
-        space.setBounds(bounds)
-        self.space = space
-        si = ob.SpaceInformation(space)
-        me = weakref.ref(self)  # OMPL holds the callbacks from C++: no strong cycle through them
-        si.setStateValidityChecker(lambda state: me()._state_valid(state))
-        si.setStateValidityCheckingResolution(self.config.motion_resolution / space.getMaximumExtent())
-        self._validator = make_motion_validator(si, me)
-        si.setMotionValidator(self._validator)
-        si.setup()
-        self.si = si
-        self._start, self._goal = space.allocState(), space.allocState()
+        self.joint_space = OmplJointSpace(self, robot.plan_lower, robot.plan_upper, self.config.motion_resolution)
+        self.si = self.joint_space.si
 
     # -- validity ----------------------------------------------------------------------------
     def valid(self, q: np.ndarray) -> np.ndarray:
@@ -123,11 +105,7 @@ class SamplingPlanner:
         checks0 = self.motion_checks
         with ompl_log_level("LOG_WARN"):
             seed_ompl(cfg.seed)
-            pdef = ob.ProblemDefinition(self.si)
-            for i in range(N_JOINTS):
-                self._start[i] = float(start[i])
-                self._goal[i] = float(goal[i])
-            pdef.setStartAndGoalStates(self._start, self._goal)
+            pdef = self.joint_space.problem(start, goal)
             if cfg.planner == "rrtstar":
                 planner = og.RRTstar(self.si)
                 planner.setGoalBias(cfg.goal_bias)
