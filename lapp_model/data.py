@@ -221,8 +221,8 @@ class LacoDataModule(L.LightningDataModule):
 
     def train_dataloader(self) -> DataLoader:
         hp = self.hparams
+        ds = self._dataset(hp.train_splits)
         if hp.contexts_per_batch:
-            ds = self._dataset(hp.train_splits)
             contexts = ContextDataset(self.index, ds.rows, ds.with_pixels, hp.states_per_context)
             # a partial last batch is dropped unless it is the only one (tiny datasets)
             return DataLoader(contexts, batch_size=hp.contexts_per_batch, shuffle=True,
@@ -230,7 +230,6 @@ class LacoDataModule(L.LightningDataModule):
                               collate_fn=collate_contexts, num_workers=hp.num_workers,
                               persistent_workers=hp.num_workers > 0,
                               generator=torch.Generator().manual_seed(hp.seed))
-        ds = self._dataset(self.hparams.train_splits)
         weights = np.where(self.index.y_l[ds.rows], self.hparams.collision_weight, 1.0)
         sampler = WeightedRandomSampler(torch.as_tensor(weights, dtype=torch.double), num_samples=len(ds),
                                         replacement=True, generator=torch.Generator().manual_seed(self.hparams.seed))

@@ -12,6 +12,7 @@ plain numbers in the network config; a test checks them against ``lapp_sim``'s r
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import torch
@@ -61,27 +62,28 @@ class LinkPoints(nn.Module):
     def __init__(self, chain: KinematicChain) -> None:
         super().__init__()
         self.chain = chain
-        for name in ("d", "a", "alpha"):
-            self.register_buffer(name, torch.tensor(getattr(chain, name), dtype=torch.float64), persistent=False)
+        self._cos_alpha = [math.cos(a) for a in chain.alpha]
+        self._sin_alpha = [math.sin(a) for a in chain.alpha]
+        # frame i's origin in frame i-1: RotX(alpha_i) (a_i, 0, d_i); a buffer so it follows .to()
+        offsets = [(a, -sa * d, ca * d) for a, d, ca, sa in zip(chain.a, chain.d, self._cos_alpha, self._sin_alpha)]
+        self.register_buffer("offsets", torch.tensor(offsets, dtype=torch.float64), persistent=False)
 
     def forward(self, q: torch.Tensor) -> torch.Tensor:
         lead = q.shape[:-1]
-        dtype = q.dtype
-        rot = torch.eye(3, dtype=dtype, device=q.device).expand(*lead, 3, 3)
-        pos = torch.zeros(*lead, 3, dtype=dtype, device=q.device)
+        rot = torch.eye(3, dtype=q.dtype, device=q.device).expand(*lead, 3, 3)
+        pos = torch.zeros(*lead, 3, dtype=q.dtype, device=q.device)
+        offsets = self.offsets.to(q)
         points = []
         cq, sq = torch.cos(q), torch.sin(q)
         for i in range(self.chain.n_joints):
-            ca, sa = float(torch.cos(self.alpha[i])), float(torch.sin(self.alpha[i]))
-            a, d = float(self.a[i]), float(self.d[i])
+            ca, sa = self._cos_alpha[i], self._sin_alpha[i]
             ct, st = cq[..., i], sq[..., i]
             zero = torch.zeros_like(ct)
-            # rotation of RotX(alpha) RotZ(q) and the offset RotX(alpha) (a, 0, d) in frame i-1
+            # the rotation RotX(alpha) RotZ(q) of frame i in frame i-1
             step = torch.stack([torch.stack([ct, -st, zero], -1),
                                 torch.stack([st * ca, ct * ca, zero - sa], -1),
                                 torch.stack([st * sa, ct * sa, zero + ca], -1)], -2)
-            offset = torch.tensor([a, -sa * d, ca * d], dtype=dtype, device=q.device)
-            pos = pos + (rot @ offset.expand(*lead, 3).unsqueeze(-1)).squeeze(-1)
+            pos = pos + rot @ offsets[i]
             rot = rot @ step
             points.append(pos)
         if self.chain.tool_length:

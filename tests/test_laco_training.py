@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import json
 import os
 from pathlib import Path
@@ -27,7 +28,7 @@ def tiny_config(path: Path) -> Path:
 
     config = yaml.safe_load(Path("configs/laco_quick.yaml").read_text())
     quick_network = config["model"]["network"]
-    config["model"] = json.loads(json.dumps(TINY_MODEL))
+    config["model"] = copy.deepcopy(TINY_MODEL)
     for key in ("attention", "readout", "state_features", "kinematics"):  # the quick profile's choices
         config["model"]["network"][key] = quick_network[key]
     path.write_text(yaml.safe_dump(config))
