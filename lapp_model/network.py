@@ -43,6 +43,7 @@ from torch import nn
 
 from lapp_model.attention import TransformerBlock
 from lapp_model.kinematic_features import KinematicChain, LinkPoints
+from lapp_model.link_pixels import LinkPixelConfig, LinkPixelFeatures
 
 __all__ = [
     "ConditionedPredictor",
@@ -63,6 +64,9 @@ class LacoNetworkConfig:
     network sees the wrap-around of continuous joints; ``"kinematic"`` adds the link
     positions that ``kinematics`` (the robot's DH chain) gives for ``q``
     (:mod:`lapp_model.kinematic_features`; not in the paper, which feeds joints only).
+    ``link_pixels`` (needs ``kinematic`` features and ``context_cached`` attention) adds
+    to the state token the context's image features read at the link points' pixels
+    through the known camera (:mod:`lapp_model.link_pixels`; not in the paper).
     ``use_language=False`` is the unconditioned baseline: no text tokens at all.
     ``readout="mean"`` feeds the heads the mean of the output tokens (the paper);
     ``"state"`` feeds them the state token's output alone. With ``context_cached``
@@ -84,6 +88,7 @@ class LacoNetworkConfig:
     readout: Literal["mean", "state"] = "mean"
     state_features: Literal["raw", "sincos", "kinematic"] = "sincos"
     kinematics: KinematicChain | None = None
+    link_pixels: LinkPixelConfig | None = None
     use_language: bool = True
     state_dim: int = 7
 
@@ -106,6 +111,11 @@ class LacoNetworkConfig:
         if (self.state_features == "kinematic") != (self.kinematics is not None):
             raise ValueError("LacoNetworkConfig: state_features='kinematic' needs `kinematics` (the robot's DH "
                              "chain) and `kinematics` is only used with state_features='kinematic'")
+        if isinstance(self.link_pixels, dict):
+            object.__setattr__(self, "link_pixels", LinkPixelConfig(**self.link_pixels))
+        if self.link_pixels is not None and (self.state_features != "kinematic" or self.attention != "context_cached"):
+            raise ValueError("LacoNetworkConfig.link_pixels needs state_features='kinematic' (the link points) and "
+                             "attention='context_cached' (it reads the context's final image outputs)")
         if self.kinematics is not None and self.kinematics.n_joints != self.state_dim:
             raise ValueError(f"LacoNetworkConfig.kinematics has {self.kinematics.n_joints} joints but state_dim is "
                              f"{self.state_dim}")
@@ -165,7 +175,9 @@ def _mlp(sizes: Sequence[int]) -> nn.Sequential:
 
 
 class StateEncoder(nn.Module):
-    """``q`` (B x state_dim) -> one state token (B x d_model) through the state MLP."""
+    """``q`` (..., state_dim) -> one state token (..., d_model) through the state MLP, plus,
+    with ``link_pixels``, the image features at the link points (``fmap`` from
+    :meth:`LinkPixelFeatures.feature_map`; ``q`` then ``(B, K, state_dim)`` for ``B`` maps)."""
 
     def __init__(self, cfg: LacoNetworkConfig) -> None:
         super().__init__()
@@ -175,14 +187,21 @@ class StateEncoder(nn.Module):
         if self.link_points is not None:
             n_in += 3 * cfg.kinematics.n_points
         self.mlp = _mlp((n_in, *cfg.state_hidden, cfg.d_model))
+        self.link_pixels = LinkPixelFeatures(cfg.link_pixels, cfg.d_model) if cfg.link_pixels is not None else None
 
-    def forward(self, q: torch.Tensor) -> torch.Tensor:
+    def forward(self, q: torch.Tensor, fmap: torch.Tensor | None = None) -> torch.Tensor:
         features = [q]
         if self.features != "raw":
             features += [torch.sin(q), torch.cos(q)]
-        if self.link_points is not None:
-            features.append(self.link_points(q))
-        return self.mlp(torch.cat(features, dim=-1))
+        points = self.link_points(q) if self.link_points is not None else None
+        if points is not None:
+            features.append(points)
+        token = self.mlp(torch.cat(features, dim=-1))
+        if self.link_pixels is None:
+            return token
+        if fmap is None:
+            raise ValueError("StateEncoder: a link_pixels network needs the context's feature map")
+        return token + self.link_pixels(fmap, points.unflatten(-1, (-1, 3)))
 
 
 class LacoNetwork(nn.Module):
@@ -255,8 +274,35 @@ class LacoNetwork(nn.Module):
         valid = torch.cat([torch.ones(x.shape[:2], dtype=torch.bool, device=x.device), text_mask], dim=1)
         return torch.cat([x, t], dim=1), (None if bool(text_mask.all()) else valid)
 
-    def _state_token(self, q: torch.Tensor) -> torch.Tensor:
-        return self.state_encoder(q) + self.type_embed[self.STATE]
+    def _state_token(self, q: torch.Tensor, fmap: torch.Tensor | None = None) -> torch.Tensor:
+        return self.state_encoder(q, fmap) + self.type_embed[self.STATE]
+
+    def _feature_map(self, context_outputs: torch.Tensor, n_image: int) -> torch.Tensor | None:
+        """The link-pixel feature map from the context's final outputs ``(B, Tc, d)``, whose
+        first ``n_image`` tokens are the image's (``None`` without ``link_pixels``)."""
+        pixels = self.state_encoder.link_pixels
+        return None if pixels is None else pixels.feature_map(context_outputs[:, :n_image])
+
+    def _grouped_logits(self, x: torch.Tensor, valid: torch.Tensor | None, q: torch.Tensor,
+                        n_image: int) -> LacoLogits:
+        """Embedded context ``(G, Tc, d)`` and states ``(G, K, state_dim)`` -> ``(G, K)`` logits:
+        the context through every layer once (its keys/values kept), then the states."""
+        kv = []
+        for block in self.blocks:
+            x, k, v = block.context_forward(x, valid)
+            kv.append((k, v))
+        s = self._state_token(q, self._feature_map(x, n_image))  # (G, K, d)
+        for block, (k, v) in zip(self.blocks, kv):
+            s = block.state_forward(s, k, v, valid)
+        if self.cfg.readout == "state":
+            return self._heads(self.final_norm(s))
+        if valid is None:
+            ctx_sum, n_tokens = x.sum(dim=1), x.shape[1] + 1
+        else:
+            w = valid.to(x.dtype).unsqueeze(-1)
+            ctx_sum, n_tokens = (x * w).sum(dim=1), w.sum(dim=1) + 1  # (G, d), (G, 1)
+        mean = (ctx_sum.unsqueeze(1) + s) / (n_tokens if valid is None else n_tokens.unsqueeze(1))
+        return self._heads(self.final_norm(mean))
 
     def _heads(self, mean: torch.Tensor) -> LacoLogits:
         return LacoLogits(y_l=self.head_l(mean).squeeze(-1), y=self.head_aux(mean).squeeze(-1))
@@ -265,6 +311,9 @@ class LacoNetwork(nn.Module):
                         text_mask: torch.Tensor | None, q: torch.Tensor, dropout_active: bool) -> LacoLogits:
         """The masked whole-sequence forward (inputs already validated)."""
         ctx, ctx_valid = self._embed_context(image_tokens, text_tokens, text_mask)
+        if self.cfg.link_pixels is not None:  # the state token reads the context's outputs: two passes
+            logits = self._grouped_logits(ctx, ctx_valid, q.unsqueeze(1), image_tokens.shape[1])
+            return LacoLogits(y_l=logits.y_l.squeeze(1), y=logits.y.squeeze(1))
         b, tc, _ = ctx.shape
         x = torch.cat([ctx, self._state_token(q).unsqueeze(1)], dim=1)  # (B, Tc+1, d)
         t = tc + 1
@@ -345,19 +394,7 @@ class LacoNetwork(nn.Module):
             raise ValueError(f"LacoNetwork.forward_grouped: q must have shape ({g}, K, {self.cfg.state_dim}); got "
                              f"{tuple(q.shape)}")
         x, valid = self._embed_context(image_tokens, text_tokens, text_mask)
-        s = self._state_token(q.to(self._dtype))  # (G, K, d)
-        for block in self.blocks:
-            x, k, v = block.context_forward(x, valid)
-            s = block.state_forward(s, k, v, valid)
-        if self.cfg.readout == "state":
-            return self._heads(self.final_norm(s))
-        if valid is None:
-            ctx_sum, n_tokens = x.sum(dim=1), x.shape[1] + 1
-        else:
-            w = valid.to(x.dtype).unsqueeze(-1)
-            ctx_sum, n_tokens = (x * w).sum(dim=1), w.sum(dim=1) + 1  # (G, d), (G, 1)
-        mean = (ctx_sum.unsqueeze(1) + s) / (n_tokens if valid is None else n_tokens.unsqueeze(1))
-        return self._heads(self.final_norm(mean))
+        return self._grouped_logits(x, valid, q.to(self._dtype), image_tokens.shape[1])
 
     def condition(self, image_tokens: torch.Tensor, text_tokens: torch.Tensor | None = None,
                   text_mask: torch.Tensor | None = None, *, chunk_size: int | None = None) -> ConditionedPredictor:
@@ -500,11 +537,12 @@ class _CachedPredictor(ConditionedPredictor):
                 x, k, v = block.context_forward(x)
                 self._kv.append((k, v))
             self._ctx_sum = x.sum(dim=0)  # (d,): the context's share of every state's mean
+            self._fmap = network._feature_map(x[None], image_tokens.shape[1])  # (1, F, g, g) or None
         self.n_tokens = x.shape[0] + 1  # tokens averaged: context + the state
 
     def _logits(self, q: torch.Tensor) -> LacoLogits:
         net = self.network
-        s = net._state_token(q)
+        s = net._state_token(q) if self._fmap is None else net._state_token(q[None], self._fmap)[0]
         for block, (k, v) in zip(net.blocks, self._kv):
             s = block.state_forward(s, k, v)
         if net.cfg.readout == "state":
