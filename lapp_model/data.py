@@ -104,7 +104,8 @@ class ContextDataset(Dataset):
             rows = rows[np.sort(torch.randperm(len(rows))[:self.max_states].numpy())]
         image = int(ix.sample_image[rows[0]])
         item = {"q": torch.from_numpy(ix.joints[ix.sample_state[rows]]), "y_l": torch.from_numpy(ix.y_l[rows]),
-                "y": torch.from_numpy(ix.y[rows]), "image": torch.tensor(image),
+                "y": torch.from_numpy(ix.y[rows]), "n_conditioned": torch.from_numpy(ix.n_conditioned[rows]),
+                "image": torch.tensor(image),
                 "prompt": torch.tensor(int(ix.sample_prompt[rows[0]]))}
         if self.with_pixels:
             item["pixels"] = torch.from_numpy(self.images[image].copy())
@@ -112,18 +113,21 @@ class ContextDataset(Dataset):
 
 
 def collate_contexts(items: list[dict]) -> dict:
-    """Contexts -> a batch padded to the longest: ``q (G, K, 7)``, labels ``(G, K)`` and
-    ``valid (G, K)`` marking real states (padding states are zeros and carry no loss)."""
+    """Contexts -> a batch padded to the longest: ``q (G, K, 7)``, labels and ``n_conditioned``
+    ``(G, K)`` and ``valid (G, K)`` marking real states (padding states are zeros and carry no loss)."""
     k = max(len(it["q"]) for it in items)
     g = len(items)
     q = torch.zeros(g, k, items[0]["q"].shape[-1], dtype=items[0]["q"].dtype)
     y_l = torch.zeros(g, k)
     y = torch.zeros(g, k)
+    n_conditioned = torch.zeros(g, k, dtype=torch.long)
     valid = torch.zeros(g, k, dtype=torch.bool)
     for i, it in enumerate(items):
         n = len(it["q"])
         q[i, :n], y_l[i, :n], y[i, :n], valid[i, :n] = it["q"], it["y_l"].float(), it["y"].float(), True
-    batch = {"q": q, "y_l": y_l, "y": y, "valid": valid, "image": torch.stack([it["image"] for it in items]),
+        n_conditioned[i, :n] = it["n_conditioned"]
+    batch = {"q": q, "y_l": y_l, "y": y, "valid": valid, "n_conditioned": n_conditioned,
+             "image": torch.stack([it["image"] for it in items]),
              "prompt": torch.stack([it["prompt"] for it in items])}
     if "pixels" in items[0]:
         batch["pixels"] = torch.stack([it["pixels"] for it in items])
@@ -236,10 +240,27 @@ class LacoDataModule(L.LightningDataModule):
         return DataLoader(ds, batch_size=self.hparams.batch_size, sampler=sampler, num_workers=self.hparams.num_workers,
                           persistent_workers=self.hparams.num_workers > 0, drop_last=True)
 
+    def _eval_loader(self, splits, limit: int | None) -> DataLoader:
+        """Per-sample batches, or with ``contexts_per_batch`` whole contexts (every state, as
+        a planner queries them): the image and context then run once per context, not once
+        per sample. ``limit`` caps the samples; grouped, it is met with randomly chosen
+        whole contexts."""
+        hp = self.hparams
+        if not hp.contexts_per_batch:
+            return DataLoader(self._dataset(splits, limit), batch_size=max(hp.batch_size, 256),
+                              num_workers=hp.num_workers)
+        ds = self._dataset(splits)
+        contexts = ContextDataset(self.index, ds.rows, ds.with_pixels)
+        chosen = np.arange(len(contexts))
+        if limit is not None and len(ds.rows) > limit:
+            order = np.random.default_rng(hp.seed).permutation(len(contexts))
+            sizes = np.diff(contexts.bounds)[order]
+            chosen = np.sort(order[:max(int(np.searchsorted(np.cumsum(sizes), limit, side="right")), 1)])
+        return DataLoader(torch.utils.data.Subset(contexts, chosen.tolist()), batch_size=hp.contexts_per_batch,
+                          collate_fn=collate_contexts, num_workers=hp.num_workers)
+
     def val_dataloader(self) -> DataLoader:
-        return DataLoader(self._dataset(self.hparams.val_splits, self.hparams.max_val_samples),
-                          batch_size=max(self.hparams.batch_size, 256), num_workers=self.hparams.num_workers)
+        return self._eval_loader(self.hparams.val_splits, self.hparams.max_val_samples)
 
     def test_dataloader(self) -> DataLoader:
-        return DataLoader(self._dataset(self.hparams.test_splits), batch_size=max(self.hparams.batch_size, 256),
-                          num_workers=self.hparams.num_workers)
+        return self._eval_loader(self.hparams.test_splits, None)

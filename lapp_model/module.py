@@ -16,7 +16,7 @@ import torch
 from lapp_model.backbones import ImageEncoderSpec, TextEncoderSpec
 from lapp_model.laco import LacoConfig, LacoModel
 from lapp_model.metrics import binary_metrics, grouped_metrics
-from lapp_model.network import LacoNetworkConfig, bce_loss
+from lapp_model.network import LacoLogits, LacoNetworkConfig, bce_loss
 
 
 class LacoModule(L.LightningModule):
@@ -112,12 +112,19 @@ class LacoModule(L.LightningModule):
         return loss
 
     def _eval_step(self, batch: dict) -> None:
-        logits = self(batch)
-        loss = bce_loss(logits, batch["y_l"], batch["y"], self.hparams.aux_weight)
+        if "valid" in batch:  # whole contexts (see LacoDataModule._eval_loader): keep the real states
+            image_tokens, text_tokens, text_mask = self._tokens(batch)
+            grouped = self.model.network.forward_grouped(image_tokens, text_tokens, text_mask, batch["q"].float())
+            valid = batch["valid"]
+            logits = LacoLogits(y_l=grouped.y_l[valid], y=grouped.y[valid])
+            y_l, y, n = batch["y_l"][valid], batch["y"][valid], batch["n_conditioned"][valid]
+        else:
+            logits = self(batch)
+            y_l, y, n = batch["y_l"], batch["y"], batch["n_conditioned"]
+        loss = bce_loss(logits, y_l, y, self.hparams.aux_weight)
         p = torch.sigmoid(logits.y_l + self.y_l_logit_offset)
-        self._eval_outputs.append({"p": p.float().cpu().numpy(),
-                                   "y_l": batch["y_l"].cpu().numpy() > 0.5,
-                                   "n": batch["n_conditioned"].cpu().numpy(), "loss": float(loss) * len(batch["q"])})
+        self._eval_outputs.append({"p": p.float().cpu().numpy(), "y_l": y_l.cpu().numpy() > 0.5,
+                                   "n": n.cpu().numpy(), "loss": float(loss) * len(y_l)})
 
     def validation_step(self, batch: dict, batch_idx: int) -> None:
         self._eval_step(batch)

@@ -222,3 +222,48 @@ def test_objectness_loss_trains_the_image_tower(tiny_shards, tmp_path):
     out = export_checkpoint(tmp_path / "ck" / "last.ckpt", tmp_path / "model", shards=tiny_shards)
     model = load(out)
     assert not any("objectness" in k for k in model.state_dict())
+
+
+def test_grouped_validation_scores_the_same_samples_as_per_sample_validation(tiny_shards, tmp_path):
+    """With ``contexts_per_batch`` validation runs whole contexts through forward_grouped: the
+    same predictions, labels and loss as one sample per row, and a sample cap met with whole
+    contexts."""
+    import yaml
+
+    from lapp_data.specs import from_dict
+    from lapp_model.backbones import ImageEncoderSpec, TextEncoderSpec
+    from lapp_model.data import LacoDataModule
+    from lapp_model.module import LacoModule
+    from lapp_model.network import LacoNetworkConfig
+
+    model_cfg = yaml.safe_load(tiny_config(tmp_path / "tiny.yaml").read_text())["model"]
+    torch.manual_seed(0)
+    module = LacoModule(image_encoder=from_dict(ImageEncoderSpec, model_cfg["image_encoder"], "image_encoder"),
+                        text_encoder=from_dict(TextEncoderSpec, model_cfg["text_encoder"], "text_encoder"),
+                        network=from_dict(LacoNetworkConfig, model_cfg["network"], "network")).eval()
+    outputs = {}
+    for grouped in (False, True):
+        dm = LacoDataModule(shards=str(tiny_shards), val_splits=("train",), max_val_samples=None,
+                            contexts_per_batch=3 if grouped else None, batch_size=7)
+        dm.setup()
+        module.attach_data(dm.index, None, 3.0)
+        module.y_l_logit_offset.fill_(-np.log(3.0))
+        with torch.no_grad():
+            for batch in dm.val_dataloader():
+                module._eval_step(batch)
+        out = module._eval_outputs
+        outputs[grouped] = {k: np.concatenate([o[k] for o in out]) for k in ("p", "y_l", "n")}
+        outputs[grouped]["loss"] = sum(o["loss"] for o in out)
+        module._eval_outputs = []
+    flat, grouped = outputs[False], outputs[True]
+    assert len(flat["p"]) == len(grouped["p"]) == len(dm.index.select(["train"]))
+    for key in ("y_l", "n"):
+        np.testing.assert_array_equal(np.sort(flat[key]), np.sort(grouped[key]))
+    order_f = np.lexsort((flat["p"], flat["y_l"], flat["n"]))
+    order_g = np.lexsort((grouped["p"], grouped["y_l"], grouped["n"]))
+    np.testing.assert_allclose(flat["p"][order_f], grouped["p"][order_g], atol=1e-5)
+    assert flat["loss"] == pytest.approx(grouped["loss"], rel=1e-5)
+    capped = LacoDataModule(shards=str(tiny_shards), val_splits=("train",), max_val_samples=50, contexts_per_batch=3)
+    capped.setup()
+    n = sum(int(b["valid"].sum()) for b in capped.val_dataloader())
+    assert 0 < n <= 50
