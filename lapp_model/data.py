@@ -241,22 +241,14 @@ class LacoDataModule(L.LightningDataModule):
                           persistent_workers=self.hparams.num_workers > 0, drop_last=True)
 
     def _eval_loader(self, splits, limit: int | None) -> DataLoader:
-        """Per-sample batches, or with ``contexts_per_batch`` whole contexts (every state, as
-        a planner queries them): the image and context then run once per context, not once
-        per sample. ``limit`` caps the samples; grouped, it is met with randomly chosen
-        whole contexts."""
+        """Per-sample batches, or with ``contexts_per_batch`` the same samples (the same
+        seeded ``limit`` of them) grouped by context: the image and context then run once
+        per context instead of once per sample, and the metrics are unchanged."""
         hp = self.hparams
+        ds = self._dataset(splits, limit)
         if not hp.contexts_per_batch:
-            return DataLoader(self._dataset(splits, limit), batch_size=max(hp.batch_size, 256),
-                              num_workers=hp.num_workers)
-        ds = self._dataset(splits)
-        contexts = ContextDataset(self.index, ds.rows, ds.with_pixels)
-        chosen = np.arange(len(contexts))
-        if limit is not None and len(ds.rows) > limit:
-            order = np.random.default_rng(hp.seed).permutation(len(contexts))
-            sizes = np.diff(contexts.bounds)[order]
-            chosen = np.sort(order[:max(int(np.searchsorted(np.cumsum(sizes), limit, side="right")), 1)])
-        return DataLoader(torch.utils.data.Subset(contexts, chosen.tolist()), batch_size=hp.contexts_per_batch,
+            return DataLoader(ds, batch_size=max(hp.batch_size, 256), num_workers=hp.num_workers)
+        return DataLoader(ContextDataset(self.index, ds.rows, ds.with_pixels), batch_size=hp.contexts_per_batch,
                           collate_fn=collate_contexts, num_workers=hp.num_workers)
 
     def val_dataloader(self) -> DataLoader:

@@ -226,8 +226,7 @@ def test_objectness_loss_trains_the_image_tower(tiny_shards, tmp_path):
 
 def test_grouped_validation_scores_the_same_samples_as_per_sample_validation(tiny_shards, tmp_path):
     """With ``contexts_per_batch`` validation runs whole contexts through forward_grouped: the
-    same predictions, labels and loss as one sample per row, and a sample cap met with whole
-    contexts."""
+    same predictions, labels and loss as one sample per row, and the same capped samples."""
     import yaml
 
     from lapp_data.specs import from_dict
@@ -263,7 +262,11 @@ def test_grouped_validation_scores_the_same_samples_as_per_sample_validation(tin
     order_g = np.lexsort((grouped["p"], grouped["y_l"], grouped["n"]))
     np.testing.assert_allclose(flat["p"][order_f], grouped["p"][order_g], atol=1e-5)
     assert flat["loss"] == pytest.approx(grouped["loss"], rel=1e-5)
+    flat_dm = LacoDataModule(shards=str(tiny_shards), val_splits=("train",), max_val_samples=50)
     capped = LacoDataModule(shards=str(tiny_shards), val_splits=("train",), max_val_samples=50, contexts_per_batch=3)
+    flat_dm.setup()
     capped.setup()
-    n = sum(int(b["valid"].sum()) for b in capped.val_dataloader())
-    assert 0 < n <= 50
+    flat_q = np.concatenate([b["q"].numpy() for b in flat_dm.val_dataloader()])
+    grouped_q = np.concatenate([b["q"][b["valid"]].numpy() for b in capped.val_dataloader()])
+    assert len(flat_q) == len(grouped_q) == 50  # the same capped samples, regrouped
+    np.testing.assert_array_equal(np.unique(flat_q, axis=0), np.unique(grouped_q, axis=0))
