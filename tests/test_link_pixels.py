@@ -6,7 +6,14 @@ import numpy as np
 import pytest
 import torch
 
-from tests.test_network import TT, forward_prob_and_grad, make_net, states, tokens, xarm7_chain
+from tests.test_network import (
+    assert_grouped_equals_per_sample,
+    forward_prob_and_grad,
+    make_net,
+    states,
+    tokens,
+    xarm7_chain,
+)
 
 
 @pytest.fixture(autouse=True)
@@ -20,8 +27,8 @@ def pixel_net(dtype=torch.float64, **overrides):
     from lapp_model.link_pixels import LinkPixelConfig
 
     # the patch grid is the last grid * grid of the TI = 9 image tokens (here a 2 x 2 grid)
-    cfg = dict(state_features="kinematic", kinematics=replace(xarm7_chain(), subdivisions=2),
-               attention="context_cached", link_pixels=LinkPixelConfig(grid=2, features=8, hidden=16))
+    cfg = {"state_features": "kinematic", "kinematics": replace(xarm7_chain(), subdivisions=2),
+           "attention": "context_cached", "link_pixels": LinkPixelConfig(grid=2, features=8, hidden=16)}
     cfg.update(overrides)
     return make_net(dtype, **cfg)
 
@@ -75,21 +82,7 @@ def test_link_pixel_network_keeps_the_cached_predictor_exact():
 
 
 def test_link_pixel_grouped_forward_equals_the_per_sample_forward():
-    net = pixel_net()
-    g, k = 3, 5
-    image = torch.stack([tokens(TT, torch.float64, seed=s)[0] for s in range(g)])
-    text = torch.stack([tokens(TT, torch.float64, seed=s)[1] for s in range(g)])
-    mask = torch.zeros(g, TT, dtype=torch.bool)
-    for i, n in enumerate((TT, 4, 1)):
-        mask[i, :n] = True
-    q = (torch.rand(g, k, 7, dtype=torch.float64, generator=torch.Generator().manual_seed(3)) - 0.5).requires_grad_()
-    grouped = net.forward_grouped(image, text, mask, q)
-    flat_q = q.detach().reshape(-1, 7).clone().requires_grad_()
-    flat = net(image.repeat_interleave(k, 0), text.repeat_interleave(k, 0), mask.repeat_interleave(k, 0), flat_q)
-    torch.testing.assert_close(grouped.y_l.reshape(-1), flat.y_l, atol=1e-10, rtol=1e-10)
-    (gq,) = torch.autograd.grad(grouped.y_l.sum(), q)
-    (fq,) = torch.autograd.grad(flat.y_l.sum(), flat_q)
-    torch.testing.assert_close(gq.reshape(-1, 7), fq, atol=1e-10, rtol=1e-10)
+    assert_grouped_equals_per_sample(pixel_net(), q_scale=0.5)
 
 
 def test_points_read_the_patch_they_project_into():

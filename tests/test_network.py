@@ -248,18 +248,17 @@ def test_bad_tokens_and_configs_raise_value_errors():
         small_config(attention="sparse")
 
 
-@pytest.mark.parametrize("readout", ["mean", "state"])
-def test_grouped_forward_equals_the_per_sample_forward(readout):
-    """Grouped training (K states per context, contexts with different prompt lengths) is the
-    per-sample training forward, state by state, values and gradients."""
-    net = make_net(torch.float64, readout=readout)
+def assert_grouped_equals_per_sample(net: LacoNetwork, q_scale: float = 1.0) -> torch.Tensor:
+    """Grouped forward (K states per context, contexts with different prompt lengths) against
+    the per-sample training forward, state by state, values and gradients; returns the states."""
     g, k = 3, 6
     image = torch.stack([tokens(TT, torch.float64, seed=s)[0] for s in range(g)])
     text = torch.stack([tokens(TT, torch.float64, seed=s)[1] for s in range(g)])
     mask = torch.zeros(g, TT, dtype=torch.bool)
     for i, n in enumerate((TT, 4, 1)):
         mask[i, :n] = True
-    q = (torch.rand(g, k, 7, dtype=torch.float64, generator=torch.Generator().manual_seed(3)) * 2 - 1).requires_grad_()
+    q = (torch.rand(g, k, 7, dtype=torch.float64, generator=torch.Generator().manual_seed(3)) * 2 - 1) * q_scale
+    q.requires_grad_()
     grouped = net.forward_grouped(image, text, mask, q)
     assert grouped.y_l.shape == (g, k)
     flat_q = q.detach().reshape(-1, 7).clone().requires_grad_()
@@ -269,8 +268,15 @@ def test_grouped_forward_equals_the_per_sample_forward(readout):
     (gq,) = torch.autograd.grad(grouped.y_l.sum(), q)
     (fq,) = torch.autograd.grad(flat.y_l.sum(), flat_q)
     torch.testing.assert_close(gq.reshape(-1, 7), fq, atol=1e-10, rtol=1e-10)
+    return q.detach()
+
+
+@pytest.mark.parametrize("readout", ["mean", "state"])
+def test_grouped_forward_equals_the_per_sample_forward(readout):
+    q = assert_grouped_equals_per_sample(make_net(torch.float64, readout=readout))
+    image, text, mask = tokens(TT)
     with pytest.raises(ValueError, match="context_cached"):
-        make_net(attention="full").forward_grouped(image.float(), text.float(), mask, q.detach().float())
+        make_net(attention="full").forward_grouped(image[None], text[None], mask[None], q[:1].float())
 
 
 def test_weighted_bce_loss_is_the_weighted_mean():
