@@ -65,8 +65,9 @@ def pair_features(shards: str):
     present = np.zeros((n_states, MAX_OBJECTS), bool)
     scene_ids = np.asarray(states["scene_id"], dtype=object)
     bounds_of: dict[tuple, np.ndarray] = {}
-    for sid in np.unique(scene_ids):
-        rows = np.nonzero(scene_ids == sid)[0]
+    order = np.argsort(scene_ids, kind="stable")
+    scene_of, starts = np.unique(scene_ids[order], return_index=True)
+    for sid, rows in zip(scene_of, np.split(order, starts[1:])):
         for j, obj in enumerate(specs[sid][:MAX_OBJECTS]):
             key = (obj["category"], obj["instance"], obj["scale"])
             if key not in bounds_of:

@@ -38,14 +38,10 @@ MAX_OBJECTS = 5
 COLLISION_WEIGHT = 3.0
 
 
-def object_tokens(shards: str, image_scene: list[str]) -> torch.Tensor:
-    """``(n_images, MAX_OBJECTS, 7 + n_categories)`` ground-truth object tokens."""
-    import glob
-
-    specs = {}
-    for path in sorted(glob.glob(f"{shards}/scenes*.parquet")):
-        table = pq.read_table(path, columns=["scene_id", "scene_json"])
-        specs.update(zip(table.column("scene_id").to_pylist(), map(json.loads, table.column("scene_json").to_pylist())))
+def object_tokens(scene_json: dict[str, str], image_scene: list[str]) -> torch.Tensor:
+    """``(n_images, MAX_OBJECTS, 7 + n_categories)`` ground-truth object tokens, from the
+    scene specs the shard index already holds."""
+    specs = {sid: json.loads(scene_json[sid]) for sid in set(image_scene)}
     categories = sorted({o["category"] for s in specs.values() for o in s["objects"]})
     out = np.zeros((len(image_scene), MAX_OBJECTS, 7 + len(categories)), np.float32)
     out[:, :, :3] = (5.0, 5.0, -5.0)  # absent objects: far below the table
@@ -108,7 +104,7 @@ def main(argv=None) -> None:
     args = parser.parse_args(argv)
     index = load_shard_index(args.shards, splits=["train", "val"])
     text_tokens, text_mask = build_text_encoder(TextEncoderSpec(kind="sentence_transformers"))(index.prompts)
-    oracle = object_tokens(args.shards, index.image_scene)
+    oracle = object_tokens(index.scene_json, index.image_scene)
     results = {}
     for name, tokens in (("blind", torch.zeros_like(oracle)), ("oracle", oracle)):
         start = time.perf_counter()

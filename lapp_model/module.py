@@ -82,11 +82,16 @@ class LacoModule(L.LightningModule):
         image_tokens, text_tokens, text_mask = self._tokens(batch)
         return self.model(image_tokens, text_tokens, text_mask, batch["q"].float())
 
+    def _grouped_forward(self, batch: dict):
+        """A batch of whole contexts (``ContextDataset``) -> its image tokens and ``(G, K)`` logits."""
+        image_tokens, text_tokens, text_mask = self._tokens(batch)
+        return image_tokens, self.model.network.forward_grouped(image_tokens, text_tokens, text_mask,
+                                                                batch["q"].float())
+
     # -- steps -------------------------------------------------------------------------
     def training_step(self, batch: dict, batch_idx: int):
         if "valid" in batch:  # grouped: (G contexts, K states each), see ContextDataset
-            image_tokens, text_tokens, text_mask = self._tokens(batch)
-            logits = self.model.network.forward_grouped(image_tokens, text_tokens, text_mask, batch["q"].float())
+            image_tokens, logits = self._grouped_forward(batch)
             # colliding states weighted as the per-sample loader would oversample them
             weight = batch["valid"] * torch.where(batch["y_l"] > 0.5, self.collision_weight, 1.0)
             loss = bce_loss(logits, batch["y_l"], batch["y"], self.hparams.aux_weight, weight=weight)
@@ -113,8 +118,7 @@ class LacoModule(L.LightningModule):
 
     def _eval_step(self, batch: dict) -> None:
         if "valid" in batch:  # whole contexts (see LacoDataModule._eval_loader): keep the real states
-            image_tokens, text_tokens, text_mask = self._tokens(batch)
-            grouped = self.model.network.forward_grouped(image_tokens, text_tokens, text_mask, batch["q"].float())
+            _, grouped = self._grouped_forward(batch)
             valid = batch["valid"]
             logits = LacoLogits(y_l=grouped.y_l[valid], y=grouped.y[valid])
             y_l, y, n = batch["y_l"][valid], batch["y"][valid], batch["n_conditioned"][valid]
