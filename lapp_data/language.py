@@ -21,10 +21,11 @@ from typing import Iterable, Mapping, Sequence
 
 import numpy as np
 
+from lapp_data.cli import UserInputError
 from lapp_data.colours import COLOUR_NAMES
 
 
-class PromptError(ValueError):
+class PromptError(UserInputError, ValueError):
     """A prompt uses a phrase or colour the vocabulary does not know."""
 
 

@@ -19,6 +19,8 @@ from typing import Mapping
 
 import pyarrow as pa
 
+from lapp_data.cli import UserInputError
+
 SHARD_SCHEMA_VERSION = 1
 N_JOINTS = 7
 
@@ -73,7 +75,7 @@ ROW_GROUP_ROWS = {"scenes": 4096, "images": 256, "states": 65536, "samples": 131
 """Row-group sizes: small for images (big rows) so a streaming reader holds little at once."""
 
 
-class ShardSchemaError(ValueError):
+class ShardSchemaError(UserInputError, ValueError):
     """A shard's columns do not match the contract."""
 
 

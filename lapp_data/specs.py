@@ -15,8 +15,10 @@ import math
 import types
 from typing import Any, Literal, Union, get_args, get_origin, get_type_hints
 
+from lapp_data.cli import UserInputError
 
-class SpecError(ValueError):
+
+class SpecError(UserInputError, ValueError):
     """A spec (scene, label file, config) is malformed; the message names the field."""
 
 

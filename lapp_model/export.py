@@ -23,6 +23,7 @@ from pathlib import Path
 
 import torch
 
+from lapp_data.cli import UserInputError
 from lapp_model.backbones import spec_from_dict, spec_to_dict
 from lapp_model.laco import LacoConfig, LacoModel
 from lapp_model.network import LacoNetworkConfig
@@ -31,7 +32,7 @@ EXPORT_FORMAT = "lapp-laco"
 EXPORT_VERSION = 1
 
 
-class ModelLoadError(ValueError):
+class ModelLoadError(UserInputError, ValueError):
     """An exported model directory is incomplete, corrupt or does not match this code."""
 
 

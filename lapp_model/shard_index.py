@@ -16,10 +16,11 @@ from typing import Sequence
 import numpy as np
 import pyarrow.parquet as pq
 
+from lapp_data.cli import UserInputError
 from lapp_data.shard_schema import check_schema
 
 
-class DatasetError(ValueError):
+class DatasetError(UserInputError, ValueError):
     """The shard directory is missing, incomplete or not a LAPP dataset."""
 
 

@@ -4,10 +4,11 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
 from pathlib import Path
 
 import yaml
+
+from lapp_data.files import write_json_atomic  # noqa: F401  (re-exported: the stages import it from here)
 
 
 def package_version() -> str:
@@ -37,11 +38,3 @@ def load_yaml_config(path: Path) -> dict:
     if not isinstance(data, dict):
         raise SystemExit(f"--config {path}: expected a mapping at the top level")
     return data
-
-
-def write_json_atomic(path: Path, data) -> None:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_text(json.dumps(data, indent=2, sort_keys=False) + "\n")
-    os.replace(tmp, path)

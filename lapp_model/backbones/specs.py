@@ -24,12 +24,14 @@ import typing
 from dataclasses import dataclass
 from typing import Any, Literal, Union, get_args, get_origin
 
+from lapp_data.cli import UserInputError
+
 
 class BackboneError(Exception):
     """Base class of the errors raised while building a token encoder."""
 
 
-class BackboneConfigError(BackboneError, ValueError):
+class BackboneConfigError(UserInputError, BackboneError, ValueError):
     """A spec (or its dict form) is inconsistent: the message names the field and the fix."""
 
 

@@ -1,0 +1,49 @@
+"""One way for every command-line stage to report a user's mistake: one line, exit 1.
+
+A wrong path, a malformed file or a bad argument is the user's to fix, and a traceback only
+hides the sentence that says what to fix. Each stage's ``main`` is wrapped with
+``user_errors``: an exception of the kinds below becomes ``error: <message>`` on stderr and
+exit status 1; with ``-v`` / ``--verbose`` the traceback is shown as well. Anything else is a
+bug and keeps its traceback.
+"""
+
+from __future__ import annotations
+
+import functools
+import sys
+import traceback
+from collections.abc import Callable, Sequence
+
+
+class UserInputError(Exception):
+    """Bad input from the user (a file, a field, an argument); the message names which.
+
+    The project's error types for input (``SpecError``, ``DatasetError``, ``ModelLoadError``,
+    ...) derive from it, so the CLI wrapper needs no list of them.
+    """
+
+
+def _is_user_error(exc: BaseException) -> bool:
+    # OSError: a path that is missing, not a folder, unwritable, or a full disk; its message names the path.
+    return isinstance(exc, (UserInputError, OSError))
+
+
+def user_errors(main: Callable[..., int]) -> Callable[..., int]:
+    """Wrap a stage's ``main(argv=None) -> int`` so user errors print one line and return 1."""
+
+    @functools.wraps(main)
+    def wrapper(argv: Sequence[str] | None = None, *args, **kwargs) -> int:
+        words = sys.argv[1:] if argv is None else list(argv)
+        verbose = "-v" in words or "--verbose" in words
+        try:
+            return main(argv, *args, **kwargs)
+        except Exception as exc:
+            if not _is_user_error(exc):
+                raise
+            if verbose:
+                traceback.print_exc()
+            hint = "" if verbose else " (-v shows the traceback)"
+            print(f"error: {exc}{hint}", file=sys.stderr)
+            return 1
+
+    return wrapper

@@ -1,0 +1,105 @@
+"""Crash-safe file writes and the clean-up of what killed processes leave behind.
+
+Every stage writes its outputs the same way, so one rule holds everywhere: a finished file
+appears under its final name in one ``os.replace``; until then it lives under a name that
+carries the writer's process id. A rerun can therefore tell a dead writer's leftover (safe to
+delete) from a concurrent writer's live file (never touched), by asking whether that process
+still exists.
+
+- ``<name>.partial-<pid>``: a large output being written in place (episodes, staged datasets).
+- ``.<name>.tmp-<pid>``: a small file being replaced (JSON, Parquet results, weights).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import shutil
+from pathlib import Path
+
+_PID_SUFFIX = re.compile(r"(?:\.partial|\.tmp|\.old)-(\d+)$")
+
+
+def pid_alive(pid: int) -> bool:
+    """Whether a process with this id exists (ours counts as alive)."""
+    if pid == os.getpid():
+        return True
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # exists, owned by someone else
+        return True
+    return True
+
+
+def writer_pid(path: Path) -> int | None:
+    """The process id a ``.partial-<pid>`` / ``.tmp-<pid>`` / ``.old-<pid>`` name carries, else None."""
+    match = _PID_SUFFIX.search(Path(path).name)
+    return int(match.group(1)) if match else None
+
+
+def partial_path(path: Path) -> Path:
+    """Where this process writes ``path`` before renaming it into place."""
+    path = Path(path)
+    return path.with_name(f"{path.name}.partial-{os.getpid()}")
+
+
+def tmp_path(path: Path) -> Path:
+    """A hidden per-process temporary name beside ``path`` for an atomic replace."""
+    path = Path(path)
+    return path.with_name(f".{path.name}.tmp-{os.getpid()}")
+
+
+def remove_dead_leftovers(folder: Path, pattern: str = "*") -> list[Path]:
+    """Delete files or folders matching ``pattern`` whose writer process is gone.
+
+    Only names carrying a writer pid are considered; a live process's file (this one's
+    included) is never removed, so two runs into one folder do not break each other.
+    """
+    removed = []
+    folder = Path(folder)
+    if not folder.is_dir():
+        return removed
+    for candidate in folder.glob(pattern):
+        pid = writer_pid(candidate)
+        if pid is None or pid_alive(pid):
+            continue
+        if candidate.is_dir() and not candidate.is_symlink():
+            shutil.rmtree(candidate, ignore_errors=True)
+        else:
+            candidate.unlink(missing_ok=True)
+        removed.append(candidate)
+    return removed
+
+
+def write_bytes_atomic(path: Path, data: bytes, mode: int = 0o644) -> None:
+    """Replace ``path`` with ``data`` in one rename; a kill leaves the old file or the new one.
+
+    ``mode`` is set explicitly because a temporary file would otherwise keep the
+    restrictive permissions of ``tempfile`` and a reader on another account could not open it.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = tmp_path(path)
+    try:
+        with open(tmp, "wb") as stream:
+            stream.write(data)
+            stream.flush()
+            os.fsync(stream.fileno())
+        os.chmod(tmp, mode)
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+
+
+def write_text_atomic(path: Path, text: str) -> None:
+    write_bytes_atomic(path, text.encode())
+
+
+def write_json_atomic(path: Path, data, **dumps_kwargs) -> None:
+    """JSON (indented, trailing newline) written atomically; ``dumps_kwargs`` go to ``json.dumps``."""
+    dumps_kwargs.setdefault("indent", 2)
+    write_text_atomic(path, json.dumps(data, **dumps_kwargs) + "\n")
