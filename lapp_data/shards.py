@@ -249,6 +249,8 @@ class DatasetStats:
 
 def manifest(config: ShardConfig, stats: DatasetStats, shards: list[dict], vocabulary: dict, producer: dict,
              skipped: Iterable[dict]) -> dict:
+    """The dataset card. Nothing in it depends on the run (no timestamps, no host paths: skip
+    reasons name episodes as ``folder/file.mcap``), so rebuilding gives a byte-identical file."""
     return {"schema_version": SHARD_SCHEMA_VERSION, "producer": producer, "config": config.to_dict(),
             "config_hash": config.hash(), "counts": stats.to_dict(), "vocabulary": vocabulary, "shards": shards,
             "skipped_episodes": list(skipped)}

@@ -6,21 +6,40 @@ The dataset is staged in a sibling directory and swapped into place only when ev
 and the manifest are written, so an interrupted build never leaves a half dataset behind
 and a rerun simply rebuilds. A bad episode is skipped with its reason (file and field);
 the rest are built, and the command exits non-zero with a summary.
+
+``--out`` is replaced only when it is absent, empty, or a dataset this tool wrote (its
+manifest names the producer stage ``build_shards`` and every file in it is listed there);
+anything else, and any ``--out`` inside or around an ``--episodes`` folder, is refused
+before a file is touched. When no episode can be read, an existing dataset is kept.
+
+The swap is two renames (``--out`` -> ``.NAME.old-PID``, staging -> ``--out``) made under an
+exclusive lock on the parent folder, so concurrent builds into one ``--out`` take turns.
+A kill between the renames leaves the old dataset in ``.NAME.old-PID``: the next run, seeing
+that process gone, puts it back (or drops it when a new dataset is already in place), and
+removes dead builds' ``.NAME.partial-PID`` staging folders. A live build's folders are never
+touched.
 """
 
 from __future__ import annotations
 
 import argparse
+import fcntl
+import glob
+import json
 import logging
 import multiprocessing as mp
 import os
 import shutil
 import sys
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 from tqdm import tqdm
 
+from lapp_data.cli import UserInputError, user_errors
 from lapp_data.episode import EpisodeError, read_episode
+from lapp_data.files import pid_alive, remove_dead_leftovers, writer_pid
 from lapp_data.shard_schema import TABLES
 from lapp_data.shards import (DatasetStats, ShardConfig, episode_rows, file_sha256, manifest, shard_tables,
                               write_table)
@@ -29,14 +48,31 @@ from pipelines.common import load_yaml_config, producer_info, write_json_atomic
 
 log = logging.getLogger("pipelines.build_shards")
 
+STAGE = "build_shards"
+"""The producer stage a manifest must name for ``--out`` to be replaced."""
+MANIFEST = "manifest.json"
+
 # What ``_load`` needs besides its job, set by ``_set_context`` before workers fork (they inherit it).
 _VOCAB = None
 _CONFIG = ShardConfig()
 
 
+class BuildError(UserInputError):
+    """A build that must not start, or must not replace ``--out``; the message names the path."""
+
+
 def _set_context(config: ShardConfig, vocab) -> None:
     global _VOCAB, _CONFIG
     _VOCAB, _CONFIG = vocab, config
+
+
+def _relative_reason(reason: str, path: str, name: str) -> str:
+    """A skip reason with the episode's absolute path replaced by ``folder/file.mcap``.
+
+    The reasons go into the manifest, which is shared with the dataset: it must not carry
+    the building machine's directory layout, and must not differ between two checkouts.
+    """
+    return reason.replace(path, name)
 
 
 def _load(job: tuple[str, str, str]):
@@ -46,20 +82,26 @@ def _load(job: tuple[str, str, str]):
         episode = read_episode(Path(path))
         return episode_rows(episode, scene_id, name, _VOCAB, _CONFIG)
     except (EpisodeError, SpecError, ValueError) as exc:
-        return {"episode": name, "reason": str(exc)}
+        return {"episode": name, "reason": _relative_reason(str(exc), path, name)}
+
+
+def _folder_name(folder: Path) -> str:
+    """The folder's own name, also for ``.`` or ``..`` (whose ``Path.name`` is empty or '..')."""
+    return Path(os.path.abspath(folder)).name
 
 
 def find_episodes(dirs: list[Path]) -> list[tuple[str, str, str]]:
+    """(absolute path, scene id, ``folder/file.mcap``) of every episode, in a fixed order."""
     jobs, seen = [], {}
     for d in dirs:
         if not d.is_dir():
-            raise SystemExit(f"--episodes: {d} is not a directory")
+            raise BuildError(f"--episodes: {d} is not a directory")
         for path in sorted(d.glob("*.mcap")):
             scene_id = path.stem
             if scene_id in seen:
-                raise SystemExit(f"--episodes: scene id {scene_id!r} appears twice: {seen[scene_id]} and {path}")
+                raise BuildError(f"--episodes: scene id {scene_id!r} appears twice: {seen[scene_id]} and {path}")
             seen[scene_id] = path
-            jobs.append((str(path), scene_id, f"{d.name}/{path.name}"))
+            jobs.append((os.path.abspath(path), scene_id, f"{_folder_name(d)}/{path.name}"))
     return jobs
 
 
@@ -70,13 +112,134 @@ def vocabulary_card() -> dict:
                    "palette": list(c.palette)} for name, c in CATALOG.items()}
 
 
+# --- what --out may be ----------------------------------------------------------------------
+
+def check_out_apart_from_episodes(out: Path, episode_dirs: list[Path]) -> None:
+    """Refuse an ``--out`` that is, holds or lies inside an ``--episodes`` folder (symlinks resolved).
+
+    Replacing such an ``--out`` would delete the very episodes being read.
+    """
+    target = out.resolve()
+    for folder in episode_dirs:
+        source = folder.resolve()
+        if target == source or source in target.parents or target in source.parents:
+            raise BuildError(f"--out {out}: overlaps --episodes {folder} (replacing it would delete episodes); "
+                             "choose an --out outside every episode folder")
+
+
+def _dataset_manifest(out: Path) -> dict | None:
+    """``out``'s manifest when it is a build_shards manifest, else None."""
+    try:
+        card = json.loads((out / MANIFEST).read_text())
+    except (OSError, ValueError):
+        return None
+    if not isinstance(card, dict) or not isinstance(card.get("producer"), dict):
+        return None
+    if card["producer"].get("stage") != STAGE or not isinstance(card.get("shards"), list):
+        return None
+    return card
+
+
+def check_out_replaceable(out: Path) -> None:
+    """Refuse unless ``out`` is absent, an empty folder, or wholly a dataset this tool wrote.
+
+    A dataset's folder holds its manifest and the shards it lists; a file besides those was
+    put there by someone else and would be lost with the old dataset.
+    """
+    if out.is_symlink():
+        raise BuildError(f"--out {out}: is a symbolic link; give the folder itself")
+    if not out.exists():
+        return
+    if not out.is_dir():
+        raise BuildError(f"--out {out}: exists and is not a folder; refusing to replace it")
+    entries = sorted(p.name for p in out.iterdir())
+    if not entries:
+        return
+    card = _dataset_manifest(out)
+    if card is None:
+        raise BuildError(f"--out {out}: exists and is not a dataset written by {STAGE} "
+                         f"(no {MANIFEST} naming producer stage {STAGE!r}); refusing to replace it")
+    listed = {MANIFEST} | {str(s.get("path")) for s in card["shards"] if isinstance(s, dict)}
+    foreign = [name for name in entries if name not in listed]
+    if foreign:
+        raise BuildError(f"--out {out}: holds {foreign[0]}, which is not part of the dataset in {MANIFEST}; "
+                         "refusing to replace it (move it away or choose another --out)")
+
+
+# --- the swap -------------------------------------------------------------------------------
+
+@contextmanager
+def swap_lock(out: Path) -> Iterator[None]:
+    """Hold an exclusive lock on ``out``'s parent folder: one build at a time inspects or swaps ``out``.
+
+    Locking the folder itself leaves no lock file behind; the kernel releases the lock when
+    its holder dies, so a killed build never blocks the next one.
+    """
+    fd = os.open(out.parent, os.O_RDONLY)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX)
+        yield
+    finally:
+        os.close(fd)
+
+
+def _hidden(out: Path, kind: str) -> str:
+    """The glob of ``out``'s hidden ``.NAME.<kind>-PID`` siblings."""
+    return f".{glob.escape(out.name)}.{kind}-*"
+
+
+def _writer_dead(path: Path) -> bool:
+    pid = writer_pid(path)
+    return pid is not None and not pid_alive(pid)
+
+
+def recover_interrupted_swap(out: Path) -> None:
+    """Finish what killed builds left beside ``out`` (call under ``swap_lock``).
+
+    A dead build's ``.NAME.old-PID`` is the previous dataset: put back when ``out`` is missing
+    (the kill fell between the two renames), dropped when ``out`` is in place. Dead builds'
+    staging folders are removed. Folders of live builds are never touched.
+    """
+    dead_old = [p for p in out.parent.glob(_hidden(out, "old")) if _writer_dead(p)]
+    if dead_old and not out.exists() and not out.is_symlink():
+        newest = max(dead_old, key=lambda p: p.stat().st_mtime)
+        log.warning("restoring %s from %s (an earlier build was killed while swapping)", out, newest.name)
+        os.replace(newest, out)
+    for path in remove_dead_leftovers(out.parent, _hidden(out, "old")):
+        log.info("removed %s (left by a killed build)", path)
+    for path in remove_dead_leftovers(out.parent, _hidden(out, "partial")):
+        log.info("removed %s (left by a killed build)", path)
+
+
+def _swap_into_place(staging: Path, out: Path) -> None:
+    """Replace ``out`` with ``staging`` (call under ``swap_lock``, after ``check_out_replaceable``)."""
+    old = out.parent / f".{out.name}.old-{os.getpid()}"
+    if out.exists():
+        os.replace(out, old)
+        try:
+            os.replace(staging, out)
+        except BaseException:
+            os.replace(old, out)
+            raise
+    else:
+        os.replace(staging, out)
+    shutil.rmtree(old, ignore_errors=True)
+
+
+# --- the build ------------------------------------------------------------------------------
+
 def build(episode_dirs: list[Path], out: Path, config: ShardConfig, workers: int = 1) -> tuple[dict, list[dict]]:
     jobs = find_episodes(episode_dirs)
+    check_out_apart_from_episodes(out, episode_dirs)
+    check_out_replaceable(out)
     if not jobs:
-        raise SystemExit(f"--episodes: no *.mcap episodes in {', '.join(map(str, episode_dirs))}")
+        raise BuildError(f"--episodes: no *.mcap episodes in {', '.join(map(str, episode_dirs))}")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    with swap_lock(out):
+        recover_interrupted_swap(out)
+        check_out_replaceable(out)
     staging = out.parent / f".{out.name}.partial-{os.getpid()}"
-    shutil.rmtree(staging, ignore_errors=True)
-    staging.mkdir(parents=True)
+    staging.mkdir()
     stats, shards, skipped, buffer = DatasetStats(), [], [], []
 
     def flush() -> None:
@@ -115,28 +278,27 @@ def build(episode_dirs: list[Path], out: Path, config: ShardConfig, workers: int
         if pool is not None:
             pool.close()
             pool.join()
-        card = manifest(config, stats, shards, vocabulary_card(), producer_info("build_shards", config.hash()),
-                        skipped)
-        write_json_atomic(staging / "manifest.json", card)
-        _swap_into_place(staging, out)
+        if not shards:
+            raise BuildError(f"--episodes: all {len(skipped)} episode(s) were skipped (first: "
+                             f"{skipped[0]['episode']}: {skipped[0]['reason']}); nothing built, {out} left as it was")
+        card = manifest(config, stats, shards, vocabulary_card(), producer_info(STAGE, config.hash()), skipped)
+        write_json_atomic(staging / MANIFEST, card)
+        with swap_lock(out):
+            recover_interrupted_swap(out)
+            check_out_replaceable(out)  # another build may have put something else there meanwhile
+            _swap_into_place(staging, out)
     except BaseException:
         shutil.rmtree(staging, ignore_errors=True)
         raise
     return card, skipped
 
 
-def _swap_into_place(staging: Path, out: Path) -> None:
-    old = out.parent / f".{out.name}.old-{os.getpid()}"
-    if out.exists():
-        os.replace(out, old)
-    os.replace(staging, out)
-    shutil.rmtree(old, ignore_errors=True)
-
-
+@user_errors
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--episodes", type=Path, nargs="+", required=True, help="directories of *.mcap episodes")
-    parser.add_argument("--out", type=Path, required=True)
+    parser.add_argument("--out", type=Path, required=True,
+                        help="dataset folder: absent, empty, or a dataset build_shards wrote (else refused)")
     parser.add_argument("--config", type=Path, help="YAML with ShardConfig fields (scenes_per_shard, prompts, ...)")
     parser.add_argument("--workers", type=int, default=1)
     parser.add_argument("--seed", type=int, help="prompt sampling seed (overrides the config)")
