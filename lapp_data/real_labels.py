@@ -30,7 +30,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from pathlib import Path
+from pathlib import Path, PurePosixPath, PureWindowsPath
 from typing import Any, Literal
 
 from lapp_data.colours import COLOUR_NAMES
@@ -68,6 +68,21 @@ class ObjectLabel:
             raise SpecError(f"colour: unknown colour {self.colour!r}; expected one of {', '.join(COLOUR_NAMES)}")
 
 
+def _check_csv_name(name: str) -> None:
+    """The joint CSV is a file beside the label file (or in a folder below it), never elsewhere.
+
+    Without this a label file could make the ingester read, and hash into an episode's
+    provenance, any file the user can read (``/etc/...``, ``../../other_dataset/...``).
+    Only the text is checked here; ``joint_csv_path`` also resolves symlinks.
+    """
+    if not name:
+        raise SpecError("csv: expected a file name")
+    if PurePosixPath(name).is_absolute() or PureWindowsPath(name).is_absolute():
+        raise SpecError(f"csv: expected a file beside the label file, got the absolute path {name!r}")
+    if ".." in PurePosixPath(name.replace("\\", "/")).parts:
+        raise SpecError(f"csv: expected a file beside the label file, got {name!r} (a path with '..')")
+
+
 @dataclass(frozen=True)
 class JointStatesLabel:
     """Where the joint states come from: a ``sensor_msgs/JointState`` topic of the bag, or a CSV
@@ -82,8 +97,8 @@ class JointStatesLabel:
                             "or 'csv' (a file beside the label file)")
         if self.topic is not None and not self.topic.startswith("/"):
             raise SpecError(f"topic: expected an absolute ROS topic name, got {self.topic!r}")
-        if self.csv is not None and not self.csv:
-            raise SpecError("csv: expected a file name")
+        if self.csv is not None:
+            _check_csv_name(self.csv)
 
 
 @dataclass(frozen=True)
@@ -180,6 +195,31 @@ def load_labels(path: Path) -> RealLabels:
     return parse_labels(data, path.name)
 
 
+def joint_csv_path(label_file: Path, labels: RealLabels) -> Path | None:
+    """The joint CSV a label file names, resolved (symlinks too) and confined to the label
+    file's folder; None when the joint states come from a topic.
+
+    Raises SpecError naming the label file and ``joint_states.csv`` when the name is absolute,
+    has ``..``, or leads (through a symlinked file or folder) outside the label file's folder.
+    A missing file is not an error here: the reader says so, naming the file.
+    """
+    name = labels.joint_states.csv
+    if name is None:
+        return None
+    label_file = Path(label_file)
+    field = f"{label_file.name}: joint_states.csv"
+    try:
+        _check_csv_name(name)
+    except SpecError as exc:  # a RealLabels built in code, not through parse_labels
+        raise SpecError(f"{label_file.name}: joint_states.{exc}") from None
+    folder = label_file.parent.resolve()
+    target = (folder / name).resolve()
+    if not target.is_relative_to(folder):
+        raise SpecError(f"{field}: {name!r} resolves to {target}, outside the label file's folder {folder} "
+                        f"(a symlink?); the joint CSV must be a file beside the label file")
+    return target
+
+
 def label_path_for(recording: Path) -> Path:
     """``NAME.labels.yaml`` beside ``NAME.bag`` (or beside the ROS 2 bag folder ``NAME/``)."""
     recording = Path(recording)
@@ -189,5 +229,5 @@ def label_path_for(recording: Path) -> Path:
 
 __all__ = [
     "CameraPoseLabel", "JointStatesLabel", "LABEL_SUFFIX", "N_JOINTS", "ObjectLabel", "ObjectPoseLabel",
-    "RealLabels", "label_path_for", "load_labels", "parse_labels",
+    "RealLabels", "joint_csv_path", "label_path_for", "load_labels", "parse_labels",
 ]

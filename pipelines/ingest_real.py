@@ -10,10 +10,14 @@ file schema is in ``lapp_data.real_labels`` and ``datasets/README_real.md``.
 
 An episode with bad input (a truncated or corrupt bag, no colour stream, a label file naming
 an unknown category, the wrong number of flags or joint states, NaN joints, ...) is skipped
-with an error naming the file and the field, and writes nothing; the others go on. The run
-is resumable: an episode whose output is complete and was made from the same label file and
-options is not redone (``--force`` redoes it). Exit status: 0 when every episode is written
-or already done, 1 when any was skipped (a summary lists each with its reason), 2 for bad
+with an error naming the file and the field, and writes nothing; the others go on. An
+earlier episode of a skipped recording that was made from other labels or options is
+removed, so ``--out`` never offers ``build_shards`` an episode its current input no longer
+supports. The run is resumable: an episode whose output is complete and was made from the
+same label file and options is not redone (``--force`` redoes it); a killed run leaves only
+``.partial-<pid>`` files, which the next run removes. Two runs into one ``--out`` may run at
+once. Exit status: 0 when every episode is written or already done, 1 when any was skipped
+(a summary lists each with its reason) or ``--out`` cannot be written, 2 for bad
 command-line arguments.
 """
 
@@ -30,6 +34,8 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from lapp_data.cli import UserInputError, user_errors
+from lapp_data.files import remove_dead_leftovers
 from lapp_data.specs import SpecError
 
 log = logging.getLogger("pipelines.ingest_real")
@@ -56,7 +62,21 @@ class Recording:
 
     @property
     def output_name(self) -> str:
-        return f"{OUTPUT_PREFIX}{self.name}.mcap"
+        return output_name(self.name)
+
+
+def output_name(name: str) -> str:
+    """The episode file a recording ``name`` becomes (``build_shards`` reads every ``*.mcap``)."""
+    return f"{OUTPUT_PREFIX}{name}.mcap"
+
+
+@dataclass(frozen=True)
+class Problem:
+    """An input that cannot be paired into a recording: ``name`` is the recording it would be."""
+
+    name: str
+    file: str
+    reason: str
 
 
 @dataclass(frozen=True)
@@ -71,8 +91,8 @@ class Options:
 
 # --- discovery --------------------------------------------------------------------------------
 
-def discover(input_dir: Path) -> tuple[list[Recording], list[tuple[str, str]]]:
-    """Recordings with their label files, and ``(file, reason)`` for inputs that cannot be paired.
+def discover(input_dir: Path) -> tuple[list[Recording], list[Problem]]:
+    """Recordings with their label files, and the inputs that cannot be paired.
 
     Only the top level of ``input_dir`` is searched: ``NAME.bag`` files, folders with a
     ``metadata.yaml`` (ROS 2 bags) and ``NAME.labels.yaml`` files.
@@ -95,14 +115,14 @@ def discover(input_dir: Path) -> tuple[list[Recording], list[tuple[str, str]]]:
         found = bags.get(name, [])
         if len(found) > 1:
             both = " and ".join(p.name + ("/" if p.is_dir() else "") for p in found)
-            problems.append((found[0].name, f"both {both} exist; rename one"))
+            problems.append(Problem(name, found[0].name, f"both {both} exist; rename one"))
         elif not found:
             folder = input_dir / name
             why = (f"{folder.name}/ is not a ROS 2 bag (no metadata.yaml)" if folder.is_dir()
                    else f"no recording {name}.bag or ROS 2 bag folder {name}/ beside it")
-            problems.append((labels[name].name, why))
+            problems.append(Problem(name, labels[name].name, why))
         elif name not in labels:
-            problems.append((found[0].name, f"missing label file {name}{LABEL_SUFFIX} beside it"))
+            problems.append(Problem(name, found[0].name, f"missing label file {name}{LABEL_SUFFIX} beside it"))
         else:
             recordings.append(Recording(name=name, bag=found[0], labels=labels[name]))
     return recordings, problems
@@ -122,22 +142,23 @@ def episode_config_hash(recording: Recording, options: Options) -> str:
     """
     import yaml
 
+    from lapp_data.real_labels import joint_csv_path, parse_labels
     from pipelines.common import config_hash
 
     label_bytes = recording.labels.read_bytes()
     csv_digest = None
     try:
-        data = yaml.safe_load(label_bytes)
-        csv_name = data.get("joint_states", {}).get("csv") if isinstance(data, dict) else None
-        if isinstance(csv_name, str) and (recording.labels.parent / csv_name).is_file():
-            csv_digest = _sha256((recording.labels.parent / csv_name).read_bytes())
-    except (yaml.YAMLError, AttributeError, OSError):
-        pass  # a broken label file fails properly when it is loaded
+        csv_path = joint_csv_path(recording.labels, parse_labels(yaml.safe_load(label_bytes), recording.labels.name))
+        if csv_path is not None and csv_path.is_file():
+            csv_digest = _sha256(csv_path.read_bytes())
+    except (yaml.YAMLError, SpecError, OSError):
+        pass  # a broken label file (or a CSV outside its folder) fails properly when it is loaded
     return config_hash({"stage": STAGE, "episode": recording.name, "options": options.record(),
                         "labels_sha256": _sha256(label_bytes), "joints_csv_sha256": csv_digest})
 
 
-def _existing_config_hash(path: Path) -> str | None:
+def _producer(path: Path) -> dict[str, str] | None:
+    """The producer metadata of an existing episode file; None when absent or unreadable."""
     from mcap.reader import SeekingReader
 
     from lapp_data.episode_schema import PRODUCER_METADATA
@@ -146,10 +167,14 @@ def _existing_config_hash(path: Path) -> str | None:
         with open(path, "rb") as stream:
             for record in SeekingReader(stream).iter_metadata():
                 if record.name == PRODUCER_METADATA:
-                    return dict(record.metadata).get("config_hash")
+                    return dict(record.metadata)
     except Exception:  # unreadable: treat as stale
         return None
     return None
+
+
+def _existing_config_hash(path: Path) -> str | None:
+    return (_producer(path) or {}).get("config_hash")
 
 
 def read_joint_csv(path: Path, label_name: str) -> tuple[np.ndarray, list[str]]:
@@ -263,7 +288,7 @@ def ingest_episode(recording: Recording, out_path: Path, options: Options, diges
     """Write one episode; raises IngestError / SpecError (naming file and field) on bad input,
     in which case nothing is written."""
     from lapp_data.episode import Contacts, EpisodeWriter
-    from lapp_data.real_labels import load_labels
+    from lapp_data.real_labels import joint_csv_path, load_labels
     from lapp_data.rosbag_source import RosbagSource
     from pipelines.common import producer_info
 
@@ -274,8 +299,8 @@ def ingest_episode(recording: Recording, out_path: Path, options: Options, diges
         check_category(obj.category, i)
 
     csv_joints = None
-    if labels.joint_states.csv is not None:
-        csv_path = recording.labels.parent / labels.joint_states.csv
+    csv_path = joint_csv_path(recording.labels, labels)
+    if csv_path is not None:
         csv_joints = read_joint_csv(csv_path, label_name)
 
     with RosbagSource(recording.bag) as bag:
@@ -338,19 +363,62 @@ def ingest_episode(recording: Recording, out_path: Path, options: Options, diges
     return {"frames": written, "states": len(joints)}
 
 
-def _remove_stale_partials(out_path: Path) -> None:
-    """Delete ``<out>.partial-<pid>`` left by a killed run (never one of a live process)."""
-    for partial in out_path.parent.glob(f"{out_path.name}.partial-*"):
-        try:
-            pid = int(partial.name.rsplit("-", 1)[1])
-            if pid != os.getpid():
-                os.kill(pid, 0)
-                continue  # that process is alive: leave its file alone
-        except ProcessLookupError:
-            pass
-        except (ValueError, PermissionError):
-            continue
-        partial.unlink(missing_ok=True)
+# --- the output folder ------------------------------------------------------------------------
+
+PARTIAL_PATTERN = f"{OUTPUT_PREFIX}*.mcap.partial-*"
+"""What ``EpisodeWriter`` leaves when this stage is killed mid-episode."""
+
+
+def prepare_out(out: Path) -> None:
+    """Create ``--out`` and check that it can be written, before any recording is read:
+    a bad ``--out`` is one error, not one failure per recording after minutes of reading bags."""
+    if out.exists() and not out.is_dir():
+        raise UserInputError(f"--out {out}: exists and is not a folder")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise UserInputError(f"--out {out}: cannot create the folder ({exc.strerror or exc})") from None
+    if not os.access(out, os.W_OK | os.X_OK):
+        raise UserInputError(f"--out {out}: the folder is not writable")
+
+
+def remove_dead_partials(out: Path) -> None:
+    """Delete the ``.partial-<pid>`` episodes of killed runs; a live run's (a concurrent
+    ingest into the same ``--out``) is never touched."""
+    for path in remove_dead_leftovers(out, PARTIAL_PATTERN):
+        log.info("removed %s, left by a killed run", path.name)
+
+
+def retire_stale_output(out_path: Path, digest: str | None, name: str) -> str:
+    """After recording ``name`` was skipped: remove its earlier episode unless it is current.
+
+    The earlier episode is current (and kept) only when it is complete and carries
+    ``digest``, the config hash of this run's label file, CSV and options: then a run without
+    ``--force`` calls it done, and only the unhashed bag can have changed since. Any other
+    episode of ours is derived from input that is now invalid or gone; left in place,
+    ``build_shards`` (which reads every ``*.mcap``) would use it although this run reports
+    nothing written. It is deleted rather than renamed aside: this tool wrote it and
+    rebuilds it from the recording once the input is fixed, and a renamed copy would be a
+    second, unversioned thing in a dataset folder for the user to find and clean up.
+    A file under that name that this stage did not write is left alone, with a warning.
+    Returns a note for the summary ("" when nothing was there).
+    """
+    from lapp_data.episode import is_complete_episode
+
+    if not out_path.exists():
+        return ""
+    producer = _producer(out_path)
+    if producer is None or producer.get("stage") != STAGE:
+        log.warning("%s: %s was not written by %s (or is unreadable); left alone, but build_shards would "
+                    "read it", name, out_path, STAGE)
+        return f"; {out_path.name}, not written by {STAGE}, left alone"
+    if digest is not None and producer.get("config_hash") == digest and is_complete_episode(out_path):
+        log.info("%s: kept %s: it was made from these same labels and options", name, out_path)
+        return f"; the earlier {out_path.name}, made from these same labels and options, is kept"
+    out_path.unlink(missing_ok=True)
+    log.warning("%s: removed %s, made from earlier labels or options, so that build_shards does not use it "
+                "(derived data this tool wrote; a rerun rebuilds it once the input is fixed)", name, out_path)
+    return f"; its stale earlier episode {out_path.name} was removed"
 
 
 # --- CLI --------------------------------------------------------------------------------------
@@ -372,48 +440,32 @@ def parse_args(argv=None) -> argparse.Namespace:
     return args
 
 
+@user_errors
 def main(argv=None) -> int:
     args = parse_args(argv)
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     from tqdm.contrib.logging import logging_redirect_tqdm
 
+    prepare_out(args.out)
+    remove_dead_partials(args.out)
     options = Options(color_topic=args.color_topic, camera_info_topic=args.camera_info_topic)
-    recordings, skipped = discover(args.input)
-    for file, reason in skipped:
-        log.error("skipping %s: %s", file, reason)
+    recordings, problems = discover(args.input)
+    skipped: list[tuple[str, str]] = []
+    for problem in problems:
+        log.error("skipping %s: %s", problem.file, problem.reason)
+        note = retire_stale_output(args.out / output_name(problem.name), None, problem.name)
+        skipped.append((problem.file, problem.reason + note))
     written = done = 0
     with logging_redirect_tqdm():
         for recording in tqdm(recordings, desc="ingest_real", unit="episode"):
-            out_path = args.out / recording.output_name
-            try:
-                digest = episode_config_hash(recording, options)
-            except OSError as exc:
-                skipped.append((recording.labels.name, f"cannot read label file ({exc})"))
-                log.error("skipping %s: %s", recording.bag.name, skipped[-1][1])
-                continue
-            if not args.force and out_path.exists():
-                from lapp_data.episode import is_complete_episode
-
-                if is_complete_episode(out_path) and _existing_config_hash(out_path) == digest:
-                    log.debug("%s: already done (%s)", recording.name, out_path)
-                    done += 1
-                    continue
-                log.info("%s: %s is incomplete or from other labels/options; redoing it", recording.name,
-                         out_path.name)
-            _remove_stale_partials(out_path)
-            try:
-                counts = ingest_episode(recording, out_path, options, digest)
-            except SpecError as exc:  # IngestError, BagError, EpisodeError, label-file errors
-                skipped.append((recording.bag.name, str(exc)))
-                log.error("skipping %s: %s", recording.bag.name, exc)
-                continue
-            except Exception as exc:  # a bug or an input we did not foresee: report it, go on with the rest
-                skipped.append((recording.bag.name, f"unexpected {type(exc).__name__}: {exc} (a bug? please report)"))
-                log.exception("skipping %s: unexpected error", recording.bag.name)
-                continue
-            written += 1
-            log.info("wrote %s (%d frames, %d states)", out_path, counts["frames"], counts["states"])
+            outcome = _ingest_one(recording, args.out / recording.output_name, options, args.force)
+            if isinstance(outcome, tuple):
+                skipped.append(outcome)
+            elif outcome == "done":
+                done += 1
+            else:
+                written += 1
 
     log.info("ingest_real: %d written, %d already done, %d skipped", written, done, len(skipped))
     if skipped:
@@ -422,6 +474,36 @@ def main(argv=None) -> int:
         log.error("skipped %d input(s) for bad input; nothing was written for them:\n%s", len(skipped), lines)
         return 1
     return 0
+
+
+def _ingest_one(recording: Recording, out_path: Path, options: Options, force: bool) -> str | tuple[str, str]:
+    """``"done"`` (already there), ``"written"``, or ``(file, reason)`` when it is skipped."""
+    try:
+        digest = episode_config_hash(recording, options)
+    except OSError as exc:
+        reason = f"cannot read label file ({exc})"
+        log.error("skipping %s: %s", recording.bag.name, reason)
+        return recording.labels.name, reason + retire_stale_output(out_path, None, recording.name)
+    if not force and out_path.exists():
+        from lapp_data.episode import is_complete_episode
+
+        if is_complete_episode(out_path) and _existing_config_hash(out_path) == digest:
+            log.debug("%s: already done (%s)", recording.name, out_path)
+            return "done"
+        log.info("%s: %s is incomplete or from other labels/options; redoing it", recording.name,
+                 out_path.name)
+    try:
+        counts = ingest_episode(recording, out_path, options, digest)
+    except SpecError as exc:  # IngestError, BagError, EpisodeError, label-file errors
+        reason = str(exc)
+        log.error("skipping %s: %s", recording.bag.name, exc)
+    except Exception as exc:  # a bug or an input we did not foresee: report it, go on with the rest
+        reason = f"unexpected {type(exc).__name__}: {exc} (a bug? please report)"
+        log.exception("skipping %s: unexpected error", recording.bag.name)
+    else:
+        log.info("wrote %s (%d frames, %d states)", out_path, counts["frames"], counts["states"])
+        return "written"
+    return recording.bag.name, reason + retire_stale_output(out_path, digest, recording.name)
 
 
 if __name__ == "__main__":

@@ -1,7 +1,7 @@
 """Real-data ingester: ROS 1 / ROS 2 bags + label files -> episode MCAP files.
 
-Every bag is built here with the ``rosbags`` writers (no binary fixtures): RealSense Viewer
-and realsense-ros ROS 1 layouts, ROS 2 sqlite3 and ROS 2 MCAP storage.
+Every bag is built with the ``rosbags`` writers (no binary fixtures; ``tests/rosbag_fixtures.py``):
+RealSense Viewer and realsense-ros ROS 1 layouts, ROS 2 sqlite3 and ROS 2 MCAP storage.
 """
 
 from __future__ import annotations
@@ -9,7 +9,6 @@ from __future__ import annotations
 import io
 import logging
 import os
-import struct
 from pathlib import Path
 
 import numpy as np
@@ -19,212 +18,32 @@ from PIL import Image
 
 pytest.importorskip("rosbags")
 
-from rosbags.rosbag1 import Writer as Writer1
-from rosbags.rosbag2 import StoragePlugin
-from rosbags.rosbag2 import Writer as Writer2
-from rosbags.typesys import Stores, get_typestore
-
 from lapp_data.episode import read_episode
 from lapp_data.real_labels import load_labels, parse_labels
 from lapp_data.rosbag_source import BagError, RosbagSource, encode_raw_image, joint_order
 from lapp_data.specs import SpecError
 from pipelines import ingest_real
-
-ROS1 = get_typestore(Stores.ROS1_NOETIC)
-ROS2 = get_typestore(Stores.ROS2_HUMBLE)
-W, H = 8, 6
-K = (50.0, 52.0, 4.5, 3.25)  # fx, fy, cx, cy
-VIEWER_COLOR = "/device_0/sensor_1/Color_0/image/data"
-VIEWER_INFO = "/device_0/sensor_1/Color_0/info/camera_info"
-VIEWER_DEPTH = "/device_0/sensor_0/Depth_0/image/data"
-ROS_COLOR = "/camera/color/image_raw"
-ROS_INFO = "/camera/color/camera_info"
-JOINTS_TOPIC = "/xarm/joint_states"
-T0 = 1_700_000_000 * 10**9
-
-
-# --- building bags ----------------------------------------------------------------------------
-
-def _frames(n: int, seed: int = 0) -> list[np.ndarray]:
-    rng = np.random.default_rng(seed)
-    return [rng.integers(0, 256, (H, W, 3), dtype=np.uint8) for _ in range(n)]
-
-
-def _joints(n: int, seed: int = 1) -> np.ndarray:
-    return np.random.default_rng(seed).uniform(-1.5, 1.5, (n, 7))
-
-
-class _Msgs:
-    """Message constructors for one ROS version."""
-
-    def __init__(self, ros2: bool):
-        self.ros2 = ros2
-        self.store = ROS2 if ros2 else ROS1
-        self.t = self.store.types
-
-    def header(self, i: int, frame_id: str = "camera_color_optical_frame"):
-        stamp = self.t["builtin_interfaces/msg/Time"](sec=1_700_000_000 + i, nanosec=0)
-        if self.ros2:
-            return self.t["std_msgs/msg/Header"](stamp=stamp, frame_id=frame_id)
-        return self.t["std_msgs/msg/Header"](seq=i, stamp=stamp, frame_id=frame_id)
-
-    def librealsense_image(self, pixels: np.ndarray, encoding: str = "rgb8", i: int = 0):
-        """As librealsense (the RealSense Viewer) writes it: header "version" (frame_id) "1" and a
-        float32 ``depth_units`` appended after the standard fields."""
-        msg = self.image(pixels, encoding, i=i)
-        msg.header = self.header(i, frame_id="1")
-        return msg, struct.pack("<f", 0.001 if encoding == "16UC1" else 0.0)
-
-    def image(self, pixels: np.ndarray, encoding: str = "rgb8", pad: int = 0, i: int = 0):
-        if encoding in ("bgr8", "bgra8"):
-            pixels = pixels[:, :, ::-1]
-        if encoding in ("rgba8", "bgra8"):
-            pixels = np.concatenate([pixels, np.full(pixels.shape[:2] + (1,), 255, np.uint8)], axis=2)
-        if encoding in ("mono8", "16UC1"):
-            pixels = pixels[:, :, :1]
-        if encoding == "16UC1":
-            pixels = np.concatenate([pixels, pixels], axis=2)
-        h, w, c = pixels.shape
-        rows = np.zeros((h, w * c + pad), np.uint8)
-        rows[:, : w * c] = pixels.reshape(h, w * c)
-        return self.t["sensor_msgs/msg/Image"](header=self.header(i), height=h, width=w, encoding=encoding,
-                                               is_bigendian=0, step=w * c + pad, data=rows.reshape(-1))
-
-    def compressed(self, data: bytes, fmt: str, i: int = 0):
-        return self.t["sensor_msgs/msg/CompressedImage"](header=self.header(i), format=fmt,
-                                                         data=np.frombuffer(data, np.uint8))
-
-    def camera_info(self, width: int = W, height: int = H, k=K):
-        fx, fy, cx, cy = k
-        kk = np.array([fx, 0.0, cx, 0.0, fy, cy, 0.0, 0.0, 1.0])
-        p = np.array([fx, 0.0, cx, 0.0, 0.0, fy, cy, 0.0, 0.0, 0.0, 1.0, 0.0])
-        roi = self.t["sensor_msgs/msg/RegionOfInterest"](x_offset=0, y_offset=0, height=0, width=0, do_rectify=False)
-        fields = dict(d=np.array([0.1, -0.05, 0.0, 0.0, 0.0]), k=kk, r=np.eye(3).reshape(-1), p=p)
-        if not self.ros2:
-            fields = {name.upper(): value for name, value in fields.items()}
-        return self.t["sensor_msgs/msg/CameraInfo"](header=self.header(0), height=height, width=width,
-                                                    distortion_model="plumb_bob", binning_x=0, binning_y=0,
-                                                    roi=roi, **fields)
-
-    def joint_state(self, q, names=None, i: int = 0):
-        names = list(names) if names is not None else [f"joint{j}" for j in range(1, 8)]
-        q = np.asarray(q, dtype=np.float64)
-        return self.t["sensor_msgs/msg/JointState"](header=self.header(i), name=names, position=q,
-                                                    velocity=np.zeros(0), effort=np.zeros(0))
-
-
-def write_bag(path: Path, topics: dict[str, list], ros2: bool = False, storage: str = "sqlite3") -> Path:
-    """``topics`` maps topic -> messages; message i of every topic is logged at T0 + i ms (+ topic offset).
-
-    A message may be ``(msg, trailer)``: ``trailer`` bytes are appended to its serialisation.
-    """
-    store = ROS2 if ros2 else ROS1
-    if ros2:
-        plugin = StoragePlugin.MCAP if storage == "mcap" else StoragePlugin.SQLITE3
-        writer = Writer2(path, version=9, storage_plugin=plugin)
-    else:
-        writer = Writer1(path)
-    with writer:
-        for offset, (topic, messages) in enumerate(topics.items()):
-            if not messages:
-                continue
-            first = messages[0][0] if isinstance(messages[0], tuple) else messages[0]
-            msgtype = first.__msgtype__
-            connection = writer.add_connection(topic, msgtype, typestore=store)
-            for i, item in enumerate(messages):
-                msg, trailer = item if isinstance(item, tuple) else (item, b"")
-                raw = store.serialize_cdr(msg, msgtype) if ros2 else store.serialize_ros1(msg, msgtype)
-                writer.write(connection, T0 + i * 10**6 + offset, bytes(raw) + trailer)
-    return path
-
-
-def write_labels(path: Path, **fields) -> Path:
-    data = {"robot": "xarm7", "objects": [{"category": "pringles", "colour": "red"},
-                                          {"category": "spam", "colour": "blue"}]}
-    data.update(fields)
-    path.write_text(yaml.safe_dump(data, sort_keys=False))
-    return path
-
-
-def _flags(n_states: int, n_objects: int = 2, seed: int = 2) -> list[list[bool]]:
-    rng = np.random.default_rng(seed)
-    return [[bool(v) for v in rng.random(n_objects) < 0.5] for _ in range(n_states)]
-
-
-def viewer_episode(folder: Path, name: str = "viewer", n_frames: int = 3, n_states: int = 4, **labels) -> dict:
-    """ROS 1 bag in RealSense Viewer layout (colour + a depth stream), joints from a CSV."""
-    m = _Msgs(ros2=False)
-    frames = _frames(n_frames, seed=10)
-    depth = [m.librealsense_image(f, "16UC1", i=i) for i, f in enumerate(_frames(n_frames, seed=11))]
-    write_bag(folder / f"{name}.bag", {
-        VIEWER_DEPTH: depth, "/device_0/sensor_0/Depth_0/info/camera_info": [m.camera_info(k=(9.0, 9.0, 1.0, 1.0))],
-        VIEWER_COLOR: [m.librealsense_image(f, "rgb8", i=i) for i, f in enumerate(frames)],
-        VIEWER_INFO: [m.camera_info()],
-    })
-    joints = _joints(n_states, seed=12)
-    csv = folder / f"{name}.joints.csv"
-    csv.write_text("joint1,joint2,joint3,joint4,joint5,joint6,joint7\n"
-                   + "".join(",".join(repr(float(v)) for v in row) + "\n" for row in joints))
-    flags = _flags(n_states, seed=13)
-    fields = dict(frames="all", joint_states={"csv": csv.name}, contacts=flags)
-    fields.update(labels)
-    write_labels(folder / f"{name}.labels.yaml", **fields)
-    return {"frames": frames, "joints": joints, "flags": flags, "name": name}
-
-
-def realsense_ros_episode(folder: Path, name: str = "rsros", n_frames: int = 3, n_states: int = 3,
-                          joint_messages=None, **labels) -> dict:
-    """ROS 1 bag in realsense-ros layout: bgr8 with row padding, aligned depth, JointState topic
-    with shuffled names and a gripper joint."""
-    m = _Msgs(ros2=False)
-    frames = _frames(n_frames, seed=20)
-    joints = _joints(n_states, seed=21)
-    names = ["joint3", "joint1", "drive_joint", "joint2", "joint7", "joint5", "joint4", "joint6"]
-    if joint_messages is None:
-        joint_messages = []
-        for i, q in enumerate(joints):
-            by_name = {f"joint{j + 1}": q[j] for j in range(7)} | {"drive_joint": 0.4}
-            joint_messages.append(m.joint_state([by_name[n] for n in names], names, i=i))
-    write_bag(folder / f"{name}.bag", {
-        "/camera/aligned_depth_to_color/image_raw": [m.image(f, "16UC1") for f in _frames(n_frames, seed=22)],
-        ROS_COLOR: [m.image(f, "bgr8", pad=5, i=i) for i, f in enumerate(frames)],
-        ROS_INFO: [m.camera_info()],
-        JOINTS_TOPIC: joint_messages,
-    })
-    flags = _flags(n_states, seed=23)
-    fields = dict(frames="all", joint_states={"topic": JOINTS_TOPIC}, contacts=flags,
-                  table_contacts=[i % 2 == 0 for i in range(n_states)])
-    fields.update(labels)
-    write_labels(folder / f"{name}.labels.yaml", **fields)
-    return {"frames": frames, "joints": joints, "flags": flags, "name": name}
-
-
-def _encoded(pixels: np.ndarray, fmt: str) -> bytes:
-    buffer = io.BytesIO()
-    Image.fromarray(pixels).save(buffer, format=fmt)
-    return buffer.getvalue()
-
-
-def ros2_episode(folder: Path, name: str, storage: str, compressed: bool, n_frames: int = 3,
-                 n_states: int = 2, **labels) -> dict:
-    m = _Msgs(ros2=True)
-    frames = _frames(n_frames, seed=30)
-    if compressed:  # PNG frames and one JPEG frame
-        images = [m.compressed(_encoded(f, "JPEG" if i == 1 else "PNG"), "jpeg" if i == 1 else "png", i=i)
-                  for i, f in enumerate(frames)]
-    else:
-        images = [m.image(f, "rgba8", pad=3, i=i) for i, f in enumerate(frames)]
-    color = "/camera/camera/color/image_raw" + ("/compressed" if compressed else "")
-    joints = _joints(n_states, seed=31)
-    write_bag(folder / name, {
-        color: images, "/camera/camera/color/camera_info": [m.camera_info()],
-        "/joint_states": [m.joint_state(q, i=i) for i, q in enumerate(joints)],
-    }, ros2=True, storage=storage)
-    flags = _flags(n_states, seed=32)
-    fields = dict(joint_states={"topic": "/joint_states"}, contacts=flags)
-    fields.update(labels)
-    write_labels(folder / f"{name}.labels.yaml", **fields)
-    return {"frames": frames, "joints": joints, "flags": flags, "name": name, "images": images}
+from tests.rosbag_fixtures import (
+    JOINTS_TOPIC,
+    ROS_COLOR,
+    ROS_INFO,
+    T0,
+    VIEWER_COLOR,
+    VIEWER_DEPTH,
+    VIEWER_INFO,
+    H,
+    K,
+    Msgs,
+    W,
+    encoded_image,
+    random_frames,
+    random_joints,
+    realsense_ros_episode,
+    ros2_episode,
+    viewer_episode,
+    write_bag,
+    write_labels,
+)
 
 
 def run(input_dir: Path, out_dir: Path, *extra: str) -> int:
@@ -325,8 +144,8 @@ def test_label_options_pose_camera_home_and_frames(tmp_path):
 
 
 def test_raw_encodings_and_step_padding():
-    m = _Msgs(ros2=False)
-    pixels = _frames(1, seed=5)[0]
+    m = Msgs(ros2=False)
+    pixels = random_frames(1, seed=5)[0]
     for encoding in ("rgb8", "bgr8", "rgba8", "bgra8"):
         data, w, h = encode_raw_image(m.image(pixels, encoding, pad=7), "x")
         assert (w, h) == (W, H)
@@ -349,8 +168,8 @@ def test_joint_order():
 
 
 def test_color_topic_detection_ignores_depth_and_infrared(tmp_path):
-    m = _Msgs(ros2=False)
-    f = _frames(1)[0]
+    m = Msgs(ros2=False)
+    f = random_frames(1)[0]
     write_bag(tmp_path / "a.bag", {
         VIEWER_DEPTH: [m.image(f, "16UC1")], "/device_0/sensor_0/Infrared_1/image/data": [m.image(f, "mono8")],
         VIEWER_COLOR: [m.image(f)], VIEWER_INFO: [m.camera_info()]})
@@ -358,7 +177,7 @@ def test_color_topic_detection_ignores_depth_and_infrared(tmp_path):
         assert bag.detect_color_topic() == VIEWER_COLOR
         assert bag.detect_camera_info_topic(VIEWER_COLOR) == VIEWER_INFO
     write_bag(tmp_path / "b.bag", {ROS_COLOR: [m.image(f)],
-                                   ROS_COLOR + "/compressed": [m.compressed(_encoded(f, "PNG"), "png")],
+                                   ROS_COLOR + "/compressed": [m.compressed(encoded_image(f, "PNG"), "png")],
                                    ROS_INFO: [m.camera_info()]})
     with RosbagSource(tmp_path / "b.bag") as bag:
         assert bag.detect_color_topic() == ROS_COLOR
@@ -380,7 +199,7 @@ def test_ros2_bag_without_stored_definitions(tmp_path):
 
 
 def test_joint_csv_with_and_without_header(tmp_path):
-    q = _joints(3)
+    q = random_joints(3)
     plain = tmp_path / "plain.csv"
     plain.write_text("".join(",".join(str(v) for v in row) + "\n" for row in q) + "\n")
     joints, where = ingest_real.read_joint_csv(plain, "x.labels.yaml")
@@ -407,9 +226,9 @@ def test_joint_csv_with_and_without_header(tmp_path):
 def test_color_topic_override(tmp_path, caplog):
     src, out = tmp_path / "in", tmp_path / "out"
     src.mkdir()
-    m = _Msgs(ros2=False)
-    left, right = _frames(2, seed=40), _frames(2, seed=41)
-    joints = _joints(1)
+    m = Msgs(ros2=False)
+    left, right = random_frames(2, seed=40), random_frames(2, seed=41)
+    joints = random_joints(1)
     write_bag(src / "stereo.bag", {
         "/left/color/image_raw": [m.image(f) for f in left], "/left/color/camera_info": [m.camera_info()],
         "/right/color/image_raw": [m.image(f) for f in right], "/right/color/camera_info": [m.camera_info()],
@@ -432,7 +251,10 @@ def test_color_topic_override(tmp_path, caplog):
     with caplog.at_level(logging.ERROR):
         assert run(src, out, "--color-topic", "/nope", "--force") == 1
     assert "stereo.bag: --color-topic /nope: no such topic" in caplog.text
-    assert (out / "real_stereo.mcap").exists()  # a failed redo leaves the earlier episode alone
+    # the earlier episode was made with another --color-topic: not what this run asked for, so it
+    # is removed rather than left for build_shards (tests/test_reliability_ingest_real.py)
+    assert "its stale earlier episode real_stereo.mcap was removed" in caplog.text
+    assert not (out / "real_stereo.mcap").exists()
 
 
 def test_resume_skips_finished_episodes(tmp_path, caplog):
@@ -491,15 +313,15 @@ def _corrupt_middle(path: Path) -> None:
 
 
 def _no_color_stream(src: Path) -> None:
-    m = _Msgs(ros2=False)
+    m = Msgs(ros2=False)
     (src / "bad.bag").unlink()
-    write_bag(src / "bad.bag", {VIEWER_DEPTH: [m.image(f, "16UC1") for f in _frames(2)],
-                                JOINTS_TOPIC: [m.joint_state(q) for q in _joints(2)]})
+    write_bag(src / "bad.bag", {VIEWER_DEPTH: [m.image(f, "16UC1") for f in random_frames(2)],
+                                JOINTS_TOPIC: [m.joint_state(q) for q in random_joints(2)]})
 
 
 def _nan_joint_in_bag(src: Path) -> None:
-    m = _Msgs(ros2=False)
-    joints = _joints(3)
+    m = Msgs(ros2=False)
+    joints = random_joints(3)
     joints[1, 3] = np.nan
     (src / "bad.bag").unlink()
     (src / "bad.labels.yaml").unlink()
@@ -507,11 +329,11 @@ def _nan_joint_in_bag(src: Path) -> None:
 
 
 def _missing_joint_in_bag(src: Path) -> None:
-    m = _Msgs(ros2=False)
+    m = Msgs(ros2=False)
     names = [f"joint{j}" for j in range(1, 7)]
     (src / "bad.bag").unlink()
     (src / "bad.labels.yaml").unlink()
-    realsense_ros_episode(src, "bad", joint_messages=[m.joint_state(q[:6], names) for q in _joints(3)])
+    realsense_ros_episode(src, "bad", joint_messages=[m.joint_state(q[:6], names) for q in random_joints(3)])
 
 
 def _edit_labels(**changes):
@@ -615,10 +437,10 @@ def test_ros2_truncated_storage_and_orphan_label(tmp_path, caplog):
 def test_camera_info_size_must_match_frames(tmp_path, caplog):
     src, out = tmp_path / "in", tmp_path / "out"
     src.mkdir()
-    m = _Msgs(ros2=False)
-    write_bag(src / "odd.bag", {ROS_COLOR: [m.image(f) for f in _frames(2)],
+    m = Msgs(ros2=False)
+    write_bag(src / "odd.bag", {ROS_COLOR: [m.image(f) for f in random_frames(2)],
                                 ROS_INFO: [m.camera_info(width=640, height=480)],
-                                JOINTS_TOPIC: [m.joint_state(_joints(1)[0])]})
+                                JOINTS_TOPIC: [m.joint_state(random_joints(1)[0])]})
     write_labels(src / "odd.labels.yaml", joint_states={"topic": JOINTS_TOPIC}, contacts=[[True, False]])
     with caplog.at_level(logging.ERROR):
         assert run(src, out) == 1
