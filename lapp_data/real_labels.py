@@ -11,7 +11,7 @@ Checks that need more than the file itself are the ingester's (``pipelines.inges
 that each category is in the object catalog, and that the number of joint states in the
 bag or CSV equals the number of ``contacts`` rows. This module does not import ``lapp_sim``.
 
-Schema (documented for dataset users in ``datasets/README_real.md``)::
+Schema (documented for dataset users in ``datasets/README.md``, "Label file schema")::
 
     robot: xarm7
     objects:                      # scene order = object index in every label

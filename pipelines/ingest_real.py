@@ -6,7 +6,7 @@
 Each recording in ``--input`` (a ROS 1 ``NAME.bag``, or a ROS 2 bag folder ``NAME/``) with
 its label file ``NAME.labels.yaml`` beside it becomes ``<out>/real_NAME.mcap``, in the same
 episode schema as the simulator's (``lapp_data.episode``) with ``source: real``. The label
-file schema is in ``lapp_data.real_labels`` and ``datasets/README_real.md``.
+file schema is in ``lapp_data.real_labels`` and ``datasets/README.md`` ("Real episodes").
 
 An episode with bad input (a truncated or corrupt bag, no colour stream, a label file naming
 an unknown category, the wrong number of flags or joint states, NaN joints, ...) is skipped
@@ -238,7 +238,7 @@ def check_finite_joints(joints: np.ndarray, where: list[str]) -> None:
 
 
 def build_scene(recording: Recording, labels, camera_info):
-    """The SceneSpec of a real episode (see ``datasets/README_real.md`` for what is nominal)."""
+    """The SceneSpec of a real episode (see ``datasets/README.md``, "What a real episode contains, and what is nominal")."""
     from lapp_data.colours import colour_rgb
     from lapp_data.scene import CameraSpec, ObjectSpec, Pose, RobotSpec, SceneSpec, TableSpec
     from lapp_sim.geometry import yaw_quat
