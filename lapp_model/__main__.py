@@ -2,6 +2,9 @@
 
     python -m lapp_model fit -c configs/laco_quick.yaml          # LightningCLI: fit / validate / test
     python -m lapp_model export --ckpt CKPT --out models/NAME    # safetensors + config.json
+
+``fit`` and friends are LightningCLI's own (its argument errors, its exit codes); ``export``
+reports a user's mistake in one line (``lapp_data.cli.user_errors``).
 """
 
 from __future__ import annotations
@@ -11,17 +14,25 @@ import os
 import sys
 from pathlib import Path
 
+from lapp_data.cli import user_errors
 
-def export_main(argv: list[str]) -> int:
-    from lapp_model.export import export_checkpoint
 
-    parser = argparse.ArgumentParser(prog="python -m lapp_model export", description="Export a trained checkpoint.")
+@user_errors
+def export_main(argv: list[str] | None = None) -> int:
+    """``export``: a bad checkpoint or path is one line on stderr and exit 1 (``-v``: the traceback)."""
+    from lapp_model.export import CheckpointError, export_checkpoint
+
+    parser = argparse.ArgumentParser(
+        prog="python -m lapp_model export", description="Export a trained checkpoint.",
+        epilog="The checkpoint is read with torch.load(weights_only=True): tensors, plain containers and LAPP's "
+               "config types only, so a checkpoint that asks to run code is refused, not run.")
     parser.add_argument("--ckpt", type=Path, required=True)
     parser.add_argument("--out", type=Path, required=True)
     parser.add_argument("--shards", type=Path, help="dataset the model was trained on (default: from the checkpoint)")
+    parser.add_argument("-v", "--verbose", action="store_true", help="show the traceback of an error")
     args = parser.parse_args(argv)
-    if not args.ckpt.exists():
-        raise SystemExit(f"--ckpt {args.ckpt}: no such checkpoint")
+    if not args.ckpt.is_file():
+        raise CheckpointError(f"--ckpt {args.ckpt}: no such checkpoint")
     out = export_checkpoint(args.ckpt, args.out, args.shards)
     print(f"exported {args.ckpt} -> {out}")
     return 0

@@ -14,13 +14,14 @@ Writes ``metrics.json`` and ``tables.md``:
    weights, which cannot be downloaded here, are listed as not run, with the reason.
 
 Predictions condition once per (image, prompt) and batch all its states, the way a planner
-queries LACO.
+queries LACO. Every model is loaded before the dataset is read, so a wrong ``--model`` is
+reported at once; a bad model or dataset is one line on stderr and exit 1 (``-v``: the
+traceback).
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import logging
 import os
 import sys
@@ -29,6 +30,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from lapp_data.cli import UserInputError, user_errors
+from lapp_data.files import write_json_atomic, write_text_atomic
 from lapp_model.metrics import binary_metrics, grouped_metrics
 from lapp_model.shard_index import ShardIndex, decode_image, load_shard_index
 
@@ -119,6 +122,20 @@ def ground_truth(index: ShardIndex) -> dict:
     return {"overall": binary_metrics(y, y), "by_n_conditioned": grouped_metrics(y, y, index.n_conditioned[rows])}
 
 
+def _models_to_evaluate(args: argparse.Namespace) -> dict[str, Path]:
+    """Table name -> exported model directory, from --model, --baseline and --ablation NAME=DIR."""
+    models = {"LACO": args.model}
+    if args.baseline:
+        models["unconditioned baseline"] = args.baseline
+    for item in args.ablation:
+        name, _, path = item.partition("=")
+        if not name or not path:
+            raise UserInputError(f"--ablation {item!r}: expected NAME=DIR")
+        models[name] = Path(path)
+    return models
+
+
+@user_errors
 def main(argv: list[str] | None = None) -> int:
     os.environ.setdefault("HF_HUB_OFFLINE", "1")
     from lapp_model.export import read_config, write_config
@@ -134,23 +151,18 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--write-into-model", action="store_true",
                         help="also record the summary in the model's config.json (not in DVC: that dir is an output "
                              "of the export stage)")
+    parser.add_argument("-v", "--verbose", action="store_true", help="show the traceback of an error")
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     torch.set_num_threads(max(os.cpu_count() or 1, 1))
 
+    models = _models_to_evaluate(args)
+    loaded = {name: load_model(path) for name, path in models.items()}
     index = load_shard_index(args.shards, splits=TEST_SPLITS)
-    models = {"LACO": args.model}
-    if args.baseline:
-        models["unconditioned baseline"] = args.baseline
-    for item in args.ablation:
-        name, _, path = item.partition("=")
-        if not path:
-            raise SystemExit(f"--ablation {item!r}: expected NAME=DIR")
-        models[name] = Path(path)
     results = {}
     for name, path in models.items():
         log.info("evaluating %s (%s)", name, path)
-        results[name] = evaluate_model(load_model(path), index)
+        results[name] = evaluate_model(loaded[name], index)
     gt = ground_truth(index)
 
     t1 = {"ground truth": gt, **{k: results[k] for k in results if k in ("LACO", "unconditioned baseline")}}
@@ -179,13 +191,13 @@ def main(argv: list[str] | None = None) -> int:
     md += [f"| {row} | {clip_note} |" for row in CLIP_ROWS]
     args.out.mkdir(parents=True, exist_ok=True)
     metrics = {"ground_truth": gt, "models": results, "clip_rows": {row: clip_note for row in CLIP_ROWS}}
-    (args.out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
-    (args.out / "tables.md").write_text("\n".join(md) + "\n")
+    write_json_atomic(args.out / "metrics.json", metrics)
+    write_text_atomic(args.out / "tables.md", "\n".join(md) + "\n")
     summary = {"test_accuracy": results["LACO"]["overall"]["accuracy"],
                "test_balanced_accuracy": results["LACO"]["overall"]["balanced_accuracy"],
                "test_f1": results["LACO"]["overall"]["f1"],
                "accuracy_by_n_conditioned": {k: v["accuracy"] for k, v in results["LACO"]["by_n_conditioned"].items()}}
-    (args.out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    write_json_atomic(args.out / "summary.json", summary)
     if args.write_into_model:
         config = read_config(args.model)
         config["metrics"] = {**config.get("metrics", {}), "evaluation": summary}

@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Sequence
 
 import numpy as np
+import pyarrow as pa
 import pyarrow.parquet as pq
 
 from lapp_data.cli import UserInputError
@@ -67,13 +68,30 @@ class ShardIndex:
         return hashlib.sha256((self.root / "manifest.json").read_bytes()).hexdigest()
 
 
+def _shard_entries(root: Path, manifest) -> list[dict]:
+    """The manifest's ``shards`` list, each entry with a ``table`` and a ``path`` (else one clear error)."""
+    where = root / "manifest.json"
+    if not isinstance(manifest, dict):
+        raise DatasetError(f"{where}: expected a JSON object, got {type(manifest).__name__}")
+    entries = manifest.get("shards")
+    if not isinstance(entries, list):
+        raise DatasetError(f"{where}: field 'shards' must be a list of shard entries, got {type(entries).__name__}")
+    for i, entry in enumerate(entries):
+        if not isinstance(entry, dict) or not all(isinstance(entry.get(k), str) for k in ("table", "path")):
+            raise DatasetError(f"{where}: shards[{i}] needs string fields 'table' and 'path'")
+    return entries
+
+
 def _tables(root: Path, manifest: dict, name: str):
-    for entry in manifest["shards"]:
+    for entry in _shard_entries(root, manifest):
         if entry["table"] == name:
             path = root / entry["path"]
             if not path.exists():
                 raise DatasetError(f"{path}: listed in the manifest but missing (run `dvc repro` or build_shards)")
-            table = pq.read_table(path)
+            try:
+                table = pq.read_table(path)
+            except (OSError, pa.ArrowException) as exc:
+                raise DatasetError(f"{path}: unreadable Parquet shard ({exc})") from exc
             check_schema(name, table.schema, path)
             yield table
 
