@@ -37,6 +37,7 @@ from lapp_data.episode_schema import (
     TOPIC_CALIBRATION, TOPIC_COLOR, TOPIC_CONTACTS, TOPIC_ENTITIES, TOPIC_JOINT_STATES, TOPIC_TF, WORLD_FRAME,
     calibration_message, camera_from_messages, camera_transform_message, image_time_ns, state_time_ns,
 )
+from lapp_data.files import partial_path
 from lapp_data.scene import CameraSpec, SceneSpec
 from lapp_data.specs import SpecError
 
@@ -149,10 +150,6 @@ def _check_timestamp(value: Any, where: str) -> int:
     return int(value)
 
 
-def _partial_path(path: Path) -> Path:
-    return path.with_name(f"{path.name}.partial-{os.getpid()}")
-
-
 class EpisodeWriter:
     """Writes one episode; use as a context manager (the file appears at ``path`` on clean exit).
 
@@ -160,7 +157,8 @@ class EpisodeWriter:
     ``config_hash``; extra string fields are kept. ``package`` (``"lapp"``) and
     ``episode_schema_version`` are added, so readers can refuse files they do not understand.
     A killed process (SIGKILL, power loss) can leave ``<path>.partial-<pid>`` behind; it is
-    never mistaken for an episode, and a stage may delete such leftovers.
+    never mistaken for an episode, and a stage removes it once that process is gone
+    (``lapp_data.files.remove_dead_leftovers``; a live writer's partial file is never touched).
     """
 
     def __init__(self, path: Path, scene: SceneSpec, producer: dict[str, str]):
@@ -169,7 +167,7 @@ class EpisodeWriter:
             raise EpisodeError(f"{self.path}: scene: expected a SceneSpec, got {type(scene).__name__}")
         self.scene = scene
         self.producer = self._producer_record(producer)
-        self._partial = _partial_path(self.path)
+        self._partial = partial_path(self.path)
         self._stream: IO[bytes] | None = None
         self._mcap: Any = None
         self._channel_ids: dict[str, int] = {}

@@ -15,7 +15,7 @@ from typing import Literal
 
 import numpy as np
 
-from lapp_data.episode import Contacts, EpisodeWriter
+from lapp_data.episode import Contacts, Episode, EpisodeWriter
 from lapp_data.scene import SceneSpec
 from lapp_sim.configurations import ConfigurationSamplerConfig, sample_configurations
 from lapp_sim.render import render
@@ -46,6 +46,11 @@ class EpisodeConfig:
     sampler: SamplerConfig = field(default_factory=SamplerConfig)
     configurations: ConfigurationSamplerConfig = field(default_factory=ConfigurationSamplerConfig)
 
+    def __post_init__(self) -> None:
+        # an episode without an image cannot be written; refuse the config before any scene is rendered
+        if isinstance(self.frames_per_scene, bool) or self.frames_per_scene < 1:
+            raise ValueError(f"{type(self).__name__}.frames_per_scene: must be >= 1, got {self.frames_per_scene}")
+
     def sampler_config(self) -> SamplerConfig:
         return replace(self.sampler, split_name=self.split, **SPLIT_OBJECTS[self.split])
 
@@ -56,7 +61,21 @@ class EpisodeResult:
     path: str
     n_states: int
     n_touching: int
+    """States in which the arm touches at least one object."""
     seconds: dict[str, float]
+    """Time per phase of making it; empty for an episode read back from disk."""
+
+    @classmethod
+    def of_episode(cls, index: int, episode: Episode) -> EpisodeResult:
+        """The counts of an episode already on disk, as ``make_episode`` reports them, so a
+        resumed run can describe the episodes it kept exactly as those it rendered."""
+        return cls(index=index, path=str(episode.path), n_states=episode.num_states,
+                   n_touching=touching_states(episode.object_collision), seconds={})
+
+
+def touching_states(object_collision: np.ndarray) -> int:
+    """How many rows (states) of an S x N collision table touch at least one object."""
+    return int(np.asarray(object_collision, dtype=bool).any(axis=1).sum())
 
 
 def scene_seed(seed: int, split: str, index: int) -> int:
@@ -123,8 +142,8 @@ def make_episode(index: int, seed: int, config: EpisodeConfig, path: Path, produ
         if entities:
             writer.write_scene_entities(entities)
     lap("write")
-    touching = int(labels.object_collision.any(axis=1).sum())
+    touching = touching_states(labels.object_collision)
     return EpisodeResult(index=index, path=str(path), n_states=len(sampled.q), n_touching=touching, seconds=seconds)
 
 
-__all__ = ["EpisodeConfig", "EpisodeResult", "SPLIT_OBJECTS", "make_episode", "scene_seed"]
+__all__ = ["EpisodeConfig", "EpisodeResult", "SPLIT_OBJECTS", "make_episode", "scene_seed", "touching_states"]

@@ -3,9 +3,21 @@
     python -m pipelines.sim_render --scenes 200 --seed 0 --split train --out datasets/sim_train --workers 2
 
 Scene ``i`` uses a seed derived from (``--seed``, split, ``i``), so any scene can be redone
-alone and the output does not depend on ``--workers``. A rerun skips complete episodes;
-episodes are written to a temporary name and renamed when complete. ``DIR/sim_render.json``
-records the config, its hash and the label balance of the run.
+alone and the output does not depend on ``--workers``. Episodes are written to
+``<name>.partial-<pid>`` and renamed when complete, so a file under its final name is always
+a finished episode.
+
+A rerun resumes: an existing episode is kept only when it reads back cleanly (CRCs included)
+and was made with this run's config (its producer ``config_hash``); a corrupt one, or one of
+another config (say another ``--states-per-scene``), is rendered again, with a log line per
+file. Leftovers of killed runs are removed, but only once their process is gone, so two runs
+into one folder do not break each other (same config: both succeed, the folder is what one
+run makes).
+
+``DIR/sim_render.json`` records the config, its hash and what the folder holds for that config:
+``episodes``, ``states`` and ``fraction_states_touching_an_object`` count every complete
+episode of this config, split and seed in the folder, whichever run made it. The fields in
+``PER_RUN_FIELDS`` describe this run only (its timings and what it rendered or kept).
 """
 
 from __future__ import annotations
@@ -13,6 +25,7 @@ from __future__ import annotations
 import argparse
 import logging
 import multiprocessing as mp
+import re
 import sys
 import time
 from dataclasses import replace
@@ -20,11 +33,23 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from lapp_data.episode import is_complete_episode
+from lapp_data.cli import UserInputError, user_errors
+from lapp_data.episode import EpisodeError, read_episode
+from lapp_data.files import remove_dead_leftovers, tmp_path
 from lapp_data.specs import from_dict, to_dict
 from pipelines.common import config_hash, load_yaml_config, producer_info, write_json_atomic
 
 log = logging.getLogger("pipelines.sim_render")
+
+SUMMARY_NAME = "sim_render.json"
+PER_RUN_FIELDS = ("scenes_rendered", "scenes_kept", "scenes_replaced", "seconds", "scenes_per_second",
+                  "seconds_by_phase")
+"""Summary fields about this run rather than the folder: they differ between an uninterrupted
+run and a resumed one (timings, and which episodes this run made)."""
+
+LEFTOVER_PATTERNS = ("sim-*.mcap.partial-*", f".{SUMMARY_NAME}.tmp-*")
+"""What a killed run of this stage leaves (an episode or the summary being written); only
+these names are cleaned up, and only once their writer process is gone."""
 
 _STATE: dict = {}
 
@@ -51,72 +76,191 @@ def episode_path(out: Path, split: str, seed: int, index: int) -> Path:
     return out / f"sim-{split}-s{seed}-{index:06d}.mcap"
 
 
-def main(argv: list[str] | None = None) -> int:
-    from lapp_sim.episodes import EpisodeConfig
+def _episode_index(path: Path, split: str, seed: int) -> int | None:
+    """The scene index in an episode name this split and seed would write, else None."""
+    match = re.fullmatch(rf"sim-{re.escape(split)}-s{re.escape(str(seed))}-(\d{{6,}})\.mcap", path.name)
+    return int(match.group(1)) if match else None
 
+
+# --- arguments --------------------------------------------------------------------------------
+
+def _int_at_least(minimum: int):
+    """An argparse type: an integer >= ``minimum`` (argparse prints the one-line error and exits 2)."""
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+        if value < minimum:
+            raise argparse.ArgumentTypeError(f"must be >= {minimum}, got {value}")
+        return value
+
+    return parse
+
+
+def parse_args(argv: list[str] | None) -> argparse.Namespace:
+    positive, non_negative = _int_at_least(1), _int_at_least(0)
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--scenes", type=int, required=True)
+    parser.add_argument("--scenes", type=positive, required=True)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", type=Path, required=True)
-    parser.add_argument("--workers", type=int, default=1)
+    parser.add_argument("--workers", type=positive, default=1)
     parser.add_argument("--split", choices=["train", "unseen_instance", "unseen_class", "twin"])
-    parser.add_argument("--frames-per-scene", type=int)
-    parser.add_argument("--states-per-scene", type=int,
+    parser.add_argument("--frames-per-scene", type=positive)
+    parser.add_argument("--states-per-scene", type=positive,
                         help="joint states per scene (configurations.n_states; the paper: about 40)")
     parser.add_argument("--config", type=Path, help="YAML with EpisodeConfig fields (sampler, configurations, ...)")
-    parser.add_argument("--start", type=int, default=0, help="first scene index (to extend a dataset)")
+    parser.add_argument("--start", type=non_negative, default=0, help="first scene index (to extend a dataset)")
     parser.add_argument("-v", "--verbose", action="store_true")
-    args = parser.parse_args(argv)
-    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
-                        format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    return parser.parse_args(argv)
+
+
+def episode_config(args: argparse.Namespace):
+    """The EpisodeConfig of this run: ``--config`` YAML, then the command-line overrides."""
+    from lapp_sim.episodes import EpisodeConfig
+
     data = load_yaml_config(args.config) if args.config else {}
     config = from_dict(EpisodeConfig, data, str(args.config or "config"))
-    if args.split:
+    if args.split is not None:
         config = replace(config, split=args.split)
-    if args.frames_per_scene:
+    if args.frames_per_scene is not None:
         config = replace(config, frames_per_scene=args.frames_per_scene)
-    if args.states_per_scene:
+    if args.states_per_scene is not None:
         config = replace(config, configurations=replace(config.configurations, n_states=args.states_per_scene))
-    config_dict = {"seed": args.seed, "episode": to_dict(config)}
-    sha = config_hash(config_dict)
-    producer = producer_info("sim_render", sha)
+    return config
 
-    args.out.mkdir(parents=True, exist_ok=True)
-    for stale in args.out.glob("*.partial-*"):
-        stale.unlink()  # left by a killed run; never a complete episode
-    jobs = [(i, str(episode_path(args.out, config.split, args.seed, i))) for i in range(args.start, args.start + args.scenes)]
-    todo = [j for j in jobs if not is_complete_episode(Path(j[1]))]
-    log.info("%d scenes requested, %d already complete, %d to render", len(jobs), len(jobs) - len(todo), len(todo))
 
-    start = time.perf_counter()
+# --- the output folder ------------------------------------------------------------------------
+
+def prepare_output(out: Path) -> None:
+    """Make ``out`` and check it can be written, before any scene is rendered; then remove
+    what killed runs left there (never a live run's files).
+
+    A path that is a file, or a folder this user cannot write, is one clear error here rather
+    than a traceback for every scene later.
+    """
+    if out.exists() and not out.is_dir():
+        raise UserInputError(f"--out {out}: exists and is not a folder")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        probe = tmp_path(out / SUMMARY_NAME)
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as exc:
+        raise UserInputError(f"--out {out}: cannot write there ({exc.strerror or exc})") from exc
+    for pattern in LEFTOVER_PATTERNS:
+        for leftover in remove_dead_leftovers(out, pattern):
+            log.info("removed %s, left by a killed run", leftover.name)
+
+
+def _existing_episode(path: Path, index: int, sha: str):
+    """(counts, None) when ``path`` is an intact episode of this config, else (None, why not)."""
+    from lapp_sim.episodes import EpisodeResult
+
+    try:
+        episode = read_episode(path)  # checks every CRC: a flipped bit is found here, not in training
+    except EpisodeError as exc:
+        return None, f"corrupt or unreadable ({exc})"
+    made_with = episode.producer.get("config_hash")
+    if episode.producer.get("stage") != "sim_render" or made_with != sha:
+        return None, (f"made with another config (config_hash {str(made_with)[:12]}, "
+                      f"this run's {sha[:12]})")
+    return EpisodeResult.of_episode(index, episode), None
+
+
+def survey(out: Path, split: str, seed: int, sha: str) -> tuple[dict, dict[int, tuple[Path, str]]]:
+    """What the folder already holds for this split and seed: index -> counts of each episode
+    this config made, and index -> (path, reason) of each that it did not make or that is corrupt."""
+    good, bad = {}, {}
+    for path in sorted(out.glob(f"sim-{split}-s{seed}-*.mcap")):
+        index = _episode_index(path, split, seed)
+        if index is None or not path.is_file():
+            continue
+        counts, reason = _existing_episode(path, index, sha)
+        if counts is None:
+            bad[index] = (path, reason)
+        else:
+            good[index] = counts
+    return good, bad
+
+
+# --- rendering and the summary ----------------------------------------------------------------
+
+def render(todo: list[tuple[int, str]], workers: int, config, seed: int, producer: dict) -> tuple[list, list]:
+    """Render ``todo`` ((index, path) jobs); returns (results, failures)."""
     results, failures = [], []
-    if args.workers > 1 and len(todo) > 1:
-        with mp.get_context("spawn").Pool(args.workers, _init_worker, (config, args.seed, producer)) as pool:
+    if workers > 1 and len(todo) > 1:
+        with mp.get_context("spawn").Pool(workers, _init_worker, (config, seed, producer)) as pool:
             iterator = pool.imap_unordered(_run, todo)
             for result in tqdm(iterator, total=len(todo), desc="sim_render", unit="scene"):
                 (failures if isinstance(result, dict) else results).append(result)
     else:
-        _init_worker(config, args.seed, producer)
+        _init_worker(config, seed, producer)
         for job in tqdm(todo, desc="sim_render", unit="scene"):
             result = _run(job)
             (failures if isinstance(result, dict) else results).append(result)
-    elapsed = time.perf_counter() - start
+    return sorted(results, key=lambda r: r.index), sorted(failures, key=lambda f: f["index"])
 
-    states = sum(r.n_states for r in results)
-    touching = sum(r.n_touching for r in results)
+
+def summarise(config_dict: dict, sha: str, producer: dict, requested: int, episodes: list, not_counted: dict,
+              failures: list, rendered: list, kept: int, replaced: dict, elapsed: float) -> dict:
+    """The run summary: the folder's episodes of this config, then this run's own figures."""
+    states = sum(e.n_states for e in episodes)
+    touching = sum(e.n_touching for e in episodes)
     phases: dict[str, float] = {}
-    for r in results:
+    for r in rendered:
         for k, v in r.seconds.items():
             phases[k] = phases.get(k, 0.0) + v
-    summary = {"config": config_dict, "config_hash": sha, "producer": producer, "scenes_requested": len(jobs),
-               "scenes_rendered": len(results), "scenes_failed": failures, "states": states,
-               "fraction_states_touching_an_object": touching / states if states else None,
-               "seconds": elapsed, "scenes_per_second": len(results) / elapsed if results else None,
-               "seconds_by_phase": phases}
-    write_json_atomic(args.out / "sim_render.json", summary)
-    if states:
-        log.info("rendered %d scenes in %.1f s (%.2f scenes/s); %.1f%% of %d states touch an object",
-                 len(results), elapsed, len(results) / elapsed, 100 * touching / states, states)
+    return {"config": config_dict, "config_hash": sha, "producer": producer, "scenes_requested": requested,
+            "episodes": len(episodes), "states": states,
+            "fraction_states_touching_an_object": touching / states if states else None,
+            "scenes_failed": failures, "episodes_not_counted": not_counted,
+            # this run only (PER_RUN_FIELDS)
+            "scenes_rendered": len(rendered), "scenes_kept": kept, "scenes_replaced": replaced,
+            "seconds": elapsed, "scenes_per_second": len(rendered) / elapsed if rendered else None,
+            "seconds_by_phase": phases}
+
+
+@user_errors
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
+    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
+                        format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    config = episode_config(args)
+    config_dict = {"seed": args.seed, "episode": to_dict(config)}
+    sha = config_hash(config_dict)
+    producer = producer_info("sim_render", sha)
+
+    prepare_output(args.out)
+    requested = range(args.start, args.start + args.scenes)
+    good, bad = survey(args.out, config.split, args.seed, sha)
+    for index, (path, reason) in sorted(bad.items()):
+        if index in requested:
+            log.info("%s: %s; rendering it again", path.name, reason)
+        else:
+            log.warning("%s: %s; outside --start/--scenes, so neither rendered again nor counted", path.name, reason)
+    todo = [(i, str(episode_path(args.out, config.split, args.seed, i))) for i in requested if i not in good]
+    kept = len(requested) - len(todo)
+    log.info("%d scenes requested, %d already complete, %d to render", len(requested), kept, len(todo))
+
+    start = time.perf_counter()
+    results, failures = render(todo, args.workers, config, args.seed, producer)
+    elapsed = time.perf_counter() - start
+
+    episodes = {**good, **{r.index: r for r in results}}
+    replaced = {bad[i][0].name: bad[i][1] for i in requested if i in bad and i in episodes}
+    not_counted = {path.name: reason for i, (path, reason) in sorted(bad.items()) if i not in episodes}
+    summary = summarise(config_dict, sha, producer, len(requested), [episodes[i] for i in sorted(episodes)],
+                        not_counted, failures, results, kept, replaced, elapsed)
+    write_json_atomic(args.out / SUMMARY_NAME, summary)
+    if results:
+        rendered_states = sum(r.n_states for r in results)
+        log.info("rendered %d scenes (%d states) in %.1f s (%.2f scenes/s)", len(results), rendered_states,
+                 elapsed, len(results) / elapsed)
+    if summary["states"]:
+        log.info("%s: %d episodes of this config; %.1f%% of %d states touch an object", args.out,
+                 summary["episodes"], 100 * summary["fraction_states_touching_an_object"], summary["states"])
     if failures:
         log.error("%d scene(s) failed:\n%s", len(failures), "\n".join(f"  {f['path']}: {f['reason']}" for f in failures))
         return 1
