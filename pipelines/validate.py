@@ -2,7 +2,10 @@
 
     python -m pipelines.validate datasets/shards
 
-Exits 0 when the dataset is sound, 1 with every violation (shard, row, field) otherwise.
+Exits 0 when the dataset is sound, 1 with every violation (the manifest field, or the shard,
+row and field) otherwise. Everything the manifest claims is recomputed from the shards
+(``lapp_data.validation``); a malformed manifest is a violation, never a traceback (``-v``
+shows one for an unexpected error).
 """
 
 from __future__ import annotations
@@ -12,9 +15,12 @@ import logging
 import sys
 from pathlib import Path
 
+from lapp_data.cli import user_errors
+
 log = logging.getLogger("pipelines.validate")
 
 
+@user_errors
 def main(argv: list[str] | None = None) -> int:
     from lapp_data.validation import validate_dataset
     from lapp_sim.catalog import vocabulary
@@ -22,8 +28,10 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("dataset", type=Path)
     parser.add_argument("--report", type=Path, help="also write the counts and violations as JSON (a DVC metric)")
+    parser.add_argument("-v", "--verbose", action="store_true", help="show the traceback of an error")
     args = parser.parse_args(argv)
-    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
+                        format="%(levelname)s %(name)s: %(message)s")
     report = validate_dataset(args.dataset, vocabulary())
     for split, n in sorted(report.counts.get("scenes", {}).items()):
         by_n = report.counts["samples_by_n_conditioned"].get(split, {})
