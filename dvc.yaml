@@ -40,6 +40,7 @@ stages:
     deps:
     - pipelines/build_shards.py
     - lapp_data
+    - lapp_sim
     - datasets/sim_train
     - datasets/sim_unseen_instance
     - datasets/sim_unseen_class
@@ -54,6 +55,7 @@ stages:
     deps:
     - pipelines/validate.py
     - lapp_data
+    - lapp_sim
     - datasets/shards
     metrics:
     - outputs/validation.json:
