@@ -38,6 +38,7 @@ import pybullet as pb
 from lapp_data.language import allowed_objects, parse_prompt
 from lapp_sim.kinematics import check_joints
 from lapp_sim.xarm7 import N_JOINTS
+from planning.types import check_field
 
 if TYPE_CHECKING:
     from lapp_data.scene import SceneSpec
@@ -48,6 +49,8 @@ if TYPE_CHECKING:
 log = logging.getLogger(__name__)
 
 BASE_LINK = -1
+GROUND_TRUTH_ROWS = ("pairs", "links", "bodies")
+"""What one TrajOpt constraint row of the ground truth is (``GroundTruthConfig.rows``)."""
 
 
 @dataclass(frozen=True)
@@ -115,6 +118,15 @@ class GroundTruthConfig:
     (its closest point, ``World.distance_gradients``)."""
     max_pairs: int = 24
     """Rows per configuration with ``rows="pairs"`` (the closest pairs; unused rows are inactive)."""
+
+    def __post_init__(self) -> None:
+        check_field(self.d_safe >= 0, "d_safe", "must be >= 0 (m)", self.d_safe)
+        check_field(self.check_distance > self.d_safe, "check_distance",
+                    f"must exceed d_safe ({self.d_safe} m), or every constraint row stays violated", self.check_distance)
+        check_field(self.margin >= 0, "margin", "must be >= 0 (m)", self.margin)
+        check_field(self.temperature > 0, "temperature", "must be > 0 (m)", self.temperature)
+        check_field(self.rows in GROUND_TRUTH_ROWS, "rows", f"must be one of {', '.join(GROUND_TRUTH_ROWS)}", self.rows)
+        check_field(self.max_pairs >= 1, "max_pairs", "must be >= 1", self.max_pairs)
 
 
 class GroundTruthCollision:

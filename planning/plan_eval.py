@@ -9,6 +9,10 @@ LACO when ``--model`` is given, on the same seeded problems. Writes ``<out>/metr
 (success rate and plan times per task and combination, the DVC metrics), ``<out>/success_table.md``
 and one ``planning.run``-style directory per combination, ``<out>/<task>-<planner>-<collision>/``
 (results, summary, config and the Rerun recordings).
+
+Reruns resume like ``planning.run``: each combination keeps its finished rows of the same
+settings and plans the rest; the folders of combinations no longer asked for are emptied of what
+this tool wrote there, and the metrics exist only once a run has finished.
 """
 
 from __future__ import annotations
@@ -22,11 +26,14 @@ from pathlib import Path
 
 os.environ.setdefault("RERUN_ANALYTICS", "0")
 
+from lapp_data.cli import user_errors
+from lapp_data.files import write_text_atomic
 from planning.problems import TASKS
 from planning.run import add_common_arguments, config_from_args
 from planning.runner import PLANNERS, _write_json, run_matrix, success_table, summarise, versions
 
 
+@user_errors
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m planning.plan_eval", description=__doc__.split("\n\n")[0])
     parser.add_argument("--tasks", default=",".join(TASKS), help="comma-separated tasks (default: all three)")
@@ -45,7 +52,9 @@ def main(argv: list[str] | None = None) -> int:
     if args.model is not None:
         combos += [(p, "laco") for p in args.laco_planners.split(",") if p]
     t0 = time.perf_counter()
-    rows = run_matrix(tasks, combos, cfg, args.out)
+    metrics_path = args.metrics or args.out / "metrics.json"
+    outputs = (metrics_path, args.out / "success_table.md", args.out / "run.json")
+    rows = run_matrix(tasks, combos, cfg, args.out, caller_outputs=outputs)
     wall = time.perf_counter() - t0
     summaries = [summarise([r for r in rows if r["task"] == t and r["planner"] == p and r["collision"] == k], t, p, k)
                  for t in tasks for p, k in combos]
@@ -56,8 +65,8 @@ def main(argv: list[str] | None = None) -> int:
     metrics["wall_time_s"] = wall
     metrics["problems_per_task"] = cfg.problems
     metrics["seed"] = cfg.seed
-    _write_json(args.metrics or args.out / "metrics.json", metrics)
-    (args.out / "success_table.md").write_text(success_table(summaries))
+    _write_json(metrics_path, metrics)
+    write_text_atomic(args.out / "success_table.md", success_table(summaries))
     _write_json(args.out / "run.json", dict(argv=sys.argv[1:] if argv is None else argv, versions=versions(),
                                             wall_time_s=wall))
     sys.stdout.write(success_table(summaries))

@@ -240,6 +240,11 @@ def _stable_seed(*parts) -> int:
     return zlib.crc32(json.dumps([str(p) for p in parts]).encode()) & 0x7FFFFFFF
 
 
+def problem_id(task: str, seed: int, index: int) -> str:
+    """The id of problem ``index`` of ``task`` under ``seed`` (also the name of its recording)."""
+    return f"{task}-s{seed}-{index:04d}"
+
+
 # -- the generator ------------------------------------------------------------------------------
 
 class ProblemGenerator:
@@ -300,7 +305,7 @@ class ProblemGenerator:
                     found = self._reach(spec, gt, robot, shapes, target, rng)
                 if found is not None:
                     prompt, start, goal, init, info, direction = found
-                    pid = f"{self.task}-s{self.seed}-{index:04d}"
+                    pid = problem_id(self.task, self.seed, index)
                     return Problem(problem_id=pid, task=self.task, seed=self.seed, scene_id=scene_id, scene=spec,
                                    prompt=prompt, allowed=allowed_for_prompt(spec, prompt), start=start, goal=goal,
                                    init=init, target=target, push_direction=direction, info=info)

@@ -24,6 +24,8 @@ from pathlib import Path
 
 import numpy as np
 
+from lapp_data.files import tmp_path
+
 os.environ.setdefault("RERUN_ANALYTICS", "0")
 
 ENTITY_PATHS = ("prompt", "scene/image", "world/table", "world/objects", "world/labels", "world/robot",
@@ -78,7 +80,7 @@ def write_recording(path: Path | str, problem, result, verdict=None, *, image: n
     path.parent.mkdir(parents=True, exist_ok=True)
     rid = uuid.uuid5(uuid.NAMESPACE_URL, f"lapp-planning/{problem.problem_id}/{planner}/{collision}")
     rec = rr.RecordingStream("lapp_planning", recording_id=rid, send_properties=True)
-    tmp = path.with_suffix(f".rrd.{os.getpid()}.tmp")
+    tmp = tmp_path(path)  # hidden, with our pid: a killed writer's is found and removed by the next run
     rec.save(str(tmp), default_blueprint=_blueprint())
 
     names = [f"{i} {o.colour} {o.category}" for i, o in enumerate(problem.scene.objects)]

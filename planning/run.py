@@ -8,78 +8,164 @@ the ground truth, the reason of a failure, planner status, timings, the path and
 iteration log), ``summary.json`` and ``success_table.md`` (the success rate beside the paper's),
 ``config.json`` (every setting and package version), ``problems.json`` (the problems, scenes
 included) and one Rerun recording per problem, ``<problem_id>.rrd`` (``rerun FILE`` opens it).
+
+Each problem's row goes to ``journal.jsonl`` as soon as it is planned; a rerun with the same
+settings plans only the problems it lacks, and one with other settings starts over, removing the
+results and recordings of the old ones (``planning.journal``). A problem that raises is a failed
+row. Settings: built-in defaults, then ``--config FILE``, then the flags given, checked as one.
 """
 
 from __future__ import annotations
 
 import argparse
+import copy
 import json
 import logging
 import os
 import sys
-from dataclasses import replace
 from pathlib import Path
 
 os.environ.setdefault("RERUN_ANALYTICS", "0")
 
+from lapp_data.cli import user_errors
+from lapp_data.specs import SpecError, from_dict, to_dict
 from planning.problems import TASKS
-from planning.runner import COLLISIONS, PLANNERS, RunConfig, run_matrix, success_table, summarise
+from planning.runner import COLLISIONS, LACO_CONSTRAINTS, PLANNERS, RunConfig, run_matrix, success_table, summarise
+
+CLI_FIELDS = (
+    # (argparse dest, RunConfig field, flag): a flag overrides the --config file only when given
+    ("seed", "seed", "--seed"),
+    ("problems", "problems", "--problems"),
+    ("scenes", "scenes", "--scenes"),
+    ("model", "model", "--model"),
+    ("workers", "workers", "--workers"),
+    ("no_rerun", "record", "--no-rerun"),
+    ("threads", "torch_threads", "--threads"),
+    ("d_safe", "ground_truth.d_safe", "--d-safe"),
+    ("substeps", "trajopt.substeps", "--substeps"),
+    ("laco_substeps", "laco_trajopt.substeps", "--laco-substeps"),
+    ("laco_constraint", "laco_constraint", "--laco-constraint"),
+)
+CONFIG_LABEL = "RunConfig"
+"""The root of the field paths in a settings error (``RunConfig.ground_truth.d_safe: ...``)."""
 
 
 def add_common_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--problems", type=int, default=10, help="problems per task (default 10)")
-    parser.add_argument("--seed", type=int, default=0, help="problem seed (default 0)")
+    defaults = RunConfig()
+    # Every settings flag defaults to None ("not given"): built-in defaults < --config file < flags.
+    parser.add_argument("--problems", type=int, default=None, help=f"problems per task (default {defaults.problems})")
+    parser.add_argument("--seed", type=int, default=None, help=f"problem seed (default {defaults.seed})")
     parser.add_argument("--out", type=Path, required=True, help="output directory")
     parser.add_argument("--scenes", type=Path, default=None,
                         help="shard directory: use its test-split scenes (default: fresh held-out-class scenes)")
     parser.add_argument("--model", type=Path, default=None, help="exported LACO model directory (lapp_model.load)")
-    parser.add_argument("--workers", type=int, default=1, help="worker processes (default 1)")
-    parser.add_argument("--no-rerun", action="store_true", help="do not write .rrd recordings")
-    parser.add_argument("--threads", type=int, default=1,
-                        help="torch threads for LACO (default 1; 0 = torch's default)")
-    parser.add_argument("--d-safe", type=float, default=None, help="ground-truth TrajOpt safety distance (m)")
+    parser.add_argument("--workers", type=int, default=None, help=f"worker processes (default {defaults.workers})")
+    parser.add_argument("--no-rerun", action="store_true", default=None, help="do not write .rrd recordings")
+    parser.add_argument("--threads", type=int, default=None,
+                        help=f"torch threads for LACO (default {defaults.torch_threads}; 0 = torch's default)")
+    parser.add_argument("--d-safe", type=float, default=None,
+                        help=f"ground-truth TrajOpt safety distance (m, default {defaults.ground_truth.d_safe})")
     parser.add_argument("--substeps", type=int, default=None,
-                        help="TrajOpt: constrained states per segment (default 4)")
+                        help=f"TrajOpt: constrained states per segment (default {defaults.trajopt.substeps})")
     parser.add_argument("--laco-substeps", type=int, default=None,
                         help="TrajOpt with LACO: constrained states per segment (default: --substeps)")
-    parser.add_argument("--laco-constraint", choices=("prob", "logit"), default="prob",
-                        help="LACO's TrajOpt row: C - 0.5 (paper) or logit(C)")
+    parser.add_argument("--laco-constraint", choices=LACO_CONSTRAINTS, default=None,
+                        help=f"LACO's TrajOpt row: C - 0.5 (paper) or logit(C) (default {defaults.laco_constraint})")
     parser.add_argument("--config", type=Path, default=None,
-                        help="JSON with RunConfig overrides: {\"trajopt\": {...}, \"sampling\": {...}, ...}")
-    parser.add_argument("-v", "--verbose", action="store_true")
+                        help="JSON with RunConfig overrides: {\"trajopt\": {...}, \"sampling\": {...}, ...}; "
+                             "flags given on the command line override it")
+    parser.add_argument("-v", "--verbose", action="store_true", help="log progress; tracebacks with errors")
 
 
 def config_from_args(args) -> RunConfig:
-    from lapp_data.specs import SpecError, from_dict
+    """The run's settings: built-in defaults, then the ``--config`` file, then the flags given.
 
-    cfg = RunConfig()
+    Everything is checked once, on the final ``RunConfig`` (``from_dict``'s types and finiteness,
+    each config's ``__post_init__`` ranges), so a value is refused the same way whether it came
+    from the file or a flag; the error names the field and where its value came from.
+    """
+    data = to_dict(RunConfig())
     if args.config is not None:
-        try:
-            overrides = json.loads(args.config.read_text())
-        except (OSError, json.JSONDecodeError) as exc:
-            raise SystemExit(f"--config {args.config}: {exc}") from exc
-        base = json.loads(json.dumps(cfg, default=lambda o: o.__dict__))
-        for key, value in overrides.items():
-            if key not in base:
-                raise SystemExit(f"--config {args.config}: unknown key {key!r}; known: {', '.join(base)}")
-            base[key] = {**base[key], **value} if isinstance(value, dict) and isinstance(base[key], dict) else value
-        try:
-            cfg = from_dict(RunConfig, base, str(args.config))
-        except (SpecError, TypeError, ValueError) as exc:
-            raise SystemExit(f"--config {args.config}: {exc}") from exc
-    trajopt = cfg.trajopt
-    if args.substeps is not None:
-        trajopt = replace(trajopt, substeps=args.substeps)
-    laco_trajopt = cfg.laco_trajopt
-    if args.laco_substeps is not None:
-        laco_trajopt = replace(laco_trajopt or trajopt, substeps=args.laco_substeps)
-    gt = cfg.ground_truth if args.d_safe is None else replace(cfg.ground_truth, d_safe=args.d_safe)
-    return replace(cfg, seed=args.seed, problems=args.problems, scenes=str(args.scenes) if args.scenes else None,
-                   model=str(args.model) if args.model else None, record=not args.no_rerun, workers=args.workers,
-                   torch_threads=args.threads or None,
-                   trajopt=trajopt, laco_trajopt=laco_trajopt, ground_truth=gt, laco_constraint=args.laco_constraint)
+        data = _merge(data, _read_config_file(args.config))
+    given = _cli_overrides(args)
+    for dotted, value in given.items():
+        if dotted == "laco_trajopt.substeps" and data.get("laco_trajopt") is None:
+            data["laco_trajopt"] = copy.deepcopy(data["trajopt"])  # the main TrajOpt's settings, this one changed
+        _set_field(data, dotted, value)
+    try:
+        return from_dict(RunConfig, data, CONFIG_LABEL)
+    except SpecError as exc:
+        raise SpecError(_name_the_source(str(exc), given, args.config)) from exc
 
 
+def _read_config_file(path: Path) -> dict:
+    try:
+        overrides = json.loads(path.read_text())
+    except json.JSONDecodeError as exc:
+        raise SpecError(f"--config {path}: not valid JSON ({exc})") from exc
+    if not isinstance(overrides, dict):
+        raise SpecError(f"--config {path}: expected a JSON object of RunConfig fields, got {type(overrides).__name__}")
+    return overrides
+
+
+def _merge(base: dict, overrides: dict) -> dict:
+    """``overrides`` over ``base``, mapping into mapping (a partial ``{"trajopt": {...}}`` keeps the rest)."""
+    merged = dict(base)
+    for key, value in overrides.items():
+        if isinstance(value, dict) and isinstance(merged.get(key), dict):
+            merged[key] = _merge(merged[key], value)
+        else:
+            merged[key] = value
+    return merged
+
+
+def _cli_overrides(args) -> dict:
+    """RunConfig field (dotted) -> value, for the flags given on the command line only."""
+    given = {}
+    for dest, dotted, _ in CLI_FIELDS:
+        value = getattr(args, dest, None)
+        if value is None:
+            continue
+        if dest == "no_rerun":
+            value = not value
+        elif dest == "threads":
+            value = None if value == 0 else value  # 0 = torch's default
+        elif isinstance(value, Path):
+            value = str(value)
+        given[dotted] = value
+    return given
+
+
+def _set_field(data: dict, dotted: str, value) -> None:
+    *parents, leaf = dotted.split(".")
+    for name in parents:
+        data = data[name]
+    data[leaf] = value
+
+
+def _name_the_source(message: str, given: dict, config_file: Path | None) -> str:
+    """``RunConfig.ground_truth.d_safe: ...`` -> ``--d-safe: ground_truth.d_safe: ...`` (or ``--config FILE: ...``)."""
+    rest = message.removeprefix(CONFIG_LABEL).removeprefix(".").removeprefix(": ")
+    field_path = rest.split(":", 1)[0] if message.startswith(CONFIG_LABEL + ".") else ""
+    flags = {flag for _, dotted, flag in CLI_FIELDS if dotted in given and _names(field_path, dotted, rest)}
+    if flags:
+        return f"{', '.join(sorted(flags))}: {rest}"
+    if config_file is not None:
+        return f"--config {config_file}: {rest}"
+    return f"settings: {rest}"
+
+
+def _names(field_path: str, dotted: str, message: str) -> bool:
+    """Whether an error about ``field_path`` is about the field ``dotted``."""
+    if not field_path:
+        return False
+    if field_path == dotted or field_path.startswith(dotted + "."):
+        return True
+    # a nested config's own check names its class and field: "trajopt: TrajOptConfig.substeps must be ..."
+    return dotted.startswith(field_path + ".") and dotted.rsplit(".", 1)[1] in message
+
+
+@user_errors
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m planning.run", description=__doc__.split("\n\n")[0])
     parser.add_argument("--task", required=True, choices=TASKS)

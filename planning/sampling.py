@@ -9,8 +9,11 @@ along it goes to the collision function in a single call (OMPL's own per-state c
 bypassed by a custom ``MotionValidator``, as in ``lapp_sim.configurations``).
 
 Determinism follows ``lapp_sim.configurations``: OMPL's process-wide seed generator is re-seeded
-right before each planner is built, and planning stops after ``max_iterations`` planner
-iterations (counted by the termination condition), never after a wall-clock budget.
+(with a non-zero seed, ``ompl_seed``) right before each planner is built, and planning stops
+after ``max_iterations`` planner iterations (counted by the termination condition), never after
+a wall-clock budget. The same seed, start and goal give the same path in any process, whatever
+was planned before; ``planning.runner`` seeds each problem from its id, so a resumed run plans
+a problem exactly as an uninterrupted one.
 """
 
 from __future__ import annotations
@@ -25,7 +28,9 @@ import numpy as np
 from lapp_sim.configurations import OmplJointSpace, ompl_log_level, ompl_state_to_array, seed_ompl
 from planning.collision import CollisionFunction
 from planning.robot import RobotModel
-from planning.types import PlanResult
+from planning.types import PlanResult, check_field
+
+SAMPLING_PLANNERS = ("rrtconnect", "rrtstar")
 
 
 @dataclass(frozen=True)
@@ -47,6 +52,33 @@ class SamplingConfig:
     simplify: bool = True
     """Shortcut the solution with OMPL's ``PathSimplifier.reduceVertices`` (checked motions)."""
     seed: int = 0
+    """OMPL's seed for every plan of this planner (any int; see ``ompl_seed``)."""
+
+    def __post_init__(self) -> None:
+        check_field(self.planner in SAMPLING_PLANNERS, "planner", f"must be one of {', '.join(SAMPLING_PLANNERS)}",
+                    self.planner)
+        check_field(self.motion_resolution > 0, "motion_resolution", "must be > 0 (rad)", self.motion_resolution)
+        for name in ("planner_range", "rrtstar_range"):
+            check_field(getattr(self, name) >= 0, name, "must be >= 0 (rad; 0 = OMPL's default)", getattr(self, name))
+        for name in ("max_iterations", "rrtstar_iterations"):
+            check_field(getattr(self, name) >= 1, name, "must be >= 1", getattr(self, name))
+        check_field(self.rrtstar_improve_iterations >= 0, "rrtstar_improve_iterations", "must be >= 0",
+                    self.rrtstar_improve_iterations)
+        check_field(0 <= self.goal_bias <= 1, "goal_bias", "must lie in [0, 1]", self.goal_bias)
+
+
+OMPL_SEED_RANGE = 2**31 - 1
+"""OMPL seeds are positive 32-bit values; kept below 2^31 like ``lapp_sim.configurations``."""
+
+
+def ompl_seed(seed: int) -> int:
+    """A seed OMPL honours, from any int: ``1 + seed mod (2^31 - 1)``.
+
+    ``ompl.util.RNG.setSeed(0)`` is no re-seeding at all once any OMPL RNG exists ("seed cannot
+    be 0"; the process-wide seed generator just goes on), so a planner seeded with 0 drew
+    different paths in every process and after every earlier plan. Never hand OMPL a 0.
+    """
+    return 1 + int(seed) % OMPL_SEED_RANGE
 
 
 class SamplingPlanner:
@@ -57,8 +89,6 @@ class SamplingPlanner:
         self.robot = robot
         self.config = config or SamplingConfig()
         self.name = self.config.planner
-        if self.config.planner not in ("rrtconnect", "rrtstar"):
-            raise ValueError(f"SamplingConfig.planner must be 'rrtconnect' or 'rrtstar'; got {self.config.planner!r}")
         self.motion_checks = 0
         self.state_checks = 0
         self.joint_space = OmplJointSpace(self, robot.plan_lower, robot.plan_upper, self.config.motion_resolution)
@@ -104,7 +134,7 @@ class SamplingPlanner:
                               plan_time=time.perf_counter() - t0, info=info)
         checks0 = self.motion_checks
         with ompl_log_level("LOG_WARN"):
-            seed_ompl(cfg.seed)
+            seed_ompl(ompl_seed(cfg.seed))  # before the planner and everything it allocates
             pdef = self.joint_space.problem(start, goal)
             if cfg.planner == "rrtstar":
                 planner = og.RRTstar(self.si)

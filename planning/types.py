@@ -21,3 +21,17 @@ class PlanResult:
     iterations: list[dict] = field(default_factory=list)
     """Per-iteration metrics (TrajOpt: one row per convex solve)."""
     info: dict = field(default_factory=dict)
+
+
+def check_field(ok: bool, name: str, rule: str, value) -> None:
+    """Refuse a config field that breaks ``rule``: one ``SpecError`` naming the field and the value.
+
+    Raised from a config's ``__post_init__``, so a value set in code, in a ``--config`` file or
+    by a command-line flag is checked by the same rule; ``lapp_data.specs.from_dict`` prefixes
+    the message with the field's full path (``RunConfig.ground_truth.d_safe: ...``). Written so a
+    NaN fails every comparison: pass ``value >= 0``, not ``not value < 0``.
+    """
+    if not ok:
+        from lapp_data.specs import SpecError
+
+        raise SpecError(f"{name}: {rule}, got {value!r}")

@@ -27,19 +27,21 @@ def stage(module: str, *args: object) -> list[str]:
     return [sys.executable, "-m", module, *map(str, args)]
 
 
-def run_stage(cmd: list[str], cwd: Path | None = None, timeout: float = 600) -> subprocess.CompletedProcess:
-    return subprocess.run(cmd, check=False, cwd=cwd, env=ENV, capture_output=True, text=True, timeout=timeout)
+def run_stage(cmd: list[str], cwd: Path | None = None, timeout: float = 600,
+              env: dict[str, str] | None = None) -> subprocess.CompletedProcess:
+    """Run ``cmd`` to the end; ``env`` replaces ``ENV`` (e.g. to pass the session's cache folder)."""
+    return subprocess.run(cmd, check=False, cwd=cwd, env=env or ENV, capture_output=True, text=True, timeout=timeout)
 
 
 def kill_at_random_point(cmd: list[str], started: Callable[[], bool], seed: int, max_delay_s: float,
-                         cwd: Path | None = None, timeout: float = 300) -> bool:
+                         cwd: Path | None = None, timeout: float = 300, env: dict[str, str] | None = None) -> bool:
     """Start ``cmd``, wait until ``started()`` is true, sleep a seeded random time, SIGKILL it.
 
     Returns True when the process was killed, False when it finished first (the caller then
     knows the kill point fell after the end and may retry with a shorter delay).
     """
     delay = random.Random(seed).uniform(0.0, max_delay_s)
-    proc = subprocess.Popen(cmd, cwd=cwd, env=ENV, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+    proc = subprocess.Popen(cmd, cwd=cwd, env=env or ENV, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
                             start_new_session=True)
     deadline = time.monotonic() + timeout
     try:

@@ -140,15 +140,17 @@ def test_run_cli_with_laco_and_plan_eval_metrics(tmp_path):
     assert not list(metrics_out.rglob("*.rrd"))
 
 
-def test_run_cli_rejects_bad_input(tmp_path):
+def test_run_cli_rejects_bad_input(tmp_path, capsys):
     from planning.run import main
 
-    with pytest.raises(SystemExit, match="--model"):
-        main(["--task", "reach_1lang", "--collision", "laco", "--out", str(tmp_path), "--problems", "1"])
-    with pytest.raises(SystemExit, match="no config.json"):
-        main(["--task", "reach_1lang", "--collision", "laco", "--model", str(tmp_path), "--out", str(tmp_path)])
-    with pytest.raises(SystemExit, match="scenes-"):
-        main(["--task", "reach_1lang", "--scenes", str(tmp_path), "--out", str(tmp_path)])
+    for argv, message in (
+            (["--task", "reach_1lang", "--collision", "laco", "--out", str(tmp_path), "--problems", "1"], "--model"),
+            (["--task", "reach_1lang", "--collision", "laco", "--model", str(tmp_path), "--out", str(tmp_path)],
+             "no config.json"),
+            (["--task", "reach_1lang", "--scenes", str(tmp_path), "--out", str(tmp_path)], "scenes-")):
+        assert main(argv) == 1  # one line on stderr, no traceback (lapp_data.cli.user_errors)
+        err = capsys.readouterr().err
+        assert message in err and "Traceback" not in err and len(err.strip().splitlines()) == 1, err
 
 
 def test_rerun_cli_is_available():
