@@ -21,8 +21,22 @@ from pathlib import Path
 _PID_SUFFIX = re.compile(r"(?:\.partial|\.tmp|\.old)-(\d+)$")
 
 
+def _is_zombie(pid: int) -> bool:
+    """Whether ``pid`` has exited but is not yet reaped (Linux ``/proc``; elsewhere False).
+
+    A killed stage's worker processes are orphans until init reaps them, which in a container
+    can take a second or more; ``kill(pid, 0)`` still succeeds on them, yet they write nothing.
+    """
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return False
+    fields = stat.rpartition(")")[2].split()  # the command name in parentheses may hold spaces
+    return bool(fields) and fields[0] in ("Z", "X")
+
+
 def pid_alive(pid: int) -> bool:
-    """Whether a process with this id exists (ours counts as alive)."""
+    """Whether a process with this id exists and can still write (ours counts as alive)."""
     if pid == os.getpid():
         return True
     try:
@@ -30,8 +44,8 @@ def pid_alive(pid: int) -> bool:
     except ProcessLookupError:
         return False
     except PermissionError:  # exists, owned by someone else
-        return True
-    return True
+        pass
+    return not _is_zombie(pid)
 
 
 def writer_pid(path: Path) -> int | None:

@@ -149,6 +149,15 @@ def prepare_output(out: Path) -> None:
         probe.unlink()
     except OSError as exc:
         raise UserInputError(f"--out {out}: cannot write there ({exc.strerror or exc})") from exc
+    remove_leftovers(out)
+
+
+def remove_leftovers(out: Path) -> None:
+    """Delete the partial episodes and summaries of runs whose process is gone.
+
+    Called at the start and again at the end of a run: a killed writer that was still dying
+    (in a system call, or not yet reaped) when this run began is gone by the time it ends.
+    """
     for pattern in LEFTOVER_PATTERNS:
         for leftover in remove_dead_leftovers(out, pattern):
             log.info("removed %s, left by a killed run", leftover.name)
@@ -254,6 +263,7 @@ def main(argv: list[str] | None = None) -> int:
     summary = summarise(config_dict, sha, producer, len(requested), [episodes[i] for i in sorted(episodes)],
                         not_counted, failures, results, kept, replaced, elapsed)
     write_json_atomic(args.out / SUMMARY_NAME, summary)
+    remove_leftovers(args.out)
     if results:
         rendered_states = sum(r.n_states for r in results)
         log.info("rendered %d scenes (%d states) in %.1f s (%.2f scenes/s)", len(results), rendered_states,

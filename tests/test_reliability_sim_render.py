@@ -80,6 +80,12 @@ def _has_partial(folder: Path):
     return lambda: folder.is_dir() and any(".partial-" in p.name for p in folder.iterdir())
 
 
+def _has_written(folder: Path):
+    """A partial episode, or a finished one (a partial existed just before; a tiny episode's
+    partial lives for a few ms, so polling can miss every one)."""
+    return lambda: folder.is_dir() and any(".partial-" in p.name or p.suffix == ".mcap" for p in folder.iterdir())
+
+
 def _dead_pid() -> int:
     """The id of a process that has exited (so no live process owns it)."""
     proc = subprocess.Popen([sys.executable, "-c", "pass"])
@@ -96,7 +102,7 @@ def test_a_killed_run_resumes_to_the_uninterrupted_bytes(tmp_path, reference, wo
     for attempt in range(KILL_TRIES):
         out = tmp_path / f"try{attempt}"
         cmd = stage("pipelines.sim_render", *_args(out, "--workers", workers))
-        if kill_at_random_point(cmd, _has_partial(out), seed, delay):
+        if kill_at_random_point(cmd, _has_written(out), seed, delay):
             break
         delay /= 2
     else:
@@ -114,7 +120,7 @@ def test_two_runs_into_one_folder_both_succeed(tmp_path, reference, staggered):
     cmd = stage("pipelines.sim_render", *_args(out))
     first = subprocess.Popen(cmd, env=ENV, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     if staggered:  # the second run starts while the first has a live partial episode
-        while not _has_partial(out)() and first.poll() is None:
+        while not _has_written(out)() and first.poll() is None:
             time.sleep(0.01)
     second = subprocess.Popen(cmd, env=ENV, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     for proc in (first, second):
@@ -146,6 +152,26 @@ def test_only_dead_runs_leftovers_are_removed(tmp_path, reference):
         sleeper.wait()
     live_partial.unlink()
     not_ours.unlink()
+    assert_same_folder(out, reference)
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").is_file(), reason="zombie state is read from Linux /proc")
+def test_an_unreaped_writers_leftover_is_removed(tmp_path, reference):
+    """A killed run's workers are orphans until init reaps them (a second or more in a
+    container): exited, so their partial episodes are leftovers, though ``kill(pid, 0)`` succeeds."""
+    out = tmp_path / "out"
+    out.mkdir()
+    exited = subprocess.Popen([sys.executable, "-c", "pass"])
+    try:
+        while Path(f"/proc/{exited.pid}/stat").is_file() and \
+                Path(f"/proc/{exited.pid}/stat").read_text().rpartition(")")[2].split()[0] != "Z":
+            time.sleep(0.01)  # not yet exited (on Linux /proc shows the zombie state)
+        leftover = out / f"sim-train-s{SEED}-000001.mcap.partial-{exited.pid}"
+        leftover.write_bytes(b"left by a killed worker")
+        assert _render(out) == 0
+        assert not leftover.exists()
+    finally:
+        exited.wait()
     assert_same_folder(out, reference)
 
 
