@@ -203,6 +203,20 @@ def test_rerun_keeps_finished_rows_and_removes_only_its_own_stale_files(tmp_path
     assert not leftovers(out)
 
 
+def test_a_torn_journal_line_and_a_lost_recording_are_planned_again(tmp_path):
+    out = tmp_path / "out"
+    assert _run(out, "--problems", "2") == 0
+    first = _journal_lines(out)
+    with open(out / JOURNAL_NAME, "ab") as journal:
+        journal.write(first[1][: len(first[1]) // 2])  # what a kill in the middle of an append leaves
+    (out / "reach_1lang-s0-0001.rrd").unlink()
+    assert _run(out, "--problems", "2") == 0
+    again = _journal_lines(out)
+    assert again[0] == first[0] and len(again) == 2 and again[1] != first[1], "only problem 1 is planned again"
+    assert (out / JOURNAL_NAME).read_bytes().endswith(b"\n") and (out / "reach_1lang-s0-0001.rrd").is_file()
+    assert len(_results(out)[1]) == 2 and not leftovers(out)
+
+
 def test_plan_eval_resumes_and_retires_combinations_it_no_longer_plans(tmp_path):
     from planning.plan_eval import main as plan_eval
 
