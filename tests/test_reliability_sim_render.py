@@ -76,8 +76,10 @@ def reference(tmp_path_factory) -> Path:
     return out
 
 
-def _has_partial(folder: Path):
-    return lambda: folder.is_dir() and any(".partial-" in p.name for p in folder.iterdir())
+def _env() -> dict[str, str]:
+    """The stage's environment, with this session's cache folder (conftest sets it after
+    ``tests.killing`` captured ``ENV``), so subprocesses never write ~/.cache."""
+    return {**ENV, "LAPP_CACHE_DIR": os.environ["LAPP_CACHE_DIR"]}
 
 
 def _has_written(folder: Path):
@@ -102,12 +104,12 @@ def test_a_killed_run_resumes_to_the_uninterrupted_bytes(tmp_path, reference, wo
     for attempt in range(KILL_TRIES):
         out = tmp_path / f"try{attempt}"
         cmd = stage("pipelines.sim_render", *_args(out, "--workers", workers))
-        if kill_at_random_point(cmd, _has_written(out), seed, delay):
+        if kill_at_random_point(cmd, _has_written(out), seed, delay, env=_env()):
             break
         delay /= 2
     else:
         pytest.fail(f"the run finished before every kill ({KILL_TRIES} tries)")
-    done = run_stage(cmd)
+    done = run_stage(cmd, env=_env())
     assert done.returncode == 0, done.stderr
     assert_same_folder(out, reference)
 
@@ -118,11 +120,11 @@ def test_a_killed_run_resumes_to_the_uninterrupted_bytes(tmp_path, reference, wo
 def test_two_runs_into_one_folder_both_succeed(tmp_path, reference, staggered):
     out = tmp_path / "out"
     cmd = stage("pipelines.sim_render", *_args(out))
-    first = subprocess.Popen(cmd, env=ENV, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    first = subprocess.Popen(cmd, env=_env(), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     if staggered:  # the second run starts while the first has a live partial episode
         while not _has_written(out)() and first.poll() is None:
             time.sleep(0.01)
-    second = subprocess.Popen(cmd, env=ENV, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    second = subprocess.Popen(cmd, env=_env(), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     for proc in (first, second):
         _, err = proc.communicate(timeout=300)
         assert proc.returncode == 0, err
