@@ -136,6 +136,15 @@ def test_bad_settings_are_one_line_errors_before_anything_is_written(flags, name
     assert not out.exists()
 
 
+def test_out_that_is_a_file_is_a_one_line_error_and_the_file_is_kept(tmp_path, capsys):
+    out = tmp_path / "results.txt"
+    out.write_text("a user's file")
+    assert _run(out, "--problems", "1", "--no-rerun") == 1
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1 and str(out) in err, err
+    assert out.read_text() == "a user's file"
+
+
 def test_a_model_that_cannot_load_is_one_line_in_run_and_plan_eval(tmp_path, capsys):
     from planning.plan_eval import main as plan_eval
 
