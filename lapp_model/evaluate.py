@@ -138,8 +138,8 @@ def _models_to_evaluate(args: argparse.Namespace) -> dict[str, Path]:
 @user_errors
 def main(argv: list[str] | None = None) -> int:
     os.environ.setdefault("HF_HUB_OFFLINE", "1")
-    from lapp_model.export import read_config, write_config
     from lapp_model.export import load as load_model
+    from lapp_model.export import read_config, write_config
 
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--model", type=Path, required=True)

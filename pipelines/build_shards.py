@@ -41,8 +41,7 @@ from lapp_data.cli import UserInputError, user_errors
 from lapp_data.episode import EpisodeError, read_episode
 from lapp_data.files import pid_alive, remove_dead_leftovers, writer_pid
 from lapp_data.shard_schema import TABLES
-from lapp_data.shards import (DatasetStats, ShardConfig, episode_rows, file_sha256, manifest, shard_tables,
-                              write_table)
+from lapp_data.shards import DatasetStats, ShardConfig, episode_rows, file_sha256, manifest, shard_tables, write_table
 from lapp_data.specs import SpecError, from_dict
 from pipelines.common import load_yaml_config, producer_info, write_json_atomic
 

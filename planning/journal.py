@@ -85,7 +85,7 @@ class Entry:
 
 def encode_entry(key: str, index: int, row: dict, problem: dict | None) -> bytes:
     data = dict(key=key, index=index, row=row, problem=problem)
-    return (json.dumps(data, default=_json_default, allow_nan=True, separators=(",", ":")) + "\n").encode()
+    return (json.dumps(data, default=json_default, allow_nan=True, separators=(",", ":")) + "\n").encode()
 
 
 def decode_entry(line: bytes) -> Entry:
@@ -197,7 +197,8 @@ def _recording_name(row: dict) -> str | None:
     return name if name.endswith(RECORDING_SUFFIX) and name == f"{row.get('problem_id')}{RECORDING_SUFFIX}" else None
 
 
-def _json_default(o):
+def json_default(o):
+    """numpy values as plain JSON; anything else as its string (strict files, no pickling)."""
     if isinstance(o, np.ndarray):
         return o.tolist()
     if isinstance(o, (np.floating, np.integer, np.bool_)):

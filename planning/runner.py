@@ -29,7 +29,7 @@ from lapp_data.cli import UserInputError
 from lapp_data.files import partial_path, write_bytes_atomic, write_text_atomic
 from planning.collision import GroundTruthCollision, GroundTruthConfig, LacoCollision, scene_image
 from planning.evaluate import JudgeConfig, judge
-from planning.journal import Journal, lock_output
+from planning.journal import Journal, json_default, lock_output
 from planning.path import path_length
 from planning.problems import (
     TASKS,
@@ -302,7 +302,7 @@ def _plan_one(problem: Problem, planner_name: str, kind: str, cfg: RunConfig, ro
         other_contacts=list(push.get("other_contacts", [])),
         laco_prob_max=float(np.max(laco_prob)) if laco_prob is not None else float("nan"),
         recording=str(recording) if recording else None,
-        path=np.asarray(result.path).tolist(), iterations=json.dumps(_finite(result.iterations), default=_json_default))
+        path=np.asarray(result.path).tolist(), iterations=json.dumps(_finite(result.iterations), default=json_default))
 
 
 @dataclass
@@ -554,12 +554,4 @@ def _finite(o):
 
 def _write_json(path: Path, data) -> None:
     """Strict JSON (NaN becomes null), replaced in one rename."""
-    write_text_atomic(path, json.dumps(_finite(data), indent=2, default=_json_default, allow_nan=False) + "\n")
-
-
-def _json_default(o):
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    if isinstance(o, (np.floating, np.integer, np.bool_)):
-        return o.item()
-    return str(o)
+    write_text_atomic(path, json.dumps(_finite(data), indent=2, default=json_default, allow_nan=False) + "\n")
