@@ -5,6 +5,7 @@ stages:
       outputs/preview/preview.png
     deps:
     - pipelines/preview.py
+    - pipelines/common.py
     - lapp_sim
     - lapp_data
     params:
@@ -24,6 +25,7 @@ stages:
         --frames-per-scene ${sim.frames_per_scene} --states-per-scene ${sim.states_per_scene} --workers ${workers} --out datasets/sim_${key}
       deps:
       - pipelines/sim_render.py
+      - pipelines/common.py
       - lapp_sim
       - lapp_data
       params:
@@ -39,6 +41,7 @@ stages:
       datasets/sim_unseen_class --seed ${seed} --workers ${workers} --out datasets/shards
     deps:
     - pipelines/build_shards.py
+    - pipelines/common.py
     - lapp_data
     - lapp_sim
     - datasets/sim_train
@@ -54,6 +57,7 @@ stages:
       outputs/validation.json
     deps:
     - pipelines/validate.py
+    - pipelines/common.py
     - lapp_data
     - lapp_sim
     - datasets/shards

@@ -99,6 +99,14 @@ def _state_to_save(model: LacoModel) -> dict[str, torch.Tensor]:
     return {k: v.detach().cpu().contiguous() for k, v in _exported_tensors(model).items()}
 
 
+def _non_finite(state: dict[str, torch.Tensor]) -> list[str]:
+    return sorted(k for k, v in state.items() if v.is_floating_point() and not torch.isfinite(v).all())
+
+
+class ExportError(UserInputError, ValueError):
+    """A model cannot be exported as it is (for example, training diverged to NaN)."""
+
+
 # -- writing -------------------------------------------------------------------------------
 def export_model(model: LacoModel, out: Path, dataset_manifest_sha256: str | None = None,
                  metrics: dict | None = None, extra: dict | None = None) -> Path:
@@ -107,8 +115,12 @@ def export_model(model: LacoModel, out: Path, dataset_manifest_sha256: str | Non
     from safetensors.torch import save
 
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    weights = save(_state_to_save(model))
+    state = _state_to_save(model)
+    non_finite = _non_finite(state)
+    if non_finite:  # a diverged run: refuse here rather than ship a model that every load refuses
+        raise ExportError(f"{out}: not exported: NaN or infinite values in {len(non_finite)} tensor(s): "
+                          f"{_few(non_finite)}")
+    weights = save(state)
     write_bytes_atomic(out / WEIGHTS_FILE, weights)
     cfg = model.config
     config = {"format": EXPORT_FORMAT, "version": EXPORT_VERSION,
@@ -209,7 +221,7 @@ def _check_weights(weights: Path, state: dict[str, torch.Tensor], expected: dict
         parts = sorted({key.split(".", 1)[0] for key in missing + unexpected + misfit})
         raise ModelLoadError(f"{weights}: weights do not fit the {' and '.join(parts)} in config.json: "
                              + "; ".join(problems))
-    non_finite = sorted(k for k, v in state.items() if v.is_floating_point() and not torch.isfinite(v).all())
+    non_finite = _non_finite(state)
     if non_finite:
         raise ModelLoadError(f"{weights}: NaN or infinite values in {len(non_finite)} tensor(s): {_few(non_finite)}")
 

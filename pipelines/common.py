@@ -9,6 +9,7 @@ from pathlib import Path
 import yaml
 
 from lapp_data.files import write_json_atomic  # noqa: F401  (re-exported: the stages import it from here)
+from lapp_data.specs import SpecError
 
 
 def package_version() -> str:
@@ -34,7 +35,7 @@ def load_yaml_config(path: Path) -> dict:
     try:
         data = yaml.safe_load(Path(path).read_text()) or {}
     except (OSError, yaml.YAMLError) as exc:
-        raise SystemExit(f"--config {path}: cannot read YAML ({exc})") from exc
+        raise SpecError(f"--config {path}: cannot read YAML ({exc})") from exc
     if not isinstance(data, dict):
-        raise SystemExit(f"--config {path}: expected a mapping at the top level")
+        raise SpecError(f"--config {path}: expected a mapping at the top level")
     return data

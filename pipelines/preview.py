@@ -12,13 +12,15 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
+import io
 import logging
-import os
 from pathlib import Path
 
 import numpy as np
 from tqdm import tqdm
+
+from lapp_data.cli import user_errors
+from lapp_data.files import write_bytes_atomic, write_json_atomic
 
 log = logging.getLogger("pipelines.preview")
 
@@ -46,6 +48,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     return args
 
 
+@user_errors
 def main(argv=None) -> int:
     args = parse_args(argv)
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
@@ -65,10 +68,9 @@ def main(argv=None) -> int:
     most = max(len(s.objects) for s in specs)
     sheet = contact_sheet([preview_tile(s, r, most) for s, r in zip(specs, renderings)], columns=args.columns)
     out = args.out
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(f".{out.name}.{os.getpid()}.tmp")
-    sheet.save(tmp, format="PNG")
-    os.replace(tmp, out)
+    png = io.BytesIO()
+    sheet.save(png, format="PNG")
+    write_bytes_atomic(out, png.getvalue())
 
     sidecar = out.with_suffix(".json")
     record = {
@@ -78,9 +80,7 @@ def main(argv=None) -> int:
                     "object_pixel_counts": r.object_pixel_counts(), "spec": s.to_dict()}
                    for i, (s, r) in enumerate(zip(specs, renderings))],
     }
-    tmp = sidecar.with_name(f".{sidecar.name}.{os.getpid()}.tmp")
-    tmp.write_text(json.dumps(record, indent=1) + "\n")
-    os.replace(tmp, sidecar)
+    write_json_atomic(sidecar, record, indent=1)
 
     hidden = [(s.seed, label) for s, r in zip(specs, renderings)
               for label, n in zip(object_labels(s), r.object_pixel_counts()) if n == 0]

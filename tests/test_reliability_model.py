@@ -345,3 +345,15 @@ def test_evaluate_on_a_truncated_shard_is_one_line(exported, tiny_shards, tmp_pa
     shard.write_bytes(shard.read_bytes()[:100])
     rc = evaluate(["--model", str(exported), "--shards", str(shards), "--out", str(tmp_path / "e")])
     _one_line_error(rc, capsys.readouterr().err, str(shard), "unreadable Parquet shard")
+
+
+def test_export_refuses_a_model_with_non_finite_weights_and_writes_nothing(model_dir, tmp_path):
+    from lapp_model.export import ExportError, export_model, load
+
+    model = load(model_dir)
+    with torch.no_grad():
+        next(model.network.parameters()).view(-1)[0] = float("nan")
+    out = tmp_path / "diverged"
+    with pytest.raises(ExportError, match="NaN or infinite values in 1 tensor"):
+        export_model(model, out)
+    assert not out.exists()
