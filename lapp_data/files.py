@@ -12,6 +12,7 @@ still exists.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import re
@@ -117,3 +118,12 @@ def write_json_atomic(path: Path, data, **dumps_kwargs) -> None:
     """JSON (indented, trailing newline) written atomically; ``dumps_kwargs`` go to ``json.dumps``."""
     dumps_kwargs.setdefault("indent", 2)
     write_text_atomic(path, json.dumps(data, **dumps_kwargs) + "\n")
+
+
+def sha256_file(path: Path, chunk_bytes: int = 1 << 20) -> str:
+    """Hex sha256 of a file, read in chunks so a large shard or weights file is never held twice."""
+    digest = hashlib.sha256()
+    with open(path, "rb") as stream:
+        for chunk in iter(lambda: stream.read(chunk_bytes), b""):
+            digest.update(chunk)
+    return digest.hexdigest()
