@@ -294,18 +294,22 @@ class LacoNetwork(nn.Module):
         s = self._state_token(q, self._feature_map(x, n_image))  # (G, K, d)
         for block, (k, v) in zip(self.blocks, kv):
             s = block.state_forward(s, k, v, valid)
-        if self.cfg.readout == "state":
-            return self._heads(self.final_norm(s))
-        if valid is None:
-            ctx_sum, n_tokens = x.sum(dim=1), x.shape[1] + 1
-        else:
-            w = valid.to(x.dtype).unsqueeze(-1)
-            ctx_sum, n_tokens = (x * w).sum(dim=1), w.sum(dim=1) + 1  # (G, d), (G, 1)
-        mean = (ctx_sum.unsqueeze(1) + s) / (n_tokens if valid is None else n_tokens.unsqueeze(1))
-        return self._heads(self.final_norm(mean))
+        ctx_sum, n_ctx = _valid_sum(x, valid)  # (G, d), (G, 1) or an int
+        n_tokens = n_ctx + 1 if valid is None else n_ctx.unsqueeze(1) + 1
+        return self._readout(s, ctx_sum.unsqueeze(1) + s, n_tokens)
 
-    def _heads(self, mean: torch.Tensor) -> LacoLogits:
-        return LacoLogits(y_l=self.head_l(mean).squeeze(-1), y=self.head_aux(mean).squeeze(-1))
+    def _readout(self, state: torch.Tensor, token_sum: torch.Tensor, n_tokens: torch.Tensor | int) -> LacoLogits:
+        """The heads on the pooled outputs: the one readout of :meth:`forward`,
+        :meth:`forward_grouped` and the cached predictor, so the three compute one function.
+
+        ``state`` is the state token's final output ``(..., d)``; ``token_sum`` is the sum of
+        every valid token's output (context and state) and ``n_tokens`` their number,
+        broadcastable against it. ``readout="state"`` reads ``state`` alone; ``"mean"`` reads
+        ``token_sum / n_tokens``, the mean over every valid token.
+        """
+        pooled = state if self.cfg.readout == "state" else token_sum / n_tokens
+        pooled = self.final_norm(pooled)
+        return LacoLogits(y_l=self.head_l(pooled).squeeze(-1), y=self.head_aux(pooled).squeeze(-1))
 
     def _forward_tokens(self, image_tokens: torch.Tensor, text_tokens: torch.Tensor | None,
                         text_mask: torch.Tensor | None, q: torch.Tensor, dropout_active: bool) -> LacoLogits:
@@ -329,14 +333,7 @@ class LacoNetwork(nn.Module):
             mask = allowed if mask is None else allowed & mask
         for block in self.blocks:
             x = block(x, mask, dropout_active)
-        if self.cfg.readout == "state":
-            return self._heads(self.final_norm(x[:, -1]))
-        if valid is None:
-            mean = x.mean(dim=1)
-        else:
-            w = valid.to(x.dtype).unsqueeze(-1)
-            mean = (x * w).sum(dim=1) / w.sum(dim=1)
-        return self._heads(self.final_norm(mean))
+        return self._readout(x[:, -1], *_valid_sum(x, valid))
 
     # -- public API ----------------------------------------------------------------------
 
@@ -430,6 +427,15 @@ class LacoNetwork(nn.Module):
         if self.cfg.attention == "context_cached":
             return _CachedPredictor(self, image_tokens, text_tokens, text_mask, chunk_size)
         return _FullPredictor(self, image_tokens, text_tokens, text_mask, chunk_size)
+
+
+def _valid_sum(x: torch.Tensor, valid: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor | int]:
+    """Token outputs ``(B, T, d)`` -> the sum of the valid ones ``(B, d)`` and their number (an
+    int, or ``(B, 1)`` when ``valid`` ``(B, T)`` masks padding): what the mean readout needs."""
+    if valid is None:
+        return x.sum(dim=1), x.shape[1]
+    w = valid.to(x.dtype).unsqueeze(-1)
+    return (x * w).sum(dim=1), w.sum(dim=1)
 
 
 def _unbatch(x: torch.Tensor, ndim: int, name: str) -> torch.Tensor:
@@ -545,10 +551,7 @@ class _CachedPredictor(ConditionedPredictor):
         s = net._state_token(q) if self._fmap is None else net._state_token(q[None], self._fmap)[0]
         for block, (k, v) in zip(net.blocks, self._kv):
             s = block.state_forward(s, k, v)
-        if net.cfg.readout == "state":
-            return net._heads(net.final_norm(s))
-        mean = (self._ctx_sum + s) / self.n_tokens
-        return net._heads(net.final_norm(mean))
+        return net._readout(s, self._ctx_sum + s, self.n_tokens)
 
 
 class _FullPredictor(ConditionedPredictor):
