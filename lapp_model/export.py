@@ -31,7 +31,7 @@ from pathlib import Path
 import torch
 
 from lapp_data.cli import UserInputError
-from lapp_data.files import write_bytes_atomic, write_json_atomic
+from lapp_data.files import sha256_file, write_bytes_atomic, write_json_atomic
 from lapp_model.backbones import ImageEncoderSpec, TextEncoderSpec, spec_from_dict, spec_to_dict
 from lapp_model.kinematic_features import KinematicChain
 from lapp_model.laco import LacoConfig, LacoModel
@@ -60,10 +60,6 @@ class ModelLoadError(UserInputError, ValueError):
 
 class CheckpointError(UserInputError, ValueError):
     """A checkpoint given to ``export`` is unreadable, not ours, or asks to run code."""
-
-
-def _sha256(path: Path) -> str:
-    return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
 def _few(names: list[str]) -> str:
@@ -190,7 +186,7 @@ def _read_weights(weights: Path, config: dict) -> dict[str, torch.Tensor]:
 
     if not weights.exists():
         raise ModelLoadError(f"{weights}: missing")
-    if _sha256(weights) != config["weights_sha256"]:
+    if sha256_file(weights) != config["weights_sha256"]:
         raise ModelLoadError(f"{weights}: sha256 differs from config.json (corrupt or from another export)")
     try:
         return load_file(str(weights))
@@ -321,7 +317,7 @@ def export_checkpoint(ckpt: Path, out: Path, shards: Path | None = None) -> Path
     dm = checkpoint.get("datamodule_hyper_parameters") or {}
     shards = Path(shards or dm.get("shards", "datasets/shards"))
     manifest = shards / "manifest.json"
-    manifest_sha = _sha256(manifest) if manifest.exists() else None
+    manifest_sha = sha256_file(manifest) if manifest.exists() else None
     metrics = {key: float(value) for key, value in (checkpoint.get("lapp_val_metrics") or {}).items()}
     return export_model(module.model, out, manifest_sha, {"validation": metrics},
                         extra={"checkpoint": str(ckpt), "trained_steps": int(checkpoint.get("global_step", 0))})

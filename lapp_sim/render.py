@@ -38,8 +38,8 @@ checker square on the 8 m floor and on the 1.6 m table top are comparable in siz
 from __future__ import annotations
 
 import hashlib
+import io
 import logging
-import os
 import weakref
 from dataclasses import dataclass
 from pathlib import Path
@@ -47,6 +47,7 @@ from pathlib import Path
 import numpy as np
 import pybullet as pb
 
+from lapp_data.files import write_bytes_atomic
 from lapp_data.scene import DEFAULT_FLOOR, DEFAULT_LIGHTING, CameraSpec, LightingSpec
 
 log = logging.getLogger(__name__)
@@ -195,15 +196,13 @@ def texture_image(rgb, texture: str, seed: int, extent_m: float, size: int = TEX
 
 
 def save_png(rgb: np.ndarray, path) -> Path:
-    """Write an H x W x 3 (or x 4) uint8 image atomically (temp file, then rename)."""
+    """Write an H x W x 3 (or x 4) uint8 image atomically (``lapp_data.files``)."""
     from PIL import Image
 
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    Image.fromarray(np.asarray(rgb, dtype=np.uint8)).save(tmp, format="PNG")
-    os.replace(tmp, path)
-    return path
+    buffer = io.BytesIO()
+    Image.fromarray(np.asarray(rgb, dtype=np.uint8)).save(buffer, format="PNG")
+    write_bytes_atomic(Path(path), buffer.getvalue())
+    return Path(path)
 
 
 def texture_path(rgb, texture: str, seed: int, extent_m: float) -> Path | None:

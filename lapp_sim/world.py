@@ -13,12 +13,12 @@ from __future__ import annotations
 
 import hashlib
 import logging
-import os
 from dataclasses import dataclass
 
 import numpy as np
 import pybullet as pb
 
+from lapp_data.files import write_text_atomic
 from lapp_data.scene import DEFAULT_FLOOR, ObjectSpec, SceneSpec
 from lapp_data.specs import SpecError
 from lapp_sim.geometry import ObjectGeometry, Primitive
@@ -81,9 +81,7 @@ def _convex_obj_path(part: Primitive) -> str:
         lines = ["o hull"] + [f"v {x:.9g} {y:.9g} {z:.9g}" for x, y, z in hull.vertices]
         lines += [f"vn {x:.6g} {y:.6g} {z:.6g}" for x, y, z in hull.face_normals]
         lines += [f"f {a + 1}//{k + 1} {b + 1}//{k + 1} {c + 1}//{k + 1}" for k, (a, b, c) in enumerate(hull.faces)]
-        tmp = path.with_suffix(f".{os.getpid()}.tmp")
-        tmp.write_text("\n".join(lines) + "\n")
-        os.replace(tmp, path)
+        write_text_atomic(path, "\n".join(lines) + "\n")
     return str(path)
 
 

@@ -4,16 +4,18 @@ A decomposition takes a second or two and is a pure function of (source bytes, r
 it is computed once and stored under ``lapp_data.cache.cache_dir`` (``$LAPP_CACHE_DIR`` or
 ``~/.cache/lapp``). The key is the source's SHA-256, so a different pybullet_data version
 gets its own entry instead of a stale one. Several processes (data-generation workers) may
-miss at once; each writes a private temporary file and ``os.replace`` s it into place, which
-is atomic on POSIX, so a reader sees either no file or a complete one, never a torn one.
+miss at once; each writes through ``lapp_data.files.write_bytes_atomic`` (a temporary file
+named by its process, renamed into place), so a reader sees either no file or a complete
+one, never a torn one. That temporary name is per process, so threads of one process take
+turns to write (``_WRITE_LOCK``).
 """
 
 from __future__ import annotations
 
 import hashlib
+import io
 import logging
-import os
-import tempfile
+import threading
 import zipfile
 from pathlib import Path
 from typing import Callable
@@ -21,26 +23,20 @@ from typing import Callable
 import numpy as np
 
 from lapp_data.cache import cache_dir
+from lapp_data.files import sha256_file, write_bytes_atomic
 
 log = logging.getLogger(__name__)
 
 CACHE_KIND = "convex_parts"
 """Sub-directory of the LAPP cache holding these entries."""
 
-_READ_CHUNK = 1 << 20
-
-
-def file_sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(_READ_CHUNK), b""):
-            h.update(chunk)
-    return h.hexdigest()
+_WRITE_LOCK = threading.Lock()
+"""Two threads writing at once would share one temporary file (named by the process)."""
 
 
 def cache_path(source: Path, recipe: str) -> Path:
     """Where the parts derived from ``source`` by ``recipe`` are stored."""
-    source_key = file_sha256(source)[:32]
+    source_key = sha256_file(source)[:32]
     recipe_key = hashlib.sha256(recipe.encode("utf-8")).hexdigest()[:12]
     return cache_dir(CACHE_KIND) / f"{Path(source).stem}-{source_key}-{recipe_key}.npz"
 
@@ -64,14 +60,10 @@ def _read(path: Path, recipe: str) -> list[np.ndarray] | None:
 
 def _write(path: Path, recipe: str, parts: list[np.ndarray]) -> None:
     arrays = {f"part_{i}": np.asarray(p, dtype=np.float64) for i, p in enumerate(parts)}
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            np.savez(f, recipe=np.array(recipe), count=np.array(len(parts)), **arrays)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    buffer = io.BytesIO()
+    np.savez(buffer, recipe=np.array(recipe), count=np.array(len(parts)), **arrays)
+    with _WRITE_LOCK:
+        write_bytes_atomic(path, buffer.getvalue())
 
 
 def cached_parts(source: Path, recipe: str, compute: Callable[[], list[np.ndarray]]) -> list[np.ndarray]:
