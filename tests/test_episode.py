@@ -13,7 +13,7 @@ from PIL import Image
 from lapp_data.episode import (
     EPISODE_SCHEMA_VERSION, Contacts, EpisodeError, EpisodeWriter, is_complete_episode, read_episode,
 )
-from lapp_data.episode_schema import image_time_ns, state_time_ns
+from lapp_data.episode.schema import image_time_ns, state_time_ns
 from lapp_data.scene import CameraSpec, FloorSpec, LightingSpec, ObjectSpec, Pose, RobotSpec, SceneSpec, TableSpec
 from lapp_data.specs import SpecError
 
@@ -217,9 +217,10 @@ def test_write_input_validation(tmp_path):
         EpisodeWriter(tmp_path / "e.mcap", _scene(), {"version": "0.1.0", "stage": "x"})
     with pytest.raises(EpisodeError, match=r"producer\.n: MCAP metadata values must be strings"):
         EpisodeWriter(tmp_path / "e.mcap", _scene(), {**PRODUCER, "n": 3})
-    with pytest.raises(SpecError, match=r"object_collision\[1\]: expected true/false"):
+    # the one contact check (lapp_data.episode.contacts) words these as the reader does
+    with pytest.raises(SpecError, match=r"object_collision: expected booleans, got \[False, 'yes'\]"):
         Contacts((False, "yes"), None, False)
-    with pytest.raises(SpecError, match="object_distance: expected 2 values"):
+    with pytest.raises(SpecError, match="object_distance: expected 2 distances or nulls"):
         Contacts((False, True), (0.1,), False)
     with pytest.raises(SpecError, match="table_distance: expected a finite distance"):
         Contacts((), None, False, float("inf"))
