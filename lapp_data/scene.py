@@ -20,6 +20,7 @@ import numpy as np
 
 from lapp_data.colours import COLOUR_NAMES
 from lapp_data.specs import SpecError, from_dict, to_dict
+from lapp_data.splits import RenderSplit
 
 SCENE_SCHEMA_VERSION = 1
 SceneSource = Literal["sim", "twin", "real"]
@@ -164,6 +165,8 @@ class LightingSpec:
 DEFAULT_LIGHTING = LightingSpec(direction=(0.4, 0.2, 0.9), colour=(1.0, 1.0, 1.0), ambient=0.55, diffuse=0.6,
                                 specular=0.1, shadow=True)
 DEFAULT_FLOOR = FloorSpec(rgb=(0.45, 0.45, 0.45))
+JSON_KEYS = {"render_split": "split"}
+"""``SceneSpec`` fields stored under another JSON key: the key of scene schema version 1."""
 
 
 @dataclass(frozen=True)
@@ -178,8 +181,10 @@ class SceneSpec:
     camera: CameraSpec
     lighting: LightingSpec | None
     """``None`` where unknown (real scenes): the renderer then uses ``DEFAULT_LIGHTING``."""
-    split: str = "train"
-    """Which object split the scene was sampled from (train classes, held-out, twin...)."""
+    render_split: RenderSplit = "train"
+    """What the scene was made for (``lapp_data.splits``): which catalog categories and
+    instances it draws, and so which dataset split it lands in. Stored under the JSON key
+    ``"split"`` (see ``to_dict``)."""
     schema_version: int = SCENE_SCHEMA_VERSION
 
     def __post_init__(self) -> None:
@@ -192,13 +197,22 @@ class SceneSpec:
         return tuple(o.category for o in self.objects)
 
     def to_dict(self) -> dict:
-        return to_dict(self)
+        """The JSON form. ``render_split`` is written under its version-1 key ``"split"``,
+        so episodes and shards stay byte-identical to those written before the rename."""
+        return {JSON_KEYS.get(key, key): value for key, value in to_dict(self).items()}
 
     def to_json(self, indent: int | None = None) -> str:
         return json.dumps(self.to_dict(), indent=indent, sort_keys=False)
 
     @staticmethod
     def from_dict(data: dict, source_name: str = "scene") -> "SceneSpec":
+        """Reads the JSON form; the render split under ``"split"`` (as written) or ``"render_split"``."""
+        if isinstance(data, dict):
+            for field_name, key in JSON_KEYS.items():
+                if key in data:
+                    if field_name in data:
+                        raise SpecError(f"{source_name}: both {key!r} and {field_name!r} given; they are one field")
+                    data = {field_name if k == key else k: v for k, v in data.items()}
         return from_dict(SceneSpec, data, source_name)
 
     @staticmethod
@@ -211,6 +225,16 @@ class SceneSpec:
 
 
 __all__ = [
-    "CameraSpec", "DEFAULT_FLOOR", "DEFAULT_LIGHTING", "FloorSpec", "LightingSpec", "ObjectSpec", "Pose", "RobotSpec", "SCENE_SCHEMA_VERSION",
-    "SceneSpec", "SpecError", "TableSpec",
+    "DEFAULT_FLOOR",
+    "DEFAULT_LIGHTING",
+    "SCENE_SCHEMA_VERSION",
+    "CameraSpec",
+    "FloorSpec",
+    "LightingSpec",
+    "ObjectSpec",
+    "Pose",
+    "RobotSpec",
+    "SceneSpec",
+    "SpecError",
+    "TableSpec",
 ]

@@ -25,12 +25,9 @@ import pyarrow.parquet as pq
 from lapp_data.episode import Episode
 from lapp_data.language import Vocabulary, collision_labels
 from lapp_data.prompts import Prompt, PromptConfig, evaluation_prompts, training_prompts
+from lapp_data.scene import SceneSource
 from lapp_data.shard_schema import N_JOINTS, ROW_GROUP_ROWS, SCHEMAS, SHARD_SCHEMA_VERSION
-
-HELD_OUT_SPLITS = {"unseen_instance": "test_unseen_instance", "unseen_class": "test_unseen_class"}
-"""Render-time split name -> dataset split, for scenes made only for evaluation."""
-EVAL_SPLITS = ("test", "test_unseen_instance", "test_unseen_class", "twin_test", "real_test")
-"""Splits that also get the synonym / description / colour prompt variants."""
+from lapp_data.splits import EVAL_SPLITS, HELD_OUT_SPLITS, DatasetSplit, RenderSplit
 
 
 @dataclass(frozen=True)
@@ -61,7 +58,7 @@ def _unit_hash(text: str) -> float:
     return int(hashlib.sha256(text.encode()).hexdigest()[:12], 16) / float(16**12)
 
 
-def assign_split(scene_id: str, render_split: str, source: str, config: SplitConfig) -> str:
+def assign_split(scene_id: str, render_split: RenderSplit, source: SceneSource, config: SplitConfig) -> DatasetSplit:
     """The dataset split of a scene: held-out renders keep theirs, the rest split by hash."""
     if render_split in HELD_OUT_SPLITS:
         return HELD_OUT_SPLITS[render_split]
@@ -76,7 +73,7 @@ class SceneRows:
     """One scene's rows for every table, as column arrays."""
 
     scene_id: str
-    split: str
+    split: DatasetSplit
     scenes: dict
     images: dict
     states: dict
@@ -84,7 +81,8 @@ class SceneRows:
     n_samples: int
 
 
-def scene_prompts(episode: Episode, split: str, vocab: Vocabulary, config: ShardConfig, scene_id: str) -> list[Prompt]:
+def scene_prompts(episode: Episode, split: DatasetSplit, vocab: Vocabulary, config: ShardConfig,
+                  scene_id: str) -> list[Prompt]:
     spec = episode.scene
     categories = [o.category for o in spec.objects]
     colours = [o.colour for o in spec.objects]
@@ -98,7 +96,7 @@ def scene_prompts(episode: Episode, split: str, vocab: Vocabulary, config: Shard
 def episode_rows(episode: Episode, scene_id: str, episode_name: str, vocab: Vocabulary,
                  config: ShardConfig) -> SceneRows:
     spec = episode.scene
-    split = assign_split(scene_id, spec.split, spec.source, config.splits)
+    split = assign_split(scene_id, spec.render_split, spec.source, config.splits)
     n_states, n_obj = episode.object_collision.shape
     n_images = len(episode.images)
     prompts = scene_prompts(episode, split, vocab, config, scene_id)

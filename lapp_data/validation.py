@@ -29,11 +29,12 @@ import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
-from lapp_data.episode_schema import IMAGE_FORMATS
+from lapp_data import columns
+from lapp_data.episode.schema import IMAGE_FORMATS
 from lapp_data.language import PromptError, Vocabulary, allowed_objects, parse_prompt
+from lapp_data.manifest import MANIFEST, SHARD_NAME
 from lapp_data.scene import SceneSpec
 from lapp_data.shard_schema import (
-    N_JOINTS,
     PROMPT_KINDS,
     SCHEMAS,
     SHARD_SCHEMA_VERSION,
@@ -46,9 +47,6 @@ from lapp_data.specs import SpecError, from_dict
 
 MAX_REPORTED = 50
 """Violations listed in full; beyond this only the count grows."""
-MANIFEST = "manifest.json"
-SHARD_NAME = re.compile(r"(?P<table>[a-z]+)-(?P<index>\d{5})\.parquet")
-"""How build_shards names a shard: ``TABLE-NNNNN.parquet``, one of each table per index."""
 SHA256_HEX = re.compile(r"[0-9a-f]{64}")
 COUNT_FIELDS = ("scenes", "states", "samples", "samples_by_n_conditioned", "samples_by_prompt_kind",
                 "collision_rate")
@@ -294,66 +292,9 @@ def _read(shard: Shard, report: ValidationReport) -> pa.Table | None:
     return table if ok else None
 
 
-def _array(table: pa.Table, name: str) -> pa.Array:
-    return table.column(name).combine_chunks()
-
-
-def _numpy(table: pa.Table, name: str) -> np.ndarray:
-    return _array(table, name).to_numpy(zero_copy_only=False)
-
-
-def _list_columns(table: pa.Table, name: str) -> tuple[np.ndarray, np.ndarray]:
-    """A list column as (lengths, flat values)."""
-    column = _array(table, name)
-    return (pc.list_value_length(column).to_numpy(zero_copy_only=False).astype(np.int64),
-            column.flatten().to_numpy(zero_copy_only=False))
-
-
-def _offsets(lengths: np.ndarray) -> np.ndarray:
-    out = np.zeros(len(lengths) + 1, dtype=np.int64)
-    np.cumsum(lengths, out=out[1:])
-    return out
-
-
-def _expand(lengths: np.ndarray, starts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Rows holding ``lengths[i]`` items from ``starts[i]`` of a flat array: each item's row and position."""
-    owner = np.repeat(np.arange(len(lengths)), lengths)
-    within = np.arange(int(lengths.sum())) - _offsets(lengths)[owner]
-    return owner, starts[owner] + within
-
-
-class _KeyIndex:
-    """Rows of a table keyed by (scene index, id), for vectorised joins.
-
-    Rows whose scene is unknown or whose id is negative (both reported already) get keys no
-    lookup can match.
-    """
-
-    def __init__(self, scene: np.ndarray, ids: np.ndarray):
-        valid = (scene >= 0) & (ids >= 0)
-        self.stride = int(ids[valid].max()) + 1 if valid.any() else 1
-        keys = np.where(valid, scene * self.stride + ids, -1 - np.arange(len(ids)))
-        self.order = np.argsort(keys, kind="stable")
-        self.sorted = keys[self.order]
-
-    def duplicates(self) -> np.ndarray:
-        """Rows whose key an earlier row already has."""
-        repeat = np.flatnonzero(self.sorted[1:] == self.sorted[:-1]) + 1
-        return np.sort(self.order[repeat])
-
-    def rows(self, scene: np.ndarray, ids: np.ndarray) -> np.ndarray:
-        """The row of each (scene, id), -1 where there is none."""
-        if not len(self.sorted):
-            return np.full(len(ids), -1, dtype=np.int64)
-        valid = (scene >= 0) & (ids >= 0) & (ids < self.stride)
-        keys = np.where(valid, scene * self.stride + ids, -1)
-        pos = np.minimum(np.searchsorted(self.sorted, keys), len(self.sorted) - 1)
-        return np.where(valid & (self.sorted[pos] == keys), self.order[pos], -1)
-
-
 def _row_locations(shard_sizes: list[tuple[str, int]]) -> Callable[[int], str]:
     """Global row -> "SHARD row R", for a table read as the concatenation of its shards."""
-    starts = _offsets(np.array([n for _, n in shard_sizes], dtype=np.int64))
+    starts = columns.offsets(np.array([n for _, n in shard_sizes], dtype=np.int64))
 
     def location(i: int) -> str:
         k = int(np.searchsorted(starts, i, side="right")) - 1
@@ -379,7 +320,7 @@ class _Scenes:
 
     def index_of(self, table: pa.Table, shard: Shard, report: ValidationReport) -> np.ndarray:
         """Each row's scene (index into the scenes), -1 (reported) for a scene id the scenes table lacks."""
-        scene_ids = _array(table, "scene_id")
+        scene_ids = columns.combined(table, "scene_id")
         index = pc.index_in(scene_ids, value_set=self.ids).fill_null(-1).to_numpy(zero_copy_only=False)
         index = index.astype(np.int64)
         report.error_rows(np.flatnonzero(index < 0), lambda r: f"{shard.name} row {r}: scene_id "
@@ -410,10 +351,10 @@ def _scene_problems(row: dict, config: ShardConfig | None) -> list[str]:
     if PurePosixPath(row["episode"]).stem != row["scene_id"]:
         problems.append(f"episode {row['episode']!r} is not the scene's episode ({row['scene_id']}.mcap)")
     if config is not None:
-        split = assign_split(row["scene_id"], spec.split, spec.source, config.splits)
+        split = assign_split(row["scene_id"], spec.render_split, spec.source, config.splits)
         if row["split"] != split:
             problems.append(f"split {row['split']!r}, recomputed {split!r} from the scene id, render split "
-                            f"{spec.split!r} and {MANIFEST} config.splits")
+                            f"{spec.render_split!r} and {MANIFEST} config.splits")
     return problems
 
 
@@ -469,16 +410,16 @@ def _image_problem(data: bytes, fmt: str) -> str | None:
 def _image_keys(shard: Shard, table: pa.Table, scenes: _Scenes, report: ValidationReport) -> tuple[np.ndarray, ...]:
     """One images shard's (scene, image_id) per row, its bytes checked to decode."""
     scene = scenes.index_of(table, shard, report)
-    ids = _numpy(table, "image_id").astype(np.int64)
+    ids = columns.as_numpy(table, "image_id").astype(np.int64)
     report.error_rows(np.flatnonzero(ids < 0), lambda r: f"{shard.name} row {r}: image_id {ids[r]} < 0")
-    for r, (data, fmt) in enumerate(zip(_array(table, "data"), _array(table, "format"))):
+    for r, (data, fmt) in enumerate(zip(columns.combined(table, "data"), columns.combined(table, "format"))):
         problem = _image_problem(data.as_py(), fmt.as_py())
         if problem:
             report.error(f"{shard.name} row {r}: {problem}")
     return scene, ids
 
 
-def _read_images(shards: list[Shard], scenes: _Scenes, report: ValidationReport) -> _KeyIndex | None:
+def _read_images(shards: list[Shard], scenes: _Scenes, report: ValidationReport) -> columns.KeyIndex | None:
     scene_parts, id_parts, sizes = [], [], []
     for shard in shards:
         table = _read(shard, report)
@@ -488,7 +429,7 @@ def _read_images(shards: list[Shard], scenes: _Scenes, report: ValidationReport)
         scene_parts.append(scene)
         id_parts.append(ids)
         sizes.append((shard.name, len(ids)))
-    index = _KeyIndex(np.concatenate(scene_parts), np.concatenate(id_parts))
+    index = columns.KeyIndex(np.concatenate(scene_parts), np.concatenate(id_parts))
     location = _row_locations(sizes)
     report.error_rows(index.duplicates(), lambda i: f"{location(i)}: (scene_id, image_id) appears twice in the "
                                                     f"images table")
@@ -500,7 +441,7 @@ def _read_images(shards: list[Shard], scenes: _Scenes, report: ValidationReport)
 
 @dataclass
 class _States:
-    index: _KeyIndex
+    index: columns.KeyIndex
     scene: np.ndarray
     flags: np.ndarray
     """Every state's object_collision values, flat; state ``i``'s run starts at ``offsets[i]``."""
@@ -514,19 +455,19 @@ class _States:
 def _state_columns(shard: Shard, table: pa.Table, scenes: _Scenes, report: ValidationReport) -> dict[str, np.ndarray]:
     """One states shard's columns the labels need, its rows checked against their scenes."""
     scene = scenes.index_of(table, shard, report)
-    n_flags, flags = _list_columns(table, "object_collision")
-    n_dist, _ = _list_columns(table, "object_distance")
+    n_flags, flags = columns.list_column(table, "object_collision")
+    n_dist, _ = columns.list_column(table, "object_distance")
     n_obj = np.where(scene >= 0, scenes.n_objects[np.maximum(scene, 0)], n_flags)
     report.error_rows(np.flatnonzero((n_flags != n_obj) | (n_dist != n_obj)),
                       lambda r: f"{shard.name} row {r}: object_collision/object_distance length "
                                 f"{n_flags[r]}/{n_dist[r]}, scene has {n_obj[r]} objects")
-    joints = _array(table, "joints").flatten().to_numpy(zero_copy_only=False).reshape(-1, N_JOINTS)
+    joints = columns.fixed_size_rows(table, "joints")
     report.error_rows(np.flatnonzero(~np.isfinite(joints).all(axis=1)),
                       lambda r: f"{shard.name} row {r}: joints not finite: {joints[r].tolist()}")
-    state = _numpy(table, "state_id").astype(np.int64)
+    state = columns.as_numpy(table, "state_id").astype(np.int64)
     report.error_rows(np.flatnonzero(state < 0), lambda r: f"{shard.name} row {r}: state_id {state[r]} < 0")
     return {"scene": scene, "state": state, "n_flags": n_flags, "flags": flags.astype(bool),
-            "table": _numpy(table, "table_collision").astype(bool)}
+            "table": columns.as_numpy(table, "table_collision").astype(bool)}
 
 
 def _read_states(shards: list[Shard], scenes: _Scenes, report: ValidationReport) -> _States | None:
@@ -540,14 +481,14 @@ def _read_states(shards: list[Shard], scenes: _Scenes, report: ValidationReport)
             parts[key].append(value)
         sizes.append((shard.name, table.num_rows))
     joined = {key: np.concatenate(value) for key, value in parts.items()}
-    index = _KeyIndex(joined["scene"], joined["state"])
+    index = columns.KeyIndex(joined["scene"], joined["state"])
     location = _row_locations(sizes)
     report.error_rows(index.duplicates(), lambda i: f"{location(i)}: (scene_id, state_id) appears twice in the "
                                                     f"states table")
     n_flags = joined["n_flags"]
     owner = np.repeat(np.arange(len(n_flags)), n_flags)
     hits = np.bincount(owner, weights=joined["flags"], minlength=len(n_flags)).astype(np.int64)
-    return _States(index=index, scene=joined["scene"], flags=joined["flags"], offsets=_offsets(n_flags)[:-1],
+    return _States(index=index, scene=joined["scene"], flags=joined["flags"], offsets=columns.offsets(n_flags)[:-1],
                    n_flags=n_flags, hits=hits, table_collision=joined["table"])
 
 
@@ -650,9 +591,7 @@ class _Expected:
 
 
 def _expected_allowed(table: pa.Table, scene: np.ndarray, prompts: _Prompts) -> _Expected:
-    encoded = pc.dictionary_encode(_array(table, "prompt"))
-    texts = encoded.dictionary.to_pylist()
-    code = encoded.indices.to_numpy(zero_copy_only=False).astype(np.int64)
+    code, texts = columns.codes(table, "prompt")
     known = np.flatnonzero(scene >= 0)
     _, first, inverse = np.unique(scene[known] * max(len(texts), 1) + code[known], return_index=True,
                                      return_inverse=True)
@@ -663,17 +602,18 @@ def _expected_allowed(table: pa.Table, scene: np.ndarray, prompts: _Prompts) -> 
     allowed = [() if isinstance(r, str) else r for r in results]
     lengths = np.array([len(a) for a in allowed], dtype=np.int64)
     return _Expected(group=group, error=error, messages=[r if isinstance(r, str) else "" for r in results],
-                     lengths=lengths, starts=_offsets(lengths)[:-1],
+                     lengths=lengths, starts=columns.offsets(lengths)[:-1],
                      values=np.array([v for a in allowed for v in a], dtype=np.int64),
                      texts=[texts[code[known[i]]] for i in first])
 
 
-def _check_samples(shard: Shard, table: pa.Table, scenes: _Scenes, images: _KeyIndex, states: _States,
+def _check_samples(shard: Shard, table: pa.Table, scenes: _Scenes, images: columns.KeyIndex, states: _States,
                    prompts: _Prompts, report: ValidationReport, tally: _Tally) -> None:
     name = shard.name
     scene = scenes.index_of(table, shard, report)
-    scene_ids = _array(table, "scene_id")
-    state_id, image_id = _numpy(table, "state_id").astype(np.int64), _numpy(table, "image_id").astype(np.int64)
+    scene_ids = columns.combined(table, "scene_id")
+    state_id = columns.as_numpy(table, "state_id").astype(np.int64)
+    image_id = columns.as_numpy(table, "image_id").astype(np.int64)
     state = states.index.rows(scene, state_id)
     report.error_rows(np.flatnonzero((scene >= 0) & (state < 0)), lambda r: f"{name} row {r}: state "
                       f"({scene_ids[r].as_py()}, {state_id[r]}) not in the states table")
@@ -692,26 +632,25 @@ def _check_samples(shard: Shard, table: pa.Table, scenes: _Scenes, images: _KeyI
     usable = np.flatnonzero(parsed & (state >= 0))
     usable = usable[(states.n_flags[state[usable]] == scenes.n_objects[scene[usable]])
                     & scenes.lists_agree[scene[usable]]]
-    owner, position = _expand(expected.lengths[group[usable]], expected.starts[group[usable]])
+    owner, position = columns.expand(expected.lengths[group[usable]], expected.starts[group[usable]])
     flag_at = states.offsets[state[usable[owner]]] + expected.values[position]
     allowed_hits = np.bincount(owner, weights=states.flags[flag_at], minlength=len(usable)).astype(np.int64)
     table_hit = states.table_collision[state[usable]]
     recomputed = {"y": (states.hits[state[usable]] > 0) | table_hit,
                   "y_l": (states.hits[state[usable]] - allowed_hits > 0) | table_hit}
-    stored = {key: _numpy(table, key).astype(bool) for key in recomputed}
+    stored = {key: columns.as_numpy(table, key).astype(bool) for key in recomputed}
     for key, values in recomputed.items():
         _report_labels(name, key, usable[stored[key][usable] != values], stored[key], report)
 
-    kinds = pc.dictionary_encode(_array(table, "prompt_kind"))
-    kind_names = kinds.dictionary.to_pylist()
-    kind = kinds.indices.to_numpy(zero_copy_only=False).astype(np.int64)
+    kind, kind_names = columns.codes(table, "prompt_kind")
     unknown_kind = np.array([k not in PROMPT_KINDS for k in kind_names], dtype=bool)
     report.error_rows(np.flatnonzero(unknown_kind[kind]),
                       lambda r: f"{name} row {r}: prompt_kind {kind_names[kind[r]]!r} is not one of "
                                 f"{', '.join(PROMPT_KINDS)}")
     known = scene >= 0
-    tally.add(scenes.split_code[scene[known]], _numpy(table, "n_conditioned").astype(np.int64)[known], kind[known],
-              kind_names, stored["y"][known], stored["y_l"][known])
+    n_conditioned = columns.as_numpy(table, "n_conditioned").astype(np.int64)
+    tally.add(scenes.split_code[scene[known]], n_conditioned[known], kind[known], kind_names, stored["y"][known],
+              stored["y_l"][known])
 
 
 def _report_labels(name: str, key: str, wrong: np.ndarray, stored: np.ndarray, report: ValidationReport) -> None:
@@ -721,18 +660,18 @@ def _report_labels(name: str, key: str, wrong: np.ndarray, stored: np.ndarray, r
 def _check_allowed(name: str, table: pa.Table, group: np.ndarray, parsed: np.ndarray, expected: _Expected,
                    report: ValidationReport) -> None:
     """``allowed`` is what the prompt allows in its scene, and ``n_conditioned`` is its size."""
-    lengths, values = _list_columns(table, "allowed")
-    n_conditioned = _numpy(table, "n_conditioned").astype(np.int64)
+    lengths, values = columns.list_column(table, "allowed")
+    n_conditioned = columns.as_numpy(table, "n_conditioned").astype(np.int64)
     report.error_rows(np.flatnonzero(n_conditioned != lengths),
                       lambda r: f"{name} row {r}: n_conditioned {n_conditioned[r]} != len(allowed) {lengths[r]}")
     rows = np.flatnonzero(parsed)
     same_length = rows[lengths[rows] == expected.lengths[group[rows]]]
-    owner, want = _expand(lengths[same_length], expected.starts[group[same_length]])
-    _, have = _expand(lengths[same_length], _offsets(lengths)[same_length])
+    owner, want = columns.expand(lengths[same_length], expected.starts[group[same_length]])
+    _, have = columns.expand(lengths[same_length], columns.offsets(lengths)[same_length])
     differ = np.zeros(len(lengths), dtype=bool)
     differ[rows[lengths[rows] != expected.lengths[group[rows]]]] = True
     differ[same_length[owner[values[have] != expected.values[want]]]] = True
-    starts = _offsets(lengths)
+    starts = columns.offsets(lengths)
 
     def message(r: int) -> str:
         g = group[r]

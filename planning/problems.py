@@ -22,25 +22,29 @@ goal seeded from the start, so the two lie on one branch); check as above. Push 
 need a free lane ahead of the object and, with ``verify_push``, a physics run of the initial
 trajectory that pushes the object ``success_push`` forward.
 
-Scenes come from a dataset's test splits (``scenes_from_shards``: the ``scenes`` table's
-``scene_json`` where ``split`` starts with "test") or, without one, are sampled fresh from the
-held-out (test) classes with the world's scene sampler. Problem ``i`` of a task and seed is a pure
-function of (task, seed, i) and the scene list.
+Scenes come from a dataset's simulated test splits (``scenes_from_shards``, read with
+``lapp_data.dataset.LappDataset``) or, without one, are sampled fresh from the held-out (test)
+classes with the world's scene sampler (render split ``unseen_class``). Problem ``i`` of a task
+and seed is a pure function of (task, seed, i) and the scene list.
 """
 
 from __future__ import annotations
 
+import io
 import json
 import logging
 import math
 import zlib
 from collections.abc import Iterator, Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
+from functools import cached_property
 from pathlib import Path
 
 import numpy as np
 
+from lapp_data.dataset import LappDataset
 from lapp_data.scene import SceneSpec
+from lapp_data.splits import SIM_TEST_SPLITS
 from lapp_sim.xarm7 import HOME, N_JOINTS, TOOL_RADIUS
 from planning.collision import GroundTruthCollision, GroundTruthConfig, allowed_for_prompt
 from planning.ik import DOWN, IKConfig, solve_ik
@@ -137,44 +141,15 @@ class Problem:
 # -- scenes ----------------------------------------------------------------------------------
 
 def scenes_from_shards(directory: Path | str) -> list[tuple[str, SceneSpec]]:
-    """(scene_id, spec) of every test-split scene of a shard directory, in scene-id order."""
-    import pyarrow.parquet as pq
-
-    directory = Path(directory)
-    files = sorted(directory.glob("scenes-*.parquet"))
-    if not files:
-        raise FileNotFoundError(f"--scenes {directory}: no scenes-*.parquet tables (is it a shard directory "
-                                "written by pipelines.build_shards?)")
-    out = []
-    for f in files:
-        table = pq.read_table(f, columns=["scene_id", "split", "scene_json"]).to_pydict()
-        for sid, split, text in zip(table["scene_id"], table["split"], table["scene_json"]):
-            if split.startswith("test"):
-                out.append((sid, SceneSpec.from_json(text, f"{f.name}:{sid}")))
-    if not out:
-        raise ValueError(f"--scenes {directory}: no scene has a split starting with 'test'")
-    return sorted(out, key=lambda x: x[0])
+    """(scene_id, spec) of every simulated test-split scene of a dataset, in scene-id order."""
+    scenes = LappDataset.open(directory).scene_specs(SIM_TEST_SPLITS)
+    if not scenes:
+        raise ValueError(f"--scenes {directory}: no scene in the test splits ({', '.join(SIM_TEST_SPLITS)})")
+    return sorted(scenes, key=lambda x: x[0])
 
 
-def shard_image(directory: Path | str, scene_id: str) -> np.ndarray | None:
-    """The first camera image (``image_id`` 0) of ``scene_id`` in a shard directory, H x W x 3 uint8."""
-    import io
-
-    import pyarrow.parquet as pq
-    from PIL import Image
-
-    for f in sorted(Path(directory).glob("images-*.parquet")):
-        table = pq.read_table(f, columns=["scene_id", "image_id", "data"],
-                              filters=[("scene_id", "=", scene_id)])
-        if table.num_rows:
-            table = table.sort_by([("image_id", "ascending")])
-            data = table.column("data")[0].as_py()
-            return np.array(Image.open(io.BytesIO(data)).convert("RGB"), dtype=np.uint8)
-    return None
-
-
-class SceneSource:
-    """Scenes for problems: a fixed list (from shards), or fresh held-out-class scenes by seed."""
+class ProblemScenes:
+    """Scenes for problems: a fixed list (from a dataset), or fresh held-out-class scenes by seed."""
 
     def __init__(self, scenes: Sequence[tuple[str, SceneSpec]] | None = None, sampler_config=None,
                  shard_dir: Path | str | None = None):
@@ -184,17 +159,28 @@ class SceneSource:
         self.shard_dir = shard_dir
         """Where the scenes came from: their recorded camera images are read from there."""
 
+    @cached_property
+    def _dataset(self) -> LappDataset:
+        return LappDataset.open(self.shard_dir)
+
     def image(self, scene_id: str) -> np.ndarray | None:
-        """The dataset's camera image of a shard scene (None for sampled scenes: render them)."""
-        return shard_image(self.shard_dir, scene_id) if self.shard_dir is not None else None
+        """The dataset's first camera image of a scene, H x W x 3 uint8 (None for sampled scenes: render them)."""
+        if self.shard_dir is None:
+            return None
+        data = self._dataset.scene_image(scene_id)
+        if data is None:
+            return None
+        from PIL import Image
+
+        return np.array(Image.open(io.BytesIO(data)).convert("RGB"), dtype=np.uint8)
 
     def get(self, key: int) -> tuple[str, SceneSpec]:
         if self.scenes is not None:
             return self.scenes[key % len(self.scenes)]
         if self._sampler is None:
-            from lapp_sim.sampler import SamplerConfig, SceneSampler
+            from lapp_sim.scene_sampler import SamplerConfig, SceneSampler
 
-            cfg = self._sampler_config or SamplerConfig(category_split="held_out", split_name="test_unseen_class")
+            cfg = self._sampler_config or SamplerConfig(category_split="held_out", split_name="unseen_class")
             self._sampler = SceneSampler(cfg)
         seed = int(key)
         return f"sampled-held_out-{seed}", self._sampler.sample(seed)
@@ -250,14 +236,14 @@ def problem_id(task: str, seed: int, index: int) -> str:
 class ProblemGenerator:
     """Seeded problems of one task (see the module docstring)."""
 
-    def __init__(self, task: str, seed: int = 0, scenes: SceneSource | None = None,
+    def __init__(self, task: str, seed: int = 0, scenes: ProblemScenes | None = None,
                  config: ProblemConfig | None = None, gt_config: GroundTruthConfig | None = None,
                  ik_config: IKConfig | None = None, physics_config=None):
         if task not in TASKS:
             raise ValueError(f"task {task!r}: expected one of {', '.join(TASKS)}")
         self.task = task
         self.seed = int(seed)
-        self.scenes = scenes or SceneSource()
+        self.scenes = scenes or ProblemScenes()
         self.config = config or ProblemConfig()
         self.gt_config = gt_config or GroundTruthConfig()
         self.ik_config = ik_config or IKConfig()
@@ -464,10 +450,6 @@ class ProblemGenerator:
         return prompt, start, goal, init, info, direction
 
 
-def problem_config_dict(config: ProblemConfig) -> dict:
-    return asdict(config)
-
-
 __all__ = [
     "N_JOINTS",
     "TASKS",
@@ -475,7 +457,7 @@ __all__ = [
     "ProblemConfig",
     "ProblemGenerationError",
     "ProblemGenerator",
-    "SceneSource",
+    "ProblemScenes",
     "naming_prompt",
     "scenes_from_shards",
 ]
