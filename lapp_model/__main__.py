@@ -43,7 +43,7 @@ def cli_main(argv: list[str] | None = None):
     from lightning.pytorch.cli import LightningCLI, SaveConfigCallback
 
     from lapp_model.data import LacoDataModule
-    from lapp_model.module import LacoModule
+    from lapp_model.module import LacoTrainingModule
 
     class SaveConfigBesideOutputs(SaveConfigCallback):
         """The full resolved config goes beside the run and beside its checkpoints.
@@ -61,7 +61,8 @@ def cli_main(argv: list[str] | None = None):
                 self.parser.save(self.config, str(directory / self.config_filename), skip_none=False,
                                  overwrite=True, multifile=self.multifile)
 
-    return LightningCLI(LacoModule, LacoDataModule, args=argv, save_config_callback=SaveConfigBesideOutputs,
+    return LightningCLI(LacoTrainingModule, LacoDataModule, args=argv,
+                        save_config_callback=SaveConfigBesideOutputs,
                         save_config_kwargs={"overwrite": True, "save_to_log_dir": False})
 
 

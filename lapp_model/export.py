@@ -49,7 +49,7 @@ REQUIRED_CONFIG_FIELDS = {"format": str, "version": int, "image_encoder": dict, 
 NAMES_SHOWN = 3
 """How many tensor names an error lists before it gives only the count of the rest."""
 CHECKPOINT_TYPES = (ImageEncoderSpec, TextEncoderSpec, LacoNetworkConfig, KinematicChain, LinkPixelConfig)
-"""The only classes a checkpoint may ask to build: LacoModule's hyper-parameters when it was
+"""The only classes a checkpoint may ask to build: LacoTrainingModule's hyper-parameters when it was
 made in Python (LightningCLI saves plain dicts). Everything else in our checkpoints is
 tensors, numbers, strings and containers, which ``weights_only`` allows anyway."""
 
@@ -245,7 +245,7 @@ def load(path: Path | str, device: str | torch.device = "cpu") -> LacoModel:
 
 
 def fold_logit_offset(model: LacoModel, offset: float) -> None:
-    """Add a constant to the y_l logit by shifting the head's last bias (see LacoModule)."""
+    """Add a constant to the y_l logit by shifting the head's last bias (see LacoTrainingModule)."""
     last = [m for m in model.network.head_l.modules() if isinstance(m, torch.nn.Linear)][-1]
     with torch.no_grad():
         last.bias += offset
@@ -300,12 +300,12 @@ def read_checkpoint(ckpt: Path) -> dict:
 
 
 def _module_from_checkpoint(ckpt: Path):
-    from lapp_model.module import LacoModule
+    from lapp_model.module import LacoTrainingModule
 
     try:
         with torch.serialization.safe_globals(list(CHECKPOINT_TYPES)):
-            return LacoModule.load_from_checkpoint(str(ckpt), map_location="cpu", weights_only=True)
-    except (RuntimeError, ValueError, TypeError, KeyError) as exc:  # weights or hyper-parameters unlike LacoModule's
+            return LacoTrainingModule.load_from_checkpoint(str(ckpt), map_location="cpu", weights_only=True)
+    except (RuntimeError, ValueError, TypeError, KeyError) as exc:  # weights or hyper-parameters unlike ours
         raise CheckpointError(f"{ckpt}: not a LACO checkpoint of this code ({_first_sentence(exc)})") from exc
 
 

@@ -1,4 +1,5 @@
-"""The LightningModule: LACO's loss, optimiser schedule and per-``n_conditioned`` metrics.
+"""LACO's training (the LightningModule): the loss, the optimiser schedule and the
+per-``n_conditioned`` metrics around a :class:`lapp_model.laco.LacoModel`.
 
 Loss: BCE(``y_l``) + ``aux_weight`` * BCE(``y``), the auxiliary unconditioned label helping
 the network learn geometry independent of language. AdamW with a cosine decay to
@@ -19,7 +20,14 @@ from lapp_model.metrics import binary_metrics, grouped_metrics
 from lapp_model.network import LacoLogits, LacoNetworkConfig, bce_loss
 
 
-class LacoModule(L.LightningModule):
+class LacoTrainingModule(L.LightningModule):
+    """How a :class:`LacoModel` (``self.model``, what export writes) is trained and validated.
+
+    LightningCLI builds it from the ``model:`` section of ``configs/*.yaml``. A checkpoint
+    stores only its hyper-parameters (no class path), so checkpoints from before it was
+    renamed from ``LacoModule`` load and export unchanged.
+    """
+
     def __init__(self, image_encoder: ImageEncoderSpec = ImageEncoderSpec(kind="scratch"),
                  text_encoder: TextEncoderSpec = TextEncoderSpec(kind="sentence_transformers"),
                  network: LacoNetworkConfig = LacoNetworkConfig(), lr: float = 3e-5, lr_min: float = 1e-7,
@@ -34,8 +42,8 @@ class LacoModule(L.LightningModule):
         if image_objectness_weight > 0:
             encoder = self.model.image_encoder
             if not encoder.trainable:
-                raise ValueError("LacoModule.image_objectness_weight > 0 needs a trainable image encoder (a frozen "
-                                 "one cannot learn from it)")
+                raise ValueError("LacoTrainingModule.image_objectness_weight > 0 needs a trainable image encoder "
+                                 "(a frozen one cannot learn from it)")
             self.objectness = torch.nn.Linear(encoder.token_dim, 1)
         self.image_targets = None
         self.index = None

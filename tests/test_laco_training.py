@@ -79,7 +79,7 @@ def test_fast_dev_run_offline(tiny_shards, tmp_path, monkeypatch):
 
 def test_export_load_round_trip_matches_the_trained_module(trained, tiny_shards, tmp_path):
     from lapp_model.export import export_checkpoint, fold_logit_offset, load
-    from lapp_model.module import LacoModule
+    from lapp_model.module import LacoTrainingModule
     from lapp_model.shard_index import decode_image, load_shard_index
 
     out = export_checkpoint(trained, tmp_path / "model", tiny_shards)
@@ -88,7 +88,7 @@ def test_export_load_round_trip_matches_the_trained_module(trained, tiny_shards,
     assert config["network"]["d_model"] == 32
     assert config["network"]["kinematics"]["subdivisions"] >= 1  # nested config survives the round trip
     loaded = load(out)
-    module = LacoModule.load_from_checkpoint(str(trained), map_location="cpu", weights_only=False)
+    module = LacoTrainingModule.load_from_checkpoint(str(trained), map_location="cpu", weights_only=False)
     offset = float(module.y_l_logit_offset)
     assert offset == pytest.approx(-np.log(3.0))  # the quick profile draws collisions 3x as often
     module = module.model.eval()
@@ -101,6 +101,19 @@ def test_export_load_round_trip_matches_the_trained_module(trained, tiny_shards,
     torch.testing.assert_close(a, b, atol=1e-6, rtol=0)
     p, g = loaded.condition(image, "").prob_and_grad(q)
     assert p.shape == (16,) and g.shape == (16, 7) and torch.isfinite(g).all()
+
+
+def test_checkpoints_name_no_class_so_renaming_the_training_module_keeps_them_exportable(trained):
+    """``export`` builds the module from the class it imports and the checkpoint's
+    hyper-parameters; a class path in the checkpoint would tie old checkpoints to old names
+    (the module was ``LacoModule`` before it was ``LacoTrainingModule``)."""
+    import zipfile
+
+    checkpoint = torch.load(str(trained), map_location="cpu", weights_only=True)
+    assert "_class_path" not in checkpoint["hyper_parameters"]
+    with zipfile.ZipFile(trained) as archive:
+        pickled = b"".join(archive.read(name) for name in archive.namelist() if name.endswith(".pkl"))
+    assert b"TrainingModule" not in pickled and b"lapp_model.module" not in pickled
 
 
 def test_corrupt_or_mismatched_exports_fail_clearly(trained, tiny_shards, tmp_path):
@@ -232,12 +245,12 @@ def test_grouped_validation_scores_the_same_samples_as_per_sample_validation(tin
     from lapp_data.specs import from_dict
     from lapp_model.backbones import ImageEncoderSpec, TextEncoderSpec
     from lapp_model.data import LacoDataModule
-    from lapp_model.module import LacoModule
+    from lapp_model.module import LacoTrainingModule
     from lapp_model.network import LacoNetworkConfig
 
     model_cfg = yaml.safe_load(tiny_config(tmp_path / "tiny.yaml").read_text())["model"]
     torch.manual_seed(0)
-    module = LacoModule(image_encoder=from_dict(ImageEncoderSpec, model_cfg["image_encoder"], "image_encoder"),
+    module = LacoTrainingModule(image_encoder=from_dict(ImageEncoderSpec, model_cfg["image_encoder"], "image_encoder"),
                         text_encoder=from_dict(TextEncoderSpec, model_cfg["text_encoder"], "text_encoder"),
                         network=from_dict(LacoNetworkConfig, model_cfg["network"], "network")).eval()
     outputs = {}

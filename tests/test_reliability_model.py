@@ -271,7 +271,7 @@ def test_export_of_a_missing_checkpoint_is_one_line(tmp_path, capsys):
 
 
 def test_a_checkpoint_holding_config_dataclasses_exports(trained, tiny_shards, tmp_path):  # noqa: F811
-    """A LacoModule made in Python (not by LightningCLI) saves its config dataclasses: the
+    """A LacoTrainingModule made in Python (not by LightningCLI) saves its config dataclasses: the
     allow-list lets exactly those through ``weights_only``."""
     from lapp_data.specs import from_dict
     from lapp_model.backbones import ImageEncoderSpec, TextEncoderSpec
