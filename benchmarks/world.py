@@ -22,7 +22,7 @@ import numpy as np
 import pybullet as pb
 
 from lapp_sim.render import render
-from lapp_sim.sampler import SamplerConfig, SceneSampler
+from lapp_sim.scene_sampler import SamplerConfig, SceneSampler
 from lapp_sim.world import BASE_LINK, World
 from lapp_sim.xarm7 import JOINT_LOWER, JOINT_UPPER
 

@@ -17,9 +17,9 @@ import numpy as np
 
 from lapp_data.episode import Contacts, Episode, EpisodeWriter
 from lapp_data.scene import SceneSpec
-from lapp_sim.configurations import ConfigurationSamplerConfig, sample_configurations
+from lapp_sim.joint_states import ConfigurationSamplerConfig, sample_configurations
 from lapp_sim.render import render
-from lapp_sim.sampler import SamplerConfig, SceneSampler, sample_camera, sample_lighting
+from lapp_sim.scene_sampler import SamplerConfig, SceneSampler, sample_camera, sample_lighting
 from lapp_sim.world import World
 
 RenderSplit = Literal["train", "unseen_instance", "unseen_class", "twin"]

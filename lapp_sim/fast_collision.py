@@ -1,6 +1,6 @@
 """A numpy collision check of the xArm7 against itself and the table, batched over configurations.
 
-This is the hot path of configuration sampling and motion planning (``lapp_sim.configurations``).
+This is the hot path of joint-state sampling and motion planning (``lapp_sim.joint_states``).
 pybullet answers the same questions (``World.self_collision``, ``World.query(...).table_collision``)
 one configuration and one link pair at a time: about 80 us per state for both on an idle core.
 Here a call costs about 100 us plus about 7 us per state, so a motion check of 20 states is one
@@ -19,7 +19,7 @@ on the table is not rejected for its rounded-off end caps. The base stands on th
 design and is excluded there, as in ``World``. ``valid`` asks for a 2 mm clearance on top
 (``margin``): pybullet's GJK distances of cylinders read up to ~1 mm deep. Against ``World`` on
 uniform configurations: self-collision agrees on ~98.7%, table on ~98.6%, and every disagreement
-is conservative (tests/test_configurations.py).
+is conservative (tests/test_joint_states.py).
 
 Objects are deliberately absent: planning for the dataset sweeps through them.
 """

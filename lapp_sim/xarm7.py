@@ -32,6 +32,10 @@ DH_ALPHA = np.array([0.0, -np.pi / 2, np.pi / 2, np.pi / 2, np.pi / 2, np.pi / 2
 _DEG = np.pi / 180.0
 JOINT_LOWER = np.array([-360, -118, -360, -11, -360, -97, -360], dtype=np.float64) * _DEG
 JOINT_UPPER = np.array([360, 120, 360, 225, 360, 180, 360], dtype=np.float64) * _DEG
+PLAN_LOWER = np.maximum(JOINT_LOWER, -np.pi)
+PLAN_UPPER = np.minimum(JOINT_UPPER, np.pi)
+"""Joint bounds for planning and uniform sampling: the limits, with the continuous joints
+(J1, J3, J5, J7: +-360 deg) restricted to +-pi, which covers every orientation once."""
 
 HOME = np.array([0.000625, -0.591169, -0.001118, 0.176431, -0.003432, 0.767861, 0.002054])
 """The paper's public-code home configuration (UFACTORY convention): upper arm tilted

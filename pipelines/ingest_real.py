@@ -242,7 +242,7 @@ def build_scene(recording: Recording, labels, camera_info):
     from lapp_data.colours import colour_rgb
     from lapp_data.scene import CameraSpec, ObjectSpec, Pose, RobotSpec, SceneSpec, TableSpec
     from lapp_sim.geometry import yaw_quat
-    from lapp_sim.sampler import CameraConfig
+    from lapp_sim.scene_sampler import CameraConfig
     from lapp_sim.urdf import urdf_sha256
     from lapp_sim.xarm7 import HOME
 

@@ -54,7 +54,7 @@ def main(argv=None) -> int:
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     from lapp_sim.render import contact_sheet, object_labels, preview_tile, render_spec
-    from lapp_sim.sampler import SamplerConfig, SceneSampler
+    from lapp_sim.scene_sampler import SamplerConfig, SceneSampler
 
     config = SamplerConfig(category_split=args.split, split_name=args.split,
                            held_out_instances=args.held_out_instances)

@@ -55,7 +55,7 @@ _STATE: dict = {}
 
 
 def _init_worker(config, seed: int, producer: dict) -> None:
-    from lapp_sim.sampler import SceneSampler
+    from lapp_sim.scene_sampler import SceneSampler
 
     _STATE.update(config=config, seed=seed, producer=producer, sampler=SceneSampler(config.sampler_config()))
 

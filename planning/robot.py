@@ -2,7 +2,9 @@
 
 Collision functions answer for the scene (objects and table); whether the arm hits itself is a
 fact of the robot that LACO never learned, so both planners check it here with the capsule model
-of ``lapp_sim.fast_collision`` (conservative against pybullet). Also: arm geometry for drawing.
+of ``lapp_sim.fast_collision`` (conservative against pybullet). The limits are the xArm7's
+(``lapp_sim.xarm7``): ``lower``/``upper`` as built, ``plan_lower``/``plan_upper`` with the
+continuous joints folded to +-pi, the space the planners search. Also: arm geometry for drawing.
 """
 
 from __future__ import annotations
@@ -11,9 +13,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from lapp_sim.configurations import PLAN_LOWER, PLAN_UPPER
 from lapp_sim.fast_collision import ArmCollisionModel, arm_segments
-from lapp_sim.xarm7 import JOINT_LOWER, JOINT_UPPER, N_JOINTS, TOOL_LENGTH
+from lapp_sim.xarm7 import JOINT_LOWER, JOINT_UPPER, N_JOINTS, PLAN_LOWER, PLAN_UPPER, TOOL_LENGTH
 
 
 @dataclass(frozen=True)

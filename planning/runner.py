@@ -27,27 +27,28 @@ import numpy as np
 
 from lapp_data.cli import UserInputError
 from lapp_data.files import partial_path, write_bytes_atomic, write_text_atomic
+from lapp_sim.ompl_space import OMPL_PLANNERS
 from planning.collision import GroundTruthCollision, GroundTruthConfig, LacoCollision, scene_image
 from planning.evaluate import JudgeConfig, judge
 from planning.journal import Journal, json_default, lock_output
+from planning.ompl_planner import OmplPlanner, OmplPlannerConfig
 from planning.path import path_length
 from planning.problems import (
     TASKS,
     Problem,
     ProblemConfig,
     ProblemGenerator,
-    SceneSource,
+    ProblemScenes,
     problem_id,
     scenes_from_shards,
 )
 from planning.robot import RobotModel
-from planning.sampling import SamplingConfig, SamplingPlanner
 from planning.trajopt import TrajOpt, TrajOptConfig
 from planning.types import check_field
 
 log = logging.getLogger(__name__)
 
-PLANNERS = ("trajopt", "rrtconnect", "rrtstar")
+PLANNERS = ("trajopt", *OMPL_PLANNERS)
 COLLISIONS = ("ground_truth", "laco")
 
 PAPER_SUCCESS = {"reach_nolang": "7/10", "reach_1lang": "8/10", "push_1lang": "9/10"}
@@ -84,7 +85,8 @@ class RunConfig:
     """TrajOpt settings with LACO (None = ``trajopt``)."""
     laco_constraint: str = "prob"
     laco_threshold: float = 0.5
-    sampling: SamplingConfig = field(default_factory=SamplingConfig)
+    sampling: OmplPlannerConfig = field(default_factory=OmplPlannerConfig)
+    """The sampling planners' settings (``rrtconnect``, ``rrtstar``; the planner is the run's)."""
     ground_truth: GroundTruthConfig = field(default_factory=GroundTruthConfig)
     sampling_margin: float = 0.01
     """Ground-truth ``margin`` (m) for sampling planners: clear between their motion checks."""
@@ -139,10 +141,11 @@ def _shards_digest(folder: Path) -> str | None:
 _CACHE: dict = {}
 
 
-def _scene_source(cfg: RunConfig) -> SceneSource:
+def _scene_source(cfg: RunConfig) -> ProblemScenes:
     key = ("scenes", cfg.scenes)
     if key not in _CACHE:
-        _CACHE[key] = SceneSource(scenes_from_shards(cfg.scenes), shard_dir=cfg.scenes) if cfg.scenes else SceneSource()
+        _CACHE[key] = (ProblemScenes(scenes_from_shards(cfg.scenes), shard_dir=cfg.scenes) if cfg.scenes
+                       else ProblemScenes())
     return _CACHE[key]
 
 
@@ -165,9 +168,8 @@ def make_planner(name: str, collision, robot: RobotModel, cfg: RunConfig, kind: 
     if name == "trajopt":
         tcfg = cfg.laco_trajopt if (kind == "laco" and cfg.laco_trajopt is not None) else cfg.trajopt
         return TrajOpt(collision, robot, tcfg)
-    if name in ("rrtconnect", "rrtstar"):
-        return SamplingPlanner(collision, robot, replace(cfg.sampling, planner=name,
-                                                         seed=sampling_seed(cfg, problem_id)))
+    if name in OMPL_PLANNERS:
+        return OmplPlanner(collision, robot, replace(cfg.sampling, planner=name, seed=sampling_seed(cfg, problem_id)))
     raise ValueError(f"planner {name!r}: expected one of {', '.join(PLANNERS)}")
 
 

@@ -14,7 +14,7 @@ def _private_cache(tmp_path, monkeypatch):
 def test_object_centre_patches_hold_the_rendered_objects():
     from lapp_model.image_targets import object_patch_targets
     from lapp_sim.render import render
-    from lapp_sim.sampler import SceneSampler
+    from lapp_sim.scene_sampler import SceneSampler
     from lapp_sim.world import World
 
     grid, hits, total = 8, 0, 0
@@ -44,7 +44,7 @@ def test_scenes_without_object_poses_have_no_target():
     import dataclasses
 
     from lapp_model.image_targets import object_patch_targets
-    from lapp_sim.sampler import SceneSampler
+    from lapp_sim.scene_sampler import SceneSampler
 
     spec = SceneSampler().sample(0)
     unposed = dataclasses.replace(spec, objects=tuple(dataclasses.replace(o, pose=None) for o in spec.objects))

@@ -97,7 +97,7 @@ def test_all_four_layouts_round_trip(tmp_path):
     assert not ep.table_collision.any()
     # the nominal simulator camera pose, the nominal table, HOME
     from lapp_data.scene import CameraSpec
-    from lapp_sim.sampler import CameraConfig
+    from lapp_sim.scene_sampler import CameraConfig
     from lapp_sim.xarm7 import HOME
 
     nominal = CameraConfig()

@@ -41,7 +41,7 @@ def test_link_points_project_onto_the_rendered_arm():
     from lapp_model.kinematic_features import LinkPoints
     from lapp_model.link_pixels import LinkPixelConfig, LinkPixelFeatures
     from lapp_sim.render import render
-    from lapp_sim.sampler import CameraConfig, SamplerConfig, SceneSampler
+    from lapp_sim.scene_sampler import CameraConfig, SamplerConfig, SceneSampler
     from lapp_sim.world import World
 
     cfg = LinkPixelConfig()

@@ -14,10 +14,10 @@ from planning.collision import (
     allowed_for_prompt,
 )
 from planning.evaluate import judge
+from planning.ompl_planner import OmplPlanner, OmplPlannerConfig
 from planning.path import densify, straight_line
 from planning.problems import ProblemGenerator
 from planning.robot import RobotModel
-from planning.sampling import SamplingConfig, SamplingPlanner
 from planning.trajopt import ConvexSubproblem, TrajOpt, TrajOptConfig, state_layout
 from tests.conftest import make_scene
 
@@ -200,12 +200,12 @@ def test_sampling_planner_finds_a_path_around_the_blocking_object(reach_problem)
     p = reach_problem
     robot = RobotModel(p.scene)
     with GroundTruthCollision(p.scene, p.prompt, GroundTruthConfig(margin=0.01)) as gt:
-        planner = SamplingPlanner(gt, robot, SamplingConfig(planner="rrtconnect", seed=3))
+        planner = OmplPlanner(gt, robot, OmplPlannerConfig(planner="rrtconnect", seed=3))
         result = planner.plan(p.start, p.goal)
         assert result.status == "exact" and planner.motion_checks > 0
         verdict = judge(p, result.path, gt.world)
         assert verdict.success, verdict.reason
-        again = SamplingPlanner(gt, robot, SamplingConfig(planner="rrtconnect", seed=3)).plan(p.start, p.goal)
+        again = OmplPlanner(gt, robot, OmplPlannerConfig(planner="rrtconnect", seed=3)).plan(p.start, p.goal)
         np.testing.assert_allclose(again.path, result.path)  # seeded: deterministic
         trivial = planner.plan(p.start, p.start)
         assert trivial.solved

@@ -216,7 +216,7 @@ MIN_VISIBLE_SHARE = 0.9
 def test_sampled_objects_are_visible():
     """Over 20 train scenes, >= 90 % of (scene, object) pairs show >= 10 pixels."""
     from lapp_sim.render import render_spec
-    from lapp_sim.sampler import SamplerConfig, SceneSampler
+    from lapp_sim.scene_sampler import SamplerConfig, SceneSampler
 
     sampler = SceneSampler(SamplerConfig())
     pairs, visible, hidden = 0, 0, []

@@ -16,7 +16,7 @@ from lapp_data.episode import Contacts, EpisodeWriter
 from lapp_data.language import allowed_objects, collision_labels, parse_prompt
 from lapp_data.prompts import PromptConfig, evaluation_prompts, training_prompts
 from lapp_sim.catalog import vocabulary
-from lapp_sim.sampler import SamplerConfig, SceneSampler
+from lapp_sim.scene_sampler import SamplerConfig, SceneSampler
 from lapp_sim.world import World
 from pipelines import build_shards, validate
 from tests.conftest import random_configs

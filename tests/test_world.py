@@ -10,7 +10,7 @@ import pytest
 
 from lapp_data.scene import ObjectSpec, Pose
 from lapp_data.specs import SpecError
-from lapp_sim.sampler import SamplerConfig, SceneSampler
+from lapp_sim.scene_sampler import SamplerConfig, SceneSampler
 from lapp_sim.world import World
 from lapp_sim.xarm7 import HOME
 from tests.conftest import make_scene, random_configs

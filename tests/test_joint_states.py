@@ -7,13 +7,12 @@ import dataclasses
 import numpy as np
 import pytest
 
-from lapp_sim.configurations import (ORIGIN_PATH, ORIGIN_UNIFORM, PLAN_LOWER, PLAN_UPPER, ConfigurationSamplerConfig,
-                                     sample_configurations)
 from lapp_sim.fast_collision import ArmCollisionModel, segment_distances
+from lapp_sim.joint_states import ORIGIN_PATH, ORIGIN_UNIFORM, ConfigurationSamplerConfig, sample_configurations
 from lapp_sim.kinematics import dh_transforms
-from lapp_sim.sampler import SamplerConfig, SceneSampler
+from lapp_sim.scene_sampler import SamplerConfig, SceneSampler
 from lapp_sim.world import World
-from lapp_sim.xarm7 import JOINT_LOWER, JOINT_UPPER, N_JOINTS, TOOL_LENGTH
+from lapp_sim.xarm7 import JOINT_LOWER, JOINT_UPPER, N_JOINTS, PLAN_LOWER, PLAN_UPPER, TOOL_LENGTH
 from tests.conftest import make_scene, random_configs
 
 

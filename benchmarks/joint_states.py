@@ -1,4 +1,4 @@
-"""Configuration-sampling benchmark: ms per scene and the share of states touching an object.
+"""Joint-state sampling benchmark: ms per scene and the share of states touching an object.
 
 Target (dataset step at ~2 scenes/s per worker): <= 200 ms per scene on one core for
 ``sample_configurations``, and 25-60% of its states in contact with some object (``World``
@@ -10,7 +10,7 @@ would hold without the planner. A second comparison times the two ways of findin
 rejection from a uniform pool that ``sample_configurations`` uses, and pybullet IK towards the
 same target points (random rest poses, then the same validity check).
 
-    python benchmarks/configurations.py [--scenes 30] [--planner rrtstar|rrtconnect]
+    python benchmarks/joint_states.py [--scenes 30] [--planner rrtstar|rrtconnect]
 """
 
 from __future__ import annotations
@@ -23,12 +23,11 @@ import time
 import numpy as np
 import pybullet as pb
 
-from lapp_sim.configurations import (PLAN_LOWER, PLAN_UPPER, ConfigurationSamplerConfig, _draw_goal, _Pool,
-                                     object_centre, sample_configurations)
 from lapp_sim.fast_collision import ArmCollisionModel
-from lapp_sim.sampler import SamplerConfig, SceneSampler
+from lapp_sim.joint_states import ConfigurationSamplerConfig, _draw_goal, _Pool, object_centre, sample_configurations
+from lapp_sim.scene_sampler import SamplerConfig, SceneSampler
 from lapp_sim.world import World
-from lapp_sim.xarm7 import N_JOINTS
+from lapp_sim.xarm7 import N_JOINTS, PLAN_LOWER, PLAN_UPPER
 
 
 def uniform_baseline(spec, rng: np.random.Generator, n: int) -> np.ndarray:
