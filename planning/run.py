@@ -18,7 +18,6 @@ row. Settings: built-in defaults, then ``--config FILE``, then the flags given, 
 from __future__ import annotations
 
 import argparse
-import copy
 import json
 import logging
 import os
@@ -48,6 +47,9 @@ CLI_FIELDS = (
 )
 CONFIG_LABEL = "RunConfig"
 """The root of the field paths in a settings error (``RunConfig.ground_truth.d_safe: ...``)."""
+INHERITS = {"laco_trajopt": "trajopt"}
+"""``RunConfig`` fields whose None means "another field's settings": a mapping given for one (in
+the file or by a flag) changes that field's settings, as merged so far, instead of the defaults."""
 
 
 def add_common_arguments(parser: argparse.ArgumentParser) -> None:
@@ -80,18 +82,18 @@ def add_common_arguments(parser: argparse.ArgumentParser) -> None:
 def config_from_args(args) -> RunConfig:
     """The run's settings: built-in defaults, then the ``--config`` file, then the flags given.
 
+    Each layer is a (partial, nested) mapping of ``RunConfig`` fields merged by ``merge_settings``,
+    so a flag for one nested field (``--substeps``) keeps the file's others (``trajopt.mu0``).
     Everything is checked once, on the final ``RunConfig`` (``from_dict``'s types and finiteness,
     each config's ``__post_init__`` ranges), so a value is refused the same way whether it came
     from the file or a flag; the error names the field and where its value came from.
     """
     data = to_dict(RunConfig())
     if args.config is not None:
-        data = _merge(data, _read_config_file(args.config))
+        data = merge_settings(data, _read_config_file(args.config))
     given = _cli_overrides(args)
-    for dotted, value in given.items():
-        if dotted == "laco_trajopt.substeps" and data.get("laco_trajopt") is None:
-            data["laco_trajopt"] = copy.deepcopy(data["trajopt"])  # the main TrajOpt's settings, this one changed
-        _set_field(data, dotted, value)
+    _check_flag_parents(data, given, args.config)
+    data = merge_settings(data, _nested(given))
     try:
         return from_dict(RunConfig, data, CONFIG_LABEL)
     except SpecError as exc:
@@ -108,8 +110,22 @@ def _read_config_file(path: Path) -> dict:
     return overrides
 
 
+def merge_settings(settings: dict, overrides: dict) -> dict:
+    """``overrides`` over ``settings`` (both ``RunConfig``-shaped mappings, partial at any depth).
+
+    A mapping goes into a mapping key by key (``{"trajopt": {"substeps": 2}}`` keeps trajopt's
+    other fields); a mapping for an unset ``INHERITS`` field starts from the field it stands for,
+    as merged with these overrides. Anything else replaces what was there.
+    """
+    merged = _merge(settings, overrides)
+    for field_name, source in INHERITS.items():
+        if settings.get(field_name) is None and isinstance(overrides.get(field_name), dict) \
+                and isinstance(merged.get(source), dict):
+            merged[field_name] = _merge(merged[source], overrides[field_name])
+    return merged
+
+
 def _merge(base: dict, overrides: dict) -> dict:
-    """``overrides`` over ``base``, mapping into mapping (a partial ``{"trajopt": {...}}`` keeps the rest)."""
     merged = dict(base)
     for key, value in overrides.items():
         if isinstance(value, dict) and isinstance(merged.get(key), dict):
@@ -136,11 +152,31 @@ def _cli_overrides(args) -> dict:
     return given
 
 
-def _set_field(data: dict, dotted: str, value) -> None:
-    *parents, leaf = dotted.split(".")
-    for name in parents:
-        data = data[name]
-    data[leaf] = value
+def _check_flag_parents(data: dict, given: dict, config_file: Path | None) -> None:
+    """A flag for a nested field needs settings (a mapping) above it: a file value that is not one
+    (``"trajopt": 5``) is the file's error, refused here rather than replaced by the flag's mapping."""
+    for dotted in given:
+        node, path = data, []
+        for name in dotted.split(".")[:-1]:
+            path.append(name)
+            node = node.get(name)
+            if node is None and name in INHERITS:
+                break
+            if not isinstance(node, dict):
+                raise SpecError(f"--config {config_file}: {'.'.join(path)}: expected a mapping of settings, "
+                                f"got {json.dumps(node)}")
+
+
+def _nested(dotted_values: dict) -> dict:
+    """``{"trajopt.substeps": 2}`` -> ``{"trajopt": {"substeps": 2}}``."""
+    nested: dict = {}
+    for dotted, value in dotted_values.items():
+        *parents, leaf = dotted.split(".")
+        node = nested
+        for name in parents:
+            node = node.setdefault(name, {})
+        node[leaf] = value
+    return nested
 
 
 def _name_the_source(message: str, given: dict, config_file: Path | None) -> str:

@@ -16,7 +16,6 @@ import time
 from pathlib import Path
 
 import numpy as np
-import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
@@ -99,6 +98,27 @@ def test_config_file_fields_survive_unless_a_flag_is_given(tmp_path):
     assert _parse(["--out", str(tmp_path)]).problems == 10  # the built-in default without file or flag
 
 
+def test_nested_fields_from_the_file_and_a_flag_merge_in_one_place(tmp_path):
+    config = tmp_path / "run.json"
+    config.write_text(json.dumps({"laco_constraint": "logit", "problems": 2, "sampling": {"max_iterations": 3},
+                                  "trajopt": {"penalty_iterations": 3}}))
+    cfg = _parse(["--out", str(tmp_path), "--config", str(config), "--substeps", "2"])
+    assert (cfg.laco_constraint, cfg.problems) == ("logit", 2)
+    assert cfg.sampling.max_iterations == 3 and cfg.sampling.planner_range == 0.6  # the file's, other defaults kept
+    assert (cfg.trajopt.penalty_iterations, cfg.trajopt.substeps, cfg.trajopt.mu0) == (3, 2, 2.0)  # file + flag
+    assert cfg.laco_trajopt is None  # LACO's TrajOpt is still "the same as trajopt"
+
+
+def test_laco_trajopt_starts_from_trajopt_in_the_file_as_with_the_flag(tmp_path):
+    config = tmp_path / "run.json"
+    config.write_text(json.dumps({"trajopt": {"mu0": 3.0, "substeps": 6}, "laco_trajopt": {"substeps": 2}}))
+    from_file = _parse(["--out", str(tmp_path), "--config", str(config)])
+    assert (from_file.laco_trajopt.substeps, from_file.laco_trajopt.mu0, from_file.trajopt.substeps) == (2, 3.0, 6)
+    config.write_text(json.dumps({"trajopt": {"mu0": 3.0, "substeps": 6}}))
+    from_flag = _parse(["--out", str(tmp_path), "--config", str(config), "--laco-substeps", "2"])
+    assert from_flag.laco_trajopt == from_file.laco_trajopt
+
+
 BAD_SETTINGS = [
     (["--problems", "0"], "--problems", None),
     (["--problems", "-3"], "--problems", None),
@@ -113,6 +133,8 @@ BAD_SETTINGS = [
     ([], "--config", {"problems": 0}),
     ([], "--config", {"laco_constraint": "logits"}),
     ([], "--config", {"sampling": {"max_iterations": 0}}),
+    (["--substeps", "2"], "--config", {"trajopt": 5}),  # not masked by the flag's nested field
+    (["--substeps", "2"], "--config", {"trajopt": None}),
     ([], "--config", {"no_such_field": 1}),
     ([], "--config", ["not", "a", "mapping"]),
     ([], "--config", "{not json"),
@@ -247,17 +269,14 @@ def _shards_with_one_bad_image(folder: Path) -> None:
     """Three test scenes; scene ``b``'s camera image is not an image (a damaged images shard)."""
     from PIL import Image
 
-    from planning.problems import SceneSource
+    from planning.problems import ProblemScenes
+    from tests.test_dataset import write_dataset
 
-    folder.mkdir()
-    sampled = [SceneSource().get(seed)[1] for seed in (11, 12, 13)]
-    pq.write_table(pa.table({"scene_id": ["a", "b", "c"], "split": ["test"] * 3,
-                             "scene_json": [s.to_json() for s in sampled]}), folder / "scenes-00000.parquet")
+    sampled = [ProblemScenes().get(seed)[1] for seed in (11, 12, 13)]
     png = io.BytesIO()
     Image.new("RGB", (8, 8)).save(png, format="PNG")
-    pq.write_table(pa.table({"scene_id": ["a", "b", "c"], "image_id": [0, 0, 0],
-                             "data": [png.getvalue(), b"not an image", png.getvalue()]}),
-                   folder / "images-00000.parquet")
+    write_dataset(folder, list(zip(["a", "b", "c"], ["test"] * 3, sampled)),
+                  images={"a": png.getvalue(), "b": b"not an image", "c": png.getvalue()})
 
 
 def test_one_bad_problem_is_a_failed_row_not_a_crash(tmp_path):
