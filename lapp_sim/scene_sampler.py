@@ -11,13 +11,22 @@ from __future__ import annotations
 import logging
 import math
 from dataclasses import dataclass, field, replace
-from typing import Literal
 
 import numpy as np
 
 from lapp_data.colours import colour_rgb
-from lapp_data.scene import (CameraSpec, FloorSpec, LightingSpec, ObjectSpec, Pose, RobotSpec, SceneSpec,
-                             TableSpec)
+from lapp_data.scene import (
+    CameraSpec,
+    FloorSpec,
+    LightingSpec,
+    ObjectSpec,
+    Pose,
+    RobotSpec,
+    SceneSource,
+    SceneSpec,
+    TableSpec,
+)
+from lapp_data.splits import CategorySplit, RenderSplit
 from lapp_sim.geometry import yaw_quat
 from lapp_sim.urdf import urdf_sha256
 from lapp_sim.xarm7 import HOME
@@ -70,13 +79,14 @@ class RandomisationConfig:
 class SamplerConfig:
     min_objects: int = 2
     max_objects: int = 5
-    category_split: Literal["train", "held_out", "real_twin"] = "train"
+    category_split: CategorySplit = "train"
     held_out_instances: bool = False
     """Draw instance ids from the held-out range (the unseen-instance test split)."""
     allow_repeats: bool = True
     """Allow two objects of one category in a scene (both are named by its prompt)."""
-    split_name: str = "train"
-    source: Literal["sim", "twin", "real"] = "sim"
+    split_name: RenderSplit = "train"
+    """The render split the scenes are labelled with (``SceneSpec.render_split``)."""
+    source: SceneSource = "sim"
     table_size: tuple[float, float, float] = (1.4, 1.6, 0.05)
     table_centre: tuple[float, float, float] = (0.35, 0.0, 0.0)
     max_placement_attempts: int = 200
@@ -160,7 +170,7 @@ class SceneSampler:
             floor=FloorSpec(rgb=_random_rgb(rng), texture=str(rng.choice(TEXTURES)),
                             texture_seed=int(rng.integers(0, 2**31))),
             objects=tuple(objects), camera=sample_camera(rng, cfg.camera), lighting=sample_lighting(rng, rand),
-            split=cfg.split_name)
+            render_split=cfg.split_name)
         return self._place(spec, rng)
 
     def _place(self, spec: SceneSpec, rng: np.random.Generator) -> SceneSpec:
