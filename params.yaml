@@ -8,8 +8,9 @@ sim:
   unseen_instance_scenes: 40 # train classes, held-out instances -> test_unseen_instance
   unseen_class_scenes: 40    # held-out classes -> test_unseen_class
   frames_per_scene: 1
-  states_per_scene: 160      # the paper: ~40; states are cheap next to scenes, and LACO's
-                             # geometry is what the small default dataset starves (issue 4 note)
+  states_per_scene: 160      # the paper: ~40. A state costs a few ground-truth queries, a
+                             # scene a render; with this few scenes LACO is short of examples
+                             # of where the arm meets objects, so each scene gives 4x as many
 
 preview:
   seed: 0

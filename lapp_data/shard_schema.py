@@ -1,30 +1,33 @@
 """The Parquet tables of a LAPP dataset: every column defined once, here.
 
-Four tables joined by ``scene_id`` (see DESIGN.md, "Shards"):
+Four tables joined by ``scene_id`` (``docs/ARCHITECTURE.md``, "The data contract"):
 
 - ``scenes``: one row per scene (the spec, its split, where it came from);
 - ``images``: encoded camera frames (PNG/JPEG bytes), several per scene possible;
 - ``states``: one row per queried joint configuration with its per-object ground truth;
 - ``samples``: (state, image, prompt) triples with the language-conditioned label ``y_l``.
 
-Writers build tables through ``table_from_columns`` so a misspelled or missing column fails
-at write time, and readers check ``check_schema`` so a foreign file fails with the file
-and column named.
+Writers build each table against its schema here (``pa.table(columns, schema=SCHEMAS[name])``,
+so a missing column or a wrong type fails at write time), and readers check
+``check_schema`` so a foreign file fails with the file and column named.
 """
 
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Mapping
 
 import pyarrow as pa
 
 from lapp_data.cli import UserInputError
+from lapp_data.episode.schema import JOINT_NAMES
+from lapp_data.prompts import EVAL_KINDS
 
 SHARD_SCHEMA_VERSION = 1
-N_JOINTS = 7
+N_JOINTS = len(JOINT_NAMES)
+"""Values per row of the ``joints`` column: the episodes' joint names, in order."""
 
-PROMPT_KINDS = ("default", "synonym", "description", "colour_true", "colour_false")
+PROMPT_KINDS = ("default", *EVAL_KINDS)
+"""The ``prompt_kind`` values: training prompts, then the evaluation variants (``lapp_data.prompts``)."""
 
 SCHEMAS: dict[str, pa.Schema] = {
     "scenes": pa.schema([
@@ -77,15 +80,6 @@ ROW_GROUP_ROWS = {"scenes": 4096, "images": 256, "states": 65536, "samples": 131
 
 class ShardSchemaError(UserInputError, ValueError):
     """A shard's columns do not match the contract."""
-
-
-def table_from_columns(name: str, columns: Mapping[str, object]) -> pa.Table:
-    schema = SCHEMAS[name]
-    missing = [f.name for f in schema if f.name not in columns]
-    extra = [c for c in columns if schema.get_field_index(c) < 0]
-    if missing or extra:
-        raise ShardSchemaError(f"table {name}: missing columns {missing}, unexpected columns {extra}")
-    return pa.table({f.name: pa.array(columns[f.name], type=f.type) for f in schema}, schema=schema)
 
 
 def check_schema(name: str, schema: pa.Schema, path: Path | str) -> None:

@@ -32,12 +32,12 @@ import torch
 
 from lapp_data.cli import UserInputError, user_errors
 from lapp_data.files import write_json_atomic, write_text_atomic
+from lapp_data.splits import SIM_TEST_SPLITS
 from lapp_model.metrics import binary_metrics, grouped_metrics
 from lapp_model.shard_index import ShardIndex, decode_image, load_shard_index
 
 log = logging.getLogger("lapp_model.evaluate")
 
-TEST_SPLITS = ("test", "test_unseen_instance", "test_unseen_class")
 PAPER_TABLE1 = {"0": 82.9, "1": 79.5, "2": 76.9, "3": 72.2, "4": 74.8}
 """LACO's accuracy (%) per number of conditioned objects in the paper's Table 1."""
 CLIP_ROWS = ("CLIP ViT-B/16 image + CLIP text, frozen (paper)", "CLIP ViT-B/16 image + CLIP text, fine-tuned")
@@ -99,7 +99,7 @@ def simple_table(header: list[str], rows: dict[str, dict[str, dict]]) -> str:
 
 
 def evaluate_model(model, index: ShardIndex) -> dict:
-    rows = index.select(TEST_SPLITS)
+    rows = index.select(SIM_TEST_SPLITS)
     probs = predict(model, index, rows)
     pred = probs > 0.5
     target = index.y_l[rows]
@@ -158,7 +158,7 @@ def main(argv: list[str] | None = None) -> int:
 
     models = _models_to_evaluate(args)
     loaded = {name: load_model(path) for name, path in models.items()}
-    index = load_shard_index(args.shards, splits=TEST_SPLITS)
+    index = load_shard_index(args.shards, splits=SIM_TEST_SPLITS)
     results = {}
     for name, path in models.items():
         log.info("evaluating %s (%s)", name, path)

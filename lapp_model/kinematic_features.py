@@ -6,8 +6,9 @@ with a few thousand scenes that is most of what it learns. Feeding the positions
 DH frame origins and the tool tip (differentiable torch FK, so planners still get
 ``d prob / d q`` by autograd) lets the network spend its capacity on the scene instead.
 
-``lapp_model`` knows no simulator (DESIGN.md layering): the kinematic chain arrives as
-plain numbers in the network config; a test checks them against ``lapp_sim``'s robot.
+``lapp_model`` knows no simulator (``docs/ARCHITECTURE.md``, "Packages and their layering"):
+the kinematic chain arrives as plain numbers in the network config; a test checks them
+against ``lapp_sim``'s robot.
 """
 
 from __future__ import annotations

@@ -178,14 +178,6 @@ def quat_to_matrix(q) -> np.ndarray:
     )
 
 
-def matrix_to_quat(r: np.ndarray) -> tuple[float, float, float, float]:
-    """Unit quaternion (x, y, z, w) of a rotation matrix."""
-    from scipy.spatial.transform import Rotation
-
-    x, y, z, w = Rotation.from_matrix(np.asarray(r, dtype=np.float64)).as_quat()
-    return (float(x), float(y), float(z), float(w))
-
-
 def yaw_quat(yaw: float) -> tuple[float, float, float, float]:
     return (0.0, 0.0, float(np.sin(yaw / 2.0)), float(np.cos(yaw / 2.0)))
 

@@ -10,7 +10,9 @@ configurations ``q`` (B x 7, radians) it answers:
   ground truth), which sampling planners use as their validity checker;
 - ``constraints(q)`` -> ``ConstraintValues``: rows ``g(q) <= 0`` with their joint gradients,
   which LAPP-TrajOpt linearises. LACO gives one row, ``C(o, q, l) - 0.5``; the ground truth
-  gives one row per forbidden body, ``d_safe - dist(q)``: the classic TrajOpt constraint.
+  gives rows ``d_safe - dist(q)``, the classic TrajOpt constraint: by default one per pair of
+  convex shapes (an arm link's primitive, a part of a forbidden body or the table), the
+  ``max_pairs`` closest, or one per (body, link) or per body (``GroundTruthConfig.rows``).
 
 ``GroundTruthCollision`` is the paper's "Built-In Collision" row: the allowed set comes from the
 prompt by the same language rules as the dataset labels (``lapp_data.language``), distances and
@@ -158,8 +160,6 @@ class GroundTruthCollision:
         self.body_names.append("table")
         self.links = [i for i in self.world.link_indices if i != BASE_LINK]
         """Moving links (pybullet indices: link1..link7, tool)."""
-        if self.config.rows not in ("pairs", "links", "bodies"):
-            raise ValueError(f"GroundTruthConfig.rows must be 'pairs', 'links' or 'bodies'; got {self.config.rows!r}")
         self.n_constraints = {"pairs": self.config.max_pairs, "links": len(self.bodies) * len(self.links),
                               "bodies": len(self.bodies)}[self.config.rows]
         self.calls = 0
