@@ -7,9 +7,10 @@ This module is the file's schema, as typed dataclasses read by the strict
 
     scene_03.labels.yaml: contacts[2]: expected 2 flags (one per object), got 3
 
-Checks that need more than the file itself are the ingester's (``pipelines.ingest_real``):
-that each category is in the object catalog, and that the number of joint states in the
-bag or CSV equals the number of ``contacts`` rows. This module does not import ``lapp_sim``.
+It also reads the joint CSV a label file may name (``read_joint_csv``). Checks that need
+more than these files are the real-episode builder's (``lapp_sim.real_episodes``): that each
+category is in the object catalog, and that the number of joint states in the bag or CSV
+equals the number of ``contacts`` rows. This module does not import ``lapp_sim``.
 
 Schema (documented for dataset users in ``datasets/README.md``, "Label file schema")::
 
@@ -28,16 +29,20 @@ Schema (documented for dataset users in ``datasets/README.md``, "Label file sche
 
 from __future__ import annotations
 
+import csv
 import math
 from dataclasses import dataclass
 from pathlib import Path, PurePosixPath, PureWindowsPath
 from typing import Any, Literal
 
+import numpy as np
+
 from lapp_data.colours import COLOUR_NAMES
+from lapp_data.episode.schema import JOINT_NAMES
+from lapp_data.rosbag_source import BagError, joint_order
 from lapp_data.specs import SpecError, from_dict
 
 LABEL_SUFFIX = ".labels.yaml"
-N_JOINTS = 7
 _QUAT_TOLERANCE = 1e-3
 """Hand-typed quaternions ([0.7071, 0, 0, 0.7071]) are renormalised when within this of unit norm."""
 _ROOT = "\x00labels"
@@ -220,14 +225,55 @@ def joint_csv_path(label_file: Path, labels: RealLabels) -> Path | None:
     return target
 
 
-def label_path_for(recording: Path) -> Path:
-    """``NAME.labels.yaml`` beside ``NAME.bag`` (or beside the ROS 2 bag folder ``NAME/``)."""
-    recording = Path(recording)
-    name = recording.stem if recording.suffix == ".bag" else recording.name
-    return recording.with_name(name + LABEL_SUFFIX)
+def _is_number(cell: str) -> bool:
+    try:
+        float(cell)
+    except ValueError:
+        return False
+    return True
+
+
+def read_joint_csv(path: Path, label_name: str) -> tuple[np.ndarray, list[str]]:
+    """S x 7 joints from a CSV (optional header of joint names, in any order) and a
+    ``where`` string per row for error messages; SpecError names the file, row and joint."""
+    if not path.is_file():
+        raise SpecError(f"{label_name}: joint_states.csv: file {path.name} not found beside the label file")
+    try:
+        with open(path, newline="", encoding="utf-8") as stream:
+            rows = [(n, [c.strip() for c in row]) for n, row in enumerate(csv.reader(stream), 1)
+                    if any(c.strip() for c in row)]
+    except (OSError, UnicodeDecodeError, csv.Error) as exc:
+        raise SpecError(f"{path.name}: cannot read CSV ({exc})") from exc
+
+    order = list(range(len(JOINT_NAMES)))
+    if rows and not all(_is_number(c) for c in rows[0][1]):
+        line, header = rows.pop(0)
+        if len(header) != len(JOINT_NAMES):
+            raise SpecError(f"{path.name}: header (line {line}): expected {len(JOINT_NAMES)} joint names, "
+                            f"got {len(header)} columns")
+        try:
+            order = joint_order(header, f"{path.name}: header (line {line})")
+        except BagError as exc:
+            raise SpecError(str(exc)) from None
+    if not rows:
+        raise SpecError(f"{path.name}: no joint-state rows")
+    joints, where = [], []
+    for state, (line, cells) in enumerate(rows):
+        at = f"{path.name}: row {state} (line {line})"
+        if len(cells) != len(JOINT_NAMES):
+            raise SpecError(f"{at}: expected {len(JOINT_NAMES)} values (joint1..joint7), got {len(cells)}")
+        values = []
+        for column in order:
+            try:
+                values.append(float(cells[column]))
+            except ValueError:
+                raise SpecError(f"{at}: {JOINT_NAMES[len(values)]}: not a number: {cells[column]!r}") from None
+        joints.append(values)
+        where.append(at)
+    return np.asarray(joints, dtype=np.float64).reshape(-1, len(JOINT_NAMES)), where
 
 
 __all__ = [
-    "CameraPoseLabel", "JointStatesLabel", "LABEL_SUFFIX", "N_JOINTS", "ObjectLabel", "ObjectPoseLabel",
-    "RealLabels", "joint_csv_path", "label_path_for", "load_labels", "parse_labels",
+    "CameraPoseLabel", "JointStatesLabel", "LABEL_SUFFIX", "ObjectLabel", "ObjectPoseLabel",
+    "RealLabels", "joint_csv_path", "load_labels", "parse_labels", "read_joint_csv",
 ]

@@ -33,6 +33,7 @@ from typing import Any, Literal
 
 import numpy as np
 
+from lapp_data.episode.schema import IMAGE_MAGIC, JOINT_NAMES
 from lapp_data.specs import SpecError
 
 IMAGE = "sensor_msgs/msg/Image"
@@ -41,9 +42,7 @@ CAMERA_INFO = "sensor_msgs/msg/CameraInfo"
 JOINT_STATE = "sensor_msgs/msg/JointState"
 IMAGE_TYPES = (IMAGE, COMPRESSED_IMAGE)
 
-JOINT_NAMES: tuple[str, ...] = tuple(f"joint{i}" for i in range(1, 8))
 RAW_ENCODINGS = {"rgb8": 3, "bgr8": 3, "rgba8": 4, "bgra8": 4, "mono8": 1}
-_MAGIC = {"png": b"\x89PNG\r\n\x1a\n", "jpeg": b"\xff\xd8\xff"}
 
 _NOT_COLOUR = re.compile(r"depth|infra|(^|[/_])ir($|[/_\d])|confidence|fisheye|disparity", re.IGNORECASE)
 """Image topics that are not the colour stream (RealSense depth, infrared, fisheye...)."""
@@ -159,7 +158,7 @@ def compressed_image(msg: Any, where: str) -> tuple[Literal["png", "jpeg"], byte
     from PIL import Image, UnidentifiedImageError
 
     data = bytes(np.asarray(msg.data, dtype=np.uint8).tobytes())
-    fmt = next((name for name, magic in _MAGIC.items() if data.startswith(magic)), None)
+    fmt = next((name for name, magic in IMAGE_MAGIC.items() if data.startswith(magic)), None)
     if fmt is None:
         raise BagError(f"{where}: data: not a PNG or JPEG image (format field {msg.format!r}, "
                        f"first bytes {data[:8]!r})")

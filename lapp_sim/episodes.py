@@ -15,16 +15,15 @@ from typing import Literal
 
 import numpy as np
 
-from lapp_data.episode import Contacts, Episode, EpisodeWriter
+from lapp_data.episode import Episode, EpisodeWriter
 from lapp_data.scene import SceneSpec
+from lapp_data.splits import SimRenderSplit
 from lapp_sim.joint_states import ConfigurationSamplerConfig, sample_configurations
 from lapp_sim.render import render
 from lapp_sim.scene_sampler import SamplerConfig, SceneSampler, sample_camera, sample_lighting
 from lapp_sim.world import World
 
-RenderSplit = Literal["train", "unseen_instance", "unseen_class", "twin"]
-
-SPLIT_OBJECTS: dict[str, dict] = {
+SPLIT_OBJECTS: dict[SimRenderSplit, dict] = {
     "train": dict(category_split="train", held_out_instances=False, source="sim"),
     "unseen_instance": dict(category_split="train", held_out_instances=True, source="sim"),
     "unseen_class": dict(category_split="held_out", held_out_instances=False, source="sim"),
@@ -37,7 +36,7 @@ sim-to-real scenes)."""
 
 @dataclass(frozen=True)
 class EpisodeConfig:
-    split: RenderSplit = "train"
+    split: SimRenderSplit = "train"
     frames_per_scene: int = 1
     """Images per scene; frames after the first get a fresh camera jitter and light."""
     image_format: Literal["png", "jpeg"] = "png"
@@ -134,11 +133,7 @@ def make_episode(index: int, seed: int, config: EpisodeConfig, path: Path, produ
     with EpisodeWriter(path, spec, producer) as writer:
         for data, camera in frames:
             writer.write_image(data, config.image_format, camera=camera)
-        for row, q in enumerate(sampled.q):
-            writer.write_state(q, Contacts(object_collision=tuple(bool(v) for v in labels.object_collision[row]),
-                                           object_distance=tuple(float(v) for v in labels.object_distance[row]),
-                                           table_collision=bool(labels.table_collision[row]),
-                                           table_distance=float(labels.table_distance[row])))
+        writer.write_states(sampled.q, labels)
         if entities:
             writer.write_scene_entities(entities)
     lap("write")

@@ -18,10 +18,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from lapp_data.episode.schema import JOINT_NAMES  # noqa: F401  (re-exported: the URDF names its joints so)
 from lapp_sim.geometry import Primitive
 
 N_JOINTS = 7
-JOINT_NAMES: tuple[str, ...] = tuple(f"joint{i}" for i in range(1, N_JOINTS + 1))
 LINK_NAMES: tuple[str, ...] = ("link_base",) + tuple(f"link{i}" for i in range(1, N_JOINTS + 1)) + ("tool",)
 
 # Modified DH, UFACTORY xArm7 (d, a in metres; alpha in radians; theta offset 0).

@@ -11,7 +11,7 @@ import pytest
 from PIL import Image
 
 from lapp_data.episode import (
-    EPISODE_SCHEMA_VERSION, Contacts, EpisodeError, EpisodeWriter, is_complete_episode, read_episode,
+    EPISODE_SCHEMA_VERSION, Contacts, ContactTable, EpisodeError, EpisodeWriter, is_complete_episode, read_episode,
 )
 from lapp_data.episode.schema import image_time_ns, state_time_ns
 from lapp_data.scene import CameraSpec, FloorSpec, LightingSpec, ObjectSpec, Pose, RobotSpec, SceneSpec, TableSpec
@@ -472,3 +472,94 @@ def test_record_running_past_its_section_is_refused(tmp_path):
     path.write_bytes(bytes(data))
     with pytest.raises(EpisodeError, match=r"e\.mcap: not a readable MCAP file: corrupt record .*runs past the end"):
         read_episode(path)
+
+
+# --- batched writes and the one contact check -------------------------------------------------
+
+def _columns(rng, n_states: int, n_objects: int):
+    """Contact columns as the simulator gives them (float32 distances, bool flags)."""
+    distance = rng.normal(0.05, 0.05, (n_states, n_objects)).astype(np.float32)
+    table = rng.normal(0.1, 0.1, n_states).astype(np.float32)
+    return ContactTable(object_collision=distance < 0, object_distance=distance, table_collision=table < 0,
+                        table_distance=table)
+
+
+def test_write_states_is_byte_identical_to_write_state(tmp_path):
+    scene = _scene(3)
+    rng = np.random.default_rng(5)
+    q = rng.uniform(-2, 2, (6, 7))
+    labels = _columns(rng, 6, 3)
+    times = [None, 7, None, 10**12, None, None]
+    with EpisodeWriter(tmp_path / "one.mcap", scene, PRODUCER) as writer:
+        writer.write_image(_png(), "png")
+        for s in range(6):
+            contacts = Contacts(tuple(labels.object_collision[s]), tuple(labels.object_distance[s]),
+                                labels.table_collision[s], labels.table_distance[s])
+            assert writer.write_state(q[s], contacts, timestamp_ns=times[s]) == s
+    with EpisodeWriter(tmp_path / "batch.mcap", scene, PRODUCER) as writer:
+        writer.write_image(_png(), "png")
+        assert writer.write_states(q[:2], ContactTable(labels.object_collision[:2], labels.object_distance[:2],
+                                                       labels.table_collision[:2], labels.table_distance[:2]),
+                                   timestamps_ns=times[:2]) == range(0, 2)
+        assert writer.write_states(q[2:], ContactTable(labels.object_collision[2:], labels.object_distance[2:],
+                                                       labels.table_collision[2:], labels.table_distance[2:]),
+                                   timestamps_ns=times[2:]) == range(2, 6)
+    assert (tmp_path / "one.mcap").read_bytes() == (tmp_path / "batch.mcap").read_bytes()
+    ep = read_episode(tmp_path / "batch.mcap")
+    np.testing.assert_array_equal(ep.object_distance, labels.object_distance)
+    assert ep.state_timestamps_ns.tolist() == [state_time_ns(0), 7, state_time_ns(2), 10**12, state_time_ns(4),
+                                               state_time_ns(5)]
+
+
+def test_write_states_unknown_distances_as_real_episodes_write_them(tmp_path):
+    flags = ((False, True), (True, False), (False, False))
+    with EpisodeWriter(tmp_path / "e.mcap", _scene(2), PRODUCER) as writer:
+        writer.write_image(_png(), "png")
+        writer.write_states(np.zeros((3, 7)), ContactTable(flags, None, (True, False, False)))
+    ep = read_episode(tmp_path / "e.mcap")
+    assert ep.object_collision.tolist() == [list(f) for f in flags]
+    assert ep.table_collision.tolist() == [True, False, False]
+    assert np.isnan(ep.object_distance).all() and np.isnan(ep.table_distance).all()
+
+
+@pytest.mark.parametrize("edit, match", [
+    (lambda c: {**c, "object_collision": c["object_collision"][:, :2]},
+     r"/labels/contacts state 2: expected 3 object flags, got 2"),
+    (lambda c: {**c, "object_distance": np.where(np.arange(5)[:, None] == 3, np.nan, c["object_distance"])},
+     r"/labels/contacts state 5: object_distance: expected finite numbers or nulls"),
+    (lambda c: {**c, "table_collision": c["table_collision"][:4]},
+     r"/labels/contacts: table_collision: expected 5 rows \(one per state\), got 4 rows"),
+    (lambda c: {**c, "object_collision": c["object_collision"].astype(int)},
+     r"/labels/contacts state 2: object_collision: expected booleans, got \[[01], [01], [01]\]"),
+])
+def test_a_refused_batch_writes_nothing(tmp_path, edit, match):
+    rng = np.random.default_rng(1)
+    good = _columns(rng, 5, 3)
+    columns = edit(dict(vars(good)))
+    with EpisodeWriter(tmp_path / "e.mcap", _scene(3), PRODUCER) as writer:
+        writer.write_image(_png(), "png")
+        writer.write_states(np.zeros((2, 7)), ContactTable(*[np.asarray(v)[:2] for v in vars(good).values()]))
+        with pytest.raises(EpisodeError, match=r"e\.mcap: " + match):
+            writer.write_states(np.zeros((5, 7)), ContactTable(**columns))
+        with pytest.raises(EpisodeError, match=r"/robot/joint_states state 3: position: joints must be finite"):
+            writer.write_states(np.array([[0.0] * 7, [0.0] * 6 + [np.inf]]), ContactTable(**vars(good)))
+    assert read_episode(tmp_path / "e.mcap").num_states == 2
+
+
+def test_writer_reader_and_contacts_share_one_contact_check(tmp_path):
+    """The same defect gets the same words from ``Contacts``, the writer and the reader."""
+    with pytest.raises(SpecError) as built:
+        Contacts((False, 1), None, False)
+    with EpisodeWriter(tmp_path / "e.mcap", _scene(2), PRODUCER) as writer:
+        writer.write_image(_png(), "png")
+        with pytest.raises(EpisodeError) as written:
+            writer.write_states(np.zeros((1, 7)), ContactTable([[False, 1]], None, [False]))
+        writer.write_state(HOME, Contacts((False, False), None, False))
+    _rewrite(tmp_path / "e.mcap", tmp_path / "bad.mcap",
+             message=_edit_json("/labels/contacts", 0, lambda b: {**b, "object_collision": [False, 1]}))
+    with pytest.raises(EpisodeError) as read:
+        read_episode(tmp_path / "bad.mcap")
+    words = "object_collision: expected booleans, got [False, 1]"
+    assert str(built.value) == words
+    assert str(written.value).endswith(f"/labels/contacts state 0: {words}")
+    assert str(read.value).endswith(f"/labels/contacts state 0: {words}")

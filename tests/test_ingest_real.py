@@ -19,9 +19,10 @@ from PIL import Image
 pytest.importorskip("rosbags")
 
 from lapp_data.episode import read_episode
-from lapp_data.real_labels import load_labels, parse_labels
+from lapp_data.real_labels import load_labels, parse_labels, read_joint_csv
 from lapp_data.rosbag_source import BagError, RosbagSource, encode_raw_image, joint_order
 from lapp_data.specs import SpecError
+from lapp_sim.real_episodes import episode_seed
 from pipelines import ingest_real
 from tests.rosbag_fixtures import (
     JOINTS_TOPIC,
@@ -57,7 +58,7 @@ def _pixels(image) -> np.ndarray:
 def _check_episode(path: Path, expected: dict, color_topic: str, frame_indices=None):
     episode = read_episode(path)
     assert episode.scene.source == "real"
-    assert episode.scene.split == "real"
+    assert episode.scene.render_split == "real"
     assert episode.scene.floor is None and episode.scene.lighting is None
     assert [(o.category, o.colour, o.pose, o.instance) for o in episode.scene.objects] == \
         [("pringles", "red", None, 0), ("spam", "blue", None, 0)]
@@ -104,7 +105,7 @@ def test_all_four_layouts_round_trip(tmp_path):
     assert ep.scene.camera.pose == CameraSpec.look_at(nominal.eye, nominal.target, nominal.vertical_fov_deg, W, H).pose
     assert ep.scene.robot.home == tuple(float(v) for v in HOME)
     assert ep.scene.table.size == (1.4, 1.6, 0.05) and ep.scene.table.pose.position == (0.35, 0.0, 0.0)
-    assert ep.scene.seed == ingest_real.episode_seed("viewer")
+    assert ep.scene.seed == episode_seed("viewer")
 
     ep = _check_episode(out / "real_rsros.mcap", rsros, ROS_COLOR)
     assert ep.table_collision.tolist() == [True, False, True]
@@ -202,23 +203,49 @@ def test_joint_csv_with_and_without_header(tmp_path):
     q = random_joints(3)
     plain = tmp_path / "plain.csv"
     plain.write_text("".join(",".join(str(v) for v in row) + "\n" for row in q) + "\n")
-    joints, where = ingest_real.read_joint_csv(plain, "x.labels.yaml")
+    joints, where = read_joint_csv(plain, "x.labels.yaml")
     np.testing.assert_array_equal(joints, q)
     assert where[2] == "plain.csv: row 2 (line 3)"
     shuffled = tmp_path / "shuffled.csv"
     order = [6, 0, 1, 2, 3, 4, 5]
     shuffled.write_text(",".join(f"joint{j + 1}" for j in order) + "\n"
                         + "".join(",".join(str(row[j]) for j in order) + "\n" for row in q))
-    joints, _ = ingest_real.read_joint_csv(shuffled, "x.labels.yaml")
+    joints, _ = read_joint_csv(shuffled, "x.labels.yaml")
     np.testing.assert_array_equal(joints, q)
     bad = tmp_path / "bad.csv"
     bad.write_text("a,b,c,d,e,f,g\n" + ",".join("0" * 7) + "\n")
     with pytest.raises(SpecError, match="bad.csv: header \\(line 1\\): name: missing joint"):
-        ingest_real.read_joint_csv(bad, "x.labels.yaml")
+        read_joint_csv(bad, "x.labels.yaml")
     word = tmp_path / "word.csv"
     word.write_text("0,0,0,0,0,0,0\n0,0,zero,0,0,0,0\n")
     with pytest.raises(SpecError, match=r"word.csv: row 1 \(line 2\): joint3: not a number: 'zero'"):
-        ingest_real.read_joint_csv(word, "x.labels.yaml")
+        read_joint_csv(word, "x.labels.yaml")
+
+
+def test_make_real_episode_without_the_command_line(tmp_path):
+    """The library call the CLI wraps: one recording, any producer, no discovery or resume."""
+    from lapp_sim.real_episodes import RealEpisodeConfig, Recording, make_real_episode
+
+    expected = realsense_ros_episode(tmp_path)
+    recording = Recording("rsros", tmp_path / "rsros.bag", tmp_path / "rsros.labels.yaml")
+    producer = {"version": "0.0.0", "stage": "notebook", "config_hash": "by hand"}
+    result = make_real_episode(recording, tmp_path / "out" / "one.mcap", RealEpisodeConfig(), producer)
+    assert (result.path, result.n_frames, result.n_states) == (tmp_path / "out" / "one.mcap", 3, 3)
+    ep = read_episode(result.path)
+    assert {k: ep.producer[k] for k in ("stage", "config_hash", "bag", "color_topic", "bag_frames")} == \
+        {"stage": "notebook", "config_hash": "by hand", "bag": "rsros.bag", "color_topic": ROS_COLOR,
+         "bag_frames": "3"}
+    assert ep.scene.seed == episode_seed("rsros")
+    np.testing.assert_allclose(ep.joints, expected["joints"].astype(np.float32))
+    assert ep.table_collision.tolist() == [True, False, True]
+
+
+def test_joint_names_are_defined_once():
+    from lapp_data import rosbag_source
+    from lapp_data.episode import schema
+    from lapp_sim import xarm7
+
+    assert xarm7.JOINT_NAMES is schema.JOINT_NAMES and rosbag_source.JOINT_NAMES is schema.JOINT_NAMES
 
 
 # --- --color-topic, resume --------------------------------------------------------------------

@@ -21,6 +21,7 @@ import yaml
 
 pytest.importorskip("rosbags")
 
+from lapp_sim.real_episodes import RealEpisodeConfig
 from pipelines import ingest_real
 from pipelines.build_shards import find_episodes
 from tests.killing import ENV, kill_at_random_point, leftovers, run_stage, stage, tree_digest
@@ -173,9 +174,9 @@ def test_the_config_hash_never_reads_a_csv_outside(tmp_path):
     outside = _outside_csv(tmp_path, src)
     _point_csv_at(src, str(outside))
     (recording,) = [r for r in ingest_real.discover(src)[0] if r.name == "bad"]
-    before = ingest_real.episode_config_hash(recording, ingest_real.Options())
+    before = ingest_real.episode_config_hash(recording, RealEpisodeConfig())
     outside.write_text("changed\n")
-    assert ingest_real.episode_config_hash(recording, ingest_real.Options()) == before
+    assert ingest_real.episode_config_hash(recording, RealEpisodeConfig()) == before
 
 
 @pytest.mark.parametrize("layout", ["subfolder", "symlink inside"])

@@ -13,19 +13,19 @@ differ in layout. The package has one module per job:
   cheap resume check;
 - ``mcap_records``: the MCAP record parser the reader runs on;
 - ``reader``: ``read_episode`` (strict: a defect raises ``EpisodeError`` naming the file and
-  the channel/field) and ``is_complete_episode``.
+  the channel/field), ``is_complete_episode`` and ``read_producer``.
 
 Import from here (``from lapp_data.episode import EpisodeWriter``); the modules are the
 layout, these names the interface.
 """
 
 from lapp_data.episode.contacts import ContactColumns, Contacts, ContactTable
-from lapp_data.episode.reader import is_complete_episode, read_episode
+from lapp_data.episode.reader import is_complete_episode, read_episode, read_producer
 from lapp_data.episode.schema import EPISODE_SCHEMA_VERSION
 from lapp_data.episode.types import Episode, EpisodeError, EpisodeImage, ImageFormat
 from lapp_data.episode.writer import EpisodeWriter
 
 __all__ = [
     "ContactColumns", "ContactTable", "Contacts", "EPISODE_SCHEMA_VERSION", "Episode", "EpisodeError", "EpisodeImage",
-    "EpisodeWriter", "ImageFormat", "is_complete_episode", "read_episode",
+    "EpisodeWriter", "ImageFormat", "is_complete_episode", "read_episode", "read_producer",
 ]

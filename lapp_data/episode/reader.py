@@ -1,4 +1,5 @@
-"""Reading episodes: ``read_episode`` (whole and strict) and ``is_complete_episode`` (cheap).
+"""Reading episodes: ``read_episode`` (whole and strict), ``is_complete_episode`` and
+``read_producer`` (cheap, for resume decisions).
 
 Reads are strict. A truncated file, a missing record or a label that does not match the
 scene raises ``EpisodeError`` naming the file and the channel/field, instead of becoming a
@@ -17,7 +18,6 @@ from typing import Any
 
 import numpy as np
 
-from lapp_data.episode.value_checks import all_finite_numbers, first_bad_row
 from lapp_data.episode.contacts import ContactError, check_contacts
 from lapp_data.episode.mcap_records import CorruptRecord, DataSection, data_section, indexed_metadata_names
 from lapp_data.episode.schema import (
@@ -25,6 +25,7 @@ from lapp_data.episode.schema import (
     TOPIC_CALIBRATION, TOPIC_COLOR, TOPIC_CONTACTS, TOPIC_JOINT_STATES, TOPIC_TF, camera_from_messages,
 )
 from lapp_data.episode.types import Episode, EpisodeError, EpisodeImage
+from lapp_data.episode.value_checks import all_finite_numbers, first_bad_row
 from lapp_data.scene import CameraSpec, SceneSpec
 from lapp_data.specs import SpecError
 
@@ -41,6 +42,22 @@ def is_complete_episode(path: Path) -> bool:
     except (OSError, EpisodeError, CorruptRecord, struct.error, UnicodeDecodeError):
         return False
     return names is not None and SCENE_METADATA in names and PRODUCER_METADATA in names
+
+
+def read_producer(path: Path) -> dict[str, str] | None:
+    """The ``producer`` metadata of an episode file, without decoding its messages; None when
+    the file is missing, unreadable or has none. Resumable stages compare its ``stage`` and
+    ``config_hash`` with their own before they trust (or remove) an existing episode."""
+    from mcap.reader import SeekingReader
+
+    try:
+        with open(path, "rb") as stream:
+            for record in SeekingReader(stream).iter_metadata():
+                if record.name == PRODUCER_METADATA:
+                    return dict(record.metadata)
+    except Exception:  # unreadable: the caller treats the file as stale
+        return None
+    return None
 
 
 def _read_metadata(records: list[tuple[str, dict[str, str]]], path: Path) -> tuple[SceneSpec, dict[str, str]]:
@@ -272,4 +289,4 @@ def read_episode(path: Path) -> Episode:
                    images=images, **_read_states(states, len(scene.objects), path))
 
 
-__all__ = ["is_complete_episode", "read_episode"]
+__all__ = ["is_complete_episode", "read_episode", "read_producer"]

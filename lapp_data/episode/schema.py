@@ -56,7 +56,11 @@ TOPIC_ENTITIES = "/scene/entities"
 WORLD_FRAME = "world"
 CAMERA_FRAME = "camera_color_optical_frame"
 JOINT_NAMES: tuple[str, ...] = tuple(f"joint{i}" for i in range(1, 8))
+"""The xArm7's joints in chain order: the one definition (the URDF, the bag reader and every
+joint-state message use these names)."""
 IMAGE_FORMATS = ("png", "jpeg")
+IMAGE_MAGIC = {"png": b"\x89PNG\r\n\x1a\n", "jpeg": b"\xff\xd8\xff"}
+"""How each image format's bytes begin: the writer refuses data that does not match its format."""
 
 NS_PER_S = 1_000_000_000
 STATE_TIME_OFFSET_S = 1000
@@ -190,7 +194,8 @@ def camera_from_messages(calib: CameraCalibration, transform: FrameTransform | N
 
 __all__ = [
     "CAMERA_FRAME", "CHANNELS", "CONTACTS_JSON_SCHEMA", "ChannelDef", "EPISODE_SCHEMA_VERSION", "IMAGE_FORMATS",
-    "JOINT_NAMES", "JOINT_STATE_JSON_SCHEMA", "PRODUCER_METADATA", "SCENE_METADATA", "TOPIC_CALIBRATION",
-    "TOPIC_COLOR", "TOPIC_CONTACTS", "TOPIC_ENTITIES", "TOPIC_JOINT_STATES", "TOPIC_TF", "WORLD_FRAME",
+    "IMAGE_MAGIC", "JOINT_NAMES", "JOINT_STATE_JSON_SCHEMA", "PRODUCER_METADATA", "SCENE_METADATA",
+    "TOPIC_CALIBRATION", "TOPIC_COLOR", "TOPIC_CONTACTS", "TOPIC_ENTITIES", "TOPIC_JOINT_STATES", "TOPIC_TF",
+    "WORLD_FRAME",
     "calibration_message", "camera_from_messages", "camera_transform_message", "image_time_ns", "state_time_ns",
 ]

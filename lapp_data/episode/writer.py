@@ -18,15 +18,14 @@ import numpy as np
 
 from lapp_data.episode.contacts import ContactColumns, ContactError, Contacts, ContactTable, contact_rows
 from lapp_data.episode.schema import (
-    CAMERA_FRAME, CHANNELS, EPISODE_SCHEMA_VERSION, IMAGE_FORMATS, JOINT_NAMES, PRODUCER_METADATA, SCENE_METADATA,
-    TOPIC_CALIBRATION, TOPIC_COLOR, TOPIC_CONTACTS, TOPIC_ENTITIES, TOPIC_JOINT_STATES, TOPIC_TF, WORLD_FRAME,
-    calibration_message, camera_transform_message, image_time_ns, state_time_ns,
+    CAMERA_FRAME, CHANNELS, EPISODE_SCHEMA_VERSION, IMAGE_FORMATS, IMAGE_MAGIC, JOINT_NAMES, PRODUCER_METADATA,
+    SCENE_METADATA, TOPIC_CALIBRATION, TOPIC_COLOR, TOPIC_CONTACTS, TOPIC_ENTITIES, TOPIC_JOINT_STATES, TOPIC_TF,
+    WORLD_FRAME, calibration_message, camera_transform_message, image_time_ns, state_time_ns,
 )
 from lapp_data.episode.types import EpisodeError, ImageFormat
 from lapp_data.files import partial_path
 from lapp_data.scene import CameraSpec, SceneSpec
 
-_MAGIC = {"png": b"\x89PNG\r\n\x1a\n", "jpeg": b"\xff\xd8\xff"}
 _REQUIRED_PRODUCER_KEYS = ("version", "stage", "config_hash")
 _MAX_UINT32 = 2**32 - 1
 _MAX_UINT64 = 2**64 - 1
@@ -165,7 +164,7 @@ class EpisodeWriter:
         if not isinstance(data, (bytes, bytearray, memoryview)):
             raise EpisodeError(f"{where}: data must be the encoded image bytes, got {type(data).__name__}")
         data = bytes(data)
-        if not data.startswith(_MAGIC[fmt]):
+        if not data.startswith(IMAGE_MAGIC[fmt]):
             raise EpisodeError(f"{where}: data is not a {fmt} image (bad magic bytes {data[:8]!r})")
         camera = self.scene.camera if camera is None else camera
         if not isinstance(camera, CameraSpec):

@@ -1,0 +1,207 @@
+"""One real recording -> one MCAP episode: a RealSense bag plus its hand-made label file.
+
+The twin of ``lapp_sim.episodes.make_episode``, and the unit of work of
+``pipelines.ingest_real``; it lives here so that a notebook or another pipeline can make a
+single real episode without the command line. It is in ``lapp_sim`` although nothing is
+simulated, because a real scene is described in the simulator's terms: the object catalog
+checks the categories, and what the recording does not measure (the table, the camera pose,
+the robot's home) is the simulator's nominal scene (see ``datasets/README.md``, "What a real
+episode contains, and what is nominal").
+
+Bad input raises ``SpecError`` (``RealEpisodeError``, ``BagError``, ``EpisodeError`` or a
+label-file error) naming the file and the field, and then nothing is written.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import logging
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from lapp_data.colours import colour_rgb
+from lapp_data.episode import ContactTable, EpisodeWriter
+from lapp_data.episode.schema import JOINT_NAMES
+from lapp_data.real_labels import RealLabels, joint_csv_path, load_labels, read_joint_csv
+from lapp_data.rosbag_source import CameraInfo, RosbagSource
+from lapp_data.scene import CameraSpec, ObjectSpec, Pose, RobotSpec, SceneSpec, TableSpec
+from lapp_data.specs import SpecError
+from lapp_sim.catalog import get_category
+from lapp_sim.geometry import yaw_quat
+from lapp_sim.scene_sampler import SamplerConfig
+from lapp_sim.urdf import urdf_sha256
+from lapp_sim.xarm7 import HOME
+
+log = logging.getLogger(__name__)
+
+NOMINAL_TABLE_RGB = (0.5, 0.5, 0.5)
+"""The real table's colour is not measured; a neutral grey (the images show the real one)."""
+
+
+class RealEpisodeError(SpecError):
+    """A recording or its labels cannot make an episode; the message names the file and the field."""
+
+
+@dataclass(frozen=True)
+class Recording:
+    """One input episode: its bag (file or ROS 2 folder) and label file."""
+
+    name: str
+    bag: Path
+    labels: Path
+
+
+@dataclass(frozen=True)
+class RealEpisodeConfig:
+    """Which topics of the bag to read; None: detect them."""
+
+    color_topic: str | None = None
+    camera_info_topic: str | None = None
+
+    def record(self) -> dict[str, str | None]:
+        """The options that change an episode's content (they enter its config hash)."""
+        return {"color_topic": self.color_topic, "camera_info_topic": self.camera_info_topic}
+
+
+@dataclass(frozen=True)
+class RealEpisodeResult:
+    path: Path
+    n_frames: int
+    n_states: int
+
+
+@dataclass(frozen=True)
+class _JointStates:
+    q: np.ndarray
+    """S x 7 float64, radians."""
+    where: list[str]
+    """Per state, where it came from (for error messages)."""
+    timestamps_ns: list[int | None]
+    """Per state, its log time (None: the episode default)."""
+    source: str
+    """The producer's ``joint_states`` record."""
+
+
+def episode_seed(name: str) -> int:
+    """A stable 31-bit seed from the episode name."""
+    return int.from_bytes(hashlib.sha256(name.encode("utf-8")).digest()[:4], "big") & 0x7FFFFFFF
+
+
+def real_scene(name: str, labels: RealLabels, camera_info: CameraInfo) -> SceneSpec:
+    """The SceneSpec of real episode ``name``: what the labels measure, the nominal scene for the rest."""
+    nominal = SamplerConfig()
+    objects = []
+    for obj in labels.objects:
+        pose = None if obj.pose is None else Pose(obj.pose.position, yaw_quat(obj.pose.yaw))
+        objects.append(ObjectSpec(category=obj.category, instance=0, colour=obj.colour, rgb=colour_rgb(obj.colour),
+                                  pose=pose))
+    if labels.camera_pose is not None:
+        camera_pose = Pose(labels.camera_pose.position, labels.camera_pose.orientation)
+    else:
+        cam = nominal.camera
+        camera_pose = CameraSpec.look_at(cam.eye, cam.target, cam.vertical_fov_deg, camera_info.width,
+                                         camera_info.height).pose
+    camera = CameraSpec(width=camera_info.width, height=camera_info.height, fx=camera_info.fx, fy=camera_info.fy,
+                        cx=camera_info.cx, cy=camera_info.cy, pose=camera_pose)
+    home = labels.home if labels.home is not None else tuple(float(v) for v in HOME)
+    return SceneSpec(
+        source="real", seed=episode_seed(name),
+        robot=RobotSpec(name="xarm7", urdf_sha256=urdf_sha256(), base_pose=Pose((0.0, 0.0, 0.0)), home=home),
+        table=TableSpec(size=nominal.table_size, pose=Pose(nominal.table_centre), rgb=NOMINAL_TABLE_RGB),
+        floor=None, objects=tuple(objects), camera=camera, lighting=None, render_split="real")
+
+
+def _check_categories(labels: RealLabels, label_name: str) -> None:
+    for index, obj in enumerate(labels.objects):
+        try:
+            get_category(obj.category)
+        except ValueError as exc:
+            raise RealEpisodeError(f"{label_name}: objects[{index}].category: {exc}") from None
+
+
+def _joint_states(labels: RealLabels, csv_joints: tuple[np.ndarray, list[str]] | None,
+                  bag: RosbagSource) -> _JointStates:
+    """The states' joints: from the CSV when the labels name one, else from the bag's topic."""
+    if csv_joints is not None:
+        q, where = csv_joints
+        return _JointStates(q, where, [None] * len(q), f"joint_states.csv {labels.joint_states.csv}")
+    topic = labels.joint_states.topic
+    records = bag.joint_states(topic)
+    q = np.asarray([r.position for r in records], dtype=np.float64).reshape(-1, len(JOINT_NAMES))
+    return _JointStates(q, [f"{bag.name}: {topic} message {r.index}: position" for r in records],
+                        [r.timestamp_ns for r in records], f"joint_states.topic {topic} of {bag.name}")
+
+
+def make_real_episode(recording: Recording, path: Path, config: RealEpisodeConfig,
+                      producer: dict[str, str]) -> RealEpisodeResult:
+    """Write the episode of ``recording`` to ``path``.
+
+    ``producer`` is the stage's provenance (``version``, ``stage``, ``config_hash``, ...);
+    what was read from the bag (its name, the label file, the topics, the joint source and
+    the bag's frame count) is added to it.
+    """
+    labels = load_labels(recording.labels)
+    label_name = recording.labels.name
+    _check_categories(labels, label_name)  # before opening a possibly huge bag
+    csv_path = joint_csv_path(recording.labels, labels)
+    csv_joints = None if csv_path is None else read_joint_csv(csv_path, label_name)
+
+    with RosbagSource(recording.bag) as bag:
+        color_topic = bag.detect_color_topic(config.color_topic)
+        info_topic = bag.detect_camera_info_topic(color_topic, config.camera_info_topic)
+        camera_info = bag.camera_info(info_topic)
+        if any(c != 0.0 for c in camera_info.distortion):
+            log.warning("%s: %s has %s distortion %s; it is ignored (episodes store pinhole intrinsics only)",
+                        bag.name, info_topic, camera_info.distortion_model or "unnamed",
+                        [round(c, 5) for c in camera_info.distortion])
+        joints = _joint_states(labels, csv_joints, bag)
+        if len(joints.q) != labels.num_states:
+            raise RealEpisodeError(f"{label_name}: contacts: {labels.num_states} row(s), one per joint state, but "
+                                   f"{joints.source} has {len(joints.q)} joint state(s)")
+        _check_finite(joints)
+
+        n_frames = bag.message_count(color_topic)
+        if n_frames == 0:
+            raise RealEpisodeError(f"{bag.name}: {color_topic}: no colour frames")
+        keep = None
+        if labels.frames != "all":
+            for k, index in enumerate(labels.frames):
+                if index >= n_frames:
+                    raise RealEpisodeError(f"{label_name}: frames[{k}]: frame {index} out of range: {color_topic} "
+                                           f"of {bag.name} has {n_frames} frames")
+            keep = set(labels.frames)
+
+        scene = real_scene(recording.name, labels, camera_info)
+        producer = {**producer, "bag": bag.name, "labels": label_name, "color_topic": color_topic,
+                    "camera_info_topic": info_topic, "joint_states": joints.source, "bag_frames": str(n_frames)}
+        written = 0
+        with EpisodeWriter(path, scene, producer) as writer:
+            for frame in bag.iter_color_frames(color_topic, keep):
+                if (frame.width, frame.height) != (camera_info.width, camera_info.height):
+                    raise RealEpisodeError(f"{bag.name}: {color_topic} frame {frame.index}: image is "
+                                           f"{frame.width}x{frame.height} but {info_topic} says "
+                                           f"{camera_info.width}x{camera_info.height}")
+                writer.write_image(frame.data, frame.format, timestamp_ns=frame.timestamp_ns)
+                written += 1
+            expected = n_frames if keep is None else len(keep)
+            if written != expected:
+                raise RealEpisodeError(f"{bag.name}: {color_topic}: the bag index lists {n_frames} frames but "
+                                       f"{written} of the {expected} wanted were read: truncated bag?")
+            writer.write_states(joints.q, ContactTable(object_collision=labels.contacts, object_distance=None,
+                                                       table_collision=labels.table_flags(), table_distance=None),
+                                timestamps_ns=joints.timestamps_ns)
+    return RealEpisodeResult(path=Path(path), n_frames=written, n_states=len(joints.q))
+
+
+def _check_finite(joints: _JointStates) -> None:
+    bad = np.argwhere(~np.isfinite(joints.q))
+    if bad.size:
+        state, joint = (int(v) for v in bad[0])
+        raise RealEpisodeError(f"{joints.where[state]}: {JOINT_NAMES[joint]}: joint value must be finite, "
+                               f"got {joints.q[state, joint]}")
+
+
+__all__ = ["NOMINAL_TABLE_RGB", "RealEpisodeConfig", "RealEpisodeError", "RealEpisodeResult", "Recording",
+           "episode_seed", "make_real_episode", "real_scene"]
