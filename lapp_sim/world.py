@@ -52,11 +52,6 @@ class ContactLabels:
     table_distance: np.ndarray  # B float32
     self_collision: np.ndarray | None = None  # B bool, when asked for
 
-    @property
-    def any_collision(self) -> np.ndarray:
-        """``y`` of the data contract: the state touches any object or the table."""
-        return self.object_collision.any(axis=1) | self.table_collision
-
 
 @dataclass(frozen=True)
 class DistanceGradients:
@@ -318,6 +313,3 @@ class World:
         zeros = [0.0] * N_JOINTS
         jac, _ = pb.calculateJacobian(self.robot, link, list(local), joints, zeros, zeros, physicsClientId=self.client)
         return np.asarray(point[7]) @ np.asarray(jac)
-
-    def object_poses(self) -> list[tuple[tuple[float, ...], tuple[float, ...]]]:
-        return [pb.getBasePositionAndOrientation(b, physicsClientId=self.client) for b in self.objects]

@@ -317,12 +317,6 @@ class LacoCollision:
                              f"{image.dtype}")
         return cls(model.condition(image, prompt, chunk_size=chunk_size), prompt=prompt, **kwargs)
 
-    @classmethod
-    def from_scene(cls, model: LacoModel, spec: SceneSpec, prompt: str, world: World | None = None,
-                   **kwargs) -> LacoCollision:
-        """Render the scene's camera image (robot at home, as in the dataset) and condition on it."""
-        return cls.from_model(model, scene_image(spec, world), prompt, **kwargs)
-
     def _count(self, q) -> np.ndarray:
         q = check_joints(q)
         self.calls += 1
