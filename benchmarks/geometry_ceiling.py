@@ -22,16 +22,14 @@ model's mean test accuracy over n = 0..4 / that of "always free".
 from __future__ import annotations
 
 import argparse
-import glob
-import json
 import time
 
 import numpy as np
-import pyarrow as pa
-import pyarrow.parquet as pq
 import torch
 from scipy.spatial.transform import Rotation
 
+from lapp_data.columns import KeyIndex, as_numpy, combined, fixed_size_rows, list_column, offsets, positions_in
+from lapp_data.dataset import LappDataset
 from lapp_model.kinematic_features import KinematicChain, LinkPoints
 from lapp_model.metrics import grouped_metrics
 from lapp_sim.catalog import get_category
@@ -40,49 +38,47 @@ from lapp_sim.xarm7 import DH_A, DH_ALPHA, DH_D, TOOL_LENGTH
 MAX_OBJECTS = 5
 
 
-def read(shards: str, kind: str, columns: list[str]) -> dict:
-    paths = sorted(glob.glob(f"{shards}/{kind}-*.parquet"))
-    if not paths:
-        raise SystemExit(f"geometry_ceiling: no {kind}-*.parquet in {shards}")
-    return pa.concat_tables([pq.read_table(p, columns=columns) for p in paths]).to_pydict()
-
-
-def pair_features(shards: str):
+def pair_features(dataset: LappDataset):
     """Per (state, object slot): link points in the object frame, bounds, category one-hot;
-    the per-object label; and which slots hold an object."""
-    scenes = read(shards, "scenes", ["scene_id", "split", "scene_json"])
-    specs = {s: json.loads(j)["objects"] for s, j in zip(scenes["scene_id"], scenes["scene_json"])}
-    categories = sorted({o["category"] for objs in specs.values() for o in objs})
-    states = read(shards, "states", ["scene_id", "state_id", "joints", "object_collision"])
+    the per-object label; and which slots hold an object. Also each state's split and a
+    (scene, state id) -> row lookup."""
+    scenes = dataset.scenes(columns=["scene_id", "split"])
+    scene_ids = combined(scenes, "scene_id")
+    specs = dict(dataset.scene_specs())
+    categories = sorted({o.category for spec in specs.values() for o in spec.objects})
+    states = dataset.states(columns=["scene_id", "state_id", "joints", "object_collision"])
     chain = KinematicChain(d=tuple(DH_D), a=tuple(DH_A), alpha=tuple(DH_ALPHA), tool_length=TOOL_LENGTH,
                            subdivisions=3)
-    joints = torch.tensor(np.asarray(states["joints"]), dtype=torch.float64)
+    joints = torch.from_numpy(fixed_size_rows(states, "joints").astype(np.float64))
     points = LinkPoints(chain)(joints).reshape(len(joints), -1, 3).numpy()
     n_states, n_points = points.shape[:2]
     width = 3 * n_points + 6 + len(categories)
     features = np.zeros((n_states, MAX_OBJECTS, width), np.float32)
     labels = np.zeros((n_states, MAX_OBJECTS), np.float32)
     present = np.zeros((n_states, MAX_OBJECTS), bool)
-    scene_ids = np.asarray(states["scene_id"], dtype=object)
+    n_flags, flags = list_column(states, "object_collision")
+    first_flag = offsets(n_flags)[:-1]
+    state_scene = as_numpy(states, "scene_id")
     bounds_of: dict[tuple, np.ndarray] = {}
-    order = np.argsort(scene_ids, kind="stable")
-    scene_of, starts = np.unique(scene_ids[order], return_index=True)
+    order = np.argsort(state_scene, kind="stable")
+    scene_of, starts = np.unique(state_scene[order], return_index=True)
     for sid, rows in zip(scene_of, np.split(order, starts[1:])):
-        for j, obj in enumerate(specs[sid][:MAX_OBJECTS]):
-            key = (obj["category"], obj["instance"], obj["scale"])
+        for j, obj in enumerate(specs[sid].objects[:MAX_OBJECTS]):
+            key = (obj.category, obj.instance, obj.scale)
             if key not in bounds_of:
-                bounds_of[key] = get_category(obj["category"]).build(obj["instance"]).scaled(obj["scale"]).bounds()
-            rot = Rotation.from_quat(obj["pose"]["orientation"]).as_matrix()
-            local = (points[rows] - np.asarray(obj["pose"]["position"])) @ rot  # world -> object frame
+                bounds_of[key] = get_category(obj.category).build(obj.instance).scaled(obj.scale).bounds()
+            rot = Rotation.from_quat(obj.pose.orientation).as_matrix()
+            local = (points[rows] - np.asarray(obj.pose.position)) @ rot  # world -> object frame
             features[rows, j, :3 * n_points] = local.reshape(len(rows), -1)
             features[rows, j, 3 * n_points:3 * n_points + 6] = bounds_of[key].ravel()
-            features[rows, j, 3 * n_points + 6 + categories.index(obj["category"])] = 1.0
-            labels[rows, j] = [c[j] for c in (states["object_collision"][r] for r in rows)]
+            features[rows, j, 3 * n_points + 6 + categories.index(obj.category)] = 1.0
+            labels[rows, j] = flags[first_flag[rows] + j]
             present[rows, j] = True
-    split = dict(zip(scenes["scene_id"], scenes["split"]))
-    state_split = np.array([split[s] for s in scene_ids])
-    row_of = {(s, int(i)): r for r, (s, i) in enumerate(zip(states["scene_id"], states["state_id"]))}
-    return features, labels, present, state_split, row_of, split
+    split = as_numpy(scenes, "split")
+    state_split = split[positions_in(states.column("scene_id"), scene_ids)]
+    state_rows = KeyIndex(positions_in(states.column("scene_id"), scene_ids),
+                          as_numpy(states, "state_id").astype(np.int64))
+    return features, labels, present, state_split, state_rows, scene_ids, split
 
 
 def train(features, labels, present, train_rows, steps: int, seed: int) -> torch.nn.Module:
@@ -113,24 +109,30 @@ def main(argv=None) -> None:
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args(argv)
     start = time.perf_counter()
-    features, labels, present, state_split, row_of, split = pair_features(args.shards)
+    dataset = LappDataset.open(args.shards)
+    features, labels, present, state_split, state_rows, scene_ids, split = pair_features(dataset)
     net = train(features, labels, present, np.nonzero(state_split == "train")[0], args.steps, args.seed)
     with torch.no_grad():
         touches = (net(torch.from_numpy(features)).squeeze(-1) > 0).numpy() & present
-    samples = read(args.shards, "samples", ["scene_id", "state_id", "prompt_kind", "allowed", "n_conditioned", "y_l"])
-    rows = np.array([row_of[(s, int(i))] for s, i in zip(samples["scene_id"], samples["state_id"])])
+    samples = dataset.samples(columns=["scene_id", "state_id", "prompt_kind", "allowed", "n_conditioned", "y_l"])
+    sample_scene = positions_in(samples.column("scene_id"), scene_ids)
+    rows = state_rows.rows(sample_scene, as_numpy(samples, "state_id").astype(np.int64))
+    if (rows < 0).any():
+        raise SystemExit(f"geometry_ceiling: {int((rows < 0).sum())} samples refer to a missing state")
+    n_allowed, allowed_objects = list_column(samples, "allowed")
+    owner = np.repeat(np.arange(len(rows)), n_allowed)
+    slot = allowed_objects < MAX_OBJECTS
     allowed = np.zeros((len(rows), MAX_OBJECTS), bool)
-    for k, objs in enumerate(samples["allowed"]):
-        allowed[k, [j for j in objs if j < MAX_OBJECTS]] = True
-    y_l = np.asarray(samples["y_l"], bool)
+    allowed[owner[slot], allowed_objects[slot]] = True
+    y_l = as_numpy(samples, "y_l").astype(bool)
     from_objects = ((labels[rows] > 0.5) & present[rows] & ~allowed).any(axis=1)
     mismatched = int((from_objects != y_l).sum())
     if mismatched:
         raise SystemExit(f"geometry_ceiling: {mismatched} samples' y_l disagree with their states' per-object labels")
     pred = (touches[rows] & ~allowed).any(axis=1)
-    kind = np.asarray(samples["prompt_kind"], dtype=object)
-    sample_split = np.array([split[s] for s in samples["scene_id"]])
-    n = np.asarray(samples["n_conditioned"])
+    kind = as_numpy(samples, "prompt_kind")
+    sample_split = split[sample_scene]
+    n = as_numpy(samples, "n_conditioned").astype(np.int64)
     means = {}
     for want in ("val", "test"):
         keep = (kind == "default") & (sample_split == want)

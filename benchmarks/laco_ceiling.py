@@ -20,14 +20,13 @@ Prints validation accuracy / balanced accuracy per ``n_conditioned`` for both, t
 from __future__ import annotations
 
 import argparse
-import json
 import time
 
 import numpy as np
-import pyarrow.parquet as pq
 import torch
 import yaml
 
+from lapp_data.scene import SceneSpec
 from lapp_model.backbones import TextEncoderSpec, build_text_encoder
 from lapp_model.data import ContextDataset, collate_contexts
 from lapp_model.metrics import grouped_metrics
@@ -41,16 +40,16 @@ COLLISION_WEIGHT = 3.0
 def object_tokens(scene_json: dict[str, str], image_scene: list[str]) -> torch.Tensor:
     """``(n_images, MAX_OBJECTS, 7 + n_categories)`` ground-truth object tokens, from the
     scene specs the shard index already holds."""
-    specs = {sid: json.loads(scene_json[sid]) for sid in set(image_scene)}
-    categories = sorted({o["category"] for s in specs.values() for o in s["objects"]})
+    specs = {sid: SceneSpec.from_json(scene_json[sid], f"scene {sid}") for sid in set(image_scene)}
+    categories = sorted({o.category for s in specs.values() for o in s.objects})
     out = np.zeros((len(image_scene), MAX_OBJECTS, 7 + len(categories)), np.float32)
     out[:, :, :3] = (5.0, 5.0, -5.0)  # absent objects: far below the table
     for i, sid in enumerate(image_scene):
-        for j, obj in enumerate(specs[sid]["objects"][:MAX_OBJECTS]):
-            out[i, j, :3] = obj["pose"]["position"]
-            out[i, j, 3] = obj.get("scale", 1.0)
-            out[i, j, 4:7] = obj["rgb"]
-            out[i, j, 7 + categories.index(obj["category"])] = 1.0
+        for j, obj in enumerate(specs[sid].objects[:MAX_OBJECTS]):
+            out[i, j, :3] = obj.pose.position
+            out[i, j, 3] = obj.scale
+            out[i, j, 4:7] = obj.rgb
+            out[i, j, 7 + categories.index(obj.category)] = 1.0
     return torch.from_numpy(out)
 
 

@@ -81,10 +81,6 @@ class LappDataset:
                                    f"(shard k of every table holds the scenes of scenes-k)")
         return cls(root, manifest, shards)
 
-    @property
-    def n_shards(self) -> int:
-        return len(self.shards["scenes"])
-
     @cached_property
     def scene_splits(self) -> SceneSplits:
         tables = [read_shard(s, ["scene_id", "split"]) for s in self.shards["scenes"]]

@@ -21,6 +21,7 @@ from tqdm import tqdm
 
 from lapp_data.cli import user_errors
 from lapp_data.files import write_bytes_atomic, write_json_atomic
+from lapp_data.splits import CATEGORY_RENDER_SPLIT, CATEGORY_SPLITS
 
 log = logging.getLogger("pipelines.preview")
 
@@ -35,7 +36,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     parser.add_argument("--seed", type=int, default=0, help="base seed (default 0)")
     parser.add_argument("--scenes", type=int, default=6, help="number of scenes (default 6)")
     parser.add_argument("--out", type=Path, default=Path("preview.png"), help="PNG to write (default preview.png)")
-    parser.add_argument("--split", choices=("train", "held_out", "real_twin"), default="train",
+    parser.add_argument("--split", choices=CATEGORY_SPLITS, default="train",
                         help="object category split to sample from (default train)")
     parser.add_argument("--held-out-instances", action="store_true", help="draw held-out instance ids")
     parser.add_argument("--columns", type=int, default=3, help="tiles per row (default 3)")
@@ -56,7 +57,7 @@ def main(argv=None) -> int:
     from lapp_sim.render import contact_sheet, object_labels, preview_tile, render_spec
     from lapp_sim.scene_sampler import SamplerConfig, SceneSampler
 
-    config = SamplerConfig(category_split=args.split, split_name=args.split,
+    config = SamplerConfig(category_split=args.split, split_name=CATEGORY_RENDER_SPLIT[args.split],
                            held_out_instances=args.held_out_instances)
     sampler = SceneSampler(config)
     specs, renderings = [], []

@@ -37,6 +37,7 @@ from lapp_data.cli import UserInputError, user_errors
 from lapp_data.episode import EpisodeError, read_episode
 from lapp_data.files import remove_dead_leftovers, tmp_path
 from lapp_data.specs import from_dict, to_dict
+from lapp_data.splits import SIM_RENDER_SPLITS
 from pipelines.common import config_hash, load_yaml_config, producer_info, write_json_atomic
 
 log = logging.getLogger("pipelines.sim_render")
@@ -106,7 +107,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", type=Path, required=True)
     parser.add_argument("--workers", type=positive, default=1)
-    parser.add_argument("--split", choices=["train", "unseen_instance", "unseen_class", "twin"])
+    parser.add_argument("--split", choices=SIM_RENDER_SPLITS)
     parser.add_argument("--frames-per-scene", type=positive)
     parser.add_argument("--states-per-scene", type=positive,
                         help="joint states per scene (configurations.n_states; the paper: about 40)")

@@ -9,15 +9,16 @@ import sys
 from pathlib import Path
 
 import numpy as np
-import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
+from lapp_data.dataset import DatasetError
 from planning.collision import GroundTruthCollision
 from planning.evaluate import judge
 from planning.physics import execute_path
-from planning.problems import TASKS, ProblemGenerator, SceneSource, scenes_from_shards
+from planning.problems import TASKS, ProblemGenerator, ProblemScenes, scenes_from_shards
 from planning.recording import ENTITY_PATHS
+from tests.test_dataset import write_dataset
 
 RERUN = Path(sys.executable).with_name("rerun")
 
@@ -36,7 +37,7 @@ def test_problems_are_seeded_blocked_and_valid(task):
     np.testing.assert_array_equal(p.start, again.start)
     np.testing.assert_array_equal(p.goal, again.goal)
     assert p.scene.to_json() == again.scene.to_json() and p.prompt == again.prompt
-    assert p.scene.split.startswith("test")
+    assert p.scene.render_split == "unseen_class"
     with GroundTruthCollision(p.scene, "", allowed=()) as everything:
         ends = everything.distances(np.stack([p.start, p.goal]))
         straight = everything.world.query(np.linspace(p.start, p.goal, 60))
@@ -67,17 +68,15 @@ def test_push_success_needs_the_physics_push():
 
 
 def test_scenes_from_a_shard_directory(tmp_path):
-    sampled = [SceneSource().get(seed)[1] for seed in (11, 12, 13)]
-    table = pa.table({"scene_id": ["a", "b", "c"], "split": ["train", "test_unseen_class", "test"],
-                      "scene_json": [s.to_json() for s in sampled]})
-    pq.write_table(table, tmp_path / "scenes-00000.parquet")
+    sampled = [ProblemScenes().get(seed)[1] for seed in (11, 12, 13)]
+    write_dataset(tmp_path, list(zip(["a", "b", "c"], ["train", "test_unseen_class", "test"], sampled)))
     scenes = scenes_from_shards(tmp_path)
     assert [sid for sid, _ in scenes] == ["b", "c"]
-    source = SceneSource(scenes, shard_dir=tmp_path)
+    source = ProblemScenes(scenes, shard_dir=tmp_path)
     p = ProblemGenerator("reach_nolang", seed=0, scenes=source).problem(0)
     assert p.scene_id in {"b", "c"}
     assert source.image(p.scene_id) is None  # no images table here: the planner renders the scene
-    with pytest.raises(FileNotFoundError, match="scenes-"):
+    with pytest.raises(DatasetError, match="manifest.json: cannot read the dataset manifest"):
         scenes_from_shards(tmp_path / "missing")
 
 

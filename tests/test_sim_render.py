@@ -52,7 +52,7 @@ def test_held_out_splits_draw_the_right_objects(tmp_path):
     assert _run(tmp_path / "i", "--split", "unseen_instance") == 0
     for path in (tmp_path / "c").glob("*.mcap"):
         scene = read_episode(path).scene
-        assert scene.split == "unseen_class"
+        assert scene.render_split == "unseen_class"
         assert all(get_category(o.category).split == "held_out" for o in scene.objects)
     for path in (tmp_path / "i").glob("*.mcap"):
         scene = read_episode(path).scene

@@ -9,14 +9,13 @@ for training scenes), ids at or above it are held out for the unseen-instance te
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Callable, Literal, Optional
+from typing import Callable, Optional
 
 import numpy as np
 
 from lapp_data.colours import COLOUR_NAMES
+from lapp_data.splits import CategorySplit
 from lapp_sim.geometry import ObjectGeometry
-
-CategorySplit = Literal["train", "held_out", "real_twin"]
 
 HELD_OUT_INSTANCE_START = 1_000_000
 """Instance ids >= this are held-out instances; ids in [0, this) are seen instances."""

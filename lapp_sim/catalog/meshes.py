@@ -30,8 +30,9 @@ from pathlib import Path
 import numpy as np
 
 from lapp_data.colours import COLOUR_NAMES
+from lapp_data.splits import CategorySplit
 from lapp_sim.catalog import decompose
-from lapp_sim.catalog.base import BuildFn, Category, CategorySplit
+from lapp_sim.catalog.base import BuildFn, Category
 from lapp_sim.catalog.hull_cache import cached_parts
 from lapp_sim.catalog.obj_io import read_obj
 from lapp_sim.catalog.shapes import convex, fit_to_size, sphere

@@ -23,7 +23,8 @@ from typing import Callable
 import numpy as np
 
 from lapp_data.colours import COLOUR_NAMES
-from lapp_sim.catalog.base import Category, CategorySplit
+from lapp_data.splits import CategorySplit
+from lapp_sim.catalog.base import Category
 from lapp_sim.catalog.shapes import (
     ALONG_X,
     ALONG_Y,

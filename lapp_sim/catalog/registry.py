@@ -12,12 +12,13 @@ import dataclasses
 from functools import partial
 from typing import Iterable
 
-from lapp_sim.catalog.base import Category, CategorySplit
+from lapp_data.splits import CATEGORY_SPLITS, CategorySplit
+from lapp_sim.catalog.base import Category
 from lapp_sim.catalog.meshes import mesh_categories, mug_variant
 from lapp_sim.catalog.procedural import procedural_categories
 from lapp_sim.catalog.ycb import ycb_categories
 
-SPLITS: tuple[CategorySplit, ...] = ("train", "held_out", "real_twin")
+SPLITS: tuple[CategorySplit, ...] = CATEGORY_SPLITS
 
 MIN_PHRASES = 2
 """Each category needs at least this many synonyms and this many descriptions."""
