@@ -284,6 +284,10 @@ def _sigmoid(x: np.ndarray) -> np.ndarray:
 
 # -- LACO --------------------------------------------------------------------------------------
 
+LACO_CONSTRAINTS = ("prob", "logit")
+"""LACO's TrajOpt row (``LacoCollision.constraint``)."""
+
+
 class LacoCollision:
     """An exported LACO model conditioned on one (image, prompt) (see the module docstring).
 
@@ -298,8 +302,9 @@ class LacoCollision:
                  constraint: str = "prob"):
         if not 0.0 < threshold < 1.0:
             raise ValueError(f"LacoCollision.threshold must be in (0, 1); got {threshold}")
-        if constraint not in ("prob", "logit"):
-            raise ValueError(f"LacoCollision.constraint must be 'prob' or 'logit'; got {constraint!r}")
+        if constraint not in LACO_CONSTRAINTS:
+            raise ValueError(f"LacoCollision.constraint must be one of {', '.join(LACO_CONSTRAINTS)}; got "
+                             f"{constraint!r}")
         self.predictor = predictor
         self.prompt = prompt
         self.threshold = float(threshold)

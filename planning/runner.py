@@ -28,7 +28,7 @@ import numpy as np
 from lapp_data.cli import UserInputError
 from lapp_data.files import partial_path, write_bytes_atomic, write_text_atomic
 from lapp_sim.ompl_space import OMPL_PLANNERS
-from planning.collision import GroundTruthCollision, GroundTruthConfig, LacoCollision, scene_image
+from planning.collision import LACO_CONSTRAINTS, GroundTruthCollision, GroundTruthConfig, LacoCollision, scene_image
 from planning.evaluate import JudgeConfig, judge
 from planning.journal import Journal, json_default, lock_output
 from planning.ompl_planner import OmplPlanner, OmplPlannerConfig
@@ -59,7 +59,6 @@ class PlanningInputError(UserInputError):
     """A task, planner, collision function, model or scene folder that a run cannot use."""
 
 
-LACO_CONSTRAINTS = ("prob", "logit")
 RESUME_NEUTRAL_FIELDS = ("problems", "workers")
 """``RunConfig`` fields that cannot change any problem's row: a rerun that changes only these
 keeps the finished rows (more problems plan only the new ones, fewer keep the first ones)."""
