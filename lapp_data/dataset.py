@@ -141,6 +141,9 @@ class LappDataset:
 def read_manifest(root: Path) -> Manifest:
     """A dataset folder's manifest, strictly typed (``DatasetError`` naming the field otherwise)."""
     path = root / MANIFEST
+    if not path.exists():
+        raise DatasetError(f"{path}: missing, so {root} is not a dataset folder (pipelines.build_shards writes "
+                           f"{MANIFEST} beside the scenes-*, images-*, states-* and samples-*.parquet shards)")
     try:
         data = json.loads(path.read_text())
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
@@ -162,7 +165,7 @@ def _checked_shard(root: Path, entry) -> Shard:
         metadata = pq.read_metadata(path)
         schema = metadata.schema.to_arrow_schema()
     except (OSError, pa.ArrowException) as exc:
-        raise DatasetError(f"{path}: unreadable Parquet shard ({exc})") from exc
+        raise DatasetError(f"{path}: unreadable Parquet shard ({_one_line(exc)})") from exc
     check_schema(entry.table, schema, path)
     if metadata.num_rows != entry.rows:
         raise DatasetError(f"{path}: {metadata.num_rows} rows, {MANIFEST} says {entry.rows}")
@@ -174,7 +177,12 @@ def read_shard(shard: Shard, columns: Sequence[str], filters=None) -> pa.Table:
     try:
         return pq.read_table(shard.path, columns=list(columns), filters=filters)
     except (OSError, pa.ArrowException) as exc:
-        raise DatasetError(f"{shard.path}: unreadable Parquet shard ({' '.join(str(exc).split())})") from exc
+        raise DatasetError(f"{shard.path}: unreadable Parquet shard ({_one_line(exc)})") from exc
+
+
+def _one_line(exc: BaseException) -> str:
+    """An exception's message on one line (pyarrow's span several)."""
+    return " ".join(str(exc).split())
 
 
 __all__ = ["DatasetError", "LappDataset", "SceneSplits", "Shard", "read_manifest", "read_shard"]

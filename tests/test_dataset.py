@@ -139,8 +139,12 @@ def test_a_wrong_manifest_field_is_one_error_naming_it(copy_of, edit, message):
 
 
 def test_opening_checks_the_files_the_manifest_lists(copy_of, tmp_path):
-    with pytest.raises(DatasetError, match="cannot read the dataset manifest"):
+    with pytest.raises(DatasetError, match="nothing here/manifest.json: missing, so .* is not a dataset folder"):
         LappDataset.open(tmp_path / "nothing here")
+    (tmp_path / "bad").mkdir()
+    (tmp_path / "bad" / MANIFEST).write_text("{")
+    with pytest.raises(DatasetError, match="cannot read the dataset manifest"):
+        LappDataset.open(tmp_path / "bad")
     (copy_of / "states-00002.parquet").unlink()
     with pytest.raises(DatasetError, match="states-00002.parquet: listed in the manifest but missing"):
         LappDataset.open(copy_of)

@@ -76,7 +76,7 @@ def test_scenes_from_a_shard_directory(tmp_path):
     p = ProblemGenerator("reach_nolang", seed=0, scenes=source).problem(0)
     assert p.scene_id in {"b", "c"}
     assert source.image(p.scene_id) is None  # no images table here: the planner renders the scene
-    with pytest.raises(DatasetError, match="manifest.json: cannot read the dataset manifest"):
+    with pytest.raises(DatasetError, match="manifest.json: missing, so .* is not a dataset folder .*scenes-"):
         scenes_from_shards(tmp_path / "missing")
 
 
