@@ -17,6 +17,7 @@ import json
 import os
 import re
 import shutil
+import threading
 from pathlib import Path
 
 _PID_SUFFIX = re.compile(r"(?:\.partial|\.tmp|\.old)-(\d+)$")
@@ -62,9 +63,13 @@ def partial_path(path: Path) -> Path:
 
 
 def tmp_path(path: Path) -> Path:
-    """A hidden per-process temporary name beside ``path`` for an atomic replace."""
+    """A hidden temporary name beside ``path``, unique to this process and thread.
+
+    The thread id keeps two threads of one process from sharing (and tearing) one temporary
+    file; the process id stays last so ``writer_pid`` can tell a dead writer's leftover.
+    """
     path = Path(path)
-    return path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    return path.with_name(f".{path.name}.t{threading.get_ident()}.tmp-{os.getpid()}")
 
 
 def remove_dead_leftovers(folder: Path, pattern: str = "*") -> list[Path]:

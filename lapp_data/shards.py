@@ -192,14 +192,6 @@ def shard_tables(rows: Sequence[SceneRows]) -> dict[str, pa.Table]:
             "states": _states_table(rows), "samples": _samples_table(rows)}
 
 
-def file_sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
-
-
 def write_table(table: pa.Table, path: Path, name: str, compression: str) -> None:
     """Write one shard file; the caller places it atomically (the whole build is staged)."""
     pq.write_table(table, path, compression=compression, row_group_size=ROW_GROUP_ROWS[name],

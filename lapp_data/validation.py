@@ -31,6 +31,7 @@ import pyarrow.parquet as pq
 
 from lapp_data import columns
 from lapp_data.episode.schema import IMAGE_FORMATS
+from lapp_data.files import sha256_file
 from lapp_data.language import PromptError, Vocabulary, allowed_objects, parse_prompt
 from lapp_data.manifest import MANIFEST, SHARD_NAME
 from lapp_data.scene import SceneSpec
@@ -42,7 +43,7 @@ from lapp_data.shard_schema import (
     ShardSchemaError,
     check_schema,
 )
-from lapp_data.shards import ShardConfig, assign_split, file_sha256
+from lapp_data.shards import ShardConfig, assign_split
 from lapp_data.specs import SpecError, from_dict
 
 MAX_REPORTED = 50
@@ -245,7 +246,7 @@ def _check_shard_indices(shards: list[Shard], report: ValidationReport) -> None:
 
 
 def _check_file(shard: Shard, entry: dict, report: ValidationReport) -> bool:
-    if file_sha256(shard.path) != entry["sha256"]:
+    if sha256_file(shard.path) != entry["sha256"]:
         report.error(f"{shard.name}: sha256 differs from {MANIFEST} (file changed or corrupt)")
         return False
     try:

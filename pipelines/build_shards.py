@@ -39,9 +39,9 @@ from tqdm import tqdm
 
 from lapp_data.cli import UserInputError, user_errors
 from lapp_data.episode import EpisodeError, read_episode
-from lapp_data.files import pid_alive, remove_dead_leftovers, writer_pid
+from lapp_data.files import pid_alive, remove_dead_leftovers, sha256_file, writer_pid
 from lapp_data.shard_schema import TABLES
-from lapp_data.shards import DatasetStats, ShardConfig, episode_rows, file_sha256, manifest, shard_tables, write_table
+from lapp_data.shards import DatasetStats, ShardConfig, episode_rows, manifest, shard_tables, write_table
 from lapp_data.specs import SpecError, from_dict
 from pipelines.common import load_yaml_config, producer_info, write_json_atomic
 
@@ -248,7 +248,7 @@ def build(episode_dirs: list[Path], out: Path, config: ShardConfig, workers: int
         for name, table in shard_tables(buffer).items():
             path = staging / f"{name}-{index:05d}.parquet"
             write_table(table, path, name, config.compression)
-            shards.append({"table": name, "path": path.name, "rows": table.num_rows, "sha256": file_sha256(path)})
+            shards.append({"table": name, "path": path.name, "rows": table.num_rows, "sha256": sha256_file(path)})
         buffer.clear()
 
     try:

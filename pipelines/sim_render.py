@@ -48,7 +48,7 @@ PER_RUN_FIELDS = ("scenes_rendered", "scenes_kept", "scenes_replaced", "seconds"
 """Summary fields about this run rather than the folder: they differ between an uninterrupted
 run and a resumed one (timings, and which episodes this run made)."""
 
-LEFTOVER_PATTERNS = ("sim-*.mcap.partial-*", f".{SUMMARY_NAME}.tmp-*")
+LEFTOVER_PATTERNS = ("sim-*.mcap.partial-*", f".{SUMMARY_NAME}.*tmp-*")
 """What a killed run of this stage leaves (an episode or the summary being written); only
 these names are cleaned up, and only once their writer process is gone."""
 

@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from lapp_data.cli import UserInputError
-from lapp_data.files import partial_path, write_bytes_atomic, write_text_atomic
+from lapp_data.files import partial_path, sha256_file, write_bytes_atomic, write_text_atomic
 from lapp_sim.ompl_space import OMPL_PLANNERS
 from planning.collision import LACO_CONSTRAINTS, GroundTruthCollision, GroundTruthConfig, LacoCollision, scene_image
 from planning.evaluate import JudgeConfig, judge
@@ -115,7 +115,7 @@ def config_key(cfg: RunConfig, task: str, planner: str, collision: str) -> str:
     settings = {k: v for k, v in config_dict(cfg).items() if k not in RESUME_NEUTRAL_FIELDS}
     data = dict(settings=settings, task=task, planner=planner, collision=collision,
                 model=_file_digest(Path(cfg.model) / "config.json") if cfg.model else None,
-                scenes=_shards_digest(Path(cfg.scenes)) if cfg.scenes else None)
+                scenes=_file_digest(Path(cfg.scenes) / "manifest.json") if cfg.scenes else None)  # the card lists every shard's sha256
     return hashlib.sha256(json.dumps(data, sort_keys=True).encode()).hexdigest()[:KEY_HEX_DIGITS]
 
 
@@ -123,16 +123,7 @@ KEY_HEX_DIGITS = 16
 
 
 def _file_digest(path: Path) -> str | None:
-    return hashlib.sha256(path.read_bytes()).hexdigest() if path.is_file() else None
-
-
-def _shards_digest(folder: Path) -> str | None:
-    """The dataset card's digest (it lists every shard's sha256); without one, the scene shards' names and sizes."""
-    card = _file_digest(folder / "manifest.json")
-    if card is not None:
-        return card
-    listing = sorted((p.name, p.stat().st_size) for p in folder.glob("scenes-*.parquet"))
-    return hashlib.sha256(json.dumps(listing).encode()).hexdigest()
+    return sha256_file(path) if path.is_file() else None
 
 
 # -- one job ------------------------------------------------------------------------------------

@@ -254,7 +254,7 @@ def test_bunny_decomposition_is_cached_and_read_back(monkeypatch):
     source = meshes.SOURCES["bunny"]
     first = meshes.source_hulls(source)
     entries = list((cache_root / hull_cache.CACHE_KIND).glob("bunny-*.npz"))
-    assert len(entries) == 1 and not list(cache_root.rglob("*.tmp"))
+    assert len(entries) == 1 and not list(cache_root.rglob(".*.tmp-*"))
 
     def fail(*args, **kwargs):
         raise AssertionError("decomposition ran again instead of reading the cache")
@@ -306,7 +306,7 @@ def test_hull_cache_recovers_from_corruption_and_concurrent_writers(tmp_path, mo
         t.join()
     assert len(results) == 8 and all(np.array_equal(r[0], parts[0]) for r in results)
     path = hull_cache.cache_path(source, "r1")
-    assert path.is_file() and not list(path.parent.glob("*.tmp"))
+    assert path.is_file() and not list(path.parent.glob(".*.tmp-*"))
 
     calls.clear()
     assert np.array_equal(hull_cache.cached_parts(source, "r1", compute)[0], parts[0]) and not calls

@@ -19,7 +19,8 @@ import pyarrow.compute as pc
 import pyarrow.parquet as pq
 import pytest
 
-from lapp_data.shards import DatasetStats, file_sha256
+from lapp_data.files import sha256_file
+from lapp_data.shards import DatasetStats
 from lapp_data.validation import validate_dataset
 from pipelines import build_shards, validate
 from tests.killing import run_stage, stage
@@ -65,7 +66,7 @@ def _rewrite_shard(root: Path, name: str, table: pa.Table) -> None:
     card = _card(root)
     for entry in card["shards"]:
         if entry["path"] == name:
-            entry["sha256"], entry["rows"] = file_sha256(root / name), table.num_rows
+            entry["sha256"], entry["rows"] = sha256_file(root / name), table.num_rows
     _write_card(root, card)
 
 

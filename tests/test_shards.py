@@ -191,10 +191,10 @@ def test_validate_catches_tampered_labels(dataset, tmp_path):
     pq.write_table(table, path)
     assert validate.main([str(bad)]) == 1  # checksum mismatch
     card = json.loads((bad / "manifest.json").read_text())
-    from lapp_data.shards import file_sha256
+    from lapp_data.files import sha256_file
     for entry in card["shards"]:
         if entry["path"] == path.name:
-            entry["sha256"] = file_sha256(path)
+            entry["sha256"] = sha256_file(path)
     (bad / "manifest.json").write_text(json.dumps(card))
     from lapp_data.validation import validate_dataset
     report = validate_dataset(bad, VOCAB)

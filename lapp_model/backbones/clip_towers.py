@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import contextlib
 import functools
-import hashlib
 import logging
 import os
 from pathlib import Path
@@ -26,14 +25,15 @@ from typing import Any
 import torch
 from torch import nn
 
+from lapp_data.files import sha256_file
 from lapp_model.backbones.base import ImageEncoder, TextEncoder
 from lapp_model.backbones.specs import (
+    _SCRATCH_IMAGE_DEFAULTS,
+    _SCRATCH_TEXT_DEFAULTS,
     BackboneConfigError,
     BackboneLoadError,
     ImageEncoderSpec,
     TextEncoderSpec,
-    _SCRATCH_IMAGE_DEFAULTS,
-    _SCRATCH_TEXT_DEFAULTS,
 )
 from lapp_model.backbones.weights import ResolvedWeights, resolve_open_clip_weights
 
@@ -153,7 +153,7 @@ def _simple_tokenizer():
 def _bpe_sha256() -> str:
     from open_clip.tokenizer import default_bpe
 
-    return hashlib.sha256(Path(default_bpe()).read_bytes()).hexdigest()
+    return sha256_file(Path(default_bpe()))
 
 
 class OpenClipImageEncoder(ImageEncoder):

@@ -15,7 +15,6 @@ from __future__ import annotations
 import hashlib
 import io
 import logging
-import threading
 import zipfile
 from pathlib import Path
 from typing import Callable
@@ -29,10 +28,6 @@ log = logging.getLogger(__name__)
 
 CACHE_KIND = "convex_parts"
 """Sub-directory of the LAPP cache holding these entries."""
-
-_WRITE_LOCK = threading.Lock()
-"""Two threads writing at once would share one temporary file (named by the process)."""
-
 
 def cache_path(source: Path, recipe: str) -> Path:
     """Where the parts derived from ``source`` by ``recipe`` are stored."""
@@ -62,8 +57,7 @@ def _write(path: Path, recipe: str, parts: list[np.ndarray]) -> None:
     arrays = {f"part_{i}": np.asarray(p, dtype=np.float64) for i, p in enumerate(parts)}
     buffer = io.BytesIO()
     np.savez(buffer, recipe=np.array(recipe), count=np.array(len(parts)), **arrays)
-    with _WRITE_LOCK:
-        write_bytes_atomic(path, buffer.getvalue())
+    write_bytes_atomic(path, buffer.getvalue())
 
 
 def cached_parts(source: Path, recipe: str, compute: Callable[[], list[np.ndarray]]) -> list[np.ndarray]:
