@@ -27,9 +27,8 @@ from lapp_data.splits import (
     SIM_RENDER_SPLITS,
     SIM_TEST_SPLITS,
 )
-from pipelines import build_shards
 from tests.conftest import make_scene
-from tests.test_shards import write_test_episodes
+from tests.test_shards import build_test_dataset
 
 SCENES_PER_SHARD = 3
 
@@ -73,15 +72,7 @@ def write_dataset(folder: Path, scenes: Sequence[tuple[str, str, SceneSpec]],
 @pytest.fixture(scope="module")
 def dataset(tmp_path_factory) -> Path:
     """9 train-render and 3 held-out-class scenes, 3 scenes per shard: shard indices 0..3."""
-    root = tmp_path_factory.mktemp("dataset")
-    write_test_episodes(root / "sim_train", 9)
-    write_test_episodes(root / "sim_unseen_class", 3, split="unseen_class", category_split="held_out", seed=1)
-    config = root / "shards.yaml"
-    config.write_text(f"scenes_per_shard: {SCENES_PER_SHARD}\n")
-    out = root / "shards"
-    assert build_shards.main(["--episodes", str(root / "sim_train"), str(root / "sim_unseen_class"),
-                              "--out", str(out), "--config", str(config)]) == 0
-    return out
+    return build_test_dataset(tmp_path_factory.mktemp("dataset"), 9, 3, SCENES_PER_SHARD)
 
 
 @pytest.fixture()

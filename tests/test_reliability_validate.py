@@ -22,9 +22,9 @@ import pytest
 from lapp_data.files import sha256_file
 from lapp_data.shards import DatasetStats
 from lapp_data.validation import validate_dataset
-from pipelines import build_shards, validate
+from pipelines import validate
 from tests.killing import run_stage, stage
-from tests.test_shards import VOCAB, write_test_episodes
+from tests.test_shards import VOCAB, build_test_dataset
 
 SCENES_PER_SHARD = 2
 
@@ -32,15 +32,7 @@ SCENES_PER_SHARD = 2
 @pytest.fixture(scope="module")
 def tiny_dataset(tmp_path_factory) -> Path:
     """3 train-render scenes and 1 held-out-class scene, 2 scenes per shard: shard indices 0 and 1."""
-    root = tmp_path_factory.mktemp("validate")
-    write_test_episodes(root / "sim_train", 3)
-    write_test_episodes(root / "sim_unseen_class", 1, split="unseen_class", category_split="held_out", seed=1)
-    config = root / "shards.yaml"
-    config.write_text(f"scenes_per_shard: {SCENES_PER_SHARD}\n")
-    out = root / "shards"
-    assert build_shards.main(["--episodes", str(root / "sim_train"), str(root / "sim_unseen_class"),
-                              "--out", str(out), "--config", str(config)]) == 0
-    return out
+    return build_test_dataset(tmp_path_factory.mktemp("validate"), 3, 1, SCENES_PER_SHARD)
 
 
 def _card(root: Path) -> dict:

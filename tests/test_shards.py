@@ -53,6 +53,19 @@ def write_test_episodes(out: Path, n: int, split: str = "train", category_split:
     return paths
 
 
+def build_test_dataset(root: Path, n_train: int, n_unseen_class: int, scenes_per_shard: int) -> Path:
+    """``root/shards`` built by build_shards from small train-render and held-out-class episodes."""
+    write_test_episodes(root / "sim_train", n_train)
+    write_test_episodes(root / "sim_unseen_class", n_unseen_class, split="unseen_class", category_split="held_out",
+                        seed=1)
+    config = root / "shards.yaml"
+    config.write_text(f"scenes_per_shard: {scenes_per_shard}\n")
+    out = root / "shards"
+    assert build_shards.main(["--episodes", str(root / "sim_train"), str(root / "sim_unseen_class"),
+                              "--out", str(out), "--config", str(config)]) == 0
+    return out
+
+
 @pytest.fixture(scope="module")
 def episode_dirs(tmp_path_factory):
     root = tmp_path_factory.mktemp("episodes")
