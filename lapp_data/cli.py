@@ -23,6 +23,11 @@ class UserInputError(Exception):
     """
 
 
+def one_line(exc: BaseException) -> str:
+    """An exception's message on one line (pyarrow's and others' span several)."""
+    return " ".join(str(exc).split())
+
+
 def _is_user_error(exc: BaseException) -> bool:
     # OSError: a path that is missing, not a folder, unwritable, or a full disk; its message names the path.
     return isinstance(exc, (UserInputError, OSError))

@@ -27,7 +27,7 @@ import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
-from lapp_data.cli import UserInputError
+from lapp_data.cli import UserInputError, one_line
 from lapp_data.columns import as_numpy, combined
 from lapp_data.manifest import MANIFEST, Manifest, TableName
 from lapp_data.scene import SceneSpec
@@ -165,7 +165,7 @@ def _checked_shard(root: Path, entry) -> Shard:
         metadata = pq.read_metadata(path)
         schema = metadata.schema.to_arrow_schema()
     except (OSError, pa.ArrowException) as exc:
-        raise DatasetError(f"{path}: unreadable Parquet shard ({_one_line(exc)})") from exc
+        raise DatasetError(f"{path}: unreadable Parquet shard ({one_line(exc)})") from exc
     check_schema(entry.table, schema, path)
     if metadata.num_rows != entry.rows:
         raise DatasetError(f"{path}: {metadata.num_rows} rows, {MANIFEST} says {entry.rows}")
@@ -177,12 +177,7 @@ def read_shard(shard: Shard, columns: Sequence[str], filters=None) -> pa.Table:
     try:
         return pq.read_table(shard.path, columns=list(columns), filters=filters)
     except (OSError, pa.ArrowException) as exc:
-        raise DatasetError(f"{shard.path}: unreadable Parquet shard ({_one_line(exc)})") from exc
-
-
-def _one_line(exc: BaseException) -> str:
-    """An exception's message on one line (pyarrow's span several)."""
-    return " ".join(str(exc).split())
+        raise DatasetError(f"{shard.path}: unreadable Parquet shard ({one_line(exc)})") from exc
 
 
 __all__ = ["DatasetError", "LappDataset", "SceneSplits", "Shard", "read_manifest", "read_shard"]

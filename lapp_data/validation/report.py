@@ -40,11 +40,6 @@ class ValidationReport:
         return self.n_errors == 0
 
 
-def one_line(exc: BaseException) -> str:
-    """An exception's message on one line (pyarrow's span several)."""
-    return " ".join(str(exc).split())
-
-
 def type_name(value: object) -> str:
     return {dict: "object", list: "list", str: "string", bool: "boolean", type(None): "null"}.get(
         type(value), type(value).__name__)

@@ -12,11 +12,12 @@ import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
+from lapp_data.cli import one_line
 from lapp_data.files import sha256_file
 from lapp_data.manifest import MANIFEST
 from lapp_data.shard_schema import SCHEMAS, ShardSchemaError, check_schema
 from lapp_data.validation.manifest_checks import Shard
-from lapp_data.validation.report import ValidationReport, one_line
+from lapp_data.validation.report import ValidationReport
 
 NULLABLE_LIST_ELEMENTS = ("object_distance",)
 """List columns whose elements may be unknown; every other list holds no nulls."""
