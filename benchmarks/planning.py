@@ -48,8 +48,10 @@ os.environ.setdefault("RERUN_ANALYTICS", "0")
 
 from planning.collision import ConstraintValues, GroundTruthCollision, GroundTruthConfig, LacoCollision
 from planning.problems import TASKS, ProblemGenerator
+from planning.results import success_table, summarise
 from planning.robot import RobotModel
-from planning.runner import RunConfig, run_matrix, success_table, summarise
+from planning.run_config import RunConfig
+from planning.runner import run_matrix
 from planning.trajopt import TrajOpt
 
 IMAGE_TOKENS, IMAGE_DIM = 197, 768

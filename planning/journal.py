@@ -5,7 +5,7 @@ problem, ``{"key", "index", "row", "problem"}``, appended and fsynced the moment
 done. ``results.parquet``, ``results.json``, the summary and ``problems.json`` are rebuilt from it
 at the end, so they exist only for a finished run and always agree with the journal.
 
-- ``key`` names the configuration that made the row (``runner.config_key``): a rerun keeps only
+- ``key`` names the configuration that made the row (``run_config.config_key``): a rerun keeps only
   rows of its own key and plans the rest; a row of another configuration is never reused.
 - A rerun starts by dropping what it will not keep: rows of another key or of problems beyond
   ``--problems``, failed rows (planned again: a fixed environment may let them pass), rows whose

@@ -11,7 +11,7 @@ Joint space, seeding, the stop condition and simplification are ``lapp_sim.ompl_
 same as the dataset's configuration sampling: OMPL's seed generator is re-seeded (``ompl_seed``
 of ``seed``) right before each planner is built, and planning stops after ``max_iterations``
 planner iterations, never after a wall-clock budget. The same seed, start and goal give the same
-path in any process, whatever was planned before; ``planning.runner`` seeds each problem from its
+path in any process, whatever was planned before; ``planning.solve`` seeds each problem from its
 id, so a resumed run plans a problem exactly as an uninterrupted one.
 """
 

@@ -29,8 +29,10 @@ os.environ.setdefault("RERUN_ANALYTICS", "0")
 from lapp_data.cli import user_errors
 from lapp_data.files import write_text_atomic
 from planning.problems import TASKS
+from planning.results import success_table, summarise, versions, write_json_strict
 from planning.run import add_common_arguments, config_from_args
-from planning.runner import PLANNERS, _write_json, run_matrix, success_table, summarise, versions
+from planning.run_config import PLANNERS
+from planning.runner import run_matrix
 
 
 @user_errors
@@ -65,10 +67,10 @@ def main(argv: list[str] | None = None) -> int:
     metrics["wall_time_s"] = wall
     metrics["problems_per_task"] = cfg.problems
     metrics["seed"] = cfg.seed
-    _write_json(metrics_path, metrics)
+    write_json_strict(metrics_path, metrics)
     write_text_atomic(args.out / "success_table.md", success_table(summaries))
-    _write_json(args.out / "run.json", dict(argv=sys.argv[1:] if argv is None else argv, versions=versions(),
-                                            wall_time_s=wall))
+    write_json_strict(args.out / "run.json", dict(argv=sys.argv[1:] if argv is None else argv, versions=versions(),
+                                                  wall_time_s=wall))
     sys.stdout.write(success_table(summaries))
     sys.stdout.write(f"wall time {wall:.1f} s\n")
     return 0

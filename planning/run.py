@@ -28,8 +28,11 @@ os.environ.setdefault("RERUN_ANALYTICS", "0")
 
 from lapp_data.cli import user_errors
 from lapp_data.specs import SpecError, from_dict, to_dict
+from planning.collision import LACO_CONSTRAINTS
 from planning.problems import TASKS
-from planning.runner import COLLISIONS, LACO_CONSTRAINTS, PLANNERS, RunConfig, run_matrix, success_table, summarise
+from planning.results import success_table, summarise
+from planning.run_config import COLLISIONS, PLANNERS, RunConfig
+from planning.runner import run_matrix
 
 CLI_FIELDS = (
     # (argparse dest, RunConfig field, flag): a flag overrides the --config file only when given

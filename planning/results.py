@@ -1,0 +1,114 @@
+"""What a run writes from its rows: result files, the summary, the success table, package versions.
+
+Its own module because two writers share it: ``planning.runner`` rebuilds each combination's
+files from its journal, and ``planning.plan_eval`` writes the matrix's metrics and table from
+the same summaries. Every JSON file is strict (NaN and inf become null): DVC reads the metrics.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from lapp_data.files import write_bytes_atomic, write_text_atomic
+from planning.journal import Journal, json_default
+from planning.run_config import RunConfig, config_dict
+
+PAPER_SUCCESS = {"reach_nolang": "7/10", "reach_1lang": "8/10", "push_1lang": "9/10"}
+"""LAPP-TrajOpt with LACO in the paper (table "success rates of LAPP-TrajOpt")."""
+
+
+def write_combo_outputs(journal: Journal, cfg: RunConfig, task: str, planner: str, kind: str, flat: bool) -> list[dict]:
+    """Results, summary, table and config of one combo, rebuilt from its journal."""
+    d = journal.folder
+    entries = journal.entries()
+    rows = [e.row for e in entries]
+    write_results(d, rows)
+    summary = summarise(rows, task, planner, kind)
+    summary["generation_errors"] = [dict(task=task, index=e.index, error=e.row["reason"]) for e in entries
+                                    if e.row["status"] == "generation_error"]
+    write_json_strict(d / "summary.json", summary)
+    write_text_atomic(d / "success_table.md", success_table([summary]))
+    write_json_strict(d / "config.json", dict(run=config_dict(cfg), task=task, planner=planner, collision=kind,
+                                             key=journal.key, versions=versions()))
+    if flat:
+        write_json_strict(d / "problems.json", [e.problem for e in entries if e.problem is not None])
+    return rows
+
+
+def write_results(d: Path, rows: list[dict]) -> None:
+    """``results.parquet`` (with the paths and iteration logs) and ``results.json`` (the same rows)."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    d.mkdir(parents=True, exist_ok=True)
+    write_json_strict(d / "results.json", rows)
+    if rows:
+        sink = pa.BufferOutputStream()
+        pq.write_table(pa.Table.from_pylist(rows), sink, compression="zstd")
+        write_bytes_atomic(d / "results.parquet", sink.getvalue().to_pybytes())
+
+
+def summarise(rows: list[dict], task: str, planner: str, collision: str) -> dict:
+    n = len(rows)
+    ok = sum(r["success"] for r in rows)
+    times = _finite_times([r["plan_time"] for r in rows])  # a failed row (an exception) has no plan time
+    conditioning = _finite_times([r["condition_time"] for r in rows])
+    reasons: dict[str, int] = {}
+    for r in rows:
+        if not r["success"]:
+            reasons[r["reason"]] = reasons.get(r["reason"], 0) + 1
+    return dict(task=task, planner=planner, collision=collision, problems=n, successes=int(ok),
+                success_rate=float(ok / n) if n else float("nan"),
+                planner_solved_rate=float(np.mean([r["planner_solved"] for r in rows])) if n else float("nan"),
+                median_plan_time=float(np.median(times)) if len(times) else float("nan"),
+                mean_plan_time=float(times.mean()) if len(times) else float("nan"),
+                p90_plan_time=float(np.percentile(times, 90)) if len(times) else float("nan"),
+                max_plan_time=float(times.max()) if len(times) else float("nan"),
+                median_condition_time=float(np.median(conditioning)) if len(conditioning) else float("nan"),
+                failures=reasons, paper_laco_trajopt=PAPER_SUCCESS.get(task))
+
+
+def _finite_times(values: list) -> np.ndarray:
+    times = np.array([np.nan if v is None else v for v in values], dtype=np.float64)
+    return times[np.isfinite(times)]
+
+
+def success_table(summaries: list[dict]) -> str:
+    lines = ["| task | planner | collision | success | rate | median plan time (s) | p90 (s) | paper (LACO, TrajOpt) |",
+             "|---|---|---|---|---|---|---|---|"]
+    for s in summaries:
+        lines.append(f"| {s['task']} | {s['planner']} | {s['collision']} | {s['successes']}/{s['problems']} | "
+                     f"{s['success_rate']:.0%} | {s['median_plan_time']:.3f} | {s['p90_plan_time']:.3f} | "
+                     f"{s['paper_laco_trajopt']} |")
+    return "\n".join(lines) + "\n"
+
+
+def versions() -> dict:
+    from importlib.metadata import PackageNotFoundError, version
+
+    out = {}
+    for pkg in ("cvxpy", "ecos", "rerun-sdk", "ompl", "pybullet", "torch", "numpy"):
+        try:
+            out[pkg] = version(pkg)
+        except PackageNotFoundError:
+            out[pkg] = None
+    return out
+
+
+def nan_to_null(o):
+    """NaN/inf -> None, recursively: the files stay strict JSON (DVC reads the metrics)."""
+    if isinstance(o, float):
+        return o if np.isfinite(o) else None
+    if isinstance(o, dict):
+        return {k: nan_to_null(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [nan_to_null(v) for v in o]
+    return o
+
+
+def write_json_strict(path: Path, data) -> None:
+    """Strict JSON (NaN becomes null), replaced in one rename."""
+    write_text_atomic(path, json.dumps(nan_to_null(data), indent=2, default=json_default, allow_nan=False) + "\n")

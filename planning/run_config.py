@@ -1,0 +1,92 @@
+"""A planning run's settings (``RunConfig``), their checks, and the key a result row is filed under.
+
+Its own module because three others read it and none should need the rest: the command lines
+build and check a ``RunConfig`` from flags and files, ``planning.solve`` plans by it, and the
+journal keeps a row only while ``config_key`` of the rerun's settings is the one the row was
+written under, so the key must depend on exactly what can change a row and nothing else.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+from lapp_data.files import sha256_file
+from lapp_sim.ompl_space import OMPL_PLANNERS
+from planning.collision import LACO_CONSTRAINTS, GroundTruthConfig
+from planning.evaluate import JudgeConfig
+from planning.ompl_planner import OmplPlannerConfig
+from planning.problems import ProblemConfig
+from planning.trajopt import TrajOptConfig
+from planning.types import check_field
+
+PLANNERS = ("trajopt", *OMPL_PLANNERS)
+COLLISIONS = ("ground_truth", "laco")
+
+RESUME_NEUTRAL_FIELDS = ("problems", "workers")
+"""``RunConfig`` fields that cannot change any problem's row: a rerun that changes only these
+keeps the finished rows (more problems plan only the new ones, fewer keep the first ones)."""
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    seed: int = 0
+    problems: int = 10
+    scenes: str | None = None
+    """Shard directory whose test-split scenes are used; None = fresh held-out-class scenes."""
+    model: str | None = None
+    """Exported LACO model directory (``lapp_model.load``): needed for ``laco``; with the ground
+    truth it only adds LACO's per-waypoint probability to the recordings."""
+    record: bool = True
+    workers: int = 1
+    torch_threads: int | None = 1
+    """Threads for LACO's forward/backward (None = torch's default). One by default: LACO's calls
+    are many and small, and with two OpenMP threads on a busy 2-core machine each op waits for a
+    descheduled thread (measured 150x slower under a concurrent training job)."""
+    trajopt: TrajOptConfig = field(default_factory=TrajOptConfig)
+    laco_trajopt: TrajOptConfig | None = None
+    """TrajOpt settings with LACO (None = ``trajopt``)."""
+    laco_constraint: str = "prob"
+    laco_threshold: float = 0.5
+    sampling: OmplPlannerConfig = field(default_factory=OmplPlannerConfig)
+    """The sampling planners' settings (``rrtconnect``, ``rrtstar``; the planner is the run's)."""
+    ground_truth: GroundTruthConfig = field(default_factory=GroundTruthConfig)
+    sampling_margin: float = 0.01
+    """Ground-truth ``margin`` (m) for sampling planners: clear between their motion checks."""
+    problem: ProblemConfig = field(default_factory=ProblemConfig)
+    judge: JudgeConfig = field(default_factory=JudgeConfig)
+
+    def __post_init__(self) -> None:
+        """The run's own ranges (the nested configs check theirs): one rule for code, files and flags."""
+        check_field(self.seed >= 0, "seed", "must be >= 0", self.seed)
+        check_field(self.problems >= 1, "problems", "must be >= 1 (problems per task)", self.problems)
+        check_field(self.workers >= 1, "workers", "must be >= 1", self.workers)
+        check_field(self.torch_threads is None or self.torch_threads >= 1, "torch_threads",
+                    "must be >= 1, or null for torch's default", self.torch_threads)
+        check_field(self.laco_constraint in LACO_CONSTRAINTS, "laco_constraint",
+                    f"must be one of {', '.join(LACO_CONSTRAINTS)}", self.laco_constraint)
+        check_field(0 < self.laco_threshold < 1, "laco_threshold", "must lie in (0, 1)", self.laco_threshold)
+        check_field(self.sampling_margin >= 0, "sampling_margin", "must be >= 0 (m)", self.sampling_margin)
+
+
+def config_dict(cfg: RunConfig) -> dict:
+    return json.loads(json.dumps(asdict(cfg), default=str))
+
+
+def config_key(cfg: RunConfig, task: str, planner: str, collision: str) -> str:
+    """What a result row depends on, hashed: every setting but ``RESUME_NEUTRAL_FIELDS``, the combo,
+    and the contents (not just the paths) of the model and the scene shards."""
+    settings = {k: v for k, v in config_dict(cfg).items() if k not in RESUME_NEUTRAL_FIELDS}
+    data = dict(settings=settings, task=task, planner=planner, collision=collision,
+                model=_file_digest(Path(cfg.model) / "config.json") if cfg.model else None,
+                scenes=_file_digest(Path(cfg.scenes) / "manifest.json") if cfg.scenes else None)  # the card lists every shard's sha256
+    return hashlib.sha256(json.dumps(data, sort_keys=True).encode()).hexdigest()[:KEY_HEX_DIGITS]
+
+
+KEY_HEX_DIGITS = 16
+
+
+def _file_digest(path: Path) -> str | None:
+    return sha256_file(path) if path.is_file() else None
