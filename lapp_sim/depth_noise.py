@@ -127,19 +127,6 @@ def _check_range(name: str, value, kind) -> tuple:
     return value[0], value[1]
 
 
-def depth_buffer_to_metres(buffer: np.ndarray, near: float, far: float) -> np.ndarray:
-    """pybullet's depth buffer (``getCameraImage``'s, in [0, 1], non-linear) -> z-depth in metres.
-
-    The buffer holds OpenGL window depth for the projection with clip planes ``near`` and
-    ``far`` (``CameraSpec.near/far``); inverting it gives the distance along the optical axis
-    (not along the pixel's ray). A buffer value of 1 (nothing hit) gives ``far``.
-    """
-    if not 0 < near < far:
-        raise ValueError(f"near/far: need 0 < near < far, got {near}, {far}")
-    zbuf = np.asarray(buffer, dtype=np.float64)
-    return far * near / (far - (far - near) * zbuf)
-
-
 def apply_depth_noise(depth_m: np.ndarray, config: DepthNoiseConfig, rng: np.random.Generator) -> np.ndarray:
     """``depth_m`` (H x W true z-depth, m) as a D435 would report it: H x W uint16 mm, 0 = no reading."""
     depth = np.asarray(depth_m, dtype=np.float32)
@@ -208,4 +195,4 @@ def _drop_patches(keep: np.ndarray, config: DepthNoiseConfig, rng: np.random.Gen
         keep[top:top + side, left:left + side] = False
 
 
-__all__ = ["MAX_DEPTH_MM", "DepthNoiseConfig", "apply_depth_noise", "depth_buffer_to_metres"]
+__all__ = ["MAX_DEPTH_MM", "DepthNoiseConfig", "apply_depth_noise"]

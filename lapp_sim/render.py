@@ -48,6 +48,7 @@ import numpy as np
 import pybullet as pb
 
 from lapp_data.files import write_bytes_atomic
+from lapp_data.point_map import CAMERA_SPEC_PIXEL_CENTRE
 from lapp_data.scene import DEFAULT_FLOOR, DEFAULT_LIGHTING, CameraSpec, LightingSpec
 
 log = logging.getLogger(__name__)
@@ -61,8 +62,8 @@ FLOOR_EXTENT = 8.0
 LIGHT_DISTANCE = 3.0
 """How far (m) along ``LightingSpec.direction`` TinyRenderer places the light for shadows."""
 
-PIXEL_CENTRE = 0.5
-"""The ``u`` (``v``) coordinate of the centre of pixel column (row) 0."""
+PIXEL_CENTRE = CAMERA_SPEC_PIXEL_CENTRE
+"""The ``u`` (``v``) coordinate of the centre of pixel column (row) 0 (``CameraSpec``'s convention)."""
 
 _GL_FROM_CV = np.diag([1.0, -1.0, -1.0, 1.0])
 
@@ -303,6 +304,19 @@ def lighting_kwargs(lighting: LightingSpec) -> dict:
                 shadow=int(bool(lighting.shadow)))
 
 
+def depth_buffer_to_metres(buffer: np.ndarray, near: float, far: float) -> np.ndarray:
+    """pybullet's depth buffer (``getCameraImage``'s, in [0, 1], non-linear) -> z-depth in metres.
+
+    The buffer holds OpenGL window depth for the projection with clip planes ``near`` and
+    ``far`` (``CameraSpec.near/far``); inverting it gives the distance along the optical axis
+    (not along the pixel's ray). A buffer value of 1 (nothing hit) gives ``far``.
+    """
+    if not 0 < near < far:
+        raise ValueError(f"near/far: need 0 < near < far, got {near}, {far}")
+    zbuf = np.asarray(buffer, dtype=np.float64)
+    return far * near / (far - (far - near) * zbuf)
+
+
 def render(world, camera: CameraSpec | None = None, lighting: LightingSpec | None = None) -> Rendering:
     """Render ``world`` with TinyRenderer; camera and light default to ``world.spec``'s."""
     camera = camera or world.spec.camera
@@ -314,9 +328,8 @@ def render(world, camera: CameraSpec | None = None, lighting: LightingSpec | Non
         renderer=pb.ER_TINY_RENDERER, physicsClientId=world.client, **lighting_kwargs(lighting))
     rgba = np.asarray(rgba, dtype=np.uint8).reshape(h, w, 4)
     seg = np.asarray(seg, dtype=np.int32).reshape(h, w)
-    zbuf = np.asarray(depth, dtype=np.float64).reshape(h, w)
-    n, f = float(camera.near), float(camera.far)
-    metric = (f * n / (f - (f - n) * zbuf)).astype(np.float32)
+    metric = depth_buffer_to_metres(np.asarray(depth).reshape(h, w), float(camera.near), float(camera.far))
+    metric = metric.astype(np.float32)
     return Rendering(rgb=np.ascontiguousarray(rgba[..., :3]), segmentation=seg, depth=metric,
                      object_ids=tuple(int(b) for b in world.objects))
 

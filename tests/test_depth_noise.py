@@ -11,7 +11,8 @@ import pytest
 
 from lapp_data.scene import CameraSpec
 from lapp_data.specs import SpecError, from_dict, to_dict
-from lapp_sim.depth_noise import DepthNoiseConfig, apply_depth_noise, depth_buffer_to_metres
+from lapp_sim.depth_noise import DepthNoiseConfig, apply_depth_noise
+from lapp_sim.render import depth_buffer_to_metres
 from tests.conftest import make_scene
 
 SHAPE = (224, 224)
