@@ -12,10 +12,12 @@ still exists.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import re
 import shutil
+import threading
 from pathlib import Path
 
 _PID_SUFFIX = re.compile(r"(?:\.partial|\.tmp|\.old)-(\d+)$")
@@ -61,9 +63,13 @@ def partial_path(path: Path) -> Path:
 
 
 def tmp_path(path: Path) -> Path:
-    """A hidden per-process temporary name beside ``path`` for an atomic replace."""
+    """A hidden temporary name beside ``path``, unique to this process and thread.
+
+    The thread id keeps two threads of one process from sharing (and tearing) one temporary
+    file; the process id stays last so ``writer_pid`` can tell a dead writer's leftover.
+    """
     path = Path(path)
-    return path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    return path.with_name(f".{path.name}.t{threading.get_ident()}.tmp-{os.getpid()}")
 
 
 def remove_dead_leftovers(folder: Path, pattern: str = "*") -> list[Path]:
@@ -117,3 +123,12 @@ def write_json_atomic(path: Path, data, **dumps_kwargs) -> None:
     """JSON (indented, trailing newline) written atomically; ``dumps_kwargs`` go to ``json.dumps``."""
     dumps_kwargs.setdefault("indent", 2)
     write_text_atomic(path, json.dumps(data, **dumps_kwargs) + "\n")
+
+
+def sha256_file(path: Path, chunk_bytes: int = 1 << 20) -> str:
+    """Hex sha256 of a file, read in chunks so a large shard or weights file is never held twice."""
+    digest = hashlib.sha256()
+    with open(path, "rb") as stream:
+        for chunk in iter(lambda: stream.read(chunk_bytes), b""):
+            digest.update(chunk)
+    return digest.hexdigest()

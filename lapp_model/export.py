@@ -31,7 +31,7 @@ from pathlib import Path
 import torch
 
 from lapp_data.cli import UserInputError
-from lapp_data.files import write_bytes_atomic, write_json_atomic
+from lapp_data.files import sha256_file, write_bytes_atomic, write_json_atomic
 from lapp_model.backbones import ImageEncoderSpec, TextEncoderSpec, spec_from_dict, spec_to_dict
 from lapp_model.kinematic_features import KinematicChain
 from lapp_model.laco import LacoConfig, LacoModel
@@ -49,7 +49,7 @@ REQUIRED_CONFIG_FIELDS = {"format": str, "version": int, "image_encoder": dict, 
 NAMES_SHOWN = 3
 """How many tensor names an error lists before it gives only the count of the rest."""
 CHECKPOINT_TYPES = (ImageEncoderSpec, TextEncoderSpec, LacoNetworkConfig, KinematicChain, LinkPixelConfig)
-"""The only classes a checkpoint may ask to build: LacoModule's hyper-parameters when it was
+"""The only classes a checkpoint may ask to build: LacoTrainingModule's hyper-parameters when it was
 made in Python (LightningCLI saves plain dicts). Everything else in our checkpoints is
 tensors, numbers, strings and containers, which ``weights_only`` allows anyway."""
 
@@ -60,10 +60,6 @@ class ModelLoadError(UserInputError, ValueError):
 
 class CheckpointError(UserInputError, ValueError):
     """A checkpoint given to ``export`` is unreadable, not ours, or asks to run code."""
-
-
-def _sha256(path: Path) -> str:
-    return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
 def _few(names: list[str]) -> str:
@@ -190,7 +186,7 @@ def _read_weights(weights: Path, config: dict) -> dict[str, torch.Tensor]:
 
     if not weights.exists():
         raise ModelLoadError(f"{weights}: missing")
-    if _sha256(weights) != config["weights_sha256"]:
+    if sha256_file(weights) != config["weights_sha256"]:
         raise ModelLoadError(f"{weights}: sha256 differs from config.json (corrupt or from another export)")
     try:
         return load_file(str(weights))
@@ -249,7 +245,7 @@ def load(path: Path | str, device: str | torch.device = "cpu") -> LacoModel:
 
 
 def fold_logit_offset(model: LacoModel, offset: float) -> None:
-    """Add a constant to the y_l logit by shifting the head's last bias (see LacoModule)."""
+    """Add a constant to the y_l logit by shifting the head's last bias (see LacoTrainingModule)."""
     last = [m for m in model.network.head_l.modules() if isinstance(m, torch.nn.Linear)][-1]
     with torch.no_grad():
         last.bias += offset
@@ -304,12 +300,12 @@ def read_checkpoint(ckpt: Path) -> dict:
 
 
 def _module_from_checkpoint(ckpt: Path):
-    from lapp_model.module import LacoModule
+    from lapp_model.module import LacoTrainingModule
 
     try:
         with torch.serialization.safe_globals(list(CHECKPOINT_TYPES)):
-            return LacoModule.load_from_checkpoint(str(ckpt), map_location="cpu", weights_only=True)
-    except (RuntimeError, ValueError, TypeError, KeyError) as exc:  # weights or hyper-parameters unlike LacoModule's
+            return LacoTrainingModule.load_from_checkpoint(str(ckpt), map_location="cpu", weights_only=True)
+    except (RuntimeError, ValueError, TypeError, KeyError) as exc:  # weights or hyper-parameters unlike ours
         raise CheckpointError(f"{ckpt}: not a LACO checkpoint of this code ({_first_sentence(exc)})") from exc
 
 
@@ -321,7 +317,7 @@ def export_checkpoint(ckpt: Path, out: Path, shards: Path | None = None) -> Path
     dm = checkpoint.get("datamodule_hyper_parameters") or {}
     shards = Path(shards or dm.get("shards", "datasets/shards"))
     manifest = shards / "manifest.json"
-    manifest_sha = _sha256(manifest) if manifest.exists() else None
+    manifest_sha = sha256_file(manifest) if manifest.exists() else None
     metrics = {key: float(value) for key, value in (checkpoint.get("lapp_val_metrics") or {}).items()}
     return export_model(module.model, out, manifest_sha, {"validation": metrics},
                         extra={"checkpoint": str(ckpt), "trained_steps": int(checkpoint.get("global_step", 0))})

@@ -37,6 +37,7 @@ from lapp_data.cli import UserInputError, user_errors
 from lapp_data.episode import EpisodeError, read_episode
 from lapp_data.files import remove_dead_leftovers, tmp_path
 from lapp_data.specs import from_dict, to_dict
+from lapp_data.splits import SIM_RENDER_SPLITS
 from pipelines.common import config_hash, load_yaml_config, producer_info, write_json_atomic
 
 log = logging.getLogger("pipelines.sim_render")
@@ -47,7 +48,7 @@ PER_RUN_FIELDS = ("scenes_rendered", "scenes_kept", "scenes_replaced", "seconds"
 """Summary fields about this run rather than the folder: they differ between an uninterrupted
 run and a resumed one (timings, and which episodes this run made)."""
 
-LEFTOVER_PATTERNS = ("sim-*.mcap.partial-*", f".{SUMMARY_NAME}.tmp-*")
+LEFTOVER_PATTERNS = ("sim-*.mcap.partial-*", f".{SUMMARY_NAME}.*tmp-*")
 """What a killed run of this stage leaves (an episode or the summary being written); only
 these names are cleaned up, and only once their writer process is gone."""
 
@@ -55,7 +56,7 @@ _STATE: dict = {}
 
 
 def _init_worker(config, seed: int, producer: dict) -> None:
-    from lapp_sim.sampler import SceneSampler
+    from lapp_sim.scene_sampler import SceneSampler
 
     _STATE.update(config=config, seed=seed, producer=producer, sampler=SceneSampler(config.sampler_config()))
 
@@ -106,7 +107,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", type=Path, required=True)
     parser.add_argument("--workers", type=positive, default=1)
-    parser.add_argument("--split", choices=["train", "unseen_instance", "unseen_class", "twin"])
+    parser.add_argument("--split", choices=SIM_RENDER_SPLITS)
     parser.add_argument("--frames-per-scene", type=positive)
     parser.add_argument("--states-per-scene", type=positive,
                         help="joint states per scene (configurations.n_states; the paper: about 40)")

@@ -10,7 +10,9 @@ configurations ``q`` (B x 7, radians) it answers:
   ground truth), which sampling planners use as their validity checker;
 - ``constraints(q)`` -> ``ConstraintValues``: rows ``g(q) <= 0`` with their joint gradients,
   which LAPP-TrajOpt linearises. LACO gives one row, ``C(o, q, l) - 0.5``; the ground truth
-  gives one row per forbidden body, ``d_safe - dist(q)``: the classic TrajOpt constraint.
+  gives rows ``d_safe - dist(q)``, the classic TrajOpt constraint: by default one per pair of
+  convex shapes (an arm link's primitive, a part of a forbidden body or the table), the
+  ``max_pairs`` closest, or one per (body, link) or per body (``GroundTruthConfig.rows``).
 
 ``GroundTruthCollision`` is the paper's "Built-In Collision" row: the allowed set comes from the
 prompt by the same language rules as the dataset labels (``lapp_data.language``), distances and
@@ -158,8 +160,6 @@ class GroundTruthCollision:
         self.body_names.append("table")
         self.links = [i for i in self.world.link_indices if i != BASE_LINK]
         """Moving links (pybullet indices: link1..link7, tool)."""
-        if self.config.rows not in ("pairs", "links", "bodies"):
-            raise ValueError(f"GroundTruthConfig.rows must be 'pairs', 'links' or 'bodies'; got {self.config.rows!r}")
         self.n_constraints = {"pairs": self.config.max_pairs, "links": len(self.bodies) * len(self.links),
                               "bodies": len(self.bodies)}[self.config.rows]
         self.calls = 0
@@ -284,6 +284,10 @@ def _sigmoid(x: np.ndarray) -> np.ndarray:
 
 # -- LACO --------------------------------------------------------------------------------------
 
+LACO_CONSTRAINTS = ("prob", "logit")
+"""LACO's TrajOpt row (``LacoCollision.constraint``)."""
+
+
 class LacoCollision:
     """An exported LACO model conditioned on one (image, prompt) (see the module docstring).
 
@@ -298,8 +302,9 @@ class LacoCollision:
                  constraint: str = "prob"):
         if not 0.0 < threshold < 1.0:
             raise ValueError(f"LacoCollision.threshold must be in (0, 1); got {threshold}")
-        if constraint not in ("prob", "logit"):
-            raise ValueError(f"LacoCollision.constraint must be 'prob' or 'logit'; got {constraint!r}")
+        if constraint not in LACO_CONSTRAINTS:
+            raise ValueError(f"LacoCollision.constraint must be one of {', '.join(LACO_CONSTRAINTS)}; got "
+                             f"{constraint!r}")
         self.predictor = predictor
         self.prompt = prompt
         self.threshold = float(threshold)
@@ -316,12 +321,6 @@ class LacoCollision:
             raise ValueError(f"LacoCollision.from_model: image must be H x W x 3 uint8; got {image.shape} "
                              f"{image.dtype}")
         return cls(model.condition(image, prompt, chunk_size=chunk_size), prompt=prompt, **kwargs)
-
-    @classmethod
-    def from_scene(cls, model: LacoModel, spec: SceneSpec, prompt: str, world: World | None = None,
-                   **kwargs) -> LacoCollision:
-        """Render the scene's camera image (robot at home, as in the dataset) and condition on it."""
-        return cls.from_model(model, scene_image(spec, world), prompt, **kwargs)
 
     def _count(self, q) -> np.ndarray:
         q = check_joints(q)

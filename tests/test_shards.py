@@ -16,7 +16,7 @@ from lapp_data.episode import Contacts, EpisodeWriter
 from lapp_data.language import allowed_objects, collision_labels, parse_prompt
 from lapp_data.prompts import PromptConfig, evaluation_prompts, training_prompts
 from lapp_sim.catalog import vocabulary
-from lapp_sim.sampler import SamplerConfig, SceneSampler
+from lapp_sim.scene_sampler import SamplerConfig, SceneSampler
 from lapp_sim.world import World
 from pipelines import build_shards, validate
 from tests.conftest import random_configs
@@ -51,6 +51,19 @@ def write_test_episodes(out: Path, n: int, split: str = "train", category_split:
                                                     float(labels.table_distance[row])))
         paths.append(path)
     return paths
+
+
+def build_test_dataset(root: Path, n_train: int, n_unseen_class: int, scenes_per_shard: int) -> Path:
+    """``root/shards`` built by build_shards from small train-render and held-out-class episodes."""
+    write_test_episodes(root / "sim_train", n_train)
+    write_test_episodes(root / "sim_unseen_class", n_unseen_class, split="unseen_class", category_split="held_out",
+                        seed=1)
+    config = root / "shards.yaml"
+    config.write_text(f"scenes_per_shard: {scenes_per_shard}\n")
+    out = root / "shards"
+    assert build_shards.main(["--episodes", str(root / "sim_train"), str(root / "sim_unseen_class"),
+                              "--out", str(out), "--config", str(config)]) == 0
+    return out
 
 
 @pytest.fixture(scope="module")
@@ -191,10 +204,10 @@ def test_validate_catches_tampered_labels(dataset, tmp_path):
     pq.write_table(table, path)
     assert validate.main([str(bad)]) == 1  # checksum mismatch
     card = json.loads((bad / "manifest.json").read_text())
-    from lapp_data.shards import file_sha256
+    from lapp_data.files import sha256_file
     for entry in card["shards"]:
         if entry["path"] == path.name:
-            entry["sha256"] = file_sha256(path)
+            entry["sha256"] = sha256_file(path)
     (bad / "manifest.json").write_text(json.dumps(card))
     from lapp_data.validation import validate_dataset
     report = validate_dataset(bad, VOCAB)
