@@ -44,7 +44,7 @@ _LINK = re.compile(r"\]\(([^)\s]+)\)")
 _DOTTED = re.compile(r"^[A-Za-z_]\w*(?:\.[A-Za-z_]\w*)+$")
 _LINE_SUFFIX = re.compile(r":\d+(?::\d+)?$")
 _BARE_MARKDOWN = re.compile(r"(?<![\w/.\-])[\w./\-]*\w\.md\b")
-"""A Markdown file named in plain prose (``see DESIGN.md``), outside backticks."""
+"""A Markdown file named in plain prose (``see CHANGES.md``), outside backticks."""
 
 
 def top_level() -> set[str]:
