@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import hashlib
 import logging
+import os
 from pathlib import Path
 from typing import Sequence
 
@@ -26,6 +27,7 @@ import torch
 from torch.utils.data import DataLoader, Dataset, WeightedRandomSampler
 
 from lapp_data.cache import cache_dir
+from lapp_data.files import tmp_path
 from lapp_model.shard_index import ShardIndex, decode_image, load_shard_index
 
 log = logging.getLogger(__name__)
@@ -147,9 +149,13 @@ class FeatureBank:
             return torch.load(path, weights_only=True)
         value = compute()
         path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_suffix(f".{np.random.randint(1 << 30)}.tmp")
-        torch.save(value, tmp)
-        tmp.replace(path)
+        tmp = tmp_path(path)  # streamed to disk (the tokens can be large), then renamed into place
+        try:
+            torch.save(value, tmp)
+            os.replace(tmp, path)
+        except BaseException:
+            tmp.unlink(missing_ok=True)
+            raise
         return value
 
     @classmethod
