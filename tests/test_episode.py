@@ -334,7 +334,7 @@ def _scene_json_without_camera_fx(name, m):
     ({"metadata": lambda name, m: None if name == "producer" else m}, "metadata producer: missing"),
     ({"metadata": _scene_json_without_camera_fx}, r"metadata scene\.camera\.fx: missing"),
     ({"metadata": lambda name, m: {**m, "episode_schema_version": "99"} if name == "producer" else m},
-     r"metadata producer\.episode_schema_version: this code reads 1, got .99."),
+     r"metadata producer\.episode_schema_version: this code reads 1, 2, got .99."),
     ({"message": _edit_json("/labels/contacts", 3, lambda b: {**b, "object_collision": b["object_collision"][:2]})},
      "/labels/contacts state 3: expected 3 object flags, got 2"),
     ({"message": _edit_json("/labels/contacts", 1, lambda b: {**b, "object_distance": [0.1]})},

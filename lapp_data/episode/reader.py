@@ -21,8 +21,9 @@ import numpy as np
 from lapp_data.episode.contacts import ContactError, check_contacts
 from lapp_data.episode.mcap_records import CorruptRecord, DataSection, data_section, indexed_metadata_names
 from lapp_data.episode.schema import (
-    CHANNELS, EPISODE_SCHEMA_VERSION, IMAGE_FORMATS, JOINT_NAMES, PRODUCER_METADATA, SCENE_METADATA,
-    TOPIC_CALIBRATION, TOPIC_COLOR, TOPIC_CONTACTS, TOPIC_JOINT_STATES, TOPIC_TF, camera_from_messages,
+    CHANNELS, IMAGE_FORMATS, JOINT_NAMES, PRODUCER_METADATA, READABLE_SCHEMA_VERSIONS, SCENE_METADATA,
+    SEGMENTATION_ROBOT, TOPIC_CALIBRATION, TOPIC_CAPTURE_JOINTS, TOPIC_COLOR, TOPIC_CONTACTS, TOPIC_DEPTH,
+    TOPIC_JOINT_STATES, TOPIC_SEGMENTATION, TOPIC_TF, camera_from_messages, raw_image_pixels,
 )
 from lapp_data.episode.types import Episode, EpisodeError, EpisodeImage
 from lapp_data.episode.value_checks import all_finite_numbers, first_bad_row
@@ -78,9 +79,9 @@ def _read_metadata(records: list[tuple[str, dict[str, str]]], path: Path) -> tup
         raise EpisodeError(f"{path}: metadata {PRODUCER_METADATA}: missing")
     producer = found[PRODUCER_METADATA]
     version = producer.get("episode_schema_version")
-    if version != str(EPISODE_SCHEMA_VERSION):
+    if version not in map(str, READABLE_SCHEMA_VERSIONS):
         raise EpisodeError(f"{path}: metadata {PRODUCER_METADATA}.episode_schema_version: this code reads "
-                           f"{EPISODE_SCHEMA_VERSION}, got {version!r}")
+                           f"{', '.join(map(str, READABLE_SCHEMA_VERSIONS))}, got {version!r}")
     return scene, producer
 
 
@@ -204,24 +205,71 @@ def _read_states(messages: list[tuple[str, int, bytes]], n_objects: int, path: P
     )
 
 
-def _read_frames(messages: list[tuple[str, int, int, bytes]], default_camera: CameraSpec, has_tf: bool,
+def _capture_joints(payload: bytes, where: str) -> tuple[np.ndarray, int]:
+    """(joints, time offset) of a capture joint-state message; joints read-only float32 like ``Episode.joints``."""
+    try:
+        msg = _JSON.decode(str(payload, "utf-8"))
+        if not isinstance(msg, dict):
+            raise _BadField(f"expected a JSON object, got {type(msg).__name__}")
+        position = _joint_position(msg)
+        if not all_finite_numbers(position):
+            raise _BadField(f"position: joints must be finite numbers, got {position!r}")
+        offset = msg.get("time_offset_ns")
+        if type(offset) is not int:
+            raise _BadField(f"time_offset_ns: expected an integer, got {offset!r}")
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise EpisodeError(f"{where}: not valid JSON ({exc})") from exc
+    except _BadField as exc:
+        raise EpisodeError(f"{where}: {exc}") from None
+    joints = np.array(position, dtype=np.float32)
+    joints.flags.writeable = False
+    return joints, offset
+
+
+def _aligned_image(msg: Any, camera: CameraSpec, n_objects: int | None, where: str) -> np.ndarray | None:
+    """The read-only pixels of a depth or segmentation message (None: the frame has none), aligned to
+    ``camera``; with ``n_objects``, a segmentation whose every value must name the background, an
+    object or the robot."""
+    if msg is None:
+        return None
+    try:
+        pixels = raw_image_pixels(msg, camera.width, camera.height)
+    except ValueError as exc:
+        raise EpisodeError(f"{where}: {exc}") from None
+    if n_objects is not None:
+        bad = (pixels > n_objects) & (pixels != SEGMENTATION_ROBOT)
+        if bad.any():
+            raise EpisodeError(f"{where}: value {int(pixels[bad][0])} names no object (the scene has {n_objects}; "
+                               f"0 = background, {SEGMENTATION_ROBOT} = robot)")
+    return pixels
+
+
+def _read_frames(messages: list[tuple[str, int, int, bytes]], scene: SceneSpec, has_tf: bool,
                  path: Path) -> list[EpisodeImage]:
-    """The frames of an Episode from the (topic, sequence, log time, protobuf payload) frame messages."""
+    """The frames of an Episode from the (topic, sequence, log time, payload) frame messages."""
     from foxglove_schemas_protobuf.CameraCalibration_pb2 import CameraCalibration
     from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
     from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
+    from foxglove_schemas_protobuf.RawImage_pb2 import RawImage
     from google.protobuf.message import DecodeError
 
     images: dict[int, tuple[int, Any]] = {}
     calibrations: dict[int, Any] = {}
     transforms: dict[int, Any] = {}
+    depths: dict[int, Any] = {}
+    segmentations: dict[int, Any] = {}
+    captures: dict[int, bytes] = {}
     per_frame = {TOPIC_COLOR: (images, CompressedImage), TOPIC_CALIBRATION: (calibrations, CameraCalibration),
-                 TOPIC_TF: (transforms, FrameTransform)}
+                 TOPIC_TF: (transforms, FrameTransform), TOPIC_DEPTH: (depths, RawImage),
+                 TOPIC_SEGMENTATION: (segmentations, RawImage), TOPIC_CAPTURE_JOINTS: (captures, None)}
     for topic, frame, log_time, payload in messages:
         table, cls = per_frame[topic]
         where = f"{path}: {topic} frame {frame}"
         if frame in table:
             raise EpisodeError(f"{where}: duplicate frame index")
+        if cls is None:  # JSON: decoded below, where its fields are checked
+            table[frame] = payload
+            continue
         try:
             decoded = cls.FromString(payload)
         except DecodeError as exc:
@@ -237,7 +285,13 @@ def _read_frames(messages: list[tuple[str, int, int, bytes]], default_camera: Ca
         for frame in sorted(set(images) ^ set(table)):
             side = "image" if frame not in images else topic.rsplit("/", 1)[-1]
             raise EpisodeError(f"{path}: {topic} frame {frame}: no matching {side} message")
+    # depth, segmentation and capture joints are optional per frame, but each belongs to an image
+    for topic, table in ((TOPIC_DEPTH, depths), (TOPIC_SEGMENTATION, segmentations),
+                         (TOPIC_CAPTURE_JOINTS, captures)):
+        for frame in sorted(set(table) - set(images)):
+            raise EpisodeError(f"{path}: {topic} frame {frame}: no matching image message")
     _check_contiguous(images, f"{TOPIC_COLOR} frame", path)
+    n_objects = len(scene.objects)
     episode_images = []
     for frame in range(len(images)):
         log_time, image = images[frame]
@@ -245,14 +299,22 @@ def _read_frames(messages: list[tuple[str, int, int, bytes]], default_camera: Ca
         if image.format not in IMAGE_FORMATS:
             raise EpisodeError(f"{where}: format must be one of {', '.join(IMAGE_FORMATS)}, got {image.format!r}")
         try:
-            camera = camera_from_messages(calibrations[frame], transforms.get(frame), default_camera)
+            camera = camera_from_messages(calibrations[frame], transforms.get(frame), scene.camera)
         except ValueError as exc:
             raise EpisodeError(f"{path}: {TOPIC_CALIBRATION} frame {frame}: {exc}") from exc
-        episode_images.append(EpisodeImage(frame, log_time, image.format, image.data, camera))
+        depth = _aligned_image(depths.get(frame), camera, None, f"{path}: {TOPIC_DEPTH} frame {frame}")
+        segmentation = _aligned_image(segmentations.get(frame), camera, n_objects,
+                                      f"{path}: {TOPIC_SEGMENTATION} frame {frame}")
+        capture_joints, capture_offset = (None, None) if frame not in captures else _capture_joints(
+            captures[frame], f"{path}: {TOPIC_CAPTURE_JOINTS} frame {frame}")
+        episode_images.append(EpisodeImage(frame, log_time, image.format, image.data, camera, depth_mm=depth,
+                                           segmentation=segmentation, capture_joints=capture_joints,
+                                           capture_time_offset_ns=capture_offset))
     return episode_images
 
 
-_FRAME_TOPICS = frozenset({TOPIC_COLOR, TOPIC_CALIBRATION, TOPIC_TF})
+_FRAME_TOPICS = frozenset({TOPIC_COLOR, TOPIC_CALIBRATION, TOPIC_TF, TOPIC_DEPTH, TOPIC_SEGMENTATION,
+                           TOPIC_CAPTURE_JOINTS})
 _STATE_TOPICS = frozenset({TOPIC_JOINT_STATES, TOPIC_CONTACTS})
 
 
@@ -284,7 +346,7 @@ def read_episode(path: Path) -> Episode:
             raise EpisodeError(f"{path}: message at log_time {log_time} on channel id {channel_id}, "
                                f"which no channel record declares")
         # else: /scene/entities (for viewing only) or a topic readers do not use
-    images = _read_frames(frames, scene.camera, TOPIC_TF in topics.values(), path)
+    images = _read_frames(frames, scene, TOPIC_TF in topics.values(), path)
     return Episode(path=path, sha256=hashlib.sha256(data).hexdigest(), scene=scene, producer=producer,
                    images=images, **_read_states(states, len(scene.objects), path))
 

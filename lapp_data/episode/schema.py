@@ -17,14 +17,30 @@ Channels (``*`` = always written by ``EpisodeWriter``):
 - ``/robot/joint_states`` * JSON ``{"state_id", "name", "position"}``, one per configuration.
 - ``/labels/contacts`` * JSON ``{"state_id", "object_collision", "object_distance",
   "table_collision", "table_distance"}``, one per configuration.
+- ``/camera/depth`` (optional) ``foxglove.RawImage`` ``16UC1``: at most one per frame, uint16
+  little-endian millimetres, 0 = no reading, aligned to the colour image (its size, its
+  intrinsics, its optical frame): realsense-ros's ``aligned_depth_to_color`` convention, so the
+  image opens in Foxglove as it is and, with the calibration and ``/tf``, as a point cloud.
+- ``/camera/segmentation`` (optional, sim) ``foxglove.RawImage`` ``16UC1``: at most one per
+  frame, aligned like depth; 0 = table, floor or background, k = object k-1 of the scene,
+  ``SEGMENTATION_ROBOT`` = the robot.
+- ``/camera/capture_joint_state`` (optional) JSON ``{"name", "position", "time_offset_ns"}``:
+  at most one per frame, the arm's configuration when the image was taken (sim: the one it was
+  rendered in; real: the joint state nearest the image stamp, ``time_offset_ns`` = that state's
+  stamp minus the image's), so a model can remove the arm's own points with the kinematic
+  model. JSON with the ``name`` and ``position`` fields of ``/robot/joint_states`` (radians),
+  because Foxglove has no joint-state schema and its plot panel reads JSON fields as they are;
+  a topic of its own, because ``/robot/joint_states`` holds the labelled configurations,
+  indexed by state id, and a frame is joined by its index like every per-frame channel.
 - ``/scene/entities`` (optional) ``foxglove.SceneUpdate``: triangle meshes, world frame.
 
-Identity and time: a frame's index is the MCAP message ``sequence`` of its image,
-calibration and transform messages (Foxglove images have no index field); a state's id is
-the ``state_id`` JSON field (also written as ``sequence``). Readers join on these, never on
-time, so any timestamps are allowed. By default frame ``i`` is logged at ``i`` seconds and
-state ``s`` at ``1000 + s`` seconds (``log_time`` is in nanoseconds): images come first on
-the Foxglove timeline and every message keeps a distinct, stable position.
+Identity and time: a frame's index is the MCAP message ``sequence`` of its image, calibration,
+transform, depth, segmentation and capture-joint messages (Foxglove images have no index field);
+a state's id is the ``state_id`` JSON field (also written as ``sequence``). Readers join on these,
+never on time, so any timestamps are allowed. By default frame ``i`` is logged at ``i`` seconds
+and state ``s`` at ``1000 + s`` seconds (``log_time`` is in nanoseconds): images come first on the
+Foxglove timeline and every message keeps a distinct, stable position. A frame's depth,
+segmentation and capture joints are logged at its image's time.
 """
 
 from __future__ import annotations
@@ -33,15 +49,21 @@ import json
 from dataclasses import dataclass
 from typing import Any
 
+import numpy as np
 from foxglove_schemas_protobuf.CameraCalibration_pb2 import CameraCalibration
 from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
 from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
+from foxglove_schemas_protobuf.RawImage_pb2 import RawImage
 from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
 
 from lapp_data.scene import CameraSpec, Pose
 
-EPISODE_SCHEMA_VERSION = 1
-"""Bumped whenever a channel or a field changes meaning; written into ``producer``."""
+EPISODE_SCHEMA_VERSION = 2
+"""Bumped whenever a channel or a field changes meaning; written into ``producer``.
+2 added depth, segmentation and the capture configuration."""
+READABLE_SCHEMA_VERSIONS = (1, 2)
+"""What the reader accepts: a version-1 episode is a version-2 one without the optional
+per-frame depth, segmentation and capture-joint channels."""
 
 SCENE_METADATA = "scene"
 PRODUCER_METADATA = "producer"
@@ -52,6 +74,9 @@ TOPIC_TF = "/tf"
 TOPIC_JOINT_STATES = "/robot/joint_states"
 TOPIC_CONTACTS = "/labels/contacts"
 TOPIC_ENTITIES = "/scene/entities"
+TOPIC_DEPTH = "/camera/depth"
+TOPIC_SEGMENTATION = "/camera/segmentation"
+TOPIC_CAPTURE_JOINTS = "/camera/capture_joint_state"
 
 WORLD_FRAME = "world"
 CAMERA_FRAME = "camera_color_optical_frame"
@@ -61,6 +86,12 @@ joint-state message use these names)."""
 IMAGE_FORMATS = ("png", "jpeg")
 IMAGE_MAGIC = {"png": b"\x89PNG\r\n\x1a\n", "jpeg": b"\xff\xd8\xff"}
 """How each image format's bytes begin: the writer refuses data that does not match its format."""
+
+RAW_IMAGE_ENCODING = "16UC1"
+"""Depth and segmentation pixels: one uint16 each, little-endian, rows ``step`` = 2 x width bytes."""
+RAW_IMAGE_DTYPE = "<u2"
+SEGMENTATION_ROBOT = 65535
+"""The segmentation label of the robot's pixels (0 is background, k is object k-1)."""
 
 NS_PER_S = 1_000_000_000
 STATE_TIME_OFFSET_S = 1000
@@ -88,6 +119,19 @@ JOINT_STATE_JSON_SCHEMA: dict[str, Any] = {
         "position": {"type": "array", "items": {"type": "number"}, "minItems": 7, "maxItems": 7},
     },
     "required": ["state_id", "name", "position"],
+}
+
+CAPTURE_JOINT_STATE_JSON_SCHEMA: dict[str, Any] = {
+    "title": "lapp.CaptureJointState",
+    "description": "The xArm7 configuration an image was taken in (radians, joint1..joint7); time_offset_ns is "
+                   "the joint state's stamp minus the image's (0 in sim, where the arm is rendered in it).",
+    "type": "object",
+    "properties": {
+        "name": JOINT_STATE_JSON_SCHEMA["properties"]["name"],
+        "position": JOINT_STATE_JSON_SCHEMA["properties"]["position"],
+        "time_offset_ns": {"type": "integer"},
+    },
+    "required": ["name", "position", "time_offset_ns"],
 }
 
 CONTACTS_JSON_SCHEMA: dict[str, Any] = {
@@ -130,8 +174,8 @@ def _proto(topic: str, cls: Any, required: bool = True) -> ChannelDef:
     return ChannelDef(topic, cls.DESCRIPTOR.full_name, "protobuf", "protobuf", proto=cls, required=required)
 
 
-def _json(topic: str, schema: dict) -> ChannelDef:
-    return ChannelDef(topic, schema["title"], "jsonschema", "json", json_schema=schema)
+def _json(topic: str, schema: dict, required: bool = True) -> ChannelDef:
+    return ChannelDef(topic, schema["title"], "jsonschema", "json", json_schema=schema, required=required)
 
 
 CHANNELS: dict[str, ChannelDef] = {c.topic: c for c in (
@@ -141,7 +185,13 @@ CHANNELS: dict[str, ChannelDef] = {c.topic: c for c in (
     _json(TOPIC_JOINT_STATES, JOINT_STATE_JSON_SCHEMA),
     _json(TOPIC_CONTACTS, CONTACTS_JSON_SCHEMA),
     _proto(TOPIC_ENTITIES, SceneUpdate, required=False),
+    _proto(TOPIC_DEPTH, RawImage, required=False),
+    _proto(TOPIC_SEGMENTATION, RawImage, required=False),
+    _json(TOPIC_CAPTURE_JOINTS, CAPTURE_JOINT_STATE_JSON_SCHEMA, required=False),
 )}
+OPTIONAL_ON_WRITE = frozenset({TOPIC_ENTITIES, TOPIC_DEPTH, TOPIC_SEGMENTATION, TOPIC_CAPTURE_JOINTS})
+"""Channels the writer registers on first use, so an episode without them has exactly the
+version-1 layout (readers see no difference either way)."""
 
 
 # --- CameraSpec <-> foxglove messages ---------------------------------------------------------
@@ -165,6 +215,32 @@ def camera_transform_message(pose: Pose, timestamp_ns: int) -> FrameTransform:
     msg.translation.x, msg.translation.y, msg.translation.z = pose.position
     msg.rotation.x, msg.rotation.y, msg.rotation.z, msg.rotation.w = pose.orientation
     return msg
+
+
+def raw_image_message(pixels: np.ndarray, timestamp_ns: int) -> RawImage:
+    """A ``16UC1`` image in the colour camera's optical frame; ``pixels`` is H x W uint16."""
+    msg = RawImage(frame_id=CAMERA_FRAME, width=pixels.shape[1], height=pixels.shape[0],
+                   encoding=RAW_IMAGE_ENCODING, step=2 * pixels.shape[1],
+                   data=pixels.astype(RAW_IMAGE_DTYPE, copy=False).tobytes())
+    msg.timestamp.FromNanoseconds(timestamp_ns)
+    return msg
+
+
+def raw_image_pixels(msg: RawImage, width: int, height: int) -> np.ndarray:
+    """The H x W uint16 pixels of a ``16UC1`` message aligned to a ``width`` x ``height`` colour
+    image (a read-only view of the message bytes). Raises ValueError naming the bad field."""
+    if msg.encoding != RAW_IMAGE_ENCODING:
+        raise ValueError(f"encoding: expected {RAW_IMAGE_ENCODING!r}, got {msg.encoding!r}")
+    if msg.frame_id != CAMERA_FRAME:
+        raise ValueError(f"frame_id: expected {CAMERA_FRAME!r} (aligned to colour), got {msg.frame_id!r}")
+    if (msg.width, msg.height) != (width, height):
+        raise ValueError(f"width x height: expected the colour camera's {width} x {height}, "
+                         f"got {msg.width} x {msg.height}")
+    if msg.step != 2 * width:
+        raise ValueError(f"step: expected {2 * width} bytes (2 x width), got {msg.step}")
+    if len(msg.data) != msg.step * height:
+        raise ValueError(f"data: expected {msg.step * height} bytes (step x height), got {len(msg.data)}")
+    return np.frombuffer(msg.data, dtype=RAW_IMAGE_DTYPE).reshape(height, width)
 
 
 def camera_from_messages(calib: CameraCalibration, transform: FrameTransform | None,
@@ -193,9 +269,12 @@ def camera_from_messages(calib: CameraCalibration, transform: FrameTransform | N
 
 
 __all__ = [
-    "CAMERA_FRAME", "CHANNELS", "CONTACTS_JSON_SCHEMA", "ChannelDef", "EPISODE_SCHEMA_VERSION", "IMAGE_FORMATS",
-    "IMAGE_MAGIC", "JOINT_NAMES", "JOINT_STATE_JSON_SCHEMA", "PRODUCER_METADATA", "SCENE_METADATA",
-    "TOPIC_CALIBRATION", "TOPIC_COLOR", "TOPIC_CONTACTS", "TOPIC_ENTITIES", "TOPIC_JOINT_STATES", "TOPIC_TF",
+    "CAMERA_FRAME", "CAPTURE_JOINT_STATE_JSON_SCHEMA", "CHANNELS", "CONTACTS_JSON_SCHEMA", "ChannelDef",
+    "EPISODE_SCHEMA_VERSION", "IMAGE_FORMATS", "IMAGE_MAGIC", "JOINT_NAMES", "JOINT_STATE_JSON_SCHEMA",
+    "OPTIONAL_ON_WRITE", "PRODUCER_METADATA", "RAW_IMAGE_DTYPE", "RAW_IMAGE_ENCODING", "READABLE_SCHEMA_VERSIONS",
+    "SCENE_METADATA", "SEGMENTATION_ROBOT", "TOPIC_CALIBRATION", "TOPIC_CAPTURE_JOINTS", "TOPIC_COLOR",
+    "TOPIC_CONTACTS", "TOPIC_DEPTH", "TOPIC_ENTITIES", "TOPIC_JOINT_STATES", "TOPIC_SEGMENTATION", "TOPIC_TF",
     "WORLD_FRAME",
-    "calibration_message", "camera_from_messages", "camera_transform_message", "image_time_ns", "state_time_ns",
+    "calibration_message", "camera_from_messages", "camera_transform_message", "image_time_ns", "raw_image_message",
+    "raw_image_pixels", "state_time_ns",
 ]

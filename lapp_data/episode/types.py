@@ -30,6 +30,17 @@ class EpisodeImage:
     camera: CameraSpec
     """The frame's camera: intrinsics from ``/camera/calibration``, pose from ``/tf`` (else the
     scene camera's), near/far from the scene camera (MCAP does not carry them)."""
+    depth_mm: np.ndarray | None = None
+    """H x W uint16 millimetres aligned to the colour image (0 = no reading), read-only; None when
+    the frame has no depth (RGB-only data, every version-1 episode)."""
+    segmentation: np.ndarray | None = None
+    """H x W uint16, read-only: 0 background, k object k-1 of the scene, ``SEGMENTATION_ROBOT``
+    the robot; None when the frame has none (real data, version-1 episodes)."""
+    capture_joints: np.ndarray | None = None
+    """7 float32 radians, read-only: the arm's configuration when the image was taken; None when
+    not recorded (version-1 episodes)."""
+    capture_time_offset_ns: int | None = None
+    """The capture joint state's stamp minus the image's (0 in sim); None without capture joints."""
 
 
 @dataclass(frozen=True)

@@ -18,9 +18,10 @@ import numpy as np
 
 from lapp_data.episode.contacts import ContactColumns, ContactError, Contacts, ContactTable, contact_rows
 from lapp_data.episode.schema import (
-    CAMERA_FRAME, CHANNELS, EPISODE_SCHEMA_VERSION, IMAGE_FORMATS, IMAGE_MAGIC, JOINT_NAMES, PRODUCER_METADATA,
-    SCENE_METADATA, TOPIC_CALIBRATION, TOPIC_COLOR, TOPIC_CONTACTS, TOPIC_ENTITIES, TOPIC_JOINT_STATES, TOPIC_TF,
-    WORLD_FRAME, calibration_message, camera_transform_message, image_time_ns, state_time_ns,
+    CAMERA_FRAME, CHANNELS, EPISODE_SCHEMA_VERSION, IMAGE_FORMATS, IMAGE_MAGIC, JOINT_NAMES, OPTIONAL_ON_WRITE,
+    PRODUCER_METADATA, SCENE_METADATA, SEGMENTATION_ROBOT, TOPIC_CALIBRATION, TOPIC_CAPTURE_JOINTS, TOPIC_COLOR,
+    TOPIC_CONTACTS, TOPIC_DEPTH, TOPIC_ENTITIES, TOPIC_JOINT_STATES, TOPIC_SEGMENTATION, TOPIC_TF, WORLD_FRAME,
+    calibration_message, camera_transform_message, image_time_ns, raw_image_message, state_time_ns,
 )
 from lapp_data.episode.types import EpisodeError, ImageFormat
 from lapp_data.files import partial_path
@@ -95,9 +96,8 @@ class EpisodeWriter:
             self._mcap.add_metadata(SCENE_METADATA, {"json": self.scene.to_json()})
             self._mcap.add_metadata(PRODUCER_METADATA, dict(self.producer))
             for topic in CHANNELS:
-                if topic == TOPIC_ENTITIES:
-                    continue  # registered on first use: the channel is optional
-                self._register(topic)
+                if topic not in OPTIONAL_ON_WRITE:  # those are registered on first use
+                    self._register(topic)
         except BaseException:
             self._abort()
             raise
@@ -148,11 +148,18 @@ class EpisodeWriter:
     # records
 
     def write_image(self, data: bytes, fmt: ImageFormat, camera: CameraSpec | None = None,
-                    timestamp_ns: int | None = None) -> int:
+                    timestamp_ns: int | None = None, depth_mm: np.ndarray | None = None,
+                    segmentation: np.ndarray | None = None, capture_joints: np.ndarray | None = None,
+                    capture_time_offset_ns: int = 0) -> int:
         """Append one encoded frame with its calibration and camera pose; returns its frame index.
 
         ``camera`` defaults to the scene camera; pass the frame's own camera when it was
-        jittered (domain randomisation, or a real camera's per-frame extrinsics).
+        jittered (domain randomisation, or a real camera's per-frame extrinsics). Optional,
+        each aligned to this frame: ``depth_mm`` (H x W uint16 millimetres, 0 = no reading, the
+        colour image's size), ``segmentation`` (H x W uint16: 0 background, k object k-1,
+        ``SEGMENTATION_ROBOT`` the robot) and ``capture_joints`` (the 7 joint angles the image
+        was taken in, with ``capture_time_offset_ns`` = their stamp minus the image's).
+        Everything is checked before anything is written.
         """
         from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
 
@@ -172,14 +179,78 @@ class EpisodeWriter:
         if frame > _MAX_UINT32:
             raise EpisodeError(f"{where}: too many frames")
         t = image_time_ns(frame) if timestamp_ns is None else _check_timestamp(timestamp_ns, where)
+        aligned = {topic: (name, pixels) for topic, name, pixels in (
+            (TOPIC_DEPTH, "depth_mm", depth_mm), (TOPIC_SEGMENTATION, "segmentation", segmentation))
+            if pixels is not None}
+        if aligned:
+            shape = self._aligned_shape(data, camera, where)
+            for topic, (name, pixels) in aligned.items():
+                self._check_aligned(pixels, shape, f"{self.path}: {topic} frame {frame}: {name}")
+        if segmentation is not None:
+            self._check_segmentation(segmentation, f"{self.path}: {TOPIC_SEGMENTATION} frame {frame}: segmentation")
+        capture = None if capture_joints is None else self._capture_message(
+            capture_joints, capture_time_offset_ns, f"{self.path}: {TOPIC_CAPTURE_JOINTS} frame {frame}")
 
         image = CompressedImage(frame_id=CAMERA_FRAME, data=data, format=fmt)
         image.timestamp.FromNanoseconds(t)
         self._add(TOPIC_COLOR, image.SerializeToString(), t, frame)
         self._add(TOPIC_CALIBRATION, calibration_message(camera, t).SerializeToString(), t, frame)
         self._add(TOPIC_TF, camera_transform_message(camera.pose, t).SerializeToString(), t, frame)
+        for topic, (_, pixels) in aligned.items():
+            self._add(topic, raw_image_message(pixels, t).SerializeToString(), t, frame)
+        if capture is not None:
+            self._add(TOPIC_CAPTURE_JOINTS, capture, t, frame)
         self._num_frames += 1
         return frame
+
+    @staticmethod
+    def _aligned_shape(data: bytes, camera: CameraSpec, where: str) -> tuple[int, int]:
+        """(height, width) of the colour image, from its header alone; aligned images must have it,
+        and so must the camera (aligned means the colour intrinsics)."""
+        import io
+
+        from PIL import Image, UnidentifiedImageError
+
+        try:
+            width, height = Image.open(io.BytesIO(data)).size  # reads the header only
+        except (UnidentifiedImageError, OSError) as exc:
+            raise EpisodeError(f"{where}: data: cannot read the image header ({exc})") from exc
+        if (camera.width, camera.height) != (width, height):
+            raise EpisodeError(f"{where}: camera: the image is {width} x {height}, the camera "
+                               f"{camera.width} x {camera.height}; depth and segmentation are aligned to both")
+        return height, width
+
+    @staticmethod
+    def _check_aligned(pixels: Any, shape: tuple[int, int], where: str) -> None:
+        """``pixels`` must be an H x W uint16 image of the colour image's ``shape``."""
+        if not isinstance(pixels, np.ndarray) or pixels.dtype.kind != "u" or pixels.dtype.itemsize != 2:
+            got = pixels.dtype if isinstance(pixels, np.ndarray) else type(pixels).__name__
+            raise EpisodeError(f"{where}: expected a uint16 numpy array, got {got}")
+        if pixels.shape != shape:
+            raise EpisodeError(f"{where}: expected {shape[0]} x {shape[1]} (the colour image's height x width), "
+                               f"got shape {pixels.shape}")
+
+    def _check_segmentation(self, labels: np.ndarray, where: str) -> None:
+        n_objects = len(self.scene.objects)
+        bad = (labels > n_objects) & (labels != SEGMENTATION_ROBOT)
+        if bad.any():
+            row, col = np.argwhere(bad)[0]
+            raise EpisodeError(f"{where}: value {int(labels[row, col])} at pixel (row {row}, column {col}) names "
+                               f"no object (the scene has {n_objects}; 0 = background, {SEGMENTATION_ROBOT} = robot)")
+
+    @staticmethod
+    def _capture_message(q: Any, time_offset_ns: Any, where: str) -> bytes:
+        try:
+            joints = np.asarray(q, dtype=np.float64)
+        except (TypeError, ValueError) as exc:
+            raise EpisodeError(f"{where}: capture_joints: {exc}") from exc
+        if joints.shape != (len(JOINT_NAMES),) or not np.isfinite(joints).all():
+            raise EpisodeError(f"{where}: capture_joints: expected {len(JOINT_NAMES)} finite joint values, "
+                               f"got {joints.tolist()!r} (shape {joints.shape})")
+        if isinstance(time_offset_ns, bool) or not isinstance(time_offset_ns, (int, np.integer)):
+            raise EpisodeError(f"{where}: capture_time_offset_ns: expected an integer (ns), got {time_offset_ns!r}")
+        return json.dumps({"name": list(JOINT_NAMES), "position": joints.tolist(),
+                           "time_offset_ns": int(time_offset_ns)}).encode()
 
     def write_state(self, q: Sequence[float], contacts: Contacts, timestamp_ns: int | None = None) -> int:
         """Append one configuration and its labels; returns its state id (0, 1, 2, ...).
