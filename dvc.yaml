@@ -22,7 +22,8 @@ stages:
       cmd: >-
         python -m pipelines.sim_render --split ${key} --scenes ${item.scenes} --seed
         ${seed}
-        --frames-per-scene ${sim.frames_per_scene} --states-per-scene ${sim.states_per_scene} --workers ${workers} --out datasets/sim_${key}
+        --frames-per-scene ${sim.frames_per_scene} --states-per-scene ${sim.states_per_scene} --depth-noise ${sim.depth_noise} --workers ${workers}
+        --out datasets/sim_${key}
       deps:
       - pipelines/sim_render.py
       - pipelines/common.py

@@ -8,6 +8,7 @@ sim:
   unseen_instance_scenes: 40 # train classes, held-out instances -> test_unseen_instance
   unseen_class_scenes: 40    # held-out classes -> test_unseen_class
   frames_per_scene: 1
+  depth_noise: d435          # stored depth: d435 (a RealSense D435's errors) or none (exact)
   states_per_scene: 160      # the paper: ~40. A state costs a few ground-truth queries, a
                              # scene a render; with this few scenes LACO is short of examples
                              # of where the arm meets objects, so each scene gives 4x as many

@@ -1,4 +1,4 @@
-"""One simulated scene -> one MCAP episode: sample, render, query configurations, label.
+"""One simulated scene -> one MCAP episode: sample, render (colour, depth, mask), query configurations, label.
 
 This is the unit of work of ``pipelines.sim_render``; it lives here so that a notebook or
 another pipeline can make a single episode without the command line. Every random choice
@@ -18,8 +18,9 @@ import numpy as np
 from lapp_data.episode import Episode, EpisodeWriter
 from lapp_data.scene import SceneSpec
 from lapp_data.splits import SimRenderSplit
+from lapp_sim.depth_noise import DepthNoiseConfig, apply_depth_noise
 from lapp_sim.joint_states import ConfigurationSamplerConfig, sample_configurations
-from lapp_sim.render import render
+from lapp_sim.render import episode_segmentation, render
 from lapp_sim.scene_sampler import SamplerConfig, SceneSampler, sample_camera, sample_lighting
 from lapp_sim.world import World
 
@@ -44,6 +45,9 @@ class EpisodeConfig:
     """Also write ``/scene/entities`` so the 3-D scene opens in Foxglove."""
     sampler: SamplerConfig = field(default_factory=SamplerConfig)
     configurations: ConfigurationSamplerConfig = field(default_factory=ConfigurationSamplerConfig)
+    depth_noise: DepthNoiseConfig = field(default_factory=DepthNoiseConfig)
+    """How the stored depth departs from the renderer's exact depth (D435-like by default;
+    ``DepthNoiseConfig.none()`` for perfect depth)."""
 
     def __post_init__(self) -> None:
         # an episode without an image cannot be written; refuse the config before any scene is rendered
@@ -83,6 +87,23 @@ def scene_seed(seed: int, split: str, index: int) -> int:
     return int(np.random.SeedSequence([seed, split_code, index]).generate_state(1)[0])
 
 
+DEPTH_NOISE_STREAM = 2
+"""The scene seed's stream for the depth noise (``[spec.seed, DEPTH_NOISE_STREAM]``), apart from
+stream 1 (frame jitter, configurations), so adding or changing depth noise moves no other draw:
+colour images, states and labels are those the same seed gave before depth existed."""
+
+
+def stored_depth(depth_m: np.ndarray, far: float, config: DepthNoiseConfig, rng: np.random.Generator) -> np.ndarray:
+    """The ``/camera/depth`` image of a rendering's metric depth: uint16 mm through the noise model,
+    0 = no reading.
+
+    Pixels where nothing was hit (``render`` reads the camera's ``far`` there) become inf first, so
+    they are no reading under every config, the perfect one included.
+    """
+    depth_m = np.asarray(depth_m, dtype=np.float32)
+    return apply_depth_noise(np.where(depth_m >= np.float32(far), np.float32(np.inf), depth_m), config, rng)
+
+
 def _encode(rgb: np.ndarray, fmt: str) -> bytes:
     from PIL import Image
 
@@ -116,6 +137,8 @@ def make_episode(index: int, seed: int, config: EpisodeConfig, path: Path, produ
     sampler = sampler or SceneSampler(config.sampler_config())
     spec = sampler.sample(scene_seed(seed, config.split, index))
     rng = np.random.default_rng([spec.seed, 1])
+    noise_rng = np.random.default_rng([spec.seed, DEPTH_NOISE_STREAM])
+    capture_joints = np.asarray(spec.robot.home, dtype=np.float64)  # World builds the arm at home and renders it there
     lap("sample_scene")
     with World(spec) as world:
         lap("build_world")
@@ -123,7 +146,10 @@ def make_episode(index: int, seed: int, config: EpisodeConfig, path: Path, produ
         for frame in range(config.frames_per_scene):
             camera = spec.camera if frame == 0 else sample_camera(rng, config.sampler.camera)
             lighting = spec.lighting if frame == 0 else sample_lighting(rng, config.sampler.randomisation)
-            frames.append((_encode(render(world, camera, lighting).rgb, config.image_format), camera))
+            rendering = render(world, camera, lighting)
+            frames.append((_encode(rendering.rgb, config.image_format), camera,
+                           stored_depth(rendering.depth, camera.far, config.depth_noise, noise_rng),
+                           episode_segmentation(rendering.segmentation, rendering.object_ids, world.robot)))
         lap("render")
         sampled = sample_configurations(spec, rng, config.configurations, world=world)
         lap("configurations")
@@ -131,8 +157,9 @@ def make_episode(index: int, seed: int, config: EpisodeConfig, path: Path, produ
         lap("labels")
         entities = _entities(world, spec) if config.scene_entities else None
     with EpisodeWriter(path, spec, producer) as writer:
-        for data, camera in frames:
-            writer.write_image(data, config.image_format, camera=camera)
+        for data, camera, depth_mm, segmentation in frames:
+            writer.write_image(data, config.image_format, camera=camera, depth_mm=depth_mm,
+                               segmentation=segmentation, capture_joints=capture_joints)
         writer.write_states(sampled.q, labels)
         if entities:
             writer.write_scene_entities(entities)
@@ -141,4 +168,5 @@ def make_episode(index: int, seed: int, config: EpisodeConfig, path: Path, produ
     return EpisodeResult(index=index, path=str(path), n_states=len(sampled.q), n_touching=touching, seconds=seconds)
 
 
-__all__ = ["EpisodeConfig", "EpisodeResult", "SPLIT_OBJECTS", "make_episode", "scene_seed", "touching_states"]
+__all__ = ["DEPTH_NOISE_STREAM", "EpisodeConfig", "EpisodeResult", "SPLIT_OBJECTS", "make_episode", "scene_seed",
+           "stored_depth", "touching_states"]

@@ -47,6 +47,7 @@ from pathlib import Path
 import numpy as np
 import pybullet as pb
 
+from lapp_data.episode import SEGMENTATION_ROBOT
 from lapp_data.files import write_bytes_atomic
 from lapp_data.point_map import CAMERA_SPEC_PIXEL_CENTRE
 from lapp_data.scene import DEFAULT_FLOOR, DEFAULT_LIGHTING, CameraSpec, LightingSpec
@@ -317,6 +318,23 @@ def depth_buffer_to_metres(buffer: np.ndarray, near: float, far: float) -> np.nd
     return far * near / (far - (far - near) * zbuf)
 
 
+def episode_segmentation(segmentation: np.ndarray, object_ids, robot_id: int) -> np.ndarray:
+    """pybullet's segmentation (body ids, -1 = nothing hit) -> the episode's ``/camera/segmentation``
+    convention: H x W uint16, 0 = table/floor/background, ``k + 1`` = scene object ``k``,
+    ``SEGMENTATION_ROBOT`` (65535) = the robot (``lapp_data.episode``'s schema).
+
+    One table lookup: body id ``b`` reads entry ``b + 1``, so ``-1`` reads entry 0 (background), and
+    every body that is neither an object nor the robot (table, floor) stays 0.
+    """
+    seg = np.asarray(segmentation, dtype=np.int64)
+    object_ids = [int(b) for b in object_ids]
+    size = max([int(seg.max(initial=-1)), int(robot_id), *object_ids]) + 2
+    lookup = np.zeros(size, dtype=np.uint16)
+    lookup[np.asarray(object_ids, dtype=np.int64) + 1] = np.arange(1, len(object_ids) + 1, dtype=np.uint16)
+    lookup[int(robot_id) + 1] = SEGMENTATION_ROBOT
+    return lookup[seg + 1]
+
+
 def render(world, camera: CameraSpec | None = None, lighting: LightingSpec | None = None) -> Rendering:
     """Render ``world`` with TinyRenderer; camera and light default to ``world.spec``'s."""
     camera = camera or world.spec.camera
@@ -394,7 +412,8 @@ def preview_tile(spec, rendering: Rendering, max_objects: int | None = None):
 
 
 __all__ = [
-    "Rendering", "apply_appearance", "camera_matrices", "contact_sheet", "labelled_tile", "lighting_kwargs",
+    "Rendering", "apply_appearance", "camera_matrices", "contact_sheet", "episode_segmentation", "labelled_tile",
+    "lighting_kwargs",
     "object_labels", "preview_tile", "project_points", "projection_matrix", "render", "render_spec", "save_png",
     "texture_image", "texture_path", "view_matrix",
 ]

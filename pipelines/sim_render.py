@@ -2,6 +2,12 @@
 
     python -m pipelines.sim_render --scenes 200 --seed 0 --split train --out datasets/sim_train --workers 2
 
+Every colour image is stored with the depth and segmentation of the same render call. The depth
+goes through a D435-like noise model (``lapp_sim.depth_noise``; ``--depth-noise none`` stores the
+exact depth, in mm) drawn from its own stream of the scene seed, so the colour images, states and
+labels do not depend on it; its parameters are part of the config and of each episode's producer
+record (``depth_noise``, JSON).
+
 Scene ``i`` uses a seed derived from (``--seed``, split, ``i``), so any scene can be redone
 alone and the output does not depend on ``--workers``. Episodes are written to
 ``<name>.partial-<pid>`` and renamed when complete, so a file under its final name is always
@@ -23,6 +29,7 @@ episode of this config, split and seed in the folder, whichever run made it. The
 from __future__ import annotations
 
 import argparse
+import json
 import logging
 import multiprocessing as mp
 import re
@@ -111,6 +118,9 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--frames-per-scene", type=positive)
     parser.add_argument("--states-per-scene", type=positive,
                         help="joint states per scene (configurations.n_states; the paper: about 40)")
+    parser.add_argument("--depth-noise", choices=("d435", "none"),
+                        help="noise model of the stored depth: d435 (a RealSense D435's errors, the default) or none "
+                             "(the renderer's exact depth, in mm); overrides --config's depth_noise")
     parser.add_argument("--config", type=Path, help="YAML with EpisodeConfig fields (sampler, configurations, ...)")
     parser.add_argument("--start", type=non_negative, default=0, help="first scene index (to extend a dataset)")
     parser.add_argument("-v", "--verbose", action="store_true")
@@ -119,6 +129,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
 
 def episode_config(args: argparse.Namespace):
     """The EpisodeConfig of this run: ``--config`` YAML, then the command-line overrides."""
+    from lapp_sim.depth_noise import DepthNoiseConfig
     from lapp_sim.episodes import EpisodeConfig
 
     data = load_yaml_config(args.config) if args.config else {}
@@ -129,6 +140,8 @@ def episode_config(args: argparse.Namespace):
         config = replace(config, frames_per_scene=args.frames_per_scene)
     if args.states_per_scene is not None:
         config = replace(config, configurations=replace(config.configurations, n_states=args.states_per_scene))
+    if args.depth_noise is not None:
+        config = replace(config, depth_noise=DepthNoiseConfig.preset(args.depth_noise))
     return config
 
 
@@ -240,7 +253,8 @@ def main(argv: list[str] | None = None) -> int:
     config = episode_config(args)
     config_dict = {"seed": args.seed, "episode": to_dict(config)}
     sha = config_hash(config_dict)
-    producer = producer_info("sim_render", sha)
+    # the noise parameters also sit in every episode's producer record, readable without the config
+    producer = producer_info("sim_render", sha, depth_noise=json.dumps(to_dict(config.depth_noise), sort_keys=True))
 
     prepare_output(args.out)
     requested = range(args.start, args.start + args.scenes)
