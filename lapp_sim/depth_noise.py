@@ -50,6 +50,10 @@ MAX_DEPTH_MM = 65535
 """The largest value a ``16UC1`` pixel can hold (65.535 m)."""
 
 
+DEPTH_NOISE_PRESETS = ("d435", "none")
+"""The names ``DepthNoiseConfig.preset`` knows: the ``--depth-noise`` choices of every stage."""
+
+
 @dataclass(frozen=True)
 class DepthNoiseConfig:
     """The noise model's parameters (metres unless said otherwise); defaults are D435-like."""
@@ -105,7 +109,7 @@ class DepthNoiseConfig:
     @classmethod
     def preset(cls, name: str) -> DepthNoiseConfig:
         """The config a ``--depth-noise`` name stands for: ``d435`` (the defaults) or ``none``."""
-        presets = {"d435": cls, "none": cls.none}
+        presets = {"d435": cls, "none": cls.none}  # keep in step with DEPTH_NOISE_PRESETS
         if name not in presets:
             raise SpecError(f"depth_noise: {name!r} is not one of {', '.join(map(repr, presets))}")
         return presets[name]()
@@ -195,4 +199,4 @@ def _drop_patches(keep: np.ndarray, config: DepthNoiseConfig, rng: np.random.Gen
         keep[top:top + side, left:left + side] = False
 
 
-__all__ = ["MAX_DEPTH_MM", "DepthNoiseConfig", "apply_depth_noise"]
+__all__ = ["DEPTH_NOISE_PRESETS", "MAX_DEPTH_MM", "DepthNoiseConfig", "apply_depth_noise"]

@@ -401,18 +401,59 @@ def contact_sheet(tiles: list, columns: int = 3, gap: int = 4):
     return sheet
 
 
-def preview_tile(spec, rendering: Rendering, max_objects: int | None = None):
-    """A rendering captioned with the scene seed and its objects (with visible pixel counts)."""
+DEPTH_PREVIEW_RANGE_MM = (1400, 3000)
+"""Depths mapped onto the preview's colour ramp: the default camera sees the table at 1.5-3 m
+(and the D435 model reads nothing past 3 m)."""
+_DEPTH_RAMP = np.array([[253, 231, 37], [94, 201, 98], [33, 145, 140], [59, 82, 139], [68, 1, 84]], dtype=np.float64)
+"""Near (yellow) to far (purple), a viridis-like ramp: readable in grey and by colour-blind readers."""
+_MASK_PALETTE = np.array([[230, 25, 75], [60, 180, 75], [255, 225, 25], [0, 130, 200], [245, 130, 48],
+                          [145, 30, 180], [70, 240, 240], [240, 50, 230]], dtype=np.uint8)
+
+
+def depth_preview(depth_mm: np.ndarray, range_mm: tuple[int, int] = DEPTH_PREVIEW_RANGE_MM) -> np.ndarray:
+    """A ``/camera/depth`` image (uint16 mm, 0 = no reading) as H x W x 3 colours; no reading is black."""
+    depth = np.asarray(depth_mm, dtype=np.float64)
+    near, far = range_mm
+    t = np.clip((depth - near) / (far - near), 0.0, 1.0) * (len(_DEPTH_RAMP) - 1)
+    low = np.minimum(t.astype(np.int64), len(_DEPTH_RAMP) - 2)
+    frac = (t - low)[..., None]
+    rgb = _DEPTH_RAMP[low] * (1 - frac) + _DEPTH_RAMP[low + 1] * frac
+    rgb[depth == 0] = 0
+    return rgb.astype(np.uint8)
+
+
+def segmentation_preview(mask: np.ndarray) -> np.ndarray:
+    """A ``/camera/segmentation`` image as H x W x 3: background dark grey, the robot white,
+    object ``k`` (mask value ``k + 1``) in the ``k``-th palette colour."""
+    mask = np.asarray(mask)
+    rgb = np.full((*mask.shape, 3), 40, dtype=np.uint8)
+    objects = (mask > 0) & (mask != SEGMENTATION_ROBOT)
+    rgb[objects] = _MASK_PALETTE[(mask[objects].astype(np.int64) - 1) % len(_MASK_PALETTE)]
+    rgb[mask == SEGMENTATION_ROBOT] = 255
+    return rgb
+
+
+def preview_tile(spec, rendering: Rendering, max_objects: int | None = None, depth_mm: np.ndarray | None = None,
+                 mask: np.ndarray | None = None):
+    """A rendering captioned with the scene seed and its objects (with visible pixel counts);
+    the stored depth and mask, when given, stand beside the colour image."""
     counts = rendering.object_pixel_counts()
     lines = [f"seed {spec.seed}"] + [f"{label} ({n} px)" for label, n in zip(object_labels(spec), counts)]
     if max_objects is not None:
         # Pad so every tile in a sheet has the same caption height.
         lines += [""] * max(0, max_objects + 1 - len(lines))
-    return labelled_tile(rendering.rgb, lines)
+    panels = [rendering.rgb]
+    if depth_mm is not None:
+        panels.append(depth_preview(depth_mm))
+        lines[0] += f"   depth: yellow {DEPTH_PREVIEW_RANGE_MM[0]} mm .. purple {DEPTH_PREVIEW_RANGE_MM[1]} mm, black none"
+    if mask is not None:
+        panels.append(segmentation_preview(mask))
+    return labelled_tile(np.hstack(panels), lines)
 
 
 __all__ = [
-    "Rendering", "apply_appearance", "camera_matrices", "contact_sheet", "episode_segmentation", "labelled_tile",
+    "DEPTH_PREVIEW_RANGE_MM", "Rendering", "apply_appearance", "camera_matrices", "contact_sheet", "depth_preview",
+    "episode_segmentation", "labelled_tile", "segmentation_preview",
     "lighting_kwargs",
     "object_labels", "preview_tile", "project_points", "projection_matrix", "render", "render_spec", "save_png",
     "texture_image", "texture_path", "view_matrix",

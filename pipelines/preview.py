@@ -22,6 +22,7 @@ from tqdm import tqdm
 from lapp_data.cli import user_errors
 from lapp_data.files import write_bytes_atomic, write_json_atomic
 from lapp_data.splits import CATEGORY_RENDER_SPLIT, CATEGORY_SPLITS
+from lapp_sim.depth_noise import DEPTH_NOISE_PRESETS
 
 log = logging.getLogger("pipelines.preview")
 
@@ -39,7 +40,9 @@ def parse_args(argv=None) -> argparse.Namespace:
     parser.add_argument("--split", choices=CATEGORY_SPLITS, default="train",
                         help="object category split to sample from (default train)")
     parser.add_argument("--held-out-instances", action="store_true", help="draw held-out instance ids")
-    parser.add_argument("--columns", type=int, default=3, help="tiles per row (default 3)")
+    parser.add_argument("--columns", type=int, default=2, help="tiles per row (default 2; a tile is colour, depth, mask)")
+    parser.add_argument("--depth-noise", choices=DEPTH_NOISE_PRESETS, default="d435",
+                        help="noise model of the depth shown, as sim_render stores it (default d435)")
     parser.add_argument("-v", "--verbose", action="store_true")
     args = parser.parse_args(argv)
     if args.scenes < 1:
@@ -54,20 +57,29 @@ def main(argv=None) -> int:
     args = parse_args(argv)
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s")
-    from lapp_sim.render import contact_sheet, object_labels, preview_tile, render_spec
+    from lapp_sim.depth_noise import DepthNoiseConfig
+    from lapp_sim.episodes import stored_depth
+    from lapp_sim.render import contact_sheet, episode_segmentation, object_labels, preview_tile, render
     from lapp_sim.scene_sampler import SamplerConfig, SceneSampler
+    from lapp_sim.world import World
 
     config = SamplerConfig(category_split=args.split, split_name=CATEGORY_RENDER_SPLIT[args.split],
                            held_out_instances=args.held_out_instances)
     sampler = SceneSampler(config)
-    specs, renderings = [], []
+    noise = DepthNoiseConfig.preset(args.depth_noise)
+    specs, renderings, depths, masks = [], [], [], []
     for index in tqdm(range(args.scenes), desc="preview", unit="scene"):
         spec = sampler.sample(scene_seed(args.seed, index))
+        with World(spec) as world:
+            rendering = render(world)
+            masks.append(episode_segmentation(rendering.segmentation, rendering.object_ids, world.robot))
+        depths.append(stored_depth(rendering.depth, spec.camera.far, noise, np.random.default_rng(spec.seed)))
         specs.append(spec)
-        renderings.append(render_spec(spec))
+        renderings.append(rendering)
 
     most = max(len(s.objects) for s in specs)
-    sheet = contact_sheet([preview_tile(s, r, most) for s, r in zip(specs, renderings)], columns=args.columns)
+    tiles = [preview_tile(s, r, most, depth_mm=d, mask=m) for s, r, d, m in zip(specs, renderings, depths, masks)]
+    sheet = contact_sheet(tiles, columns=args.columns)
     out = args.out
     png = io.BytesIO()
     sheet.save(png, format="PNG")

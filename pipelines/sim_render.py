@@ -45,6 +45,7 @@ from lapp_data.episode import EpisodeError, read_episode
 from lapp_data.files import remove_dead_leftovers, tmp_path
 from lapp_data.specs import from_dict, to_dict
 from lapp_data.splits import SIM_RENDER_SPLITS
+from lapp_sim.depth_noise import DEPTH_NOISE_PRESETS
 from pipelines.common import config_hash, load_yaml_config, producer_info, write_json_atomic
 
 log = logging.getLogger("pipelines.sim_render")
@@ -118,7 +119,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--frames-per-scene", type=positive)
     parser.add_argument("--states-per-scene", type=positive,
                         help="joint states per scene (configurations.n_states; the paper: about 40)")
-    parser.add_argument("--depth-noise", choices=("d435", "none"),
+    parser.add_argument("--depth-noise", choices=DEPTH_NOISE_PRESETS,
                         help="noise model of the stored depth: d435 (a RealSense D435's errors, the default) or none "
                              "(the renderer's exact depth, in mm); overrides --config's depth_noise")
     parser.add_argument("--config", type=Path, help="YAML with EpisodeConfig fields (sampler, configurations, ...)")

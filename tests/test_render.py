@@ -254,3 +254,38 @@ def test_preview_cli_writes_png_and_json(tmp_path):
         assert spec.seed == scene["seed"]
         assert len(scene["object_pixel_counts"]) == len(spec.objects) == len(scene["objects"])
         assert scene["objects"][0].startswith(f"0 {spec.objects[0].colour} ")
+
+
+def test_depth_and_mask_previews_are_readable_colours():
+    from lapp_data.episode import SEGMENTATION_ROBOT
+    from lapp_sim.render import DEPTH_PREVIEW_RANGE_MM, depth_preview, segmentation_preview
+
+    near, far = DEPTH_PREVIEW_RANGE_MM
+    depth = np.array([[0, near, (near + far) // 2, far, 60000]], dtype=np.uint16)
+    rgb = depth_preview(depth)
+    assert rgb.shape == (1, 5, 3) and rgb.dtype == np.uint8
+    assert (rgb[0, 0] == 0).all()  # no reading is black
+    brightness = rgb[0, 1:].astype(int).sum(axis=1)
+    assert list(brightness) == sorted(brightness, reverse=True) and brightness[0] > brightness[-2]  # near is bright
+    assert (rgb[0, 3] == rgb[0, 4]).all()  # beyond the range: the far colour
+    mask = np.array([[0, 1, 2, SEGMENTATION_ROBOT]], dtype=np.uint16)
+    colours = segmentation_preview(mask)[0]
+    assert (colours[3] == 255).all() and (colours[0] == 40).all()
+    assert len({tuple(c) for c in colours}) == 4  # background, two objects and the robot all differ
+
+
+def test_preview_shows_depth_and_mask_beside_each_colour_tile(tmp_path):
+    from PIL import Image
+
+    from pipelines.preview import main
+
+    out = tmp_path / "preview.png"
+    assert main(["--seed", "1", "--scenes", "1", "--depth-noise", "none", "--out", str(out)]) == 0
+    sheet = np.asarray(Image.open(out).convert("RGB"))
+    gap, size = 4, 224
+    colour, depth, mask = (sheet[gap:gap + size, gap + k * size:gap + (k + 1) * size] for k in range(3))
+    assert sheet.shape[1] == 3 * size + 2 * gap
+    # The mask's robot (white) lies where the depth panel reads something: it is one scene, three views.
+    robot = (mask == 255).all(axis=2)
+    assert robot.sum() > 500 and (depth[robot].sum(axis=1) > 0).mean() > 0.95
+    assert not (colour == depth).all() and not (depth == mask).all()
