@@ -17,7 +17,12 @@ value; the two differ by the baseline's share of the depth), so the result is a 
 image of the colour camera for ``lapp_data.point_map``.
 
 Lens distortion is not modelled: the D4xx depth stream has none and its colour stream reports
-zero coefficients; a caller with non-zero coefficients must refuse them.
+zero coefficients; depth intrinsics with non-zero coefficients are refused.
+
+``PinholeIntrinsics`` is the one bag-side pinhole type: what a ROS ``camera_info`` or
+librealsense says, in their (OpenCV) convention that pixel 0's centre is image coordinate 0.
+``camera_spec`` is the one conversion to a ``CameraSpec``, whose renderer convention puts
+that centre at 0.5: without the shift, every real image would be half a pixel off.
 """
 
 from __future__ import annotations
@@ -28,6 +33,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from lapp_data.point_map import (
+    CAMERA_SPEC_PIXEL_CENTRE,
     OPENCV_PIXEL_CENTRE,
     DepthError,
     deproject,
@@ -35,16 +41,21 @@ from lapp_data.point_map import (
     project,
     rigid_transform,
 )
+from lapp_data.scene import CameraSpec, Pose
 
-ENCODINGS = ("16UC1", "32FC1")
-"""``16UC1``: uint16 in the sensor's depth units; ``32FC1``: float32 metres (realsense-ros)."""
+UINT16_ENCODINGS = ("16UC1", "mono16")
+"""uint16 in the sensor's depth units: ``16UC1`` (realsense-ros, millimetres) and ``mono16``
+(what librealsense, and so the RealSense Viewer, names its Z16 depth format)."""
+ENCODINGS = (*UINT16_ENCODINGS, "32FC1")
+"""``32FC1``: float32 metres (realsense-ros)."""
 ROTATION_TOLERANCE = 1e-6
 """How far ``R Rᵀ`` may be from the identity and ``det R`` from 1 for a rotation."""
 
 
 @dataclass(frozen=True)
 class PinholeIntrinsics:
-    """One stream's pinhole model: image size (pixels) and ``fx, fy, cx, cy`` (pixels)."""
+    """One stream's pinhole model as a bag gives it: image size and ``fx, fy, cx, cy`` (pixels),
+    OpenCV convention (pixel 0's centre at image coordinate 0), and its lens distortion."""
 
     width: int
     height: int
@@ -52,6 +63,13 @@ class PinholeIntrinsics:
     fy: float
     cx: float
     cy: float
+    distortion_model: str = ""
+    distortion: tuple[float, ...] = ()
+    """The coefficients as recorded; episodes store pinhole intrinsics, so they are not applied."""
+
+    @property
+    def distorted(self) -> bool:
+        return any(c != 0.0 for c in self.distortion)
 
     def check(self, name: str) -> None:
         for field in ("width", "height"):
@@ -66,6 +84,14 @@ class PinholeIntrinsics:
             value = getattr(self, field)
             if not math.isfinite(value):
                 raise DepthError(f"{name}.{field}: principal point must be finite, got {value}")
+
+
+def camera_spec(intrinsics: PinholeIntrinsics, pose: Pose) -> CameraSpec:
+    """The ``CameraSpec`` of a bag's stream at ``pose``: the principal point moves from the
+    OpenCV convention to ``CameraSpec``'s, so that a point projects to the same pixel by both."""
+    shift = CAMERA_SPEC_PIXEL_CENTRE - OPENCV_PIXEL_CENTRE
+    return CameraSpec(width=intrinsics.width, height=intrinsics.height, fx=intrinsics.fx, fy=intrinsics.fy,
+                      cx=intrinsics.cx + shift, cy=intrinsics.cy + shift, pose=pose)
 
 
 @dataclass(frozen=True)
@@ -95,14 +121,14 @@ class RigidTransform:
 def depth_to_metres(depth: np.ndarray, encoding: str, depth_units: float | None) -> np.ndarray:
     """A raw depth image -> float64 metres, NaN where there is no reading.
 
-    ``16UC1`` needs the sensor's ``depth_units`` (metres per unit, e.g. 0.001); ``32FC1`` is
-    metres already and takes none.
+    ``16UC1`` / ``mono16`` need the sensor's ``depth_units`` (metres per unit, e.g. 0.001);
+    ``32FC1`` is metres already and takes none.
     """
-    if encoding == "16UC1":
+    if encoding in UINT16_ENCODINGS:
         if not isinstance(depth, np.ndarray) or depth.dtype != np.uint16:
-            raise DepthError(f"encoding: 16UC1 depth must be uint16, got dtype {getattr(depth, 'dtype', None)}")
+            raise DepthError(f"encoding: {encoding} depth must be uint16, got dtype {getattr(depth, 'dtype', None)}")
         if depth_units is None:
-            raise DepthError("depth_units: missing; a 16UC1 depth image needs the sensor's metres per unit")
+            raise DepthError(f"depth_units: missing; a {encoding} depth image needs the sensor's metres per unit")
         if not (math.isfinite(depth_units) and depth_units > 0):
             raise DepthError(f"depth_units: must be positive metres per unit, got {depth_units}")
         return np.where(depth > 0, depth.astype(np.float64) * depth_units, np.nan)
@@ -117,17 +143,24 @@ def depth_to_metres(depth: np.ndarray, encoding: str, depth_units: float | None)
     raise DepthError(f"encoding: unknown depth encoding {encoding!r}; expected one of {', '.join(ENCODINGS)}")
 
 
+def depth_image_mm(depth: np.ndarray, encoding: str, depth_units: float | None) -> np.ndarray:
+    """A raw depth image already in the colour camera (``aligned_depth_to_color``) -> ``16UC1``
+    millimetres, with ``point_map.metres_to_depth_image``'s rules for readings it cannot hold."""
+    return metres_to_depth_image(depth_to_metres(depth, encoding, depth_units))
+
+
 def align_depth_to_colour(depth: np.ndarray, *, encoding: str, depth_units: float | None,
                           depth_intrinsics: PinholeIntrinsics, colour_intrinsics: PinholeIntrinsics,
-                          depth_to_colour: RigidTransform,
-                          pixel_centre: float = OPENCV_PIXEL_CENTRE) -> np.ndarray:
+                          depth_to_colour: RigidTransform) -> np.ndarray:
     """The depth sensor's image as a ``16UC1`` millimetre image of the colour camera.
 
-    ``pixel_centre`` is the image coordinate of pixel 0's centre in both intrinsics
-    (librealsense: 0). See the module docstring for how pixels land.
+    See the module docstring for how pixels land.
     """
     depth_intrinsics.check("depth_intrinsics")
     colour_intrinsics.check("colour_intrinsics")
+    if depth_intrinsics.distorted:
+        raise DepthError(f"depth_intrinsics.distortion: the depth stream must be undistorted, got "
+                         f"{depth_intrinsics.distortion_model or 'unnamed'} {list(depth_intrinsics.distortion)}")
     depth_to_colour.check("depth_to_colour")
     if not isinstance(depth, np.ndarray) or depth.shape != (depth_intrinsics.height, depth_intrinsics.width):
         raise DepthError(f"depth: shape {getattr(depth, 'shape', None)} does not match depth_intrinsics' "
@@ -137,6 +170,7 @@ def align_depth_to_colour(depth: np.ndarray, *, encoding: str, depth_units: floa
     rows, cols = np.nonzero(np.isfinite(z_m))
     z = z_m[rows, cols]
     d, c = depth_intrinsics, colour_intrinsics
+    pixel_centre = OPENCV_PIXEL_CENTRE
     u = cols + pixel_centre
     v = rows + pixel_centre
 

@@ -116,8 +116,9 @@ class CameraPoseLabel:
 
     def __post_init__(self) -> None:
         norm = math.sqrt(sum(c * c for c in self.orientation))
-        if abs(norm - 1.0) > _QUAT_TOLERANCE:
-            raise SpecError(f"orientation: expected a unit quaternion (x, y, z, w), got norm {norm:.6f}")
+        if abs(norm - 1.0) > _QUAT_TOLERANCE:  # from_dict has refused non-finite values already
+            raise SpecError(f"orientation: not a rotation: expected a unit quaternion (x, y, z, w) within "
+                            f"{_QUAT_TOLERANCE:g} of norm 1, got {list(self.orientation)} (norm {norm:.6f})")
         object.__setattr__(self, "orientation", tuple(c / norm for c in self.orientation))
 
 

@@ -1,13 +1,21 @@
-"""Colour frames, camera intrinsics and joint states from ROS 1 and ROS 2 bags, via ``rosbags``.
+"""Colour and depth frames, camera intrinsics and joint states from ROS 1 and ROS 2 bags, via ``rosbags``.
 
 Real episodes are RealSense recordings. Supported layouts:
 
 - ROS 1 ``.bag`` as the RealSense Viewer records it: ``/device_0/sensor_1/Color_0/image/data``
-  (``sensor_msgs/Image``) with ``/device_0/sensor_1/Color_0/info/camera_info``;
+  (``sensor_msgs/Image``) with ``/device_0/sensor_1/Color_0/info/camera_info``; depth, if
+  recorded, is the depth sensor's own stream ``/device_0/sensor_0/Depth_0/image/data``
+  (``mono16``, librealsense's name for Z16) with its ``info/camera_info``, the sensor's
+  ``option/Depth Units/value`` (``std_msgs/Float32``, metres per unit) and each stream's
+  extrinsic ``<stream>/tf/<group>`` (``geometry_msgs/Transform``: from the group's reference
+  stream to this stream, as librealsense's ``ros_writer`` writes it);
 - ROS 1 ``.bag`` as realsense-ros records it: ``/camera/color/image_raw`` (or
-  ``.../image_raw/compressed``) with ``/camera/color/camera_info``;
+  ``.../image_raw/compressed``) with ``/camera/color/camera_info``; depth, if recorded, is
+  ``/camera/aligned_depth_to_color/image_raw`` (already in the colour camera) with its
+  ``camera_info``;
 - ROS 2 bag folders (``metadata.yaml`` plus sqlite3 or MCAP storage) with ``sensor_msgs/Image``
-  or ``sensor_msgs/CompressedImage``, ``sensor_msgs/CameraInfo`` and ``sensor_msgs/JointState``.
+  or ``sensor_msgs/CompressedImage``, ``sensor_msgs/CameraInfo`` and ``sensor_msgs/JointState``;
+  realsense-ros 4 puts its topics under the node's namespace (``/camera/camera/...``).
 
 Message types are taken from the definitions stored in the bag (ROS 1 always has them; ROS 2
 bags that lack them fall back to the ROS 2 Humble definitions, which are the same for these
@@ -33,6 +41,8 @@ from typing import Any, Literal
 
 import numpy as np
 
+from lapp_data.depth_alignment import ENCODINGS as DEPTH_ENCODINGS
+from lapp_data.depth_alignment import PinholeIntrinsics, RigidTransform
 from lapp_data.episode.schema import IMAGE_MAGIC, JOINT_NAMES
 from lapp_data.specs import SpecError
 
@@ -40,9 +50,19 @@ IMAGE = "sensor_msgs/msg/Image"
 COMPRESSED_IMAGE = "sensor_msgs/msg/CompressedImage"
 CAMERA_INFO = "sensor_msgs/msg/CameraInfo"
 JOINT_STATE = "sensor_msgs/msg/JointState"
+FLOAT32 = "std_msgs/msg/Float32"
+TRANSFORM = "geometry_msgs/msg/Transform"
 IMAGE_TYPES = (IMAGE, COMPRESSED_IMAGE)
 
 RAW_ENCODINGS = {"rgb8": 3, "bgr8": 3, "rgba8": 4, "bgra8": 4, "mono8": 1}
+DEPTH_DTYPES = {"16UC1": np.dtype("<u2"), "mono16": np.dtype("<u2"), "32FC1": np.dtype("<f4")}
+assert tuple(DEPTH_DTYPES) == DEPTH_ENCODINGS
+
+ALIGNED_DEPTH = "aligned_depth_to_color"
+"""realsense-ros's depth resampled into the colour camera: ``<namespace>/aligned_depth_to_color/image_raw``."""
+VIEWER_DEPTH_UNITS_OPTION = "Depth Units"
+"""The depth sensor option librealsense records as ``/device_<d>/sensor_<s>/option/Depth Units/value``."""
+_VIEWER_STREAM = re.compile(r"^/device_(?P<device>\d+)/sensor_(?P<sensor>\d+)/(?P<stream>[A-Za-z]+)_\d+/image/data$")
 
 _NOT_COLOUR = re.compile(r"depth|infra|(^|[/_])ir($|[/_\d])|confidence|fisheye|disparity", re.IGNORECASE)
 """Image topics that are not the colour stream (RealSense depth, infrared, fisheye...)."""
@@ -54,27 +74,13 @@ class BagError(SpecError):
 
 
 @dataclass(frozen=True)
-class CameraInfo:
-    """Pinhole intrinsics of the colour stream (the first ``sensor_msgs/CameraInfo`` message)."""
-
-    topic: str
-    width: int
-    height: int
-    fx: float
-    fy: float
-    cx: float
-    cy: float
-    distortion_model: str
-    distortion: tuple[float, ...]
-    """Kept for the record only: episodes store undistorted pinhole intrinsics (D is ignored)."""
-
-
-@dataclass(frozen=True)
 class ColourFrame:
     index: int
     """0-based index among the colour topic's messages, in recording order."""
     timestamp_ns: int
     """The bag's log (receive) time."""
+    stamp_ns: int
+    """The message's ``header.stamp``: when the camera took it (what depth and joints are matched on)."""
     format: Literal["png", "jpeg"]
     data: bytes
     """Encoded image: raw ``Image`` messages encoded to PNG, ``CompressedImage`` passed through."""
@@ -83,10 +89,33 @@ class ColourFrame:
 
 
 @dataclass(frozen=True)
+class DepthFrame:
+    index: int
+    """0-based index among the depth topic's messages, in recording order."""
+    stamp_ns: int
+    """The message's ``header.stamp``."""
+    encoding: str
+    """One of ``depth_alignment.ENCODINGS``."""
+    pixels: np.ndarray
+    """H x W, uint16 (``16UC1``, ``mono16``) or float32 (``32FC1``), native byte order."""
+
+
+@dataclass(frozen=True)
+class DepthStream:
+    """Where a recording's depth is: realsense-ros's aligned depth, or the Viewer's depth sensor."""
+
+    layout: Literal["aligned_depth_to_color", "viewer"]
+    topic: str
+    camera_info_topic: str
+
+
+@dataclass(frozen=True)
 class JointStateRecord:
     index: int
     """0-based index among the joint-state topic's messages."""
     timestamp_ns: int
+    stamp_ns: int
+    """The message's ``header.stamp`` (what the capture configuration of an image is matched on)."""
     position: tuple[float, ...]
     """joint1..joint7, reordered by name (values not yet checked for finiteness)."""
 
@@ -151,6 +180,34 @@ def encode_raw_image(msg: Any, where: str) -> tuple[bytes, int, int]:
     buffer = io.BytesIO()
     image.save(buffer, format="PNG")
     return buffer.getvalue(), width, height
+
+
+def decode_depth_image(msg: Any, where: str) -> tuple[str, np.ndarray]:
+    """Encoding and H x W pixels of a depth ``sensor_msgs/Image`` (``step`` padding dropped,
+    big-endian data swapped to native order)."""
+    encoding = str(msg.encoding).strip()
+    if encoding not in DEPTH_DTYPES:
+        raise BagError(f"{where}: encoding: unsupported depth encoding {msg.encoding!r}; expected one of "
+                       f"{', '.join(DEPTH_DTYPES)}")
+    dtype = DEPTH_DTYPES[encoding].newbyteorder(">" if int(msg.is_bigendian) else "<")
+    width, height, step = int(msg.width), int(msg.height), int(msg.step)
+    if width <= 0 or height <= 0:
+        raise BagError(f"{where}: width/height: expected a non-empty image, got {width}x{height}")
+    row = width * dtype.itemsize
+    if step < row:
+        raise BagError(f"{where}: step: {step} bytes per row is less than width x {dtype.itemsize} bytes = {row}")
+    data = np.asarray(msg.data, dtype=np.uint8).reshape(-1)
+    if data.size != step * height:
+        raise BagError(f"{where}: data: expected step x height = {step * height} bytes, got {data.size}")
+    rows = np.ascontiguousarray(data.reshape(height, step)[:, :row])
+    pixels = rows.view(dtype).reshape(height, width)
+    return encoding, pixels.astype(DEPTH_DTYPES[encoding].newbyteorder("="))
+
+
+def header_stamp_ns(msg: Any) -> int:
+    """``header.stamp`` in nanoseconds (ROS 1 and ROS 2 alike: ``sec`` and ``nanosec``)."""
+    stamp = msg.header.stamp
+    return int(stamp.sec) * 10**9 + int(stamp.nanosec)
 
 
 def compressed_image(msg: Any, where: str) -> tuple[Literal["png", "jpeg"], bytes, int, int]:
@@ -291,6 +348,89 @@ class RosbagSource:
                        f"{', '.join(looked)}; CameraInfo topics in the bag: "
                        f"{', '.join(self._topics_of([CAMERA_INFO])) or 'none'}); use --camera-info-topic")
 
+    def detect_depth_stream(self, color_topic: str) -> DepthStream | None:
+        """The depth stream that goes with ``color_topic``, or None when the bag has none.
+
+        realsense-ros: ``<ns>/aligned_depth_to_color/image_raw`` where the colour topic is
+        ``<ns>/color/...``. RealSense Viewer: the one ``/device_<d>/sensor_<s>/Depth_<i>/image/data``
+        of the colour stream's device. A topic with no messages is no stream.
+        """
+        topics = self.topics
+
+        def present(topic: str) -> bool:
+            return topics.get(topic) == IMAGE and self.message_count(topic) > 0
+
+        parts = color_topic.split("/")
+        if "color" in parts:
+            namespace = "/".join(parts[: len(parts) - 1 - parts[::-1].index("color")])
+            topic = f"{namespace}/{ALIGNED_DEPTH}/image_raw"
+            if present(topic):
+                return DepthStream("aligned_depth_to_color", topic, self.detect_camera_info_topic(topic))
+        viewer = _VIEWER_STREAM.match(color_topic)
+        if viewer:
+            depth = [t for t in topics if present(t) and (m := _VIEWER_STREAM.match(t))
+                     and m["device"] == viewer["device"] and m["stream"] == "Depth"]
+            if len(depth) > 1:
+                raise BagError(f"{self.name}: several depth streams for {color_topic} ({', '.join(sorted(depth))})")
+            if depth:
+                return DepthStream("viewer", depth[0], self.detect_camera_info_topic(depth[0]))
+        return None
+
+    def viewer_depth_units(self, depth_topic: str) -> float:
+        """Metres per depth unit of a Viewer depth stream: its sensor's ``Depth Units`` option."""
+        sensor = depth_topic.split("/")[:3]
+        topic = "/".join([*sensor, "option", VIEWER_DEPTH_UNITS_OPTION, "value"])
+        if self.topics.get(topic) != FLOAT32:
+            found = "no such topic" if topic not in self.topics else f"has type {self.topics[topic]}"
+            raise BagError(f"{self.name}: {topic}: depth units: missing ({found}); the depth sensor's "
+                           f"'{VIEWER_DEPTH_UNITS_OPTION}' option (std_msgs/Float32) scales {depth_topic}")
+        values = {float(msg.data) for _, _, msg in self.iter_messages(topic)}
+        if len(values) != 1:
+            raise BagError(f"{self.name}: {topic}: depth units: expected one value, got "
+                           f"{sorted(values) if values else 'no message'}")
+        (units,) = values
+        if not (math.isfinite(units) and units > 0):
+            raise BagError(f"{self.name}: {topic}: depth units: must be positive metres per unit, got {units}")
+        return units
+
+    def viewer_extrinsic(self, from_topic: str, to_topic: str) -> RigidTransform:
+        """``p_to = R p_from + t`` between two Viewer streams (their ``image/data`` topics).
+
+        librealsense records each stream's extrinsic from its group's reference stream
+        (``<stream>/tf/<group>``); the two must share a group, and are composed.
+        """
+        (group_a, ref_to_from), (group_b, ref_to_to) = self._viewer_tf(from_topic), self._viewer_tf(to_topic)
+        if group_a != group_b:
+            raise BagError(f"{self.name}: {from_topic} and {to_topic}: extrinsics are in different groups "
+                           f"(tf/{group_a} and tf/{group_b}); cannot relate the two streams")
+        inverse = np.linalg.inv(ref_to_from)
+        composed = ref_to_to @ inverse
+        return RigidTransform(rotation=composed[:3, :3], translation=composed[:3, 3])
+
+    def _viewer_tf(self, image_topic: str) -> tuple[str, np.ndarray]:
+        stream = image_topic.rsplit("/image/data", 1)[0]
+        found = [t for t, mt in self.topics.items() if mt == TRANSFORM and re.fullmatch(re.escape(stream) + r"/tf/\d+", t)]
+        if len(found) != 1:
+            raise BagError(f"{self.name}: {stream}/tf/<group>: extrinsic: expected one geometry_msgs/Transform "
+                           f"topic, found {', '.join(found) if found else 'none'}")
+        (topic,) = found
+        for index, _, msg in self.iter_messages(topic):
+            where = f"{self.name}: {topic} message {index}"
+            with _layout(where):
+                q = [float(msg.rotation.x), float(msg.rotation.y), float(msg.rotation.z), float(msg.rotation.w)]
+                t = [float(msg.translation.x), float(msg.translation.y), float(msg.translation.z)]
+            norm = math.sqrt(sum(c * c for c in q))
+            if not all(math.isfinite(v) for v in q + t) or abs(norm - 1.0) > _TF_QUATERNION_TOLERANCE:
+                raise BagError(f"{where}: rotation/translation: not a rigid transform: rotation {q} "
+                               f"(norm {norm:.6g}), translation {t}")
+            from scipy.spatial.transform import Rotation
+
+            matrix = np.eye(4)
+            matrix[:3, :3] = Rotation.from_quat(np.asarray(q) / norm).as_matrix()
+            matrix[:3, 3] = t
+            return topic.rsplit("/", 1)[1], matrix
+        raise BagError(f"{self.name}: {topic}: extrinsic: no message")
+
     # messages
 
     def _store(self, connection: Any) -> Any:
@@ -344,12 +484,20 @@ class RosbagSource:
             raise BagError(f"{self.name}: {topic} message {index}: cannot read: truncated or corrupt bag? "
                            f"({_describe(exc)})") from exc
 
-    def camera_info(self, topic: str) -> CameraInfo:
+    def header_stamps(self, topic: str) -> list[int]:
+        """``header.stamp`` (ns) of every message on ``topic``, in recording order."""
+        stamps = []
+        for index, _, msg in self.iter_messages(topic):
+            with _layout(f"{self.name}: {topic} message {index}"):
+                stamps.append(header_stamp_ns(msg))
+        return stamps
+
+    def camera_info(self, topic: str) -> PinholeIntrinsics:
         """Intrinsics from the first message on ``topic`` (K must be a zero-skew pinhole matrix)."""
         for index, _, msg in self.iter_messages(topic):
             where = f"{self.name}: {topic} message {index}"
             with _layout(where):
-                return _parse_camera_info(topic, msg, where)
+                return _parse_camera_info(msg, where)
         raise BagError(f"{self.name}: {topic}: no CameraInfo message")
 
     def iter_color_frames(self, topic: str, keep: set[int] | None = None) -> Iterator[ColourFrame]:
@@ -367,8 +515,22 @@ class RosbagSource:
                     fmt: Literal["png", "jpeg"] = "png"
                 else:
                     fmt, data, width, height = compressed_image(msg, where)
-            yield ColourFrame(index=index, timestamp_ns=timestamp, format=fmt, data=data, width=width,
-                              height=height)
+                stamp = header_stamp_ns(msg)
+            yield ColourFrame(index=index, timestamp_ns=timestamp, stamp_ns=stamp, format=fmt, data=data,
+                              width=width, height=height)
+
+    def iter_depth_frames(self, topic: str, keep: set[int] | None = None) -> Iterator[DepthFrame]:
+        """Decoded depth frames of ``topic`` (only indices in ``keep``, when given), in recording order."""
+        if self.topics.get(topic) != IMAGE:
+            raise BagError(f"{self.name}: {topic}: expected sensor_msgs/Image depth, got {self.topics.get(topic)}")
+        for index, _, msg in self.iter_messages(topic):
+            if keep is not None and index not in keep:
+                continue
+            where = f"{self.name}: {topic} frame {index}"
+            with _layout(where):
+                encoding, pixels = decode_depth_image(msg, where)
+                stamp = header_stamp_ns(msg)
+            yield DepthFrame(index=index, stamp_ns=stamp, encoding=encoding, pixels=pixels)
 
     def joint_states(self, topic: str) -> list[JointStateRecord]:
         """Every ``sensor_msgs/JointState`` on ``topic``, as joint1..joint7 positions.
@@ -389,6 +551,7 @@ class RosbagSource:
             with _layout(where):
                 position = np.asarray(msg.position, dtype=np.float64).reshape(-1)
                 names = [str(n) for n in msg.name]
+                stamp = header_stamp_ns(msg)
             if names:
                 if len(names) != len(position):
                     raise BagError(f"{where}: position: {len(position)} values for {len(names)} names")
@@ -397,12 +560,14 @@ class RosbagSource:
                 order = list(range(len(JOINT_NAMES)))
             else:
                 raise BagError(f"{where}: name: empty, and position has {len(position)} values, not 7")
-            records.append(JointStateRecord(index=index, timestamp_ns=timestamp,
+            records.append(JointStateRecord(index=index, timestamp_ns=timestamp, stamp_ns=stamp,
                                             position=tuple(float(position[i]) for i in order)))
         return records
 
 
 _RS_DEPTH_UNITS_BYTES = 4
+_TF_QUATERNION_TOLERANCE = 1e-3
+"""librealsense stores extrinsic rotations as float32 quaternions; anything this far from unit norm is corrupt."""
 
 
 def _deserialize_ros1(store: Any, raw: bytes | memoryview, msgtype: str) -> Any:
@@ -428,7 +593,7 @@ def _deserialize_ros1(store: Any, raw: bytes | memoryview, msgtype: str) -> Any:
         return message
 
 
-def _parse_camera_info(topic: str, msg: Any, where: str) -> CameraInfo:
+def _parse_camera_info(msg: Any, where: str) -> PinholeIntrinsics:
     k = [float(v) for v in np.asarray(_field(msg, "k"), dtype=np.float64).reshape(-1)]
     d = tuple(float(v) for v in np.asarray(_field(msg, "d"), dtype=np.float64).reshape(-1))
     width, height = int(msg.width), int(msg.height)
@@ -441,8 +606,8 @@ def _parse_camera_info(topic: str, msg: Any, where: str) -> CameraInfo:
     if not (k[0] > 0 and k[4] > 0):
         raise BagError(f"{where}: K: focal lengths must be positive (uncalibrated camera?), "
                        f"got fx={k[0]}, fy={k[4]}")
-    return CameraInfo(topic=topic, width=width, height=height, fx=k[0], fy=k[4], cx=k[2], cy=k[5],
-                      distortion_model=str(msg.distortion_model), distortion=d)
+    return PinholeIntrinsics(width=width, height=height, fx=k[0], fy=k[4], cx=k[2], cy=k[5],
+                             distortion_model=str(msg.distortion_model), distortion=d)
 
 
 @contextmanager
@@ -470,7 +635,7 @@ def _describe(exc: BaseException) -> str:
 
 
 __all__ = [
-    "BagError", "COMPRESSED_IMAGE", "CAMERA_INFO", "CameraInfo", "ColourFrame", "IMAGE", "IMAGE_TYPES",
-    "JOINT_STATE", "JointStateRecord", "RAW_ENCODINGS", "RosbagSource", "compressed_image", "encode_raw_image",
-    "is_ros2_bag", "joint_order",
+    "ALIGNED_DEPTH", "BagError", "COMPRESSED_IMAGE", "CAMERA_INFO", "ColourFrame", "DepthFrame", "DepthStream",
+    "IMAGE", "IMAGE_TYPES", "JOINT_STATE", "JointStateRecord", "RAW_ENCODINGS", "RosbagSource", "compressed_image",
+    "decode_depth_image", "encode_raw_image", "header_stamp_ns", "is_ros2_bag", "joint_order",
 ]

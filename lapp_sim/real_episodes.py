@@ -8,6 +8,12 @@ checks the categories, and what the recording does not measure (the table, the c
 the robot's home) is the simulator's nominal scene (see ``datasets/README.md``, "What a real
 episode contains, and what is nominal").
 
+Each colour frame gets, when the bag has them, its depth aligned to the colour camera and the
+joint state nearest its stamp (``lapp_sim.real_capture``). The producer record says where the
+camera pose came from (``camera_pose_source``: ``label_file`` or ``nominal``: a shard builder
+marks the images whose camera-to-base transform is unknown) and how the depth was made
+(``depth``: ``aligned_depth_to_color``, ``viewer_aligned`` or ``none``).
+
 Bad input raises ``SpecError`` (``RealEpisodeError``, ``BagError``, ``EpisodeError`` or a
 label-file error) naming the file and the field, and then nothing is written.
 """
@@ -22,13 +28,15 @@ from pathlib import Path
 import numpy as np
 
 from lapp_data.colours import colour_rgb
+from lapp_data.depth_alignment import PinholeIntrinsics, camera_spec
 from lapp_data.episode import ContactTable, EpisodeWriter
 from lapp_data.episode.schema import JOINT_NAMES
 from lapp_data.real_labels import RealLabels, joint_csv_path, load_labels, read_joint_csv
-from lapp_data.rosbag_source import CameraInfo, RosbagSource
+from lapp_data.rosbag_source import RosbagSource
 from lapp_data.scene import CameraSpec, ObjectSpec, Pose, RobotSpec, SceneSpec, TableSpec
 from lapp_data.specs import SpecError
 from lapp_sim.catalog import get_category
+from lapp_sim.real_capture import DepthSource, FrameDepth, nearest
 from lapp_sim.geometry import yaw_quat
 from lapp_sim.scene_sampler import SamplerConfig
 from lapp_sim.urdf import urdf_sha256
@@ -53,16 +61,29 @@ class Recording:
     labels: Path
 
 
+DEFAULT_DEPTH_TOLERANCE_MS = 20.0
+"""How far (header stamps) a colour frame's depth frame may be: more than half a frame period at
+30 fps (unsynchronised colour and depth of one frameset can be that far apart), less than a
+whole one (so a dropped depth frame is not silently replaced by its neighbour)."""
+
+
 @dataclass(frozen=True)
 class RealEpisodeConfig:
-    """Which topics of the bag to read; None: detect them."""
+    """Which topics of the bag to read (None: detect them), and how depth is matched to colour."""
 
     color_topic: str | None = None
     camera_info_topic: str | None = None
+    depth_tolerance_ms: float = DEFAULT_DEPTH_TOLERANCE_MS
 
-    def record(self) -> dict[str, str | None]:
+    def __post_init__(self) -> None:
+        if not (np.isfinite(self.depth_tolerance_ms) and self.depth_tolerance_ms >= 0):
+            raise RealEpisodeError(f"depth_tolerance_ms: must be a non-negative number of milliseconds, "
+                                   f"got {self.depth_tolerance_ms}")
+
+    def record(self) -> dict[str, str | float | None]:
         """The options that change an episode's content (they enter its config hash)."""
-        return {"color_topic": self.color_topic, "camera_info_topic": self.camera_info_topic}
+        return {"color_topic": self.color_topic, "camera_info_topic": self.camera_info_topic,
+                "depth_tolerance_ms": self.depth_tolerance_ms}
 
 
 @dataclass(frozen=True)
@@ -80,6 +101,9 @@ class _JointStates:
     """Per state, where it came from (for error messages)."""
     timestamps_ns: list[int | None]
     """Per state, its log time (None: the episode default)."""
+    stamps_ns: np.ndarray | None
+    """Per state, its ``header.stamp`` (what an image's capture configuration is matched on);
+    None when the states are not a time series of the recording (a CSV)."""
     source: str
     """The producer's ``joint_states`` record."""
 
@@ -89,7 +113,7 @@ def episode_seed(name: str) -> int:
     return int.from_bytes(hashlib.sha256(name.encode("utf-8")).digest()[:4], "big") & 0x7FFFFFFF
 
 
-def real_scene(name: str, labels: RealLabels, camera_info: CameraInfo) -> SceneSpec:
+def real_scene(name: str, labels: RealLabels, camera_info: PinholeIntrinsics) -> SceneSpec:
     """The SceneSpec of real episode ``name``: what the labels measure, the nominal scene for the rest."""
     nominal = SamplerConfig()
     objects = []
@@ -103,8 +127,7 @@ def real_scene(name: str, labels: RealLabels, camera_info: CameraInfo) -> SceneS
         cam = nominal.camera
         camera_pose = CameraSpec.look_at(cam.eye, cam.target, cam.vertical_fov_deg, camera_info.width,
                                          camera_info.height).pose
-    camera = CameraSpec(width=camera_info.width, height=camera_info.height, fx=camera_info.fx, fy=camera_info.fy,
-                        cx=camera_info.cx, cy=camera_info.cy, pose=camera_pose)
+    camera = camera_spec(camera_info, camera_pose)
     home = labels.home if labels.home is not None else tuple(float(v) for v in HOME)
     return SceneSpec(
         source="real", seed=episode_seed(name),
@@ -126,12 +149,13 @@ def _joint_states(labels: RealLabels, csv_joints: tuple[np.ndarray, list[str]] |
     """The states' joints: from the CSV when the labels name one, else from the bag's topic."""
     if csv_joints is not None:
         q, where = csv_joints
-        return _JointStates(q, where, [None] * len(q), f"joint_states.csv {labels.joint_states.csv}")
+        return _JointStates(q, where, [None] * len(q), None, f"joint_states.csv {labels.joint_states.csv}")
     topic = labels.joint_states.topic
     records = bag.joint_states(topic)
     q = np.asarray([r.position for r in records], dtype=np.float64).reshape(-1, len(JOINT_NAMES))
     return _JointStates(q, [f"{bag.name}: {topic} message {r.index}: position" for r in records],
-                        [r.timestamp_ns for r in records], f"joint_states.topic {topic} of {bag.name}")
+                        [r.timestamp_ns for r in records], np.asarray([r.stamp_ns for r in records], dtype=np.int64),
+                        f"joint_states.topic {topic} of {bag.name}")
 
 
 def make_real_episode(recording: Recording, path: Path, config: RealEpisodeConfig,
@@ -152,7 +176,7 @@ def make_real_episode(recording: Recording, path: Path, config: RealEpisodeConfi
         color_topic = bag.detect_color_topic(config.color_topic)
         info_topic = bag.detect_camera_info_topic(color_topic, config.camera_info_topic)
         camera_info = bag.camera_info(info_topic)
-        if any(c != 0.0 for c in camera_info.distortion):
+        if camera_info.distorted:
             log.warning("%s: %s has %s distortion %s; it is ignored (episodes store pinhole intrinsics only)",
                         bag.name, info_topic, camera_info.distortion_model or "unnamed",
                         [round(c, 5) for c in camera_info.distortion])
@@ -173,9 +197,17 @@ def make_real_episode(recording: Recording, path: Path, config: RealEpisodeConfi
                                            f"of {bag.name} has {n_frames} frames")
             keep = set(labels.frames)
 
+        colour_stamps = {i: stamp for i, stamp in enumerate(bag.header_stamps(color_topic))
+                         if keep is None or i in keep}
+        depth = _frame_depth(bag, color_topic, info_topic, camera_info, colour_stamps, config)
+        depth_source: DepthSource = "none" if depth is None else depth.source
         scene = real_scene(recording.name, labels, camera_info)
         producer = {**producer, "bag": bag.name, "labels": label_name, "color_topic": color_topic,
-                    "camera_info_topic": info_topic, "joint_states": joints.source, "bag_frames": str(n_frames)}
+                    "camera_info_topic": info_topic, "joint_states": joints.source, "bag_frames": str(n_frames),
+                    "camera_pose_source": "nominal" if labels.camera_pose is None else "label_file",
+                    "depth": depth_source}
+        if depth is not None:
+            producer["depth_topic"] = depth.stream.topic
         written = 0
         with EpisodeWriter(path, scene, producer) as writer:
             for frame in bag.iter_color_frames(color_topic, keep):
@@ -183,7 +215,12 @@ def make_real_episode(recording: Recording, path: Path, config: RealEpisodeConfi
                     raise RealEpisodeError(f"{bag.name}: {color_topic} frame {frame.index}: image is "
                                            f"{frame.width}x{frame.height} but {info_topic} says "
                                            f"{camera_info.width}x{camera_info.height}")
-                writer.write_image(frame.data, frame.format, timestamp_ns=frame.timestamp_ns)
+                capture = {}
+                if joints.stamps_ns is not None:
+                    (state,), (offset,) = nearest(joints.stamps_ns, [frame.stamp_ns])
+                    capture = {"capture_joints": joints.q[state], "capture_time_offset_ns": int(offset)}
+                writer.write_image(frame.data, frame.format, timestamp_ns=frame.timestamp_ns,
+                                   depth_mm=None if depth is None else depth.depth_mm(frame.index), **capture)
                 written += 1
             expected = n_frames if keep is None else len(keep)
             if written != expected:
@@ -195,6 +232,18 @@ def make_real_episode(recording: Recording, path: Path, config: RealEpisodeConfi
     return RealEpisodeResult(path=Path(path), n_frames=written, n_states=len(joints.q))
 
 
+def _frame_depth(bag: RosbagSource, color_topic: str, info_topic: str, camera_info: PinholeIntrinsics,
+                 colour_stamps: dict[int, int], config: RealEpisodeConfig) -> FrameDepth | None:
+    """The recording's depth matched to its kept colour frames, or None (said in the log) without any."""
+    stream = bag.detect_depth_stream(color_topic)
+    if stream is None:
+        log.warning("%s: no depth stream for %s (neither aligned_depth_to_color nor a RealSense Viewer depth "
+                    "sensor stream); the episode is RGB only", bag.name, color_topic)
+        return None
+    return FrameDepth(bag, stream, color_topic, info_topic, camera_info, colour_stamps,
+                      tolerance_ns=round(config.depth_tolerance_ms * 1e6))
+
+
 def _check_finite(joints: _JointStates) -> None:
     bad = np.argwhere(~np.isfinite(joints.q))
     if bad.size:
@@ -203,5 +252,5 @@ def _check_finite(joints: _JointStates) -> None:
                                f"got {joints.q[state, joint]}")
 
 
-__all__ = ["NOMINAL_TABLE_RGB", "RealEpisodeConfig", "RealEpisodeError", "RealEpisodeResult", "Recording",
+__all__ = ["DEFAULT_DEPTH_TOLERANCE_MS", "NOMINAL_TABLE_RGB", "RealEpisodeConfig", "RealEpisodeError", "RealEpisodeResult", "Recording",
            "episode_seed", "make_real_episode", "real_scene"]

@@ -1,7 +1,7 @@
 """Real episodes: RealSense recordings plus hand-made label files -> episode MCAP files.
 
     python -m pipelines.ingest_real --input DIR --out DIR [--color-topic TOPIC]
-                                    [--camera-info-topic TOPIC] [--force] [-v]
+                                    [--camera-info-topic TOPIC] [--depth-tolerance-ms MS] [--force] [-v]
 
 Each recording in ``--input`` (a ROS 1 ``NAME.bag``, or a ROS 2 bag folder ``NAME/``) with
 its label file ``NAME.labels.yaml`` beside it becomes ``<out>/real_NAME.mcap``, in the same
@@ -9,6 +9,12 @@ episode schema as the simulator's (``lapp_data.episode``) with ``source: real``.
 file schema is in ``lapp_data.real_labels`` and ``datasets/README.md`` ("Real episodes"); one
 episode is made by ``lapp_sim.real_episodes.make_real_episode``. This module is the command
 line around it: finding the recordings, resuming, and keeping ``--out`` consistent.
+
+Depth comes with the colour frames when the bag has it (realsense-ros's
+``aligned_depth_to_color``, or the RealSense Viewer's depth sensor stream, reprojected into
+the colour camera); each colour frame takes the depth frame nearest in stamp, which must be
+within ``--depth-tolerance-ms``. A bag without depth makes an RGB-only episode, and the log
+says so.
 
 An episode with bad input (a truncated or corrupt bag, no colour stream, a label file naming
 an unknown category, the wrong number of flags or joint states, NaN joints, ...) is skipped
@@ -40,7 +46,7 @@ from lapp_data.files import remove_dead_leftovers, sha256_file
 from lapp_data.real_labels import LABEL_SUFFIX, joint_csv_path, parse_labels
 from lapp_data.rosbag_source import is_ros2_bag
 from lapp_data.specs import SpecError
-from lapp_sim.real_episodes import RealEpisodeConfig, Recording, make_real_episode
+from lapp_sim.real_episodes import DEFAULT_DEPTH_TOLERANCE_MS, RealEpisodeConfig, Recording, make_real_episode
 from pipelines.common import config_hash, producer_info
 
 log = logging.getLogger("pipelines.ingest_real")
@@ -192,11 +198,16 @@ def parse_args(argv=None) -> argparse.Namespace:
                         help="colour image topic of every bag (default: auto-detect)")
     parser.add_argument("--camera-info-topic", default=None,
                         help="CameraInfo topic of every bag (default: the colour topic's camera_info)")
+    parser.add_argument("--depth-tolerance-ms", type=float, default=DEFAULT_DEPTH_TOLERANCE_MS,
+                        help="how far (header stamps) a colour frame's depth frame may be "
+                             f"(default {DEFAULT_DEPTH_TOLERANCE_MS:g} ms)")
     parser.add_argument("--force", action="store_true", help="redo episodes whose output already exists")
     parser.add_argument("-v", "--verbose", action="store_true")
     args = parser.parse_args(argv)
     if not args.input.is_dir():
         parser.error(f"--input {args.input}: not a folder")
+    if not 0 <= args.depth_tolerance_ms < float("inf"):  # also refuses nan
+        parser.error(f"--depth-tolerance-ms: must be a non-negative number of milliseconds, got {args.depth_tolerance_ms}")
     return args
 
 
@@ -209,7 +220,8 @@ def main(argv=None) -> int:
 
     prepare_out(args.out)
     remove_dead_partials(args.out)
-    config = RealEpisodeConfig(color_topic=args.color_topic, camera_info_topic=args.camera_info_topic)
+    config = RealEpisodeConfig(color_topic=args.color_topic, camera_info_topic=args.camera_info_topic,
+                               depth_tolerance_ms=args.depth_tolerance_ms)
     recordings, problems = discover(args.input)
     skipped: list[tuple[str, str]] = []
     for problem in problems:

@@ -1,4 +1,5 @@
-"""lapp_data.depth_alignment against a plain per-pixel loop, the identity, and bad input."""
+"""lapp_data.depth_alignment against a plain per-pixel loop, the identity, and bad input; the one
+conversion of bag intrinsics to a CameraSpec."""
 
 from __future__ import annotations
 
@@ -8,8 +9,9 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from lapp_data.depth_alignment import PinholeIntrinsics, RigidTransform, align_depth_to_colour
-from lapp_data.point_map import DepthError
+from lapp_data.depth_alignment import PinholeIntrinsics, RigidTransform, align_depth_to_colour, camera_spec
+from lapp_data.point_map import DepthError, project_to_camera
+from lapp_data.scene import Pose
 
 D435_DEPTH = PinholeIntrinsics(width=640, height=480, fx=386.2, fy=385.7, cx=319.4, cy=241.3)
 D435_COLOUR = PinholeIntrinsics(width=424, height=240, fx=307.9, fy=308.4, cx=213.6, cy=121.2)
@@ -104,14 +106,37 @@ def test_full_size_alignment_puts_both_planes_where_they_belong():
     assert 550 < near.min() and near.max() < 850 and 1400 < far.min() and far.max() < 1700
 
 
-@pytest.mark.parametrize("pixel_centre", [0.0, 0.5])
-def test_identical_cameras_return_the_input(pixel_centre):
+@pytest.mark.parametrize("encoding", ["16UC1", "mono16"])
+def test_identical_cameras_return_the_input(encoding):
     d = _scaled(D435_DEPTH, 0.25)
     depth = _two_planes(d)
     same = RigidTransform(rotation=np.eye(3), translation=np.zeros(3))
-    aligned = align_depth_to_colour(depth, encoding="16UC1", depth_units=0.001, depth_intrinsics=d,
-                                    colour_intrinsics=d, depth_to_colour=same, pixel_centre=pixel_centre)
+    aligned = align_depth_to_colour(depth, encoding=encoding, depth_units=0.001, depth_intrinsics=d,
+                                    colour_intrinsics=d, depth_to_colour=same)
     np.testing.assert_array_equal(aligned, depth)
+
+
+def test_camera_spec_sees_a_point_where_the_camera_info_K_does():
+    """K (OpenCV: pixel 0's centre at 0) and the CameraSpec made from it put a 3-D point in the same pixel."""
+    k = D435_COLOUR
+    pose = Pose((0.4, -0.2, 1.1), tuple(Rotation.from_euler("xyz", [2.6, 0.1, -0.3]).as_quat()))
+    spec = camera_spec(k, pose)
+    assert (spec.width, spec.height, spec.fx, spec.fy) == (k.width, k.height, k.fx, k.fy)
+    assert (spec.cx, spec.cy) == (k.cx + 0.5, k.cy + 0.5)
+    rng = np.random.default_rng(0)
+    optical = np.c_[rng.uniform(-0.4, 0.4, (50, 2)), rng.uniform(0.5, 2.0, 50)]
+    world = optical @ pose.matrix()[:3, :3].T + pose.matrix()[:3, 3]
+    by_k = np.c_[k.fx * optical[:, 0] / optical[:, 2] + k.cx, k.fy * optical[:, 1] / optical[:, 2] + k.cy]
+    np.testing.assert_allclose(project_to_camera(world, spec).pixels, by_k, atol=1e-9)
+    assert (np.rint(project_to_camera(world, spec).pixels) == np.rint(by_k)).all()
+
+
+def test_distorted_depth_intrinsics_are_refused():
+    d = PinholeIntrinsics(**{**_scaled(D435_DEPTH, 0.125).__dict__, "distortion_model": "plumb_bob",
+                             "distortion": (0.1, 0.0, 0.0, 0.0, 0.0)})
+    with pytest.raises(DepthError, match=r"^depth_intrinsics\.distortion: the depth stream must be undistorted, "
+                                         r"got plumb_bob \[0\.1, 0\.0, 0\.0, 0\.0, 0\.0\]"):
+        _align(depth_intrinsics=d)
 
 
 def test_depth_units_and_32FC1_metres_are_converted_to_millimetres():

@@ -19,14 +19,17 @@ from PIL import Image
 pytest.importorskip("rosbags")
 
 from lapp_data.episode import read_episode
+from lapp_data.point_map import metres_to_depth_image
 from lapp_data.real_labels import load_labels, parse_labels, read_joint_csv
 from lapp_data.rosbag_source import BagError, RosbagSource, encode_raw_image, joint_order
 from lapp_data.specs import SpecError
 from lapp_sim.real_episodes import episode_seed
 from pipelines import ingest_real
 from tests.rosbag_fixtures import (
+    JOINT_STAMP_OFFSET_NS,
     JOINTS_TOPIC,
     ROS_COLOR,
+    ROS_DEPTH,
     ROS_INFO,
     T0,
     VIEWER_COLOR,
@@ -70,8 +73,9 @@ def _check_episode(path: Path, expected: dict, color_topic: str, frame_indices=N
     for image, index in zip(episode.images, indices, strict=True):
         if image.format == "png":
             np.testing.assert_array_equal(_pixels(image), expected["frames"][index])
-        cam = image.camera
-        assert (cam.width, cam.height, cam.fx, cam.fy, cam.cx, cam.cy) == (W, H, *K)
+        cam = image.camera  # CameraSpec puts pixel centres at +0.5, camera_info K at 0
+        fx, fy, cx, cy = K
+        assert (cam.width, cam.height, cam.fx, cam.fy, cam.cx, cam.cy) == (W, H, fx, fy, cx + 0.5, cy + 0.5)
     np.testing.assert_allclose(episode.joints, expected["joints"].astype(np.float32))
     np.testing.assert_array_equal(episode.object_collision, np.array(expected["flags"], dtype=bool))
     assert np.isnan(episode.object_distance).all() and np.isnan(episode.table_distance).all()
@@ -80,15 +84,16 @@ def _check_episode(path: Path, expected: dict, color_topic: str, frame_indices=N
 
 # --- round trips ------------------------------------------------------------------------------
 
-def test_all_four_layouts_round_trip(tmp_path):
+def test_all_four_layouts_round_trip(tmp_path, caplog):
     src, out = tmp_path / "in", tmp_path / "out"
     src.mkdir()
     viewer = viewer_episode(src)
     rsros = realsense_ros_episode(src)
-    sqlite = ros2_episode(src, "ros2_sqlite", "sqlite3", compressed=False)
+    sqlite = ros2_episode(src, "ros2_sqlite", "sqlite3", compressed=False, depth_metres=True)
     mcap = ros2_episode(src, "ros2_mcap", "mcap", compressed=True, frames=[0, 1])
 
-    assert run(src, out) == 0
+    with caplog.at_level(logging.INFO):
+        assert run(src, out) == 0
     assert sorted(p.name for p in out.iterdir()) == ["real_ros2_mcap.mcap", "real_ros2_sqlite.mcap",
                                                       "real_rsros.mcap", "real_viewer.mcap"]
 
@@ -106,18 +111,40 @@ def test_all_four_layouts_round_trip(tmp_path):
     assert ep.scene.robot.home == tuple(float(v) for v in HOME)
     assert ep.scene.table.size == (1.4, 1.6, 0.05) and ep.scene.table.pose.position == (0.35, 0.0, 0.0)
     assert ep.scene.seed == episode_seed("viewer")
+    assert {k: ep.producer[k] for k in ("depth", "depth_topic", "camera_pose_source")} == \
+        {"depth": "viewer_aligned", "depth_topic": VIEWER_DEPTH, "camera_pose_source": "nominal"}
+    assert all(i.depth_mm.shape == (H, W) and (i.depth_mm > 0).any() for i in ep.images)
+    assert all(i.capture_joints is None for i in ep.images)  # CSV joints are no time series
 
     ep = _check_episode(out / "real_rsros.mcap", rsros, ROS_COLOR)
     assert ep.table_collision.tolist() == [True, False, True]
-    assert ep.state_timestamps_ns[0] == T0 + 3  # the bag's log time (topic offset 3)
-    assert ep.images[0].timestamp_ns == T0 + 1
+    assert ep.state_timestamps_ns[0] == T0 + 4  # the bag's log time (topic offset 4)
+    assert ep.images[0].timestamp_ns == T0 + 2
+    assert (ep.producer["depth"], ep.producer["depth_topic"]) == ("aligned_depth_to_color", ROS_DEPTH)
+    for k, image in enumerate(ep.images):  # 16UC1 millimetres pass through (row padding dropped)
+        np.testing.assert_array_equal(image.depth_mm, rsros["depth"][k])
+        np.testing.assert_array_equal(image.capture_joints, rsros["joints"][k].astype(np.float32))
+        assert image.capture_time_offset_ns == JOINT_STAMP_OFFSET_NS
 
-    _check_episode(out / "real_ros2_sqlite.mcap", sqlite, "/camera/camera/color/image_raw")
+    ep = _check_episode(out / "real_ros2_sqlite.mcap", sqlite, "/camera/camera/color/image_raw")
+    assert ep.producer["depth"] == "aligned_depth_to_color"
+    for k, image in enumerate(ep.images):  # 32FC1 metres -> mm; nan, inf, <= 0 and > 65.535 m -> 0
+        np.testing.assert_array_equal(image.depth_mm, metres_to_depth_image(sqlite["depth"][k]))
+        assert image.depth_mm[0, :4].tolist() == [0, 0, 0, 0]
+    # two joint states, stamped with images 0 and 1: image 2 gets the later one, 1 s before it
+    assert [(i.capture_time_offset_ns, i.capture_joints.tolist()) for i in ep.images] == \
+        [(0, sqlite["joints"][0].astype(np.float32).tolist()), (0, sqlite["joints"][1].astype(np.float32).tolist()),
+         (-10**9, sqlite["joints"][1].astype(np.float32).tolist())]
 
     ep = _check_episode(out / "real_ros2_mcap.mcap", mcap, "/camera/camera/color/image_raw/compressed",
                         frame_indices=[0, 1])
     assert [i.format for i in ep.images] == ["png", "jpeg"]
     assert ep.images[1].data == bytes(mcap["images"][1].data)  # JPEG passed through byte for byte
+    assert ep.producer["depth"] == "none" and "depth_topic" not in ep.producer
+    assert all(i.depth_mm is None for i in ep.images)
+    rgb_only = [r.getMessage() for r in caplog.records if "RGB only" in r.getMessage()]
+    assert rgb_only == ["ros2_mcap: no depth stream for /camera/camera/color/image_raw/compressed (neither "
+                        "aligned_depth_to_color nor a RealSense Viewer depth sensor stream); the episode is RGB only"]
 
 
 def test_label_options_pose_camera_home_and_frames(tmp_path):
@@ -138,6 +165,7 @@ def test_label_options_pose_camera_home_and_frames(tmp_path):
     assert pose.position == (0.4, 0.1, 0.0)
     np.testing.assert_allclose(pose.orientation, (0.0, 0.0, np.sin(0.25), np.cos(0.25)))
     assert episode.scene.objects[1].pose is None
+    assert episode.producer["camera_pose_source"] == "label_file"
     cam = episode.images[0].camera.pose
     assert cam.position == (1.2, 0.0, 1.0)
     np.testing.assert_allclose(cam.orientation, (np.sqrt(0.5), 0.0, 0.0, np.sqrt(0.5)))
