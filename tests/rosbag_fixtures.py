@@ -229,16 +229,18 @@ def random_flags(n_states: int, n_objects: int = 2, seed: int = 2) -> list[list[
     return [[bool(v) for v in rng.random(n_objects) < 0.5] for _ in range(n_states)]
 
 
-def viewer_episode(folder: Path, name: str = "viewer", n_frames: int = 3, n_states: int = 4, **labels) -> dict:
+def viewer_episode(folder: Path, name: str = "viewer", n_frames: int = 3, n_states: int = 4,
+                   drop_topics: tuple[str, ...] = (), **labels) -> dict:
     """ROS 1 bag in RealSense Viewer layout (colour + a depth stream of its own intrinsics), joints from a CSV."""
     m = Msgs(ros2=False)
     frames = random_frames(n_frames, seed=10)
     depth = random_depth(n_frames, seed=11)
-    write_bag(folder / f"{name}.bag", {
+    topics = {
         **viewer_depth_topics(m, depth, (9.0, 9.0, 3.5, 2.5), _orthonormal(D435_LIKE_EXTRINSIC)),
         VIEWER_COLOR: [m.librealsense_image(f, "rgb8", i=i) for i, f in enumerate(frames)],
         VIEWER_INFO: [m.camera_info()],
-    })
+    }
+    write_bag(folder / f"{name}.bag", {t: msgs for t, msgs in topics.items() if t not in drop_topics})
     joints = random_joints(n_states, seed=12)
     csv = folder / f"{name}.joints.csv"
     csv.write_text("joint1,joint2,joint3,joint4,joint5,joint6,joint7\n"
@@ -251,7 +253,7 @@ def viewer_episode(folder: Path, name: str = "viewer", n_frames: int = 3, n_stat
 
 
 def realsense_ros_episode(folder: Path, name: str = "rsros", n_frames: int = 3, n_states: int = 3,
-                          joint_messages=None, **labels) -> dict:
+                          joint_messages=None, depth_messages=None, depth_camera_info=None, **labels) -> dict:
     """ROS 1 bag in realsense-ros layout: bgr8 with row padding, aligned 16UC1 depth (row padding
     too), JointState topic with shuffled names and a gripper joint, stamped 3 ms after the images."""
     m = Msgs(ros2=False)
@@ -265,9 +267,11 @@ def realsense_ros_episode(folder: Path, name: str = "rsros", n_frames: int = 3, 
             by_name = {f"joint{j + 1}": q[j] for j in range(7)} | {"drive_joint": 0.4}
             joint_messages.append(m.joint_state([by_name[n] for n in names], names, i=i,
                                                 offset_ns=JOINT_STAMP_OFFSET_NS))
+    if depth_messages is None:
+        depth_messages = [m.depth_image(d, "16UC1", i=i, pad=4) for i, d in enumerate(depth)]
     write_bag(folder / f"{name}.bag", {
-        ROS_DEPTH: [m.depth_image(d, "16UC1", i=i, pad=4) for i, d in enumerate(depth)],
-        ROS_DEPTH_INFO: [m.camera_info()],
+        ROS_DEPTH: depth_messages,
+        ROS_DEPTH_INFO: [depth_camera_info or m.camera_info()],
         ROS_COLOR: [m.image(f, "bgr8", pad=5, i=i) for i, f in enumerate(frames)],
         ROS_INFO: [m.camera_info()],
         JOINTS_TOPIC: joint_messages,
