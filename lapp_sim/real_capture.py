@@ -144,4 +144,4 @@ class FrameDepth:
             raise BagError(f"{where}: {exc}") from None
 
 
-__all__ = ["ALIGNED_MM_PER_UNIT", "DepthSource", "FrameDepth", "INTRINSICS_TOLERANCE_PX", "nearest"]
+__all__ = ["ALIGNED_MM_PER_UNIT", "INTRINSICS_TOLERANCE_PX", "DepthSource", "FrameDepth", "nearest"]

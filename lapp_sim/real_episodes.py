@@ -36,8 +36,8 @@ from lapp_data.rosbag_source import RosbagSource
 from lapp_data.scene import CameraSpec, ObjectSpec, Pose, RobotSpec, SceneSpec, TableSpec
 from lapp_data.specs import SpecError
 from lapp_sim.catalog import get_category
-from lapp_sim.real_capture import DepthSource, FrameDepth, nearest
 from lapp_sim.geometry import yaw_quat
+from lapp_sim.real_capture import DepthSource, FrameDepth, nearest
 from lapp_sim.scene_sampler import SamplerConfig
 from lapp_sim.urdf import urdf_sha256
 from lapp_sim.xarm7 import HOME

@@ -181,7 +181,7 @@ def random_depth(n: int, width: int = W, height: int = H, seed: int = 3) -> list
     return frames
 
 
-def viewer_depth_topics(m: "Msgs", depth: list[np.ndarray], depth_k, depth_to_colour: np.ndarray,
+def viewer_depth_topics(m: Msgs, depth: list[np.ndarray], depth_k, depth_to_colour: np.ndarray,
                         units: float | None = 0.001, reference_to_depth: np.ndarray | None = None) -> dict:
     """The topics a RealSense Viewer bag holds for a depth stream beside its colour stream.
 

@@ -143,8 +143,8 @@ def test_all_four_layouts_round_trip(tmp_path, caplog):
     assert ep.producer["depth"] == "none" and "depth_topic" not in ep.producer
     assert all(i.depth_mm is None for i in ep.images)
     rgb_only = [r.getMessage() for r in caplog.records if "RGB only" in r.getMessage()]
-    assert rgb_only == ["ros2_mcap: no depth stream for /camera/camera/color/image_raw/compressed (neither "
-                        "aligned_depth_to_color nor a RealSense Viewer depth sensor stream); the episode is RGB only"]
+    assert rgb_only == [("ros2_mcap: no depth stream for /camera/camera/color/image_raw/compressed (neither "
+                         "aligned_depth_to_color nor a RealSense Viewer depth sensor stream); the episode is RGB only")]
 
 
 def test_label_options_pose_camera_home_and_frames(tmp_path):

@@ -194,31 +194,31 @@ BAD_DEPTH = {
         [f"bad.bag: {ROS_DEPTH} frame 0: image is 7x6 but the colour images are 8x6 ({ROS_COLOR})"]),
     "aligned camera_info of other intrinsics": (
         _aligned(info=lambda m: m.camera_info(k=(40.0, 52.0, 4.5, 3.25))),
-        [f"bad.bag: {ROS_DEPTH_INFO}: fx: 40.0 but the colour camera's /camera/color/camera_info has 50.0: "
-         "aligned depth must have the colour image's size and intrinsics"]),
+        [(f"bad.bag: {ROS_DEPTH_INFO}: fx: 40.0 but the colour camera's /camera/color/camera_info has 50.0: "
+          "aligned depth must have the colour image's size and intrinsics")]),
     "unknown depth encoding": (
         _aligned(messages=lambda m, depth: [m.depth_image(d, "8UC2", i=i) for i, d in enumerate(depth)]),
-        [f"bad.bag: {ROS_DEPTH} frame 0: encoding: unsupported depth encoding '8UC2'; expected one of "
-         "16UC1, mono16, 32FC1"]),
+        [(f"bad.bag: {ROS_DEPTH} frame 0: encoding: unsupported depth encoding '8UC2'; expected one of "
+          "16UC1, mono16, 32FC1")]),
     "a colour frame without depth": (
         _aligned(messages=lambda m, depth: [m.depth_image(d, i=i) for i, d in enumerate(depth[:2])]),
-        [f"bad.bag: {ROS_DEPTH}: no depth frame within 20 ms of {ROS_COLOR} frame 2 (the nearest, depth frame 1, "
-         "is -1000.000 ms away); every colour frame needs its depth frame"]),
+        [(f"bad.bag: {ROS_DEPTH}: no depth frame within 20 ms of {ROS_COLOR} frame 2 (the nearest, depth frame 1, "
+          "is -1000.000 ms away); every colour frame needs its depth frame")]),
     "depth frames sharing a stamp": (
         _aligned(messages=lambda m, depth: [m.depth_image(d, i=0) for d in depth]),
         [f"bad.bag: {ROS_DEPTH}: header.stamp: 3 depth frames share the stamp 1700000000000000000 ns"]),
     "missing depth units": (
         _viewer(drop_topics=(VIEWER_DEPTH_UNITS,)),
-        [f"bad.bag: {VIEWER_DEPTH_UNITS}: depth units: missing (no such topic); the depth sensor's "
-         f"'Depth Units' option (std_msgs/Float32) scales {VIEWER_DEPTH}"]),
+        [(f"bad.bag: {VIEWER_DEPTH_UNITS}: depth units: missing (no such topic); the depth sensor's "
+          f"'Depth Units' option (std_msgs/Float32) scales {VIEWER_DEPTH}")]),
     "missing extrinsic": (
         _viewer(drop_topics=(VIEWER_COLOR_TF,)),
-        ["bad.bag: /device_0/sensor_1/Color_0/tf/<group>: extrinsic: expected one geometry_msgs/Transform topic, "
-         "found none"]),
+        [("bad.bag: /device_0/sensor_1/Color_0/tf/<group>: extrinsic: expected one geometry_msgs/Transform topic, "
+          "found none")]),
     "camera_pose not a rotation": (
         _pose([0.5, 0.5, 0.5, 0.0]),
-        ["bad.labels.yaml: camera_pose.orientation: not a rotation: expected a unit quaternion (x, y, z, w) "
-         "within 0.001 of norm 1, got [0.5, 0.5, 0.5, 0.0] (norm 0.866025)"]),
+        [("bad.labels.yaml: camera_pose.orientation: not a rotation: expected a unit quaternion (x, y, z, w) "
+          "within 0.001 of norm 1, got [0.5, 0.5, 0.5, 0.0] (norm 0.866025)")]),
     "camera_pose not finite": (
         _pose([float("nan"), 0.0, 0.0, 1.0]),
         ["bad.labels.yaml: camera_pose.orientation[0]: must be finite, got nan"]),
@@ -251,5 +251,5 @@ def test_a_bag_without_depth_is_written_rgb_only(tmp_path, caplog):
     episode = read_episode(out / "real_rgb.mcap")
     assert episode.producer["depth"] == "none" and all(i.depth_mm is None for i in episode.images)
     assert [r.getMessage() for r in caplog.records if "RGB only" in r.getMessage()] == [
-        f"rgb.bag: no depth stream for {VIEWER_COLOR} (neither aligned_depth_to_color nor a RealSense Viewer "
-        "depth sensor stream); the episode is RGB only"]
+        (f"rgb.bag: no depth stream for {VIEWER_COLOR} (neither aligned_depth_to_color nor a RealSense Viewer "
+         "depth sensor stream); the episode is RGB only")]
