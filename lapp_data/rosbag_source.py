@@ -409,7 +409,8 @@ class RosbagSource:
 
     def _viewer_tf(self, image_topic: str) -> tuple[str, np.ndarray]:
         stream = image_topic.rsplit("/image/data", 1)[0]
-        found = [t for t, mt in self.topics.items() if mt == TRANSFORM and re.fullmatch(re.escape(stream) + r"/tf/\d+", t)]
+        pattern = re.compile(re.escape(stream) + r"/tf/\d+")
+        found = [t for t, mt in self.topics.items() if mt == TRANSFORM and pattern.fullmatch(t)]
         if len(found) != 1:
             raise BagError(f"{self.name}: {stream}/tf/<group>: extrinsic: expected one geometry_msgs/Transform "
                            f"topic, found {', '.join(found) if found else 'none'}")
