@@ -108,7 +108,8 @@ class ContextDataset(Dataset):
         item = {"q": torch.from_numpy(ix.joints[ix.sample_state[rows]]), "y_l": torch.from_numpy(ix.y_l[rows]),
                 "y": torch.from_numpy(ix.y[rows]), "n_conditioned": torch.from_numpy(ix.n_conditioned[rows]),
                 "image": torch.tensor(image),
-                "prompt": torch.tensor(int(ix.sample_prompt[rows[0]]))}
+                "prompt": torch.tensor(int(ix.sample_prompt[rows[0]])),
+                "allowed": torch.tensor(int(ix.sample_allowed[rows[0]]))}
         if self.with_pixels:
             item["pixels"] = torch.from_numpy(self.images[image].copy())
         return item
@@ -130,7 +131,8 @@ def collate_contexts(items: list[dict]) -> dict:
         n_conditioned[i, :n] = it["n_conditioned"]
     batch = {"q": q, "y_l": y_l, "y": y, "valid": valid, "n_conditioned": n_conditioned,
              "image": torch.stack([it["image"] for it in items]),
-             "prompt": torch.stack([it["prompt"] for it in items])}
+             "prompt": torch.stack([it["prompt"] for it in items]),
+             "allowed": torch.stack([it["allowed"] for it in items])}
     if "pixels" in items[0]:
         batch["pixels"] = torch.stack([it["pixels"] for it in items])
     return batch
@@ -161,7 +163,8 @@ class FeatureBank:
     @classmethod
     def build(cls, index: ShardIndex, model, cache_dir: Path, batch_size: int = 64) -> "FeatureBank":
         image_tokens = text_tokens = text_mask = None
-        if not model.image_encoder.trainable:
+        image_encoder = getattr(model, "image_encoder", None)  # an RGB-D model has none
+        if image_encoder is not None and not image_encoder.trainable:
             key = hashlib.sha256("".join(index.image_digest).encode()).hexdigest()[:20]
             path = cache_dir / model.image_encoder.fingerprint[:20] / f"images-{key}.pt"
 
@@ -208,6 +211,7 @@ class LacoDataModule(L.LightningDataModule):
         self.save_hyperparameters()
         self.index: ShardIndex | None = None
         self.bank: FeatureBank | None = None
+        self.rgbd = False
 
     def setup(self, stage: str | None = None) -> None:
         if self.index is not None:
@@ -219,14 +223,25 @@ class LacoDataModule(L.LightningDataModule):
         if model is not None:
             root = Path(hp.feature_cache_dir) if hp.feature_cache_dir else cache_dir("features")
             self.bank = FeatureBank.build(self.index, model, root)
-            self.trainer.lightning_module.attach_data(self.index, self.bank, hp.collision_weight)
+            points = None
+            self.rgbd = getattr(model, "kind", "rgb") == "rgbd"
+            if self.rgbd:
+                from lapp_model.point_bank import PointBank
+
+                if not hp.contexts_per_batch:
+                    raise ValueError("LacoDataModule: an RGB-D model trains on whole contexts; set "
+                                     "data.contexts_per_batch (and states_per_context)")
+                net = model.config.network
+                points = PointBank.build(self.index, net.kinematics, net.points, root / "points",
+                                         workers=max(hp.num_workers, 1))
+            self.trainer.lightning_module.attach_data(self.index, self.bank, hp.collision_weight, points)
         log.info("dataset %s: %d samples in %s", hp.shards, len(self.index), sorted(splits))
 
     def _dataset(self, splits, limit: int | None = None) -> SampleDataset:
         rows = self.index.select(splits)
         if limit is not None and len(rows) > limit:
             rows = np.sort(np.random.default_rng(self.hparams.seed).choice(rows, size=limit, replace=False))
-        with_pixels = self.bank is None or self.bank.image_tokens is None
+        with_pixels = not self.rgbd and (self.bank is None or self.bank.image_tokens is None)
         return SampleDataset(self.index, rows, with_pixels)
 
     def train_dataloader(self) -> DataLoader:

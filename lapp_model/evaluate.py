@@ -43,6 +43,41 @@ PAPER_TABLE1 = {"0": 82.9, "1": 79.5, "2": 76.9, "3": 72.2, "4": 74.8}
 CLIP_ROWS = ("CLIP ViT-B/16 image + CLIP text, frozen (paper)", "CLIP ViT-B/16 image + CLIP text, fine-tuned")
 
 
+class _Conditioner:
+    """Conditions a model on (image, prompt) pairs visited in image order.
+
+    One image's encoding (an RGB model's image tokens, an RGB-D model's frame and points) is
+    kept while its prompts are visited; prompt tokens are kept for the whole run.
+    """
+
+    def __init__(self, model, index: ShardIndex) -> None:
+        self.model, self.index = model, index
+        self.rgbd = getattr(model, "kind", "rgb") == "rgbd"
+        self._image: int | None = None
+        self._encoded = None
+        self._text: dict[int, tuple[torch.Tensor, torch.Tensor]] = {}
+
+    def _encode_image(self, image: int):
+        if self.rgbd:
+            from lapp_model.point_bank import index_frame
+
+            frame = index_frame(self.index, image)
+            return frame, self.model.frame_points(frame)
+        encoder = self.model.image_encoder
+        return encoder(encoder.preprocess(decode_image(self.index.image_bytes[image])))[0]
+
+    def __call__(self, image: int, prompt: int):
+        if image != self._image:
+            self._image, self._encoded = image, self._encode_image(image)
+        if self.rgbd:
+            frame, points = self._encoded
+            return self.model.condition(frame, self.index.prompts[prompt], points=points)
+        if prompt not in self._text:
+            tokens, mask = self.model.text_encoder([self.index.prompts[prompt]])
+            self._text[prompt] = (tokens[0], mask[0])
+        return self.model.network.condition(self._encoded, *self._text[prompt])
+
+
 @torch.no_grad()
 def predict(model, index: ShardIndex, rows: np.ndarray, batch_states: int = 4096) -> np.ndarray:
     """P(forbidden collision) for the given sample rows."""
@@ -50,21 +85,12 @@ def predict(model, index: ShardIndex, rows: np.ndarray, batch_states: int = 4096
 
     model.eval()
     probs = np.empty(len(rows), dtype=np.float32)
-    image_tokens: dict[int, torch.Tensor] = {}
-    text_cache: dict[int, tuple[torch.Tensor, torch.Tensor]] = {}
     keys = np.stack([index.sample_image[rows], index.sample_prompt[rows]], axis=1)
     order = np.lexsort((keys[:, 1], keys[:, 0]))
     groups = np.split(order, np.flatnonzero(np.any(np.diff(keys[order], axis=0) != 0, axis=1)) + 1)
+    condition = _Conditioner(model, index)
     for group in tqdm(groups, desc="evaluate", unit="group", leave=False):
-        image, prompt = (int(v) for v in keys[group[0]])
-        if image not in image_tokens:
-            image_tokens.clear()  # groups are sorted by image: one image's tokens alive at a time
-            pixels = model.image_encoder.preprocess(decode_image(index.image_bytes[image]))
-            image_tokens[image] = model.image_encoder(pixels)[0]
-        if prompt not in text_cache:
-            tokens, mask = model.text_encoder([index.prompts[prompt]])
-            text_cache[prompt] = (tokens[0], mask[0])
-        predictor = model.network.condition(image_tokens[image], *text_cache[prompt])
+        predictor = condition(*(int(v) for v in keys[group[0]]))
         q = index.joints[index.sample_state[rows[group]]]
         for start in range(0, len(group), batch_states):
             probs[group[start:start + batch_states]] = predictor.prob(q[start:start + batch_states]).cpu().numpy()

@@ -37,18 +37,24 @@ from lapp_model.kinematic_features import KinematicChain
 from lapp_model.laco import LacoConfig, LacoModel
 from lapp_model.link_pixels import LinkPixelConfig
 from lapp_model.network import LacoNetworkConfig
+from lapp_model.rgbd_laco import RgbdLacoConfig, RgbdLacoModel
+from lapp_model.rgbd_network import RgbdNetworkConfig
+from lapp_model.scene_points import ScenePointsConfig
 
 EXPORT_FORMAT = "lapp-laco"
 EXPORT_VERSION = 1
 WEIGHTS_FILE = "model.safetensors"
 CONFIG_FILE = "config.json"
 ENCODER_PARTS = ("image_encoder", "text_encoder")
-REQUIRED_CONFIG_FIELDS = {"format": str, "version": int, "image_encoder": dict, "text_encoder": dict,
-                          "network": dict, "weights_sha256": str}
-"""config.json fields ``load`` cannot do without, and the JSON type each must have."""
+REQUIRED_CONFIG_FIELDS = {"format": str, "version": int, "text_encoder": dict, "network": dict,
+                          "weights_sha256": str}
+"""config.json fields ``load`` cannot do without, and the JSON type each must have (an RGB
+model's ``image_encoder`` too; ``network_kind`` says which, ``"rgb"`` when absent)."""
+NETWORK_KINDS = ("rgb", "rgbd")
 NAMES_SHOWN = 3
 """How many tensor names an error lists before it gives only the count of the rest."""
-CHECKPOINT_TYPES = (ImageEncoderSpec, TextEncoderSpec, LacoNetworkConfig, KinematicChain, LinkPixelConfig)
+CHECKPOINT_TYPES = (ImageEncoderSpec, TextEncoderSpec, LacoNetworkConfig, KinematicChain, LinkPixelConfig,
+                    RgbdNetworkConfig, ScenePointsConfig)
 """The only classes a checkpoint may ask to build: LacoTrainingModule's hyper-parameters when it was
 made in Python (LightningCLI saves plain dicts). Everything else in our checkpoints is
 tensors, numbers, strings and containers, which ``weights_only`` allows anyway."""
@@ -69,8 +75,16 @@ def _few(names: list[str]) -> str:
     return f"{shown} and {rest} more" if rest > 0 else shown
 
 
+AnyLacoModel = LacoModel | RgbdLacoModel
+
+
+def _encoder_parts(model: AnyLacoModel) -> tuple[str, ...]:
+    """The encoders a model has: an RGB-D model reads colour through its points, with no image tower."""
+    return ("text_encoder",) if isinstance(model, RgbdLacoModel) else ENCODER_PARTS
+
+
 # -- which tensors an export holds ---------------------------------------------------------
-def _exported_parts(model: LacoModel) -> dict[str, torch.nn.Module]:
+def _exported_parts(model: AnyLacoModel) -> dict[str, torch.nn.Module]:
     """Key prefix -> module for every part whose weights the file carries.
 
     The network always; an encoder when it is trained (or from scratch, whose seeded init
@@ -78,7 +92,7 @@ def _exported_parts(model: LacoModel) -> dict[str, torch.nn.Module]:
     encoder is rebuilt from its spec and checked by fingerprint instead.
     """
     parts: dict[str, torch.nn.Module] = {"network": model.network}
-    for name in ENCODER_PARTS:
+    for name in _encoder_parts(model):
         encoder = getattr(model, name)
         if encoder.trainable or getattr(model.config, name).kind == "scratch":
             parts[name] = encoder
@@ -120,10 +134,13 @@ def export_model(model: LacoModel, out: Path, dataset_manifest_sha256: str | Non
     write_bytes_atomic(out / WEIGHTS_FILE, weights)
     cfg = model.config
     config = {"format": EXPORT_FORMAT, "version": EXPORT_VERSION,
-              "image_encoder": spec_to_dict(cfg.image_encoder), "image_encoder_fingerprint": model.image_encoder.fingerprint,
-              "text_encoder": spec_to_dict(cfg.text_encoder), "text_encoder_fingerprint": model.text_encoder.fingerprint,
-              "network": asdict(cfg.network), "weights_sha256": hashlib.sha256(weights).hexdigest(),
-              "dataset_manifest_sha256": dataset_manifest_sha256, "metrics": metrics or {}, **(extra or {})}
+              "network_kind": "rgbd" if isinstance(model, RgbdLacoModel) else "rgb"}
+    if not isinstance(model, RgbdLacoModel):
+        config |= {"image_encoder": spec_to_dict(cfg.image_encoder),
+                   "image_encoder_fingerprint": model.image_encoder.fingerprint}
+    config |= {"text_encoder": spec_to_dict(cfg.text_encoder), "text_encoder_fingerprint": model.text_encoder.fingerprint,
+               "network": asdict(cfg.network), "weights_sha256": hashlib.sha256(weights).hexdigest(),
+               "dataset_manifest_sha256": dataset_manifest_sha256, "metrics": metrics or {}, **(extra or {})}
     write_config(out, config)
     return out
 
@@ -150,7 +167,11 @@ def read_config(path: Path) -> dict:
     if config.get("format") != EXPORT_FORMAT or config.get("version") != EXPORT_VERSION:
         raise ModelLoadError(f"{where}: format {config.get('format')!r} v{config.get('version')!r}, "
                              f"this code reads {EXPORT_FORMAT!r} v{EXPORT_VERSION}")
-    for field, kind in REQUIRED_CONFIG_FIELDS.items():
+    network_kind = config.get("network_kind", "rgb")
+    if network_kind not in NETWORK_KINDS:
+        raise ModelLoadError(f"{where}: network_kind {network_kind!r} is not one of {', '.join(NETWORK_KINDS)}")
+    required = dict(REQUIRED_CONFIG_FIELDS, **({"image_encoder": dict} if network_kind == "rgb" else {}))
+    for field, kind in required.items():
         if field not in config:
             raise ModelLoadError(f"{where}: missing field {field!r}")
         if not isinstance(config[field], kind):
@@ -163,21 +184,24 @@ def _json_type(kind: type) -> str:
     return {dict: "object", str: "string", int: "integer"}[kind]
 
 
-def _config_from_export(path: Path, config: dict) -> LacoConfig:
+def _config_from_export(path: Path, config: dict) -> LacoConfig | RgbdLacoConfig:
     from lapp_data.specs import SpecError, from_dict
 
     where = path / CONFIG_FILE
+    rgbd = config.get("network_kind", "rgb") == "rgbd"
     try:
-        network = from_dict(LacoNetworkConfig, config["network"], f"{where}:network")
+        network = from_dict(RgbdNetworkConfig if rgbd else LacoNetworkConfig, config["network"], f"{where}:network")
     except (SpecError, ValueError) as exc:
         raise ModelLoadError(f"{where}: network: {exc}") from exc
     specs = {}
-    for name, cls in (("image_encoder", ImageEncoderSpec), ("text_encoder", TextEncoderSpec)):
+    encoders = (("text_encoder", TextEncoderSpec),) if rgbd else (("image_encoder", ImageEncoderSpec),
+                                                                  ("text_encoder", TextEncoderSpec))
+    for name, cls in encoders:
         try:
             specs[name] = spec_from_dict(config[name], cls)
         except (SpecError, ValueError) as exc:
             raise ModelLoadError(f"{where}: {name}: {exc}") from exc
-    return LacoConfig(network=network, **specs)
+    return RgbdLacoConfig(network=network, **specs) if rgbd else LacoConfig(network=network, **specs)
 
 
 def _read_weights(weights: Path, config: dict) -> dict[str, torch.Tensor]:
@@ -222,20 +246,21 @@ def _check_weights(weights: Path, state: dict[str, torch.Tensor], expected: dict
         raise ModelLoadError(f"{weights}: NaN or infinite values in {len(non_finite)} tensor(s): {_few(non_finite)}")
 
 
-def load(path: Path | str, device: str | torch.device = "cpu") -> LacoModel:
+def load(path: Path | str, device: str | torch.device = "cpu") -> AnyLacoModel:
     """Rebuild an exported LACO model (no Lightning, no unpickling)."""
     path = Path(path)
     config = read_config(path)
     weights = path / WEIGHTS_FILE
     state = _read_weights(weights, config)
-    model = LacoModel(_config_from_export(path, config))
+    model_config = _config_from_export(path, config)
+    model = RgbdLacoModel(model_config) if isinstance(model_config, RgbdLacoConfig) else LacoModel(model_config)
     _check_weights(weights, state, _exported_tensors(model))
     for prefix, module in _exported_parts(model).items():
         part = {k[len(prefix) + 1:]: v for k, v in state.items() if k.startswith(f"{prefix}.")}
         module.load_state_dict(part, strict=True)
         if hasattr(module, "refresh_fingerprint"):
             module.refresh_fingerprint()
-    for name in ENCODER_PARTS:
+    for name in _encoder_parts(model):
         expected = config.get(f"{name}_fingerprint")
         if expected and getattr(model, name).fingerprint != expected:
             raise ModelLoadError(f"{path}: the {name} built from config.json has fingerprint "
@@ -244,8 +269,16 @@ def load(path: Path | str, device: str | torch.device = "cpu") -> LacoModel:
     return model.to(device).eval()
 
 
-def fold_logit_offset(model: LacoModel, offset: float) -> None:
-    """Add a constant to the y_l logit by shifting the head's last bias (see LacoTrainingModule)."""
+def fold_logit_offset(model: AnyLacoModel, offset: float) -> None:
+    """Add a constant to the y_l logit by shifting the head's last bias (see LacoTrainingModule).
+
+    The RGB-D head's ``y_l`` is a log-sum-exp over link points of its first output, so adding
+    the constant to that output's bias adds it to the logit."""
+    if isinstance(model, RgbdLacoModel):
+        last = [m for m in model.network.head.modules() if isinstance(m, torch.nn.Linear)][-1]
+        with torch.no_grad():
+            last.bias[0] += offset
+        return
     last = [m for m in model.network.head_l.modules() if isinstance(m, torch.nn.Linear)][-1]
     with torch.no_grad():
         last.bias += offset

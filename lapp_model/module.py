@@ -18,6 +18,8 @@ from lapp_model.backbones import ImageEncoderSpec, TextEncoderSpec
 from lapp_model.laco import LacoConfig, LacoModel
 from lapp_model.metrics import binary_metrics, grouped_metrics
 from lapp_model.network import LacoLogits, LacoNetworkConfig, bce_loss
+from lapp_model.rgbd_laco import RgbdLacoConfig, RgbdLacoModel
+from lapp_model.rgbd_network import RgbdNetworkConfig, point_loss
 
 
 class LacoTrainingModule(L.LightningModule):
@@ -32,12 +34,21 @@ class LacoTrainingModule(L.LightningModule):
                  text_encoder: TextEncoderSpec = TextEncoderSpec(kind="sentence_transformers"),
                  network: LacoNetworkConfig = LacoNetworkConfig(), lr: float = 3e-5, lr_min: float = 1e-7,
                  weight_decay: float = 0.1, aux_weight: float = 1.0, warmup_steps: int = 0,
-                 image_objectness_weight: float = 0.0):
+                 image_objectness_weight: float = 0.0, rgbd_network: RgbdNetworkConfig | None = None,
+                 point_weight: float = 1.0):
         """``image_objectness_weight`` > 0 adds a training-only per-patch "object centre here"
-        loss on a trainable ViT image tower (:mod:`lapp_model.image_targets` says why)."""
+        loss on a trainable ViT image tower (:mod:`lapp_model.image_targets` says why).
+
+        ``rgbd_network`` set: the RGB-D LACO (:mod:`lapp_model.rgbd_network`) instead of the
+        RGB one (``image_encoder`` and ``network`` are then unused), trained with
+        ``point_weight`` times its grounding loss against the simulator's masks."""
         super().__init__()
         self.save_hyperparameters()
-        self.model = LacoModel(LacoConfig(image_encoder=image_encoder, text_encoder=text_encoder, network=network))
+        if rgbd_network is not None:
+            self.model = RgbdLacoModel(RgbdLacoConfig(text_encoder=text_encoder, network=rgbd_network))
+        else:
+            self.model = LacoModel(LacoConfig(image_encoder=image_encoder, text_encoder=text_encoder, network=network))
+        self.points = None
         self.objectness = None
         if image_objectness_weight > 0:
             encoder = self.model.image_encoder
@@ -55,10 +66,14 @@ class LacoTrainingModule(L.LightningModule):
         # in validation, and folded into the head's bias on export).
         self.register_buffer("y_l_logit_offset", torch.zeros(()))
 
-    def attach_data(self, index, bank, collision_weight: float = 1.0) -> None:
-        """Called by the DataModule: the prompts, (when frozen) the precomputed tokens, and
-        the oversampling of colliding samples to correct for."""
-        self.index, self.bank = index, bank
+    @property
+    def is_rgbd(self) -> bool:
+        return isinstance(self.model, RgbdLacoModel)
+
+    def attach_data(self, index, bank, collision_weight: float = 1.0, points=None) -> None:
+        """Called by the DataModule: the prompts, (when frozen) the precomputed tokens, the
+        oversampling of colliding samples to correct for and (RGB-D) every image's points."""
+        self.index, self.bank, self.points = index, bank, points
         self.collision_weight = collision_weight
         if self.objectness is not None:
             from lapp_model.image_targets import image_patch_targets
@@ -77,28 +92,53 @@ class LacoTrainingModule(L.LightningModule):
             image_tokens = bank.image_tokens[batch["image"].cpu()].to(self.device, torch.float32)
         else:
             image_tokens = self.model.image_encoder(self.model.image_encoder.preprocess(batch["pixels"]))
-        if bank is not None and bank.text_tokens is not None:
-            idx = batch["prompt"].cpu()
-            text_tokens = bank.text_tokens[idx].to(self.device, torch.float32)
-            text_mask = bank.text_mask[idx].to(self.device)
-        else:
-            prompts = [self.index.prompts[i] for i in batch["prompt"].tolist()]
-            text_tokens, text_mask = self.model.text_encoder(prompts)
-        return image_tokens, text_tokens, text_mask
+        return (image_tokens, *self._text(batch))
 
     def forward(self, batch: dict):
         image_tokens, text_tokens, text_mask = self._tokens(batch)
         return self.model(image_tokens, text_tokens, text_mask, batch["q"].float())
 
+    def _text(self, batch: dict):
+        bank = self.bank
+        if bank is not None and bank.text_tokens is not None:
+            idx = batch["prompt"].cpu()
+            return bank.text_tokens[idx].to(self.device, torch.float32), bank.text_mask[idx].to(self.device)
+        return self.model.text_encoder([self.index.prompts[i] for i in batch["prompt"].tolist()])
+
+    def _rgbd_forward(self, batch: dict):
+        """RGB-D: ``(G, K)`` logits of a batch of contexts and the grounding loss of its points.
+
+        Each distinct image of the batch is encoded once (its points do not depend on the prompt)."""
+        net, bank = self.model.network, self.points
+        image = batch["image"].cpu()
+        unique, inverse = torch.unique(image, return_inverse=True)
+        features = net.encode_points(bank.xyz[unique], bank.rgb[unique], bank.valid[unique],
+                                     bank.table_height[unique])[inverse]
+        xyz, valid, height = bank.xyz[image], bank.valid[image], bank.table_height[image]
+        text_tokens, text_mask = self._text(batch) if net.cfg.use_language else (None, None)
+        point_logits = net.ground(features, valid, text_tokens, text_mask)
+        logits = net.state_logits(net.context(xyz, valid, height, point_logits), batch["q"].float())
+        labelled, is_object, allowed = bank.targets(image, batch["allowed"].cpu())
+        return logits, point_loss(point_logits, valid & labelled, is_object, allowed, net.cfg.use_language)
+
     def _grouped_forward(self, batch: dict):
         """A batch of whole contexts (``ContextDataset``) -> its image tokens and ``(G, K)`` logits."""
+        if self.is_rgbd:
+            return None, self._rgbd_forward(batch)[0]
         image_tokens, text_tokens, text_mask = self._tokens(batch)
         return image_tokens, self.model.network.forward_grouped(image_tokens, text_tokens, text_mask,
                                                                 batch["q"].float())
 
     # -- steps -------------------------------------------------------------------------
     def training_step(self, batch: dict, batch_idx: int):
-        if "valid" in batch:  # grouped: (G contexts, K states each), see ContextDataset
+        if self.is_rgbd:
+            logits, grounding = self._rgbd_forward(batch)
+            weight = batch["valid"] * torch.where(batch["y_l"] > 0.5, self.collision_weight, 1.0)
+            loss = bce_loss(logits, batch["y_l"], batch["y"], self.hparams.aux_weight, weight=weight)
+            self.log("train/grounding_loss", grounding, batch_size=len(batch["image"]))
+            loss = loss + self.hparams.point_weight * grounding
+            n = int(batch["valid"].sum())
+        elif "valid" in batch:  # grouped: (G contexts, K states each), see ContextDataset
             image_tokens, logits = self._grouped_forward(batch)
             # colliding states weighted as the per-sample loader would oversample them
             weight = batch["valid"] * torch.where(batch["y_l"] > 0.5, self.collision_weight, 1.0)

@@ -20,7 +20,7 @@ from typing import Sequence
 
 import numpy as np
 
-from lapp_data.columns import KeyIndex, as_numpy, codes, combined, fixed_size_rows, positions_in
+from lapp_data.columns import KeyIndex, as_numpy, codes, combined, fixed_size_rows, list_column, positions_in
 from lapp_data.dataset import DatasetError, LappDataset
 from lapp_data.manifest import Manifest
 from lapp_data.shard_schema import N_JOINTS
@@ -44,6 +44,7 @@ class ShardIndex:
     y: np.ndarray
     y_l: np.ndarray
     n_conditioned: np.ndarray
+    sample_allowed: np.ndarray  # int64 bits: object k of the scene allowed by the prompt = bit k
     prompt_kind: np.ndarray  # object array of str
     split: np.ndarray  # object array of str
     scene: np.ndarray  # object array of scene ids
@@ -85,7 +86,7 @@ def load_shard_index(root: Path | str, splits: Sequence[str] | None = None) -> S
                            as_numpy(states, "state_id").astype(np.int64))
 
     samples = dataset.samples(wanted, ["scene_id", "state_id", "image_id", "prompt", "prompt_kind", "n_conditioned",
-                                       "y", "y_l"])
+                                       "allowed", "y", "y_l"])
     if not samples.num_rows:
         raise DatasetError(f"{dataset.root}: no samples in splits {wanted}")
     sample_scene = positions_in(samples.column("scene_id"), scene_ids)
@@ -108,9 +109,25 @@ def load_shard_index(root: Path | str, splits: Sequence[str] | None = None) -> S
         sample_state=sample_state, sample_image=sample_image, sample_prompt=prompt,
         y=as_numpy(samples, "y").astype(bool), y_l=as_numpy(samples, "y_l").astype(bool),
         n_conditioned=as_numpy(samples, "n_conditioned").astype(np.int8),
+        sample_allowed=allowed_bits(samples),
         prompt_kind=np.asarray(kinds, dtype=object)[kind], split=scene_split[sample_scene],
         scene=scene_of_sample,
         scene_json=dict(zip(scene_ids.to_pylist(), as_numpy(scenes, "scene_json"))))
+
+
+MAX_ALLOWED_BIT = 62
+"""``sample_allowed`` holds object indices 0..62 (a scene has at most a handful of objects)."""
+
+
+def allowed_bits(samples) -> np.ndarray:
+    """Each sample's ``allowed`` list as one int64 of bits, without a Python object per row."""
+    lengths, flat = list_column(samples, "allowed")
+    flat = flat.astype(np.int64)
+    if len(flat) and (flat.min() < 0 or flat.max() > MAX_ALLOWED_BIT):
+        raise DatasetError(f"samples: allowed object index {int(flat.max())} outside 0..{MAX_ALLOWED_BIT}")
+    bits = np.zeros(len(lengths), np.int64)
+    np.bitwise_or.at(bits, np.repeat(np.arange(len(lengths)), lengths), np.left_shift(1, flat))
+    return bits
 
 
 def decode_image(data: bytes) -> np.ndarray:

@@ -1,0 +1,83 @@
+"""The RGB-D LACO as one object: text encoder + RGB-D network, conditioned in one call.
+
+``RgbdLacoModel.condition(frame, prompt)`` is the same contract as
+:meth:`lapp_model.laco.LacoModel.condition`: the frame and the prompt are encoded once and
+the returned predictor answers ``prob(q)`` / ``prob_and_grad(q)`` for any batch. The frame
+is an :class:`RgbdFrame` (colour, aligned depth, the camera with its pose in the robot base
+frame, and the arm's configuration at capture); a bare colour image is refused with a
+message, never read as a frame without depth.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+from torch import nn
+
+from lapp_model.backbones import TextEncoderSpec, build_text_encoder
+from lapp_model.rgbd_network import RgbdLacoNetwork, RgbdNetworkConfig, RgbdPredictor
+from lapp_model.scene_points import RgbdFrame, ScenePoints, ScenePointsError, scene_points
+
+__all__ = ["RgbdLacoConfig", "RgbdLacoModel"]
+
+
+@dataclass(frozen=True)
+class RgbdLacoConfig:
+    text_encoder: TextEncoderSpec = field(default_factory=lambda: TextEncoderSpec(kind="sentence_transformers"))
+    network: RgbdNetworkConfig = field(default_factory=RgbdNetworkConfig)
+
+
+class RgbdLacoModel(nn.Module):
+    kind = "rgbd"
+    """What an export's ``network_kind`` says for this model."""
+
+    def __init__(self, config: RgbdLacoConfig):
+        super().__init__()
+        from dataclasses import replace
+
+        self.text_encoder = build_text_encoder(config.text_encoder)
+        if config.network.text_token_dim != self.text_encoder.token_dim:
+            # the token width is a fact of the encoder; the network follows it
+            config = replace(config, network=replace(config.network, text_token_dim=self.text_encoder.token_dim))
+        self.config = config
+        self.network = RgbdLacoNetwork(config.network)
+
+    def frame_points(self, frame: RgbdFrame) -> ScenePoints:
+        """The frame's obstacle points (the non-learned front end, :mod:`lapp_model.scene_points`)."""
+        if not isinstance(frame, RgbdFrame):
+            raise ScenePointsError(f"an RGB-D LACO model is conditioned on an RgbdFrame (colour, depth, camera pose, "
+                                   f"capture joints); got {type(frame).__name__}. A colour image alone has no depth")
+        return scene_points(frame.colour, frame.depth_mm, frame.camera, frame.capture_joints,
+                            self.config.network.kinematics, self.config.network.points)
+
+    @torch.no_grad()
+    def condition(self, frame: RgbdFrame, prompt: str, chunk_size: int | None = None,
+                  points: ScenePoints | None = None) -> RgbdPredictor:
+        """A predictor for one frame and one prompt (``points``: the frame's, when already computed)."""
+        self.eval()
+        points = self.frame_points(frame) if points is None else points
+        tokens, mask = (None, None)
+        if self.config.network.use_language:
+            tokens, mask = self.text_encoder([prompt])
+            tokens, mask = tokens[0], mask[0]
+        return self.network.condition(torch.from_numpy(points.xyz), torch.from_numpy(points.rgb),
+                                      torch.from_numpy(points.valid), float(points.table_height), tokens, mask,
+                                      chunk_size=chunk_size)
+
+
+def frame_from_arrays(colour: np.ndarray, depth_mm: np.ndarray | None, intrinsics: np.ndarray,
+                      camera_to_base: np.ndarray | None, capture_joints: np.ndarray | None) -> RgbdFrame:
+    """An :class:`RgbdFrame` from a shard row's arrays (NaN pose or joints = unknown)."""
+    from lapp_data.scene import CameraSpec, Pose
+
+    camera = None
+    if camera_to_base is not None and np.isfinite(camera_to_base).all():
+        h, w = colour.shape[:2]
+        fx, fy, cx, cy = (float(v) for v in intrinsics)
+        camera = CameraSpec(width=w, height=h, fx=fx, fy=fy, cx=cx, cy=cy,
+                            pose=Pose.from_matrix(np.asarray(camera_to_base, dtype=np.float64).reshape(4, 4)))
+    if capture_joints is not None and not np.isfinite(capture_joints).all():
+        capture_joints = None
+    return RgbdFrame(colour=colour, depth_mm=depth_mm, camera=camera, capture_joints=capture_joints)
