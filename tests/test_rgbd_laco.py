@@ -1,0 +1,121 @@
+"""The RGB-D LACO: its front end on rendered frames, its predictor's contract, export and bad input."""
+
+from __future__ import annotations
+
+import io
+
+import numpy as np
+import pytest
+import torch
+from PIL import Image
+
+from lapp_data.episode import SEGMENTATION_ROBOT, read_episode
+from lapp_model.backbones import TextEncoderSpec
+from lapp_model.rgbd_laco import RgbdLacoConfig, RgbdLacoModel
+from lapp_model.rgbd_network import XARM7_CHAIN, RgbdNetworkConfig
+from lapp_model.scene_points import RgbdFrame, ScenePointsConfig, ScenePointsError, scene_points
+from pipelines import sim_render
+from tests.conftest import random_configs
+
+TINY_TEXT = TextEncoderSpec(kind="scratch", width=32, layers=1, heads=2, context_length=16)
+
+
+@pytest.fixture(scope="module")
+def rendered(tmp_path_factory):
+    """Three rendered scenes with D435 depth: (episode, colour) each."""
+    out = tmp_path_factory.mktemp("rgbd")
+    assert sim_render.main(["--scenes", "3", "--seed", "5", "--states-per-scene", "4", "--out", str(out)]) == 0
+    episodes = [read_episode(p) for p in sorted(out.glob("*.mcap"))]
+    return [(ep, np.asarray(Image.open(io.BytesIO(ep.images[0].data)).convert("RGB"))) for ep in episodes]
+
+
+def _frame(episode, colour) -> RgbdFrame:
+    image = episode.images[0]
+    return RgbdFrame(colour=colour, depth_mm=image.depth_mm, camera=image.camera, capture_joints=image.capture_joints)
+
+
+@pytest.fixture(scope="module")
+def model():
+    torch.manual_seed(0)
+    return RgbdLacoModel(RgbdLacoConfig(text_encoder=TINY_TEXT, network=RgbdNetworkConfig(d_point=16, n_heads=2,
+                                                                                          head_hidden=(16,))))
+
+
+def test_xarm7_chain_is_lapp_sims_dh_table():
+    from lapp_sim.xarm7 import DH_A, DH_ALPHA, DH_D, TOOL_LENGTH
+
+    assert XARM7_CHAIN.d == pytest.approx(DH_D) and XARM7_CHAIN.a == pytest.approx(DH_A)
+    assert XARM7_CHAIN.alpha == pytest.approx(DH_ALPHA) and XARM7_CHAIN.tool_length == pytest.approx(TOOL_LENGTH)
+
+
+def test_scene_points_drop_the_arm_and_the_table_and_keep_every_object(rendered):
+    for episode, colour in rendered:
+        image = episode.images[0]
+        points = scene_points(colour, image.depth_mm, image.camera, image.capture_joints, XARM7_CHAIN)
+        seg = points.segment_ids(image.segmentation)[points.valid]
+        assert not (seg == SEGMENTATION_ROBOT).any(), "the arm's own points must be removed by the DH chain"
+        on_objects = (seg >= 1) & (seg < SEGMENTATION_ROBOT)
+        # the rest are mostly object silhouettes whose cell's pixel the mask calls background
+        assert on_objects.mean() > 0.5, "most kept points lie on objects (the table plane is removed)"
+        visible = [k for k in range(len(episode.scene.objects)) if (image.segmentation == k + 1).sum() > 150]
+        for k in visible:
+            assert (seg == k + 1).sum() >= 3, f"object {k} is visible but has no points"
+        table_top = episode.scene.table.pose.position[2]
+        assert abs(points.table_height - table_top) < 0.005
+        assert np.all(points.xyz[points.valid, 2] > table_top + 0.01)
+
+
+def test_scene_points_refuse_frames_an_rgbd_model_cannot_use(rendered):
+    episode, colour = rendered[0]
+    image = episode.images[0]
+    args = dict(colour=colour, depth_mm=image.depth_mm, camera=image.camera, capture_joints=image.capture_joints,
+                chain=XARM7_CHAIN)
+    with pytest.raises(ScenePointsError, match="depth"):
+        scene_points(**{**args, "depth_mm": None})
+    with pytest.raises(ScenePointsError, match="pose"):
+        scene_points(**{**args, "camera": None})
+    with pytest.raises(ScenePointsError, match="aligned"):
+        scene_points(**{**args, "depth_mm": image.depth_mm[:-8]})
+    with pytest.raises(ScenePointsError, match="finite"):
+        scene_points(**{**args, "capture_joints": np.full(7, np.nan)})
+    with pytest.raises(ScenePointsError, match="arm_radii"):
+        scene_points(**args, config=ScenePointsConfig(arm_radii=(0.1,)))
+
+
+def test_condition_refuses_a_bare_colour_image(model, rendered):
+    with pytest.raises(ScenePointsError, match="no depth"):
+        model.condition(rendered[0][1], "the mug")
+
+
+def test_prob_and_grad_is_the_gradient_of_prob_and_rows_are_independent(model, rendered):
+    predictor = model.condition(_frame(*rendered[0]), "you may touch the mug")
+    q = random_configs(6, seed=1)
+    p, g = predictor.prob_and_grad(q)
+    assert torch.allclose(p, predictor.prob(q), atol=1e-6)
+    eps = 1e-3
+    for j in range(7):
+        step = np.zeros(7)
+        step[j] = eps
+        numeric = (predictor.prob(q + step) - predictor.prob(q - step)) / (2 * eps)
+        assert torch.allclose(g[:, j], numeric.to(g.dtype), atol=2e-3, rtol=2e-2)
+    alone = predictor.prob(q[2:3])
+    assert torch.allclose(alone, p[2:3], atol=1e-6)
+    with pytest.raises(ValueError, match="non-finite"):
+        predictor.prob(np.full((1, 7), np.nan))
+
+
+def test_a_prompt_naming_nothing_in_the_scene_is_a_valid_prompt(model, rendered):
+    p = model.condition(_frame(*rendered[0]), "you may touch the blue airplane").prob(random_configs(4))
+    assert p.shape == (4,) and torch.isfinite(p).all()
+
+
+def test_export_and_load_give_the_same_predictions(model, rendered, tmp_path):
+    from lapp_model import load
+    from lapp_model.export import export_model, read_config
+
+    export_model(model, tmp_path / "m")
+    assert read_config(tmp_path / "m")["network_kind"] == "rgbd"
+    loaded = load(tmp_path / "m")
+    assert isinstance(loaded, RgbdLacoModel)
+    frame, q = _frame(*rendered[1]), random_configs(5, seed=2)
+    assert torch.allclose(model.condition(frame, "the cup").prob(q), loaded.condition(frame, "the cup").prob(q))
