@@ -35,6 +35,16 @@ def fixed_size_rows(table: pa.Table, name: str) -> np.ndarray:
     return column.flatten().to_numpy(zero_copy_only=False).reshape(len(column), column.type.list_size)
 
 
+def nullable_fixed_size_rows(table: pa.Table, name: str) -> tuple[np.ndarray, np.ndarray]:
+    """A nullable fixed-size list column as (present per row, an (N, size) float64 array, NaN rows where null)."""
+    column = combined(table, name)
+    size = column.type.list_size
+    present = ~column.is_null().to_numpy(zero_copy_only=False)
+    rows = np.full((len(column), size), np.nan)
+    rows[present] = column.drop_null().flatten().to_numpy(zero_copy_only=False).reshape(-1, size)
+    return present, rows
+
+
 def offsets(lengths: np.ndarray) -> np.ndarray:
     """Where each run of ``lengths`` starts in the flat values, and the total at the end."""
     out = np.zeros(len(lengths) + 1, dtype=np.int64)
@@ -88,5 +98,5 @@ class KeyIndex:
         return np.where(valid & (self.sorted[pos] == keys), self.order[pos], -1)
 
 
-__all__ = ["KeyIndex", "as_numpy", "codes", "combined", "expand", "fixed_size_rows", "list_column", "offsets",
-           "positions_in"]
+__all__ = ["KeyIndex", "as_numpy", "codes", "combined", "expand", "fixed_size_rows", "list_column",
+           "nullable_fixed_size_rows", "offsets", "positions_in"]

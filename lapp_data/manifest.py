@@ -54,6 +54,10 @@ class Counts:
     scenes: dict[DatasetSplit, int]
     states: dict[DatasetSplit, int]
     samples: dict[DatasetSplit, int]
+    images: dict[DatasetSplit, int]
+    rgbd_images: dict[DatasetSplit, int]
+    """Images with depth and a known ``camera_to_base``: those whose depth can be placed in the base frame."""
+    images_with_segmentation: dict[DatasetSplit, int]
     samples_by_n_conditioned: dict[DatasetSplit, dict[str, int]]
     samples_by_prompt_kind: dict[DatasetSplit, dict[str, int]]
     collision_rate: CollisionRates
@@ -86,11 +90,12 @@ class Manifest:
     vocabulary: dict[str, CategoryCard]
     shards: tuple[ShardEntry, ...]
     skipped_episodes: tuple[SkippedEpisode, ...]
+    episodes_without_camera_pose: tuple[str, ...]
+    """``folder/file.mcap`` of the episodes whose camera pose is nominal (their images have no
+    ``camera_to_base``): real recordings without a hand-eye calibration."""
 
     def __post_init__(self) -> None:
-        if self.schema_version != SHARD_SCHEMA_VERSION:
-            raise SpecError(f"schema_version: this code reads version {SHARD_SCHEMA_VERSION}, "
-                            f"got {self.schema_version}")
+        check_schema_version(self.schema_version)
         if self.config_hash != self.config.hash():
             raise SpecError(f"config_hash: {self.config_hash!r} is not the hash of config ({self.config.hash()})")
 
@@ -108,7 +113,19 @@ class Manifest:
 
     @staticmethod
     def from_dict(data: dict, source_name: str = "manifest") -> Manifest:
+        if isinstance(data, dict) and "schema_version" in data:
+            try:  # before the fields: another version's card differs in them, and its version is the news
+                check_schema_version(data["schema_version"])
+            except SpecError as exc:
+                raise SpecError(f"{source_name}.{exc}") from None
         return from_dict(Manifest, data, source_name)
+
+
+def check_schema_version(version: object) -> None:
+    """Refuse a dataset of another shard schema, saying how to get one this code reads."""
+    if version != SHARD_SCHEMA_VERSION:
+        raise SpecError(f"schema_version: the dataset was built by schema {version!r}, this code reads schema "
+                        f"{SHARD_SCHEMA_VERSION}; rebuild it with python -m pipelines.build_shards")
 
 
 __all__ = [
@@ -121,4 +138,5 @@ __all__ = [
     "ShardEntry",
     "SkippedEpisode",
     "TableName",
+    "check_schema_version",
 ]

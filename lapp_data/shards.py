@@ -22,12 +22,27 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from lapp_data.episode import Episode
+from lapp_data.episode import Episode, EpisodeImage
+from lapp_data.image_codec import encode_depth_png
 from lapp_data.language import Vocabulary, collision_labels
 from lapp_data.prompts import Prompt, PromptConfig, evaluation_prompts, training_prompts
 from lapp_data.scene import SceneSource
-from lapp_data.shard_schema import N_JOINTS, ROW_GROUP_ROWS, SCHEMAS, SHARD_SCHEMA_VERSION
+from lapp_data.shard_schema import (
+    DEPTH_UNITS_M,
+    ENCODED_COLUMNS,
+    N_JOINTS,
+    ROW_GROUP_ROWS,
+    SCHEMAS,
+    SHARD_SCHEMA_VERSION,
+)
 from lapp_data.splits import EVAL_SPLITS, HELD_OUT_SPLITS, DatasetSplit, RenderSplit
+
+CAMERA_POSE_SOURCE = "camera_pose_source"
+"""The producer-metadata key of a real episode that says where its camera pose came from."""
+NOMINAL_CAMERA_POSE = "nominal"
+"""Its value when the pose is the rig's nominal one, not measured: such frames get no ``camera_to_base``
+(a model that places depth points in the base frame must not trust it). Sim episodes lack the key: their
+pose is exact."""
 
 
 @dataclass(frozen=True)
@@ -79,6 +94,7 @@ class SceneRows:
     states: dict
     samples: dict
     n_samples: int
+    camera_pose_known: bool
 
 
 def scene_prompts(episode: Episode, split: DatasetSplit, vocab: Vocabulary, config: ShardConfig,
@@ -105,9 +121,8 @@ def episode_rows(episode: Episode, scene_id: str, episode_name: str, vocab: Voca
               "n_objects": [n_obj], "categories": [[o.category for o in spec.objects]],
               "colours": [[o.colour for o in spec.objects]], "instances": [[o.instance for o in spec.objects]],
               "scene_json": [spec.to_json()], "episode": [episode_name], "episode_sha256": [episode.sha256]}
-    images = {"scene_id": [scene_id] * n_images, "image_id": [im.frame_index for im in episode.images],
-              "format": [im.format for im in episode.images], "width": [im.camera.width for im in episode.images],
-              "height": [im.camera.height for im in episode.images], "data": [im.data for im in episode.images]}
+    camera_pose_known = episode.producer.get(CAMERA_POSE_SOURCE) != NOMINAL_CAMERA_POSE
+    images = image_columns(episode.images, scene_id, camera_pose_known)
     states = {"state_id": np.arange(n_states, dtype=np.int32),
               "joints": episode.joints.astype(np.float32).reshape(-1),
               "object_collision": episode.object_collision.reshape(-1),
@@ -125,7 +140,25 @@ def episode_rows(episode: Episode, scene_id: str, episode_name: str, vocab: Voca
             episode.object_collision, episode.table_collision, prompt.allowed)
     samples = {"state_id": state_ids, "image_id": ((state_ids + prompt_index) % max(n_images, 1)).astype(np.int32),
                "prompts": prompts, "y": y, "y_l": y_l}
-    return SceneRows(scene_id, split, scenes, images, states, samples, n_states * n_prompts)
+    return SceneRows(scene_id, split, scenes, images, states, samples, n_states * n_prompts, camera_pose_known)
+
+
+def image_columns(images: Sequence[EpisodeImage], scene_id: str, camera_pose_known: bool) -> dict[str, list]:
+    """One scene's ``images`` rows (``shard_schema``), column by column; None where a value is null."""
+    def png(pixels: np.ndarray | None) -> bytes | None:
+        return None if pixels is None else encode_depth_png(pixels)
+
+    return {"scene_id": [scene_id] * len(images), "image_id": [im.frame_index for im in images],
+            "format": [im.format for im in images], "width": [im.camera.width for im in images],
+            "height": [im.camera.height for im in images], "data": [im.data for im in images],
+            "depth": [png(im.depth_mm) for im in images],
+            "depth_units": [None if im.depth_mm is None else DEPTH_UNITS_M for im in images],
+            "segmentation": [png(im.segmentation) for im in images],
+            "intrinsics": [[im.camera.fx, im.camera.fy, im.camera.cx, im.camera.cy] for im in images],
+            "camera_to_base": [im.camera.pose.matrix().reshape(-1).tolist() if camera_pose_known else None
+                               for im in images],
+            "capture_joints": [None if im.capture_joints is None else im.capture_joints.tolist() for im in images],
+            "capture_time_offset_ns": [im.capture_time_offset_ns for im in images]}
 
 
 def _list_array(values: np.ndarray, lengths: np.ndarray, value_type: pa.DataType) -> pa.Array:
@@ -194,8 +227,10 @@ def shard_tables(rows: Sequence[SceneRows]) -> dict[str, pa.Table]:
 
 def write_table(table: pa.Table, path: Path, name: str, compression: str) -> None:
     """Write one shard file; the caller places it atomically (the whole build is staged)."""
-    pq.write_table(table, path, compression=compression, row_group_size=ROW_GROUP_ROWS[name],
-                   write_statistics=True)
+    encoded = [c for c in table.column_names if c in ENCODED_COLUMNS] if name == "images" else []
+    pq.write_table(table, path, compression={c: "none" if c in encoded else compression for c in table.column_names},
+                   use_dictionary=[c for c in table.column_names if c not in encoded],
+                   row_group_size=ROW_GROUP_ROWS[name], write_statistics=True)
 
 
 @dataclass
@@ -205,6 +240,12 @@ class DatasetStats:
     scenes: dict = field(default_factory=dict)
     states: dict = field(default_factory=dict)
     samples: dict = field(default_factory=dict)
+    images: dict = field(default_factory=dict)
+    rgbd_images: dict = field(default_factory=dict)
+    """Images with depth and a known camera_to_base: what a model that lifts depth to the base frame can use."""
+    images_with_segmentation: dict = field(default_factory=dict)
+    episodes_without_camera_pose: list = field(default_factory=list)
+    """``folder/file.mcap`` of every episode whose camera pose is nominal, in build order."""
     by_n_conditioned: dict = field(default_factory=dict)
     by_prompt_kind: dict = field(default_factory=dict)
     y: int = 0
@@ -217,6 +258,14 @@ class DatasetStats:
         n_states = len(rows.states["state_id"])
         self.states[split] = self.states.get(split, 0) + n_states
         self.samples[split] = self.samples.get(split, 0) + rows.n_samples
+        images = rows.images
+        with_depth = sum(d is not None for d in images["depth"])
+        for counts, n in ((self.images, len(images["image_id"])),
+                          (self.rgbd_images, with_depth if rows.camera_pose_known else 0),
+                          (self.images_with_segmentation, sum(m is not None for m in images["segmentation"]))):
+            counts[split] = counts.get(split, 0) + n
+        if not rows.camera_pose_known:
+            self.episodes_without_camera_pose.append(rows.scenes["episode"][0])
         counts = self.by_n_conditioned.setdefault(split, {})
         kinds = self.by_prompt_kind.setdefault(split, {})
         for prompt in rows.samples["prompts"]:
@@ -231,7 +280,8 @@ class DatasetStats:
     def to_dict(self) -> dict:
         total_samples = sum(self.samples.values())
         total_states = sum(self.states.values())
-        return {"scenes": self.scenes, "states": self.states, "samples": self.samples,
+        return {"scenes": self.scenes, "states": self.states, "samples": self.samples, "images": self.images,
+                "rgbd_images": self.rgbd_images, "images_with_segmentation": self.images_with_segmentation,
                 "samples_by_n_conditioned": self.by_n_conditioned, "samples_by_prompt_kind": self.by_prompt_kind,
                 "collision_rate": {"y": self.y / max(total_samples, 1), "y_l": self.y_l / max(total_samples, 1),
                                    "states_touching_an_object": self.state_object_contact / max(total_states, 1)}}
@@ -243,4 +293,4 @@ def manifest(config: ShardConfig, stats: DatasetStats, shards: list[dict], vocab
     reasons name episodes as ``folder/file.mcap``), so rebuilding gives a byte-identical file."""
     return {"schema_version": SHARD_SCHEMA_VERSION, "producer": producer, "config": config.to_dict(),
             "config_hash": config.hash(), "counts": stats.to_dict(), "vocabulary": vocabulary, "shards": shards,
-            "skipped_episodes": list(skipped)}
+            "skipped_episodes": list(skipped), "episodes_without_camera_pose": list(stats.episodes_without_camera_pose)}

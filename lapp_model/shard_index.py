@@ -3,7 +3,14 @@
 Training and evaluation both need, per sample, which state, which image and which prompt
 it pairs, and its labels. Reading those once into contiguous arrays (a few bytes a
 sample) makes every later step an index operation; the encoded image bytes stay encoded
-until a worker decodes them.
+until a worker decodes them (colour with ``decode_image``, depth and segmentation PNGs with
+``lapp_data.image_codec.decode_depth_png``).
+
+Per image, aligned with ``image_bytes``, come the frame's geometry (shard schema 2): its depth
+and segmentation PNGs (None where the frame has none), intrinsics (``fx, fy, cx, cy`` in
+``CameraSpec``'s convention, pixel centres at +0.5), the optical frame's pose in the robot
+base frame (NaN where the pose is only nominal), the arm's configuration at capture (NaN where
+not recorded) and the camera's width and height.
 
 The rows come from ``lapp_data.dataset.LappDataset`` (which checks the manifest and the
 schema) and are joined with vectorised key lookups (``lapp_data.columns``): no Python object
@@ -20,7 +27,15 @@ from typing import Sequence
 
 import numpy as np
 
-from lapp_data.columns import KeyIndex, as_numpy, codes, combined, fixed_size_rows, positions_in
+from lapp_data.columns import (
+    KeyIndex,
+    as_numpy,
+    codes,
+    combined,
+    fixed_size_rows,
+    nullable_fixed_size_rows,
+    positions_in,
+)
 from lapp_data.dataset import DatasetError, LappDataset
 from lapp_data.manifest import Manifest
 from lapp_data.shard_schema import N_JOINTS
@@ -33,6 +48,12 @@ class ShardIndex:
     # per image
     image_scene: list[str]
     image_bytes: list[bytes]
+    image_depth: list[bytes | None]  # 16-bit PNG, millimetres (0 = no reading)
+    image_segmentation: list[bytes | None]  # 16-bit PNG: 0 background, k object k-1, 65535 robot
+    image_intrinsics: np.ndarray  # I x 4 float64: fx, fy, cx, cy (pixel centres at +0.5)
+    image_camera_to_base: np.ndarray  # I x 4 x 4 float64, NaN where the camera pose is unknown
+    image_capture_joints: np.ndarray  # I x 7 float32, NaN where not recorded
+    image_size: np.ndarray  # I x 2 int64: width, height
     # per state
     joints: np.ndarray  # S x 7 float32
     # per unique prompt text, in order of first appearance
@@ -77,7 +98,8 @@ def load_shard_index(root: Path | str, splits: Sequence[str] | None = None) -> S
     scene_ids = combined(scenes, "scene_id")
     scene_split = as_numpy(scenes, "split")
 
-    images = dataset.images(wanted, ["scene_id", "image_id", "data"])
+    images = dataset.images(wanted, ["scene_id", "image_id", "data", "width", "height", "depth", "segmentation",
+                                     "intrinsics", "camera_to_base", "capture_joints"])
     image_index = KeyIndex(positions_in(images.column("scene_id"), scene_ids),
                            as_numpy(images, "image_id").astype(np.int64))
     states = dataset.states(wanted, ["scene_id", "state_id", "joints"])
@@ -103,7 +125,12 @@ def load_shard_index(root: Path | str, splits: Sequence[str] | None = None) -> S
     image_scene = images.column("scene_id").to_pylist()
     return ShardIndex(
         root=dataset.root, manifest=dataset.manifest, image_scene=image_scene,
-        image_bytes=images.column("data").to_pylist(),
+        image_bytes=images.column("data").to_pylist(), image_depth=images.column("depth").to_pylist(),
+        image_segmentation=images.column("segmentation").to_pylist(),
+        image_intrinsics=fixed_size_rows(images, "intrinsics").astype(np.float64),
+        image_camera_to_base=nullable_fixed_size_rows(images, "camera_to_base")[1].reshape(-1, 4, 4),
+        image_capture_joints=nullable_fixed_size_rows(images, "capture_joints")[1].astype(np.float32),
+        image_size=np.stack([as_numpy(images, "width"), as_numpy(images, "height")], axis=1).astype(np.int64),
         joints=fixed_size_rows(states, "joints").astype(np.float32).reshape(-1, N_JOINTS), prompts=prompts,
         sample_state=sample_state, sample_image=sample_image, sample_prompt=prompt,
         y=as_numpy(samples, "y").astype(bool), y_l=as_numpy(samples, "y_l").astype(bool),

@@ -259,6 +259,9 @@ def build(episode_dirs: list[Path], out: Path, config: ShardConfig, workers: int
             # fork, not spawn: a forked worker has the parent's imports (numpy, pyarrow, protobuf)
             # and context and starts in milliseconds; a spawned one re-imports them, ~0.3 s per
             # worker, as long as reading hundreds of episodes. Workers only read files and compute.
+            # scipy's rotations (each image's camera_to_base, ``Pose.matrix``) are imported here
+            # for the same reason: imported lazily, every worker would pay ~0.7 s for them.
+            import scipy.spatial.transform  # noqa: F401
             pool = mp.get_context("fork").Pool(workers)
             results = pool.imap(_load, jobs, chunksize=16)
         else:

@@ -3,7 +3,8 @@
     python -m pipelines.validate datasets/shards
 
 Exits 0 when the dataset is sound, 1 with every violation (the manifest field, or the shard,
-row and field) otherwise. Everything the manifest claims is recomputed from the shards
+row and field) otherwise. ``--report`` also records, per split, the min / mean share of depth
+pixels with a reading and the episodes without a camera pose. Everything the manifest claims is recomputed from the shards
 (``lapp_data.validation``); a malformed manifest is a violation, never a traceback (``-v``
 shows one for an unexpected error).
 """
@@ -37,11 +38,18 @@ def main(argv: list[str] | None = None) -> int:
         by_n = report.counts["samples_by_n_conditioned"].get(split, {})
         log.info("%-22s %6d scenes %9d samples  by n_conditioned: %s", split, n, report.counts["samples"].get(split, 0),
                  ", ".join(f"{k}: {v}" for k, v in sorted(by_n.items(), key=lambda kv: int(kv[0]))))
+        depth = report.depth_valid_fraction.get(split, {})
+        if depth.get("images"):
+            log.info("%-22s %6d of %d images RGB-D, %d with segmentation; depth pixels with a reading: min %.1f %%, "
+                     "mean %.1f %%", "", report.counts["rgbd_images"].get(split, 0),
+                     report.counts["images"].get(split, 0), report.counts["images_with_segmentation"].get(split, 0),
+                     100 * depth["min"], 100 * depth["mean"])
     if args.report:
         from pipelines.common import write_json_atomic
 
         write_json_atomic(args.report, {"valid": report.ok, "violations": report.n_errors, "errors": report.errors,
-                                        "counts": report.counts})
+                                        "counts": report.counts, "depth_valid_fraction": report.depth_valid_fraction,
+                                        "episodes_without_camera_pose": report.episodes_without_camera_pose})
     if not report.ok:
         for message in report.errors:
             log.error("%s", message)

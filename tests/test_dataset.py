@@ -14,11 +14,12 @@ import pyarrow.parquet as pq
 import pytest
 
 from lapp_data.dataset import DatasetError, LappDataset
+from lapp_data.episode import EpisodeImage
 from lapp_data.files import sha256_file, write_json_atomic
 from lapp_data.manifest import MANIFEST, Manifest, TableName
 from lapp_data.scene import SceneSpec
 from lapp_data.shard_schema import SCHEMAS, TABLES, ShardSchemaError
-from lapp_data.shards import DatasetStats, ShardConfig, SplitConfig, assign_split, manifest
+from lapp_data.shards import DatasetStats, ShardConfig, SplitConfig, assign_split, image_columns, manifest
 from lapp_data.specs import SpecError
 from lapp_data.splits import (
     CATEGORY_SPLITS,
@@ -53,9 +54,7 @@ def write_dataset(folder: Path, scenes: Sequence[tuple[str, str, SceneSpec]],
             "instances": [[o.instance for o in s.objects] for s in specs], "scene_json": [s.to_json() for s in specs],
             "episode": [f"test/{sid}.mcap" for sid, _, _ in scenes], "episode_sha256": ["0" * 64] * len(scenes)},
             schema=SCHEMAS["scenes"]),
-        "images": pa.table({"scene_id": list(images), "image_id": [0] * len(images), "format": ["png"] * len(images),
-                            "width": [224] * len(images), "height": [224] * len(images), "data": list(images.values())},
-                           schema=SCHEMAS["images"]),
+        "images": _images_table(images, {sid: spec for sid, _, spec in scenes}),
         "states": SCHEMAS["states"].empty_table(),
         "samples": SCHEMAS["samples"].empty_table(),
     }
@@ -67,6 +66,16 @@ def write_dataset(folder: Path, scenes: Sequence[tuple[str, str, SceneSpec]],
     card = manifest(ShardConfig(), DatasetStats(), entries, {}, {"stage": "test"}, [])
     write_json_atomic(folder / MANIFEST, card)
     return folder
+
+
+def _images_table(images: dict[str, bytes], specs: dict[str, SceneSpec]) -> pa.Table:
+    """One colour frame per scene, with the scene camera and no depth, segmentation or capture joints."""
+    columns = {name: [] for name in SCHEMAS["images"].names}
+    for sid, data in images.items():
+        rows = image_columns([EpisodeImage(0, 0, "png", data, specs[sid].camera)], sid, camera_pose_known=True)
+        for name, values in rows.items():
+            columns[name] += values
+    return pa.table(columns, schema=SCHEMAS["images"])
 
 
 @pytest.fixture(scope="module")
@@ -114,7 +123,8 @@ def test_table_names_are_the_shard_tables():
     (lambda c: c["shards"][2].update(rows="many"), r"manifest\.shards\[2\]\.rows: expected an integer"),
     (lambda c: c["shards"][0].update(table="pictures"), r"manifest\.shards\[0\]\.table: 'pictures' is not one of"),
     (lambda c: c["counts"]["scenes"].update(holdout=1), r"manifest\.counts\.scenes\.<key>: 'holdout' is not one of"),
-    (lambda c: c.update(schema_version=2), r"manifest\.schema_version: this code reads version 1, got 2"),
+    (lambda c: c.update(schema_version=1), (r"manifest\.schema_version: the dataset was built by schema 1, this code "
+                                            r"reads schema 2; rebuild it with python -m pipelines\.build_shards")),
     (lambda c: c["config"].update(seed=7), r"manifest\.config_hash: .* is not the hash of config"),
     (lambda c: c.pop("vocabulary"), r"manifest\.vocabulary: missing required field"),
 ])

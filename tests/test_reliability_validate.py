@@ -121,8 +121,13 @@ def split_changed_consistently(root: Path) -> None:
     states = pa.concat_tables(pq.read_table(p) for p in sorted(root.glob("states-*.parquet")))
     samples = pa.concat_tables(pq.read_table(p) for p in sorted(root.glob("samples-*.parquet")))
     samples = samples.filter(pc.equal(samples.column("scene_id"), scene_id))
+    images = pa.concat_tables(pq.read_table(p) for p in sorted(root.glob("images-*.parquet")))
+    images = images.filter(pc.equal(images.column("scene_id"), scene_id))
+    depth_and_pose = pc.and_(pc.is_valid(images.column("depth")), pc.is_valid(images.column("camera_to_base")))
     moved = {"scenes": 1, "samples": samples.num_rows,
-             "states": states.filter(pc.equal(states.column("scene_id"), scene_id)).num_rows}
+             "states": states.filter(pc.equal(states.column("scene_id"), scene_id)).num_rows,
+             "images": images.num_rows, "rgbd_images": pc.sum(depth_and_pose.cast(pa.int64())).as_py() or 0,
+             "images_with_segmentation": images.num_rows - images.column("segmentation").null_count}
     card = _card(root)
     counts = card["counts"]
     for key, n in moved.items():

@@ -1,8 +1,10 @@
 """Every count the manifest claims, recounted from the rows and compared leaf by leaf.
 
-``Tally`` accumulates scenes, states and samples per split, per ``n_conditioned`` and per
-prompt kind, and the collision rates, in the shape of the manifest's ``counts``; ``compare``
-reports each leaf where the manifest and the recount differ.
+``Tally`` accumulates scenes, states, images (with depth and pose, with segmentation) and
+samples per split, per ``n_conditioned`` and per prompt kind, and the collision rates, in the
+shape of the manifest's ``counts``; ``compare`` reports each leaf where the manifest and the
+recount differ. ``episodes_without_camera_pose`` and the depth statistics are recomputed from
+the images rows as well.
 """
 
 from __future__ import annotations
@@ -15,10 +17,10 @@ import numpy as np
 from lapp_data.manifest import MANIFEST
 from lapp_data.validation.manifest_checks import ABSENT
 from lapp_data.validation.report import ValidationReport, type_name
-from lapp_data.validation.rows import Scenes, States
+from lapp_data.validation.rows import Images, Scenes, States
 
-COUNT_FIELDS = ("scenes", "states", "samples", "samples_by_n_conditioned", "samples_by_prompt_kind",
-                "collision_rate")
+COUNT_FIELDS = ("scenes", "states", "samples", "images", "rgbd_images", "images_with_segmentation",
+                "samples_by_n_conditioned", "samples_by_prompt_kind", "collision_rate")
 """The manifest's ``counts`` fields, all of which are recounted from the shards."""
 RATE_RELATIVE_TOLERANCE = 1e-9
 """Rates are written as exact float quotients; this only absorbs a re-serialised manifest."""
@@ -33,6 +35,9 @@ class Tally:
     scenes: np.ndarray
     states: np.ndarray
     samples: np.ndarray
+    images: np.ndarray
+    rgbd_images: np.ndarray
+    images_with_segmentation: np.ndarray
     touching: int
     by_n: dict = field(default_factory=dict)
     by_kind: dict = field(default_factory=dict)
@@ -42,12 +47,23 @@ class Tally:
     """False when a samples shard could not be read: the counts are then not compared."""
 
     @staticmethod
-    def start(scenes: Scenes, states: States) -> Tally:
+    def start(scenes: Scenes, images: Images, states: States) -> Tally:
         n_splits = len(scenes.split_names)
         known = states.scene >= 0
+        image_known = images.scene >= 0
+        image_split = scenes.split_code[images.scene[image_known]]
+        channels = images.channels
+
+        def images_where(flags: np.ndarray) -> np.ndarray:
+            return np.bincount(image_split, weights=flags[image_known], minlength=n_splits).astype(np.int64)
+
         return Tally(scenes=np.bincount(scenes.split_code, minlength=n_splits),
                       states=np.bincount(scenes.split_code[states.scene[known]], minlength=n_splits),
-                      samples=np.zeros(n_splits, dtype=np.int64), touching=int((states.hits[known] > 0).sum()))
+                      samples=np.zeros(n_splits, dtype=np.int64),
+                      images=np.bincount(image_split, minlength=n_splits),
+                      rgbd_images=images_where(channels.has_depth & channels.pose_known),
+                      images_with_segmentation=images_where(channels.has_segmentation),
+                      touching=int((states.hits[known] > 0).sum()))
 
     def add(self, split: np.ndarray, n_conditioned: np.ndarray, kind: np.ndarray, kind_names: list[str],
             y: np.ndarray, y_l: np.ndarray) -> None:
@@ -74,9 +90,12 @@ class Tally:
             return out
 
         total_samples, total_states = int(self.samples.sum()), int(self.states.sum())
-        return {"scenes": dict(zip(split_names, map(int, self.scenes))),
-                "states": dict(zip(split_names, map(int, self.states))),
-                "samples": dict(zip(split_names, map(int, self.samples))),
+        def per_split(counts: np.ndarray) -> dict:
+            return dict(zip(split_names, map(int, counts)))
+
+        return {"scenes": per_split(self.scenes), "states": per_split(self.states), "samples": per_split(self.samples),
+                "images": per_split(self.images), "rgbd_images": per_split(self.rgbd_images),
+                "images_with_segmentation": per_split(self.images_with_segmentation),
                 "samples_by_n_conditioned": nested(self.by_n), "samples_by_prompt_kind": nested(self.by_kind),
                 "collision_rate": {"y": self.y / max(total_samples, 1), "y_l": self.y_l / max(total_samples, 1),
                                    "states_touching_an_object": self.touching / max(total_states, 1)}}
@@ -127,3 +146,35 @@ def claimed_counts(card: dict, report: ValidationReport) -> dict | None:
         if key not in claimed:
             report.error(f"{MANIFEST}: counts.{key}: missing")
     return claimed
+
+
+def depth_valid_fraction(scenes: Scenes, images: Images) -> dict:
+    """Per split: how many images have decodable depth and the min / mean share of their pixels with a reading."""
+    fraction = images.channels.valid_fraction
+    out = {}
+    for code, name in enumerate(scenes.split_names):
+        values = fraction[(images.scene >= 0) & (scenes.split_code[np.maximum(images.scene, 0)] == code)]
+        values = values[~np.isnan(values)]
+        out[name] = {"images": len(values), "min": float(values.min()) if len(values) else None,
+                     "mean": float(values.mean()) if len(values) else None}
+    return out
+
+
+def episodes_without_camera_pose(scenes: Scenes, images: Images) -> list[str]:
+    """The episodes (``folder/file.mcap``) of the scenes whose images have no ``camera_to_base``, in table order."""
+    unknown = images.scene[(images.scene >= 0) & ~images.channels.pose_known]
+    return [scenes.episodes[s] for s in np.unique(unknown)]
+
+
+def compare_episode_list(claimed: object, actual: list[str], where: str, report: ValidationReport) -> None:
+    """The manifest's list of episode names against the recomputed one, as sets (each name once)."""
+    if claimed is ABSENT or not isinstance(claimed, list) or not all(isinstance(n, str) for n in claimed):
+        found = ("missing" if claimed is ABSENT else f"a {type_name(claimed)}" if not isinstance(claimed, list)
+                 else f"{claimed!r} holds a non-string")
+        report.error(f"{MANIFEST}: {where}: {found}, expected a list of folder/file.mcap names")
+        return
+    for name in sorted(set(claimed) - set(actual)):
+        report.error(f"{MANIFEST}: {where}: lists {name!r}, whose images have a camera_to_base (or which is no "
+                     f"scene's episode)")
+    for name in sorted(set(actual) - set(claimed)):
+        report.error(f"{MANIFEST}: {where}: omits {name!r}, whose images have no camera_to_base")

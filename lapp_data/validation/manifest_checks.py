@@ -14,8 +14,8 @@ from dataclasses import dataclass
 from pathlib import Path, PurePosixPath
 
 from lapp_data.language import Vocabulary
-from lapp_data.manifest import MANIFEST, SHARD_NAME
-from lapp_data.shard_schema import SHARD_SCHEMA_VERSION, TABLES
+from lapp_data.manifest import MANIFEST, SHARD_NAME, check_schema_version
+from lapp_data.shard_schema import TABLES
 from lapp_data.shards import ShardConfig
 from lapp_data.specs import SpecError, from_dict
 from lapp_data.validation.report import ValidationReport, type_name
@@ -44,9 +44,10 @@ def load_manifest(root: Path, report: ValidationReport) -> dict | None:
     if not isinstance(card, dict):
         report.error(f"{MANIFEST}: the manifest is a JSON {type_name(card)}, expected an object")
         return None
-    if card.get("schema_version") != SHARD_SCHEMA_VERSION:
-        report.error(f"{MANIFEST}: schema_version {card.get('schema_version')!r}, this code reads "
-                     f"{SHARD_SCHEMA_VERSION}")
+    try:
+        check_schema_version(card.get("schema_version"))
+    except SpecError as exc:
+        report.error(f"{MANIFEST}: {exc}")
         return None
     return card
 

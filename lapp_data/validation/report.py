@@ -22,6 +22,11 @@ class ValidationReport:
     errors: list[str] = field(default_factory=list)
     n_errors: int = 0
     counts: dict = field(default_factory=dict)
+    """The manifest's ``counts`` as recounted from the rows."""
+    depth_valid_fraction: dict = field(default_factory=dict)
+    """Per split: images with depth and the min / mean share of their pixels with a reading."""
+    episodes_without_camera_pose: list = field(default_factory=list)
+    """Recomputed from the images rows (null ``camera_to_base``)."""
 
     def error(self, message: str) -> None:
         self.n_errors += 1

@@ -1,9 +1,10 @@
 """The scenes, images and states rows: each checked, then indexed for the samples to join.
 
 Scenes are checked one row at a time against their own ``scene_json`` and their split is
-recomputed (``assign_split``); images must decode as their format says; states must hold one
-collision flag and distance per scene object. What comes back (``Scenes``, the images'
-``KeyIndex``, ``States``) is what the samples checks look their rows up in.
+recomputed (``assign_split``); images must decode as their format says, with their depth,
+segmentation and camera checked by ``image_channels``; states must hold one collision flag and
+distance per scene object. What comes back (``Scenes``, ``Images``, ``States``) is what the
+samples checks look their rows up in and the counts recount.
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ from lapp_data.manifest import MANIFEST
 from lapp_data.scene import SceneSpec
 from lapp_data.shards import ShardConfig, assign_split
 from lapp_data.specs import SpecError
+from lapp_data.validation.image_channels import ImageChannels, check_image_channels
 from lapp_data.validation.manifest_checks import Shard
 from lapp_data.validation.report import ValidationReport
 from lapp_data.validation.shard_files import read_checked
@@ -56,6 +58,7 @@ class Scenes:
     shard: np.ndarray
     categories: list[list[str]]
     colours: list[list[str]]
+    episodes: list[str]
 
     def index_of(self, table: pa.Table, shard: Shard, report: ValidationReport) -> np.ndarray:
         """Each row's scene (index into the scenes), -1 (reported) for a scene id the scenes table lacks."""
@@ -120,7 +123,7 @@ def read_scenes(shards: list[Shard], config: ShardConfig | None, report: Validat
                    split_names=split_names, n_objects=np.array([row["n_objects"] for row in rows], dtype=np.int64),
                    lists_agree=np.array([_lists_agree(row) for row in rows], dtype=bool),
                    shard=np.array(shard_of, dtype=np.int64), categories=[row["categories"] for row in rows],
-                   colours=[row["colours"] for row in rows])
+                   colours=[row["colours"] for row in rows], episodes=[row["episode"] for row in rows])
 
 
 # ----------------------------------------------------------------------------- images
@@ -146,6 +149,15 @@ def _image_problem(data: bytes, fmt: str) -> str | None:
     return None
 
 
+@dataclass
+class Images:
+    index: columns.KeyIndex
+    """Rows by (scene, image_id), for the samples to join."""
+    scene: np.ndarray
+    """Each row's scene (index into the scenes), -1 where unknown."""
+    channels: ImageChannels
+
+
 def _image_keys(shard: Shard, table: pa.Table, scenes: Scenes, report: ValidationReport) -> tuple[np.ndarray, ...]:
     """One images shard's (scene, image_id) per row, its bytes checked to decode."""
     scene = scenes.index_of(table, shard, report)
@@ -158,8 +170,8 @@ def _image_keys(shard: Shard, table: pa.Table, scenes: Scenes, report: Validatio
     return scene, ids
 
 
-def read_images(shards: list[Shard], scenes: Scenes, report: ValidationReport) -> columns.KeyIndex | None:
-    scene_parts, id_parts, sizes = [], [], []
+def read_images(shards: list[Shard], scenes: Scenes, report: ValidationReport) -> Images | None:
+    scene_parts, id_parts, channel_parts, sizes = [], [], [], []
     for shard in shards:
         table = read_checked(shard, report)
         if table is None:
@@ -167,12 +179,16 @@ def read_images(shards: list[Shard], scenes: Scenes, report: ValidationReport) -
         scene, ids = _image_keys(shard, table, scenes, report)
         scene_parts.append(scene)
         id_parts.append(ids)
+        channel_parts.append(check_image_channels(shard, table, scene, scenes.n_objects, report))
         sizes.append((shard.name, len(ids)))
-    index = columns.KeyIndex(np.concatenate(scene_parts), np.concatenate(id_parts))
+    scene = np.concatenate(scene_parts)
+    index = columns.KeyIndex(scene, np.concatenate(id_parts))
     location = _row_locations(sizes)
     report.error_rows(index.duplicates(), lambda i: f"{location(i)}: (scene_id, image_id) appears twice in the "
                                                     f"images table")
-    return index
+    channels = ImageChannels(**{key: np.concatenate([getattr(c, key) for c in channel_parts])
+                                for key in ImageChannels.__dataclass_fields__})
+    return Images(index=index, scene=scene, channels=channels)
 
 
 # ----------------------------------------------------------------------------- states

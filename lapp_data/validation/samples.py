@@ -18,7 +18,7 @@ from lapp_data.shard_schema import PROMPT_KINDS
 from lapp_data.validation.counts import Tally
 from lapp_data.validation.manifest_checks import Shard
 from lapp_data.validation.report import ValidationReport
-from lapp_data.validation.rows import Scenes, States
+from lapp_data.validation.rows import Images, Scenes, States
 
 
 class Prompts:
@@ -73,7 +73,7 @@ def _expected_allowed(table: pa.Table, scene: np.ndarray, prompts: Prompts) -> _
                      texts=[texts[code[known[i]]] for i in first])
 
 
-def check_samples(shard: Shard, table: pa.Table, scenes: Scenes, images: columns.KeyIndex, states: States,
+def check_samples(shard: Shard, table: pa.Table, scenes: Scenes, images: Images, states: States,
                    prompts: Prompts, report: ValidationReport, tally: Tally) -> None:
     name = shard.name
     scene = scenes.index_of(table, shard, report)
@@ -83,7 +83,7 @@ def check_samples(shard: Shard, table: pa.Table, scenes: Scenes, images: columns
     state = states.index.rows(scene, state_id)
     report.error_rows(np.flatnonzero((scene >= 0) & (state < 0)), lambda r: f"{name} row {r}: state "
                       f"({scene_ids[r].as_py()}, {state_id[r]}) not in the states table")
-    image = images.rows(scene, image_id)
+    image = images.index.rows(scene, image_id)
     report.error_rows(np.flatnonzero((scene >= 0) & (image < 0)), lambda r: f"{name} row {r}: image "
                       f"({scene_ids[r].as_py()}, {image_id[r]}) not in the images table")
 
