@@ -4,7 +4,8 @@ Each figure is printed beside a baseline measured in the same process: the reade
 project had before ``lapp_data.dataset`` (kept below, verbatim in what they do):
 
 - the training index joined row by row through Python lists (``to_pydict``) and a sha256 of
-  every image on every load, against ``lapp_model.shard_index.load_shard_index``;
+  every image on every load, against ``lapp_model.shard_index.load_shard_index`` (with each
+  image's depth, mask and camera, read row by row too);
 - planning's scenes found by globbing ``scenes-*.parquet`` (no manifest read) and each scene's
   image looked up in every images file in turn, against ``planning.problems.scenes_from_shards``
   and ``ProblemScenes.image``.
@@ -35,8 +36,10 @@ from lapp_data.scene import SceneSpec
 from lapp_model.shard_index import load_shard_index
 from planning.problems import ProblemScenes, scenes_from_shards
 
-INDEX_FIELDS = ("image_scene", "image_bytes", "joints", "prompts", "sample_state", "sample_image", "sample_prompt",
-                "y", "y_l", "n_conditioned", "prompt_kind", "split", "scene", "scene_json")
+INDEX_FIELDS = ("image_scene", "image_bytes", "image_depth", "image_segmentation", "image_intrinsics",
+                "image_camera_to_base", "image_capture_joints", "image_size", "joints", "prompts", "sample_state",
+                "sample_image", "sample_prompt", "y", "y_l", "n_conditioned", "prompt_kind", "split", "scene",
+                "scene_json")
 
 
 def baseline_index(root: Path, splits=None) -> dict:
@@ -56,14 +59,22 @@ def baseline_index(root: Path, splits=None) -> dict:
     wanted = set(scene_split.values()) if splits is None else set(splits)
     scene_json = {k: v for k, v in scene_json.items() if scene_split[k] in wanted}
     image_row, image_scene, image_bytes, image_digest = {}, [], [], []
+    geometry = {k: [] for k in ("depth", "segmentation", "intrinsics", "camera_to_base", "capture_joints", "size")}
     for table in tables("images"):
-        for sid, iid, data in zip(table.column("scene_id").to_pylist(), table.column("image_id").to_pylist(),
-                                  table.column("data").to_pylist()):
+        for row in table.to_pylist():
+            sid, data = row["scene_id"], row["data"]
             if scene_split.get(sid) in wanted:
-                image_row[(sid, iid)] = len(image_bytes)
+                image_row[(sid, row["image_id"])] = len(image_bytes)
                 image_scene.append(sid)
                 image_bytes.append(data)
                 image_digest.append(hashlib.sha256(data).hexdigest())
+                for key in ("depth", "segmentation", "intrinsics"):
+                    geometry[key].append(row[key])
+                geometry["camera_to_base"].append(np.full(16, np.nan) if row["camera_to_base"] is None
+                                                  else row["camera_to_base"])
+                geometry["capture_joints"].append(np.full(7, np.nan) if row["capture_joints"] is None
+                                                  else row["capture_joints"])
+                geometry["size"].append((row["width"], row["height"]))
     state_row, joints = {}, []
     for table in tables("states"):
         sids = table.column("scene_id").to_pylist()
@@ -87,6 +98,11 @@ def baseline_index(root: Path, splits=None) -> dict:
             for key, value in (("y", y), ("y_l", y_l), ("n", n), ("kind", kind), ("split", split), ("scene", sid)):
                 cols[key].append(value)
     return {"image_scene": image_scene, "image_bytes": image_bytes, "image_digest": image_digest,
+            "image_depth": geometry["depth"], "image_segmentation": geometry["segmentation"],
+            "image_intrinsics": np.array(geometry["intrinsics"], dtype=np.float64).reshape(-1, 4),
+            "image_camera_to_base": np.array(geometry["camera_to_base"], dtype=np.float64).reshape(-1, 4, 4),
+            "image_capture_joints": np.array(geometry["capture_joints"], dtype=np.float32).reshape(-1, 7),
+            "image_size": np.array(geometry["size"], dtype=np.int64).reshape(-1, 2),
             "joints": np.concatenate(joints), "prompts": list(prompt_index),
             "sample_state": np.asarray(cols["state"], dtype=np.int64),
             "sample_image": np.asarray(cols["image"], dtype=np.int64),
@@ -131,7 +147,8 @@ def best_of(fn, repeats: int) -> tuple[float, object]:
 def same_index(old: dict, new) -> None:
     for key in INDEX_FIELDS:
         a, b = old[key], getattr(new, key)
-        equal = (a.dtype == b.dtype and np.array_equal(a, b)) if isinstance(a, np.ndarray) else a == b
+        equal = (a.dtype == b.dtype and np.array_equal(a, b, equal_nan=a.dtype.kind == "f")
+                 if isinstance(a, np.ndarray) else a == b)
         if not equal:
             raise SystemExit(f"dataset_load: the training index differs from the baseline in {key}")
     if old["image_digest"] != new.image_digest:
