@@ -90,6 +90,7 @@ class Tally:
             return out
 
         total_samples, total_states = int(self.samples.sum()), int(self.states.sum())
+
         def per_split(counts: np.ndarray) -> dict:
             return dict(zip(split_names, map(int, counts)))
 

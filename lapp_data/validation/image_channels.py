@@ -15,6 +15,7 @@ holds under a thousand images, and decoding is the cost of this check).
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -60,6 +61,18 @@ def check_image_channels(shard: Shard, table: pa.Table, scene: np.ndarray, n_obj
     def where(r: int) -> str:
         return f"{shard.name} row {r}: scene {scene_ids[r].as_py()} image {image_ids[r]}"
 
+    shapes = np.stack([columns.as_numpy(table, "height"), columns.as_numpy(table, "width")], axis=1).astype(np.int64)
+    valid_fraction = _check_depth(table, shapes, where, report)
+    _check_segmentation(table, shapes, scene, n_objects, where, report)
+    pose_known = _check_camera(table, scene, len(n_objects), where, report)
+    _check_capture(table, where, report)
+    return ImageChannels(has_depth=_present(table, "depth"), has_segmentation=_present(table, "segmentation"),
+                         pose_known=pose_known, valid_fraction=valid_fraction)
+
+
+def _check_depth(table: pa.Table, shapes: np.ndarray, where: Callable[[int], str],
+                 report: ValidationReport) -> np.ndarray:
+    """Units, decoding, size and the floor of valid pixels; returns each row's share of valid pixels."""
     has_depth = _present(table, "depth")
     units = columns.combined(table, "depth_units")
     has_units = ~units.is_null().to_numpy(zero_copy_only=False)
@@ -70,38 +83,49 @@ def check_image_channels(shard: Shard, table: pa.Table, scene: np.ndarray, n_obj
     report.error_rows(np.flatnonzero(has_units & (unit_values != np.float32(DEPTH_UNITS_M))),
                       lambda r: f"{where(r)}: depth_units {unit_values[r]:.6g}, expected {DEPTH_UNITS_M} "
                                 f"(millimetres)")
-
-    width = columns.as_numpy(table, "width").astype(np.int64)
-    height = columns.as_numpy(table, "height").astype(np.int64)
     valid_fraction = np.full(table.num_rows, np.nan)
-    for r, data in enumerate(columns.combined(table, "depth")):
-        if data.is_valid:
-            depth = _decoded(data.as_py(), (height[r], width[r]), f"{where(r)}: depth", report)
-            if depth is not None:
-                valid_fraction[r] = np.count_nonzero(depth) / depth.size
-    low = np.flatnonzero(valid_fraction < MIN_VALID_DEPTH_FRACTION)
-    report.error_rows(low, lambda r: f"{where(r)}: depth: {100 * valid_fraction[r]:.1f} % of pixels have a "
-                                     f"reading, below the floor of {100 * MIN_VALID_DEPTH_FRACTION:.0f} %")
+    for r, data in enumerate(columns.combined(table, "depth").to_pylist()):
+        depth = None if data is None else _decoded(data, tuple(shapes[r]), f"{where(r)}: depth", report)
+        if depth is not None:
+            valid_fraction[r] = np.count_nonzero(depth) / depth.size
+    report.error_rows(np.flatnonzero(valid_fraction < MIN_VALID_DEPTH_FRACTION),
+                      lambda r: f"{where(r)}: depth: {100 * valid_fraction[r]:.1f} % of pixels have a reading, "
+                                f"below the floor of {100 * MIN_VALID_DEPTH_FRACTION:.0f} %")
+    return valid_fraction
 
-    has_segmentation = _present(table, "segmentation")
-    for r, data in enumerate(columns.combined(table, "segmentation")):
-        if data.is_valid:
-            labels = _decoded(data.as_py(), (height[r], width[r]), f"{where(r)}: segmentation", report)
-            if labels is not None and scene[r] >= 0:
-                _check_labels(labels, int(n_objects[scene[r]]), f"{where(r)}: segmentation", report)
 
+def _check_segmentation(table: pa.Table, shapes: np.ndarray, scene: np.ndarray, n_objects: np.ndarray,
+                        where: Callable[[int], str], report: ValidationReport) -> None:
+    for r, data in enumerate(columns.combined(table, "segmentation").to_pylist()):
+        labels = None if data is None else _decoded(data, tuple(shapes[r]), f"{where(r)}: segmentation", report)
+        if labels is None or scene[r] < 0:
+            continue
+        n = int(n_objects[scene[r]])
+        bad = (labels > n) & (labels != SEGMENTATION_ROBOT)
+        if bad.any():
+            report.error(f"{where(r)}: segmentation: value {int(labels[bad][0])} names no object (the scene has "
+                         f"{n}; 0 = background, {SEGMENTATION_ROBOT} = robot)")
+
+
+def _check_camera(table: pa.Table, scene: np.ndarray, n_scenes: int, where: Callable[[int], str],
+                  report: ValidationReport) -> np.ndarray:
+    """Intrinsics, a rigid camera_to_base, and a pose known for all or none of a scene's images; returns
+    which rows have a pose."""
     intrinsics = columns.fixed_size_rows(table, "intrinsics")
     report.error_rows(np.flatnonzero(~np.isfinite(intrinsics).all(axis=1) | ~(intrinsics[:, :2] > 0).all(axis=1)),
                       lambda r: f"{where(r)}: intrinsics {intrinsics[r].tolist()}: fx, fy, cx, cy must be finite "
                                 f"and fx, fy positive")
     pose_known, poses = columns.nullable_fixed_size_rows(table, "camera_to_base")
     _check_rigid(poses.reshape(-1, 4, 4), pose_known, where, report)
-    known, owner = scene >= 0, np.maximum(scene, 0)
-    with_pose = np.bincount(scene[known & pose_known], minlength=len(n_objects))
-    report.error_rows(np.flatnonzero(known & ~pose_known & (with_pose[owner] > 0)),
+    known = scene >= 0
+    with_pose = np.bincount(scene[known & pose_known], minlength=n_scenes)
+    report.error_rows(np.flatnonzero(known & ~pose_known & (with_pose[np.maximum(scene, 0)] > 0)),
                       lambda r: f"{where(r)}: camera_to_base is null, but not for the scene's other images (a "
                                 f"scene's camera pose is measured or nominal as a whole)")
+    return pose_known
 
+
+def _check_capture(table: pa.Table, where: Callable[[int], str], report: ValidationReport) -> None:
     has_joints, joints = columns.nullable_fixed_size_rows(table, "capture_joints")
     report.error_rows(np.flatnonzero(has_joints & ~np.isfinite(joints).all(axis=1)),
                       lambda r: f"{where(r)}: capture_joints not finite: {joints[r].tolist()}")
@@ -110,8 +134,6 @@ def check_image_channels(shard: Shard, table: pa.Table, scene: np.ndarray, n_obj
                       lambda r: f"{where(r)}: capture_joints is {'present' if has_joints[r] else 'null'} but "
                                 f"capture_time_offset_ns is {'present' if has_offset[r] else 'null'}; they are "
                                 f"null together")
-    return ImageChannels(has_depth=has_depth, has_segmentation=has_segmentation, pose_known=pose_known,
-                         valid_fraction=valid_fraction)
 
 
 def _decoded(data: bytes, shape: tuple[int, int], where: str, report: ValidationReport) -> np.ndarray | None:
@@ -128,14 +150,8 @@ def _decoded(data: bytes, shape: tuple[int, int], where: str, report: Validation
     return pixels
 
 
-def _check_labels(labels: np.ndarray, n_objects: int, where: str, report: ValidationReport) -> None:
-    bad = (labels > n_objects) & (labels != SEGMENTATION_ROBOT)
-    if bad.any():
-        report.error(f"{where}: value {int(labels[bad][0])} names no object (the scene has {n_objects}; "
-                     f"0 = background, {SEGMENTATION_ROBOT} = robot)")
-
-
-def _check_rigid(matrices: np.ndarray, present: np.ndarray, where, report: ValidationReport) -> None:
+def _check_rigid(matrices: np.ndarray, present: np.ndarray, where: Callable[[int], str],
+                 report: ValidationReport) -> None:
     """Each present 4 x 4 must be finite, an orthonormal rotation with det +1, and end in the row 0 0 0 1."""
     finite = np.isfinite(matrices).all(axis=(1, 2))
     safe = np.where(finite[:, None, None], matrices, np.eye(4))
