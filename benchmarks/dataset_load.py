@@ -161,7 +161,7 @@ def main(argv=None) -> None:
     def new_planning():
         scenes = scenes_from_shards(root)
         source = ProblemScenes(scenes, shard_dir=root)
-        return scenes, [source.image(sid) for sid, _ in scenes]
+        return scenes, [source.frame(sid).colour for sid, _ in scenes]
 
     old_s, (old_scenes, old_images) = best_of(old_planning, args.repeats)
     new_s, (new_scenes, new_images) = best_of(new_planning, args.repeats)

@@ -2,8 +2,10 @@
 
 Targets (issue "planning"):
 
-1. Ground truth ("Built-In Collision"): LAPP-TrajOpt success >= 95% on both reach tasks and >= 90% on
-   push, over >= 30 problems each; RRTConnect beside it.
+1. Ground truth ("Built-In Collision"): LAPP-TrajOpt success >= 95% on the reach tasks (the
+   wrong-prompt control ``reach_1lang_wrong`` included) and >= 90% on push, over >= 30 problems each;
+   RRTConnect beside it. The table gives each row's violation rate and, for the control, the share
+   of plans accepted through the forbidden blocking object (issue 13: <= 10 % with LACO).
 2. LACO (``--model DIR``, default ``models/laco_quick`` if it exists, else a random-weights model with
    small scratch encoders exported to a temporary directory): LAPP-TrajOpt success per task beside the
    paper's 7/10, 8/10, 9/10 and the ground-truth run, on the same problems.
@@ -230,7 +232,7 @@ def main(argv: list[str] | None = None) -> None:
         print(f"\nsuccess over {args.problems} problems per task (seed {args.seed}, {wall:.0f} s with "
               f"{args.workers} workers):")
         print(success_table(summaries), end="")
-        targets = {"reach_nolang": 0.95, "reach_1lang": 0.95, "push_1lang": 0.90}
+        targets = {"reach_nolang": 0.95, "reach_1lang": 0.95, "push_1lang": 0.90, "reach_1lang_wrong": 0.95}
         for s in summaries:
             if s["planner"] == "trajopt" and s["collision"] == "ground_truth":
                 ok = s["success_rate"] >= targets[s["task"]]

@@ -20,9 +20,11 @@ their gradients (link Jacobians) from the pybullet ``World``. Its ``prob`` is a 
 function of the smallest signed distance to a forbidden body, ``sigmoid(-d / temperature)``,
 so ``prob > 0.5`` exactly when the arm penetrates a forbidden body, like the binary flags.
 
-``LacoCollision`` wraps an exported LACO model (``lapp_model.load``), conditioned once on the
-scene image and the prompt (the ``context_cached`` predictor caches the context); every call
-is one batched network call over all its configurations, gradients by autograd.
+``LacoCollision`` wraps an exported LACO model (``lapp_model.load``), conditioned once on what
+the model reads and the prompt (the predictor caches the context): an RGB model (``kind``
+``"rgb"``) on the colour image, an RGB-D model (``"rgbd"``) on the whole ``RgbdFrame`` (colour,
+aligned depth, the camera's pose in the robot base frame, the arm's configuration at capture).
+Every call is one batched network call over all its configurations, gradients by autograd.
 
 Self-collision is not part of ``y_l`` (LACO never learned it); planners check it with their
 robot model (``planning.robot``).
@@ -43,9 +45,12 @@ from lapp_sim.xarm7 import N_JOINTS
 from planning.types import check_field
 
 if TYPE_CHECKING:
-    from lapp_data.scene import SceneSpec
+    from lapp_data.scene import CameraSpec, SceneSpec
     from lapp_model.laco import LacoModel
     from lapp_model.network import ConditionedPredictor
+    from lapp_model.rgbd_laco import RgbdLacoModel
+    from lapp_model.scene_points import RgbdFrame
+    from lapp_sim.depth_noise import DepthNoiseConfig
     from lapp_sim.world import World
 
 log = logging.getLogger(__name__)
@@ -313,10 +318,20 @@ class LacoCollision:
         self.states_queried = 0
 
     @classmethod
-    def from_model(cls, model: LacoModel, image: np.ndarray, prompt: str, chunk_size: int | None = None,
-                   **kwargs) -> LacoCollision:
-        """Condition ``model`` once on ``image`` (H x W x 3 uint8) and ``prompt``."""
-        image = np.asarray(image)
+    def from_model(cls, model: LacoModel | RgbdLacoModel, frame: RgbdFrame | np.ndarray, prompt: str,
+                   chunk_size: int | None = None, **kwargs) -> LacoCollision:
+        """Condition ``model`` once on ``frame`` and ``prompt``, on what the model reads.
+
+        An RGB model takes the colour image: an H x W x 3 uint8 array or an ``RgbdFrame``'s
+        ``colour``. An RGB-D model takes the ``RgbdFrame`` itself; given a bare colour image, or a
+        frame without depth, pose or capture joints, it raises ``ScenePointsError`` saying what is
+        missing (never a silent zero).
+        """
+        from lapp_model.scene_points import RgbdFrame
+
+        if model_kind(model) == "rgbd":
+            return cls(model.condition(frame, prompt, chunk_size=chunk_size), prompt=prompt, **kwargs)
+        image = np.asarray(frame.colour if isinstance(frame, RgbdFrame) else frame)
         if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
             raise ValueError(f"LacoCollision.from_model: image must be H x W x 3 uint8; got {image.shape} "
                              f"{image.dtype}")
@@ -350,11 +365,41 @@ class LacoCollision:
         return ConstraintValues(value=value[:, None], grad=(g / (pc * (1.0 - pc))[:, None])[:, None, :])
 
 
-def scene_image(spec: SceneSpec, world: World | None = None) -> np.ndarray:
-    """The scene's camera image (H x W x 3 uint8) with the robot at its home configuration."""
+def model_kind(model) -> str:
+    """``"rgb"`` or ``"rgbd"``: what an exported model is conditioned on (RGB models carry no ``kind``)."""
+    return getattr(model, "kind", "rgb")
+
+
+def scene_frame(spec: SceneSpec, world: World | None = None,
+                depth_noise: DepthNoiseConfig | None = None) -> RgbdFrame:
+    """The scene's camera frame with the robot at its home configuration, rendered.
+
+    ``depth_noise``: also the aligned depth, stored as ``sim_render`` stores it (uint16 mm through
+    the noise model, drawn from the scene seed's depth-noise stream, so the frame is the one the
+    scene's episode holds), the camera's pose in the robot base frame, and the capture joints (the
+    home configuration the arm is rendered at). None: the colour image alone (an RGB model's input).
+    """
+    from lapp_model.scene_points import RgbdFrame
+    from lapp_sim.episodes import DEPTH_NOISE_STREAM, stored_depth
     from lapp_sim.render import render, render_spec
 
     if world is None:
-        return render_spec(spec).rgb
-    world.set_joints(np.asarray(spec.robot.home))
-    return render(world).rgb
+        rendering = render_spec(spec)
+    else:
+        world.set_joints(np.asarray(spec.robot.home))
+        rendering = render(world)
+    if depth_noise is None:
+        return RgbdFrame(colour=rendering.rgb, depth_mm=None, camera=None, capture_joints=None)
+    rng = np.random.default_rng([spec.seed, DEPTH_NOISE_STREAM])
+    return RgbdFrame(colour=rendering.rgb, depth_mm=stored_depth(rendering.depth, spec.camera.far, depth_noise, rng),
+                     camera=camera_in_base(spec), capture_joints=np.asarray(spec.robot.home, dtype=np.float64))
+
+
+def camera_in_base(spec: SceneSpec) -> CameraSpec:
+    """The scene's camera with its pose in the robot base frame (the spec's is in the world frame)."""
+    from dataclasses import replace
+
+    from lapp_data.scene import Pose
+
+    base_from_world = np.linalg.inv(spec.robot.base_pose.matrix())
+    return replace(spec.camera, pose=Pose.from_matrix(base_from_world @ spec.camera.pose.matrix()))

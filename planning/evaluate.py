@@ -4,8 +4,16 @@
   on the densely interpolated path (``check_step`` rad) touches no forbidden object, not the
   table and not itself (``World.query`` / ``World.self_collision``, the dataset's label code).
 - Push: executed in pybullet with dynamics (``planning.physics``), the target moves at least
-  ``push_distance`` along the push direction and the arm touches no other object; the kinematic
-  check of the dense path against the other objects is reported beside it.
+  ``push_distance`` along the push direction and the arm touches no other object.
+
+Two findings of the dense path stand beside success, for every task:
+
+- ``violation``: the path touches an object the prompt does not allow, or the table. No
+  violating plan succeeds (for push too: the kinematic check joins the physics run), so success
+  never means "reached the goal by going through what the prompt forbids";
+- ``through_target``: the path penetrates the problem's target (reach: the blocking object;
+  push: the object to push). In ``reach_1lang_wrong`` the target is forbidden, and a plan the
+  planner accepts while passing through it is what that control counts.
 """
 
 from __future__ import annotations
@@ -41,6 +49,10 @@ class Verdict:
     table_collision: bool
     self_collision: bool
     within_limits: bool
+    violation: bool
+    """The dense path touches a forbidden object or the table (self-collision is not the prompt's)."""
+    through_target: bool
+    """The dense path penetrates ``problem.target``."""
     push: dict | None = None
 
     def to_dict(self) -> dict:
@@ -63,24 +75,26 @@ def judge(problem, path: np.ndarray, world, config: JudgeConfig | None = None) -
     table = bool(labels.table_collision.any())
     selfc = bool(labels.self_collision.any())
     limits = bool(np.all((dense >= JOINT_LOWER - 1e-9) & (dense <= JOINT_UPPER + 1e-9)))
-    collision_free = not hits.any() and not table and not selfc
+    violation = bool(hits.any() or table)
+    collision_free = not violation and not selfc
     verdict = Verdict(success=False, reason="ok", collision_free=collision_free, reached=reached,
                       dense_states=len(dense), min_forbidden_distance=min_dist,
                       forbidden_hits=[int(i) for i in forbidden_idx[hits]], table_collision=table,
-                      self_collision=selfc, within_limits=limits)
+                      self_collision=selfc, within_limits=limits, violation=violation,
+                      through_target=bool(labels.object_collision[:, problem.target].any()))
+    kinematic = [(not hits.any(), f"hit forbidden objects {verdict.forbidden_hits}"), (not table, "hit the table")]
     if problem.task == "push_1lang":
         outcome = execute_path(problem.scene, path, problem.target, problem.push_direction, cfg.physics)
         verdict.push = dict(displacement=outcome.displacement, other_contacts=outcome.other_contacts,
                             table_contact=outcome.table_contact, target_contact=outcome.target_contact,
                             tracking_error=outcome.tracking_error)
         checks = [(reached, "did not reach the goal"), (limits, "outside the joint limits"),
-                  (not outcome.other_contacts, f"touched other objects {outcome.other_contacts}"),
+                  (not outcome.other_contacts, f"touched other objects {outcome.other_contacts}"), *kinematic,
                   (outcome.displacement >= cfg.push_distance,
                    f"pushed {outcome.displacement * 100:.1f} cm < {cfg.push_distance * 100:.0f} cm")]
     else:
-        checks = [(reached, "did not reach the goal"), (limits, "outside the joint limits"),
-                  (not hits.any(), f"hit forbidden objects {verdict.forbidden_hits}"),
-                  (not table, "hit the table"), (not selfc, "self-collision")]
+        checks = [(reached, "did not reach the goal"), (limits, "outside the joint limits"), *kinematic,
+                  (not selfc, "self-collision")]
     for ok, why in checks:
         if not ok:
             verdict.reason = why

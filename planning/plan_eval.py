@@ -3,12 +3,14 @@
     python -m planning.plan_eval --problems 10 --seed 0 --workers 2 --out outputs/plan_eval \
         [--model models/laco_quick] [--scenes datasets/shards]
 
-Every task (``reach_nolang``, ``reach_1lang``, ``push_1lang``) is planned by every combination of
-``--planners`` (default ``trajopt,rrtconnect``) with the ground truth, and with LAPP-TrajOpt on
-LACO when ``--model`` is given, on the same seeded problems. Writes ``<out>/metrics.json``
-(success rate and plan times per task and combination, the DVC metrics), ``<out>/success_table.md``
-and one ``planning.run``-style directory per combination, ``<out>/<task>-<planner>-<collision>/``
-(results, summary, config and the Rerun recordings).
+Every task (``reach_nolang``, ``reach_1lang``, ``push_1lang`` and the wrong-prompt control
+``reach_1lang_wrong``) is planned by every combination of ``--planners`` (default
+``trajopt,rrtconnect``) with the ground truth, and with LAPP-TrajOpt on LACO when ``--model`` is
+given (an RGB or an RGB-D model), on the same seeded problems. Writes ``<out>/metrics.json`` (per
+task and combination: success rate, violation rate, the share of plans accepted through the
+target, which for ``reach_1lang_wrong`` is the wrong-prompt control, and plan times; the DVC
+metrics), ``<out>/success_table.md`` and one ``planning.run``-style directory per combination,
+``<out>/<task>-<planner>-<collision>/`` (results, summary, config and the Rerun recordings).
 
 Reruns resume like ``planning.run``: each combination keeps its finished rows of the same
 settings and plans the rest; the folders of combinations no longer asked for are emptied of what
@@ -38,7 +40,8 @@ from planning.runner import run_matrix
 @user_errors
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m planning.plan_eval", description=__doc__.split("\n\n")[0])
-    parser.add_argument("--tasks", default=",".join(TASKS), help="comma-separated tasks (default: all three)")
+    parser.add_argument("--tasks", default=",".join(TASKS),
+                        help=f"comma-separated tasks (default: all of {', '.join(TASKS)})")
     parser.add_argument("--planners", default="trajopt,rrtconnect",
                         help=f"comma-separated planners with the ground truth (from {', '.join(PLANNERS)})")
     parser.add_argument("--laco-planners", default="trajopt",
@@ -61,7 +64,8 @@ def main(argv: list[str] | None = None) -> int:
     summaries = [summarise([r for r in rows if r["task"] == t and r["planner"] == p and r["collision"] == k], t, p, k)
                  for t in tasks for p, k in combos]
     metrics = {t: {f"{s['planner']}-{s['collision']}": {key: s[key] for key in
-                   ("problems", "successes", "success_rate", "planner_solved_rate", "median_plan_time",
+                   ("problems", "successes", "success_rate", "plans", "violations", "violation_rate",
+                    "accepted_through_target_rate", "planner_solved_rate", "median_plan_time",
                     "mean_plan_time", "p90_plan_time", "max_plan_time")}
                    for s in summaries if s["task"] == t} for t in tasks}
     metrics["wall_time_s"] = wall

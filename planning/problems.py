@@ -6,11 +6,18 @@ Tasks (paper section 4.5):
 - ``reach_1lang``: the same, where the one object blocking the direct path is allowed by the
   prompt (which names it: its category, with its colour where the category repeats);
 - ``push_1lang``: push an object forward; the prompt names it (contact is desired), the
-  trajectory is initialised through it, and success is judged by a physics run.
+  trajectory is initialised through it, and success is judged by a physics run;
+- ``reach_1lang_wrong`` (a control, not in the paper): ``reach_1lang``'s problem with a prompt
+  that names another object of the scene, so the blocking object is forbidden: the planner must
+  go around it or report failure. A planner (or a LACO) that ignores the prompt, or passes through
+  whatever blocks it, fails here while it succeeds on ``reach_1lang``.
 
 Every problem is blocked: the straight joint-space path from start to goal penetrates an object
 (``min_penetration`` deep at least), and for ``reach_1lang`` exactly one object, the one the
-prompt names, while every other object stays untouched. Start and goal are valid: within the
+prompt names, while every other object stays untouched. ``reach_1lang_wrong`` draws exactly
+``reach_1lang``'s geometry (the same random stream: problem ``i`` of both is the same scene, start
+and goal) and keeps it only when another object of the scene can be named alone; its prompt names
+one of those, drawn from the task's own stream. Start and goal are valid: within the
 joint limits, free of self-collision, ``clearance`` away from every object (the tool is in no
 object) and from the table.
 
@@ -24,8 +31,10 @@ trajectory that pushes the object ``success_push`` forward.
 
 Scenes come from a dataset's simulated test splits (``scenes_from_shards``, read with
 ``lapp_data.dataset.LappDataset``) or, without one, are sampled fresh from the held-out (test)
-classes with the world's scene sampler (render split ``unseen_class``). Problem ``i`` of a task
-and seed is a pure function of (task, seed, i) and the scene list.
+classes with the world's scene sampler (render split ``unseen_class``). A dataset scene's
+camera frame (``ProblemScenes.frame``) is its first ``images`` row: the colour image, and for an
+RGB-D model the aligned depth, the camera (intrinsics, ``camera_to_base``) and the capture
+joints. Problem ``i`` of a task and seed is a pure function of (task, seed, i) and the scene list.
 """
 
 from __future__ import annotations
@@ -39,10 +48,11 @@ from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from lapp_data.dataset import LappDataset
+from lapp_data.dataset import LappDataset, read_shard
 from lapp_data.scene import SceneSpec
 from lapp_data.splits import SIM_TEST_SPLITS
 from lapp_sim.xarm7 import HOME, N_JOINTS, TOOL_RADIUS
@@ -51,9 +61,19 @@ from planning.ik import DOWN, IKConfig, solve_ik
 from planning.path import densify, straight_line
 from planning.robot import RobotModel
 
+if TYPE_CHECKING:
+    from lapp_model.scene_points import RgbdFrame
+
 log = logging.getLogger(__name__)
 
-TASKS = ("reach_nolang", "reach_1lang", "push_1lang")
+TASKS = ("reach_nolang", "reach_1lang", "push_1lang", "reach_1lang_wrong")
+"""Appended, never reordered: a task's index seeds its problems."""
+GEOMETRY_TASK = {"reach_1lang_wrong": "reach_1lang"}
+"""Tasks that draw another task's problems (scene, start, goal) and change only the prompt."""
+RGBD_FRAME_COLUMNS = ("data", "depth", "depth_units", "intrinsics", "camera_to_base", "capture_joints")
+"""The ``images`` columns (shard schema 2) an RGB-D model's frame is read from."""
+DEPTH_UNITS_M = 0.001
+"""Metres per unit of the shards' depth images: ``RgbdFrame.depth_mm`` is millimetres."""
 
 
 class ProblemGenerationError(RuntimeError):
@@ -163,16 +183,33 @@ class ProblemScenes:
     def _dataset(self) -> LappDataset:
         return LappDataset.open(self.shard_dir)
 
-    def image(self, scene_id: str) -> np.ndarray | None:
-        """The dataset's first camera image of a scene, H x W x 3 uint8 (None for sampled scenes: render them)."""
+    def frame(self, scene_id: str, depth: bool = False) -> RgbdFrame | None:
+        """The dataset's first camera frame of a scene (None for sampled scenes: render them).
+
+        ``depth``: with the aligned depth, the camera and the capture joints (an RGB-D model's
+        input; a row without them gives a frame without them, which such a model refuses, naming
+        what is missing); otherwise the colour image alone.
+        """
         if self.shard_dir is None:
             return None
-        data = self._dataset.scene_image(scene_id)
-        if data is None:
-            return None
-        from PIL import Image
+        from lapp_model.scene_points import RgbdFrame
 
-        return np.array(Image.open(io.BytesIO(data)).convert("RGB"), dtype=np.uint8)
+        if not depth:
+            data = self._dataset.scene_image(scene_id)
+            return None if data is None else RgbdFrame(colour=_decode_colour(data), depth_mm=None, camera=None,
+                                                       capture_joints=None)
+        row = self._first_image_row(scene_id, RGBD_FRAME_COLUMNS)
+        return None if row is None else _rgbd_frame(row, f"{self.shard_dir}: scene {scene_id} image {row['image_id']}")
+
+    def _first_image_row(self, scene_id: str, columns: Sequence[str]) -> dict | None:
+        index = self._dataset.shard_of_scene.get(scene_id)
+        if index is None:
+            return None
+        table = read_shard(self._dataset.shards["images"][index], ["image_id", *columns],
+                           filters=[("scene_id", "=", scene_id)])
+        if not table.num_rows:
+            return None
+        return table.sort_by([("image_id", "ascending")]).slice(0, 1).to_pylist()[0]
 
     def get(self, key: int) -> tuple[str, SceneSpec]:
         if self.scenes is not None:
@@ -187,6 +224,29 @@ class ProblemScenes:
 
     def __len__(self) -> int:
         return len(self.scenes) if self.scenes is not None else 2**31 - 1
+
+
+def _decode_colour(data: bytes) -> np.ndarray:
+    from PIL import Image
+
+    return np.array(Image.open(io.BytesIO(data)).convert("RGB"), dtype=np.uint8)
+
+
+def _rgbd_frame(row: dict, where: str) -> RgbdFrame:
+    """An ``images`` row (``RGBD_FRAME_COLUMNS``) as an RGB-D model's frame; null columns stay unknown."""
+    from lapp_data.image_codec import decode_depth_png
+    from lapp_model.rgbd_laco import frame_from_arrays
+
+    depth_mm = None
+    if row["depth"] is not None:
+        units = row["depth_units"]
+        if units is None or not math.isclose(units, DEPTH_UNITS_M, rel_tol=1e-6):
+            raise ValueError(f"{where}: depth_units is {units!r}, expected {DEPTH_UNITS_M} (millimetres)")
+        depth_mm = decode_depth_png(row["depth"], f"{where}: depth")
+    pose = None if row["camera_to_base"] is None else np.asarray(row["camera_to_base"], dtype=np.float64)
+    joints = None if row["capture_joints"] is None else np.asarray(row["capture_joints"], dtype=np.float64)
+    return frame_from_arrays(_decode_colour(row["data"]), depth_mm, np.asarray(row["intrinsics"], dtype=np.float64),
+                             pose, joints)
 
 
 # -- geometry of scene objects ------------------------------------------------------------------
@@ -249,6 +309,9 @@ class ProblemGenerator:
         self.ik_config = ik_config or IKConfig()
         self.physics_config = physics_config
         self.stats = dict(scenes=0, attempts=0, rejected={})
+        self._prompt_rng: np.random.Generator | None = None
+        """The wrong-prompt control's draw of the object its prompt names: the task's own stream per
+        problem, apart from the geometry's (``problem`` sets it)."""
 
     def _reject(self, why: str) -> None:
         self.stats["rejected"][why] = self.stats["rejected"].get(why, 0) + 1
@@ -259,14 +322,16 @@ class ProblemGenerator:
 
     def problem(self, index: int) -> Problem:
         cfg = self.config
-        rng = np.random.default_rng([self.seed, TASKS.index(self.task), index])
+        geometry = GEOMETRY_TASK.get(self.task, self.task)
+        rng = np.random.default_rng([self.seed, TASKS.index(geometry), index])
+        self._prompt_rng = np.random.default_rng([self.seed, TASKS.index(self.task), index])
         n_scenes = len(self.scenes)
         offset = int(rng.integers(0, n_scenes)) if self.scenes.scenes is not None else None
         for k in range(cfg.max_scenes_per_problem):
             if offset is not None:
                 key = offset + k
             else:
-                key = _stable_seed("planning", self.task, self.seed, index, k)
+                key = _stable_seed("planning", geometry, self.seed, index, k)
             scene_id, spec = self.scenes.get(key)
             self.stats["scenes"] += 1
             problem = self._from_scene(scene_id, spec, rng, index)
@@ -333,7 +398,7 @@ class ProblemGenerator:
     # -- reach -------------------------------------------------------------------------------
     def _reach(self, spec, gt, robot, shapes, target, rng):
         cfg = self.config
-        one_lang = self.task == "reach_1lang"
+        one_lang = self.task in ("reach_1lang", "reach_1lang_wrong")
         prompt = naming_prompt(spec, target) if one_lang else ""
         if prompt is None:
             self._reject("target not nameable")
@@ -376,7 +441,21 @@ class ProblemGenerator:
             return None
         info = dict(penetration=float(-depth[target]), blocking=[int(i) for i in np.flatnonzero(depth < 0)],
                     tool_start=p_start.tolist(), tool_goal=p_goal.tolist())
+        if self.task == "reach_1lang_wrong":
+            # last, after every draw of reach_1lang's geometry, so problem i of both tasks stays one problem
+            prompt = self._wrong_prompt(spec, target)
+            if prompt is None:
+                return None
+            info["named"] = allowed_for_prompt(spec, prompt)[0]
         return prompt, start, goal, straight_line(start, goal, cfg.n_waypoints), info, None
+
+    def _wrong_prompt(self, spec: SceneSpec, target: int) -> str | None:
+        """A prompt that allows exactly one object other than ``target`` (drawn among those), or None."""
+        prompts = [p for j in range(len(spec.objects)) if j != target and (p := naming_prompt(spec, j)) is not None]
+        if not prompts:
+            self._reject("no other object nameable")
+            return None
+        return prompts[int(self._prompt_rng.integers(len(prompts)))]
 
     # -- push --------------------------------------------------------------------------------
     def _push(self, spec, gt, robot, shapes, target, rng):
@@ -451,7 +530,9 @@ class ProblemGenerator:
 
 
 __all__ = [
+    "GEOMETRY_TASK",
     "N_JOINTS",
+    "RGBD_FRAME_COLUMNS",
     "TASKS",
     "Problem",
     "ProblemConfig",

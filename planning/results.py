@@ -52,8 +52,18 @@ def write_results(d: Path, rows: list[dict]) -> None:
 
 
 def summarise(rows: list[dict], task: str, planner: str, collision: str) -> dict:
+    """One combination's numbers. Success is over every problem (a problem that raised failed);
+    ``violation_rate`` and ``accepted_through_target_rate`` are over the plans (rows with a path).
+
+    ``accepted_through_target_rate``: the share of plans that the planner accepted (``planner_solved``)
+    although their dense path penetrates the target; going around or reporting failure does not count.
+    In ``reach_1lang_wrong`` the target is the forbidden blocking object: the wrong-prompt control.
+    """
     n = len(rows)
     ok = sum(r["success"] for r in rows)
+    plans = [r for r in rows if r["n_waypoints"] > 0]
+    violations = sum(r["violation"] for r in plans)
+    accepted_through = sum(r["planner_solved"] and r["through_target"] for r in plans)
     times = _finite_times([r["plan_time"] for r in rows])  # a failed row (an exception) has no plan time
     conditioning = _finite_times([r["condition_time"] for r in rows])
     reasons: dict[str, int] = {}
@@ -62,6 +72,10 @@ def summarise(rows: list[dict], task: str, planner: str, collision: str) -> dict
             reasons[r["reason"]] = reasons.get(r["reason"], 0) + 1
     return dict(task=task, planner=planner, collision=collision, problems=n, successes=int(ok),
                 success_rate=float(ok / n) if n else float("nan"),
+                plans=len(plans), violations=int(violations),
+                violation_rate=float(violations / len(plans)) if plans else float("nan"),
+                accepted_through_target=int(accepted_through),
+                accepted_through_target_rate=float(accepted_through / len(plans)) if plans else float("nan"),
                 planner_solved_rate=float(np.mean([r["planner_solved"] for r in rows])) if n else float("nan"),
                 median_plan_time=float(np.median(times)) if len(times) else float("nan"),
                 mean_plan_time=float(times.mean()) if len(times) else float("nan"),
@@ -77,12 +91,16 @@ def _finite_times(values: list) -> np.ndarray:
 
 
 def success_table(summaries: list[dict]) -> str:
-    lines = ["| task | planner | collision | success | rate | median plan time (s) | p90 (s) | paper (LACO, TrajOpt) |",
-             "|---|---|---|---|---|---|---|---|"]
+    """Success beside the two controls: plans that violate the prompt, and (the wrong-prompt control's
+    number) plans accepted through the target."""
+    lines = ["| task | planner | collision | success | rate | violations | accepted through target | "
+             "median plan time (s) | p90 (s) | paper (LACO, TrajOpt) |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
     for s in summaries:
         lines.append(f"| {s['task']} | {s['planner']} | {s['collision']} | {s['successes']}/{s['problems']} | "
-                     f"{s['success_rate']:.0%} | {s['median_plan_time']:.3f} | {s['p90_plan_time']:.3f} | "
-                     f"{s['paper_laco_trajopt']} |")
+                     f"{s['success_rate']:.0%} | {s['violations']}/{s['plans']} ({s['violation_rate']:.0%}) | "
+                     f"{s['accepted_through_target']}/{s['plans']} ({s['accepted_through_target_rate']:.0%}) | "
+                     f"{s['median_plan_time']:.3f} | {s['p90_plan_time']:.3f} | {s['paper_laco_trajopt'] or '-'} |")
     return "\n".join(lines) + "\n"
 
 

@@ -28,6 +28,7 @@ os.environ.setdefault("RERUN_ANALYTICS", "0")
 
 from lapp_data.cli import user_errors
 from lapp_data.specs import SpecError, from_dict, to_dict
+from lapp_sim.depth_noise import DEPTH_NOISE_PRESETS
 from planning.collision import LACO_CONSTRAINTS
 from planning.problems import TASKS
 from planning.results import success_table, summarise
@@ -47,6 +48,7 @@ CLI_FIELDS = (
     ("substeps", "trajopt.substeps", "--substeps"),
     ("laco_substeps", "laco_trajopt.substeps", "--laco-substeps"),
     ("laco_constraint", "laco_constraint", "--laco-constraint"),
+    ("depth_noise", "depth_noise", "--depth-noise"),
 )
 CONFIG_LABEL = "RunConfig"
 """The root of the field paths in a settings error (``RunConfig.ground_truth.d_safe: ...``)."""
@@ -76,6 +78,9 @@ def add_common_arguments(parser: argparse.ArgumentParser) -> None:
                         help="TrajOpt with LACO: constrained states per segment (default: --substeps)")
     parser.add_argument("--laco-constraint", choices=LACO_CONSTRAINTS, default=None,
                         help=f"LACO's TrajOpt row: C - 0.5 (paper) or logit(C) (default {defaults.laco_constraint})")
+    parser.add_argument("--depth-noise", choices=DEPTH_NOISE_PRESETS, default=None,
+                        help="an RGB-D model on sampled scenes: depth noise of the rendered frame "
+                             f"(default {defaults.depth_noise})")
     parser.add_argument("--config", type=Path, default=None,
                         help="JSON with RunConfig overrides: {\"trajopt\": {...}, \"sampling\": {...}, ...}; "
                              "flags given on the command line override it")

@@ -14,6 +14,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 from lapp_data.files import sha256_file
+from lapp_sim.depth_noise import DEPTH_NOISE_PRESETS
 from lapp_sim.ompl_space import OMPL_PLANNERS
 from planning.collision import LACO_CONSTRAINTS, GroundTruthConfig
 from planning.evaluate import JudgeConfig
@@ -25,6 +26,9 @@ from planning.types import check_field
 PLANNERS = ("trajopt", *OMPL_PLANNERS)
 COLLISIONS = ("ground_truth", "laco")
 
+ROW_FORMAT = 2
+"""The result row's columns, in the key: rows of an older format (2 added ``violation`` and
+``through_target``) are planned again, never mixed with new ones in a summary."""
 RESUME_NEUTRAL_FIELDS = ("problems", "workers")
 """``RunConfig`` fields that cannot change any problem's row: a rerun that changes only these
 keeps the finished rows (more problems plan only the new ones, fewer keep the first ones)."""
@@ -50,6 +54,9 @@ class RunConfig:
     """TrajOpt settings with LACO (None = ``trajopt``)."""
     laco_constraint: str = "prob"
     laco_threshold: float = 0.5
+    depth_noise: str = "d435"
+    """An RGB-D model on sampled scenes: the depth noise of the rendered frame
+    (``lapp_sim.depth_noise`` preset, as ``sim_render --depth-noise``). Dataset scenes carry theirs."""
     sampling: OmplPlannerConfig = field(default_factory=OmplPlannerConfig)
     """The sampling planners' settings (``rrtconnect``, ``rrtstar``; the planner is the run's)."""
     ground_truth: GroundTruthConfig = field(default_factory=GroundTruthConfig)
@@ -68,6 +75,8 @@ class RunConfig:
         check_field(self.laco_constraint in LACO_CONSTRAINTS, "laco_constraint",
                     f"must be one of {', '.join(LACO_CONSTRAINTS)}", self.laco_constraint)
         check_field(0 < self.laco_threshold < 1, "laco_threshold", "must lie in (0, 1)", self.laco_threshold)
+        check_field(self.depth_noise in DEPTH_NOISE_PRESETS, "depth_noise",
+                    f"must be one of {', '.join(DEPTH_NOISE_PRESETS)}", self.depth_noise)
         check_field(self.sampling_margin >= 0, "sampling_margin", "must be >= 0 (m)", self.sampling_margin)
 
 
@@ -76,11 +85,11 @@ def config_dict(cfg: RunConfig) -> dict:
 
 
 def config_key(cfg: RunConfig, task: str, planner: str, collision: str) -> str:
-    """What a result row depends on, hashed: every setting but ``RESUME_NEUTRAL_FIELDS``, the combo,
-    and the contents (not just the paths) of the model and the scene shards."""
+    """What a result row depends on, hashed: the row format, every setting but ``RESUME_NEUTRAL_FIELDS``,
+    the combo, and the contents (not just the paths) of the model and the scene shards."""
     settings = {k: v for k, v in config_dict(cfg).items() if k not in RESUME_NEUTRAL_FIELDS}
-    data = dict(settings=settings, task=task, planner=planner, collision=collision,
-                model=_file_digest(Path(cfg.model) / "config.json") if cfg.model else None,
+    data = dict(row_format=ROW_FORMAT, settings=settings, task=task, planner=planner,
+                collision=collision, model=_file_digest(Path(cfg.model) / "config.json") if cfg.model else None,
                 scenes=_file_digest(Path(cfg.scenes) / "manifest.json") if cfg.scenes else None)  # the card lists every shard's sha256
     return hashlib.sha256(json.dumps(data, sort_keys=True).encode()).hexdigest()[:KEY_HEX_DIGITS]
 

@@ -3,8 +3,10 @@
 The unit of work of a run (``planning.runner`` hands one ``solve_job`` per problem to a worker):
 everything that happens to a single problem lives here, so a worker process needs only this
 module and what it plans with. Each problem is generated once and planned by every requested
-(planner, collision function) pair, so pairs are compared on identical problems. Whatever
-raises (generation, the scene image, LACO, a planner) becomes that combination's failed row
+(planner, collision function) pair, so pairs are compared on identical problems. LACO is
+conditioned on the scene's camera frame (the dataset's, or rendered for sampled scenes), with
+depth, camera pose and capture joints when the model is an RGB-D one. Whatever raises
+(generation, the scene's frame, LACO, a planner) becomes that combination's failed row
 (``failed_row``, its ``reason`` the exception's type and message), not the end of the run.
 """
 
@@ -16,12 +18,13 @@ import time
 import zlib
 from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from lapp_data.files import partial_path
 from lapp_sim.ompl_space import OMPL_PLANNERS
-from planning.collision import GroundTruthCollision, LacoCollision, scene_image
+from planning.collision import GroundTruthCollision, LacoCollision, model_kind, scene_frame
 from planning.evaluate import judge
 from planning.journal import json_default
 from planning.ompl_planner import OmplPlanner
@@ -31,6 +34,9 @@ from planning.results import nan_to_null
 from planning.robot import RobotModel
 from planning.run_config import PLANNERS, RunConfig
 from planning.trajopt import TrajOpt
+
+if TYPE_CHECKING:
+    from lapp_model.scene_points import RgbdFrame
 
 log = logging.getLogger(__name__)
 
@@ -55,6 +61,18 @@ def cached_model(path: str):
 
         _CACHE[key] = load(path)
     return _CACHE[key]
+
+
+def needs_depth(cfg: RunConfig) -> bool:
+    """Whether the run's model is conditioned on an RGB-D frame (depth, camera pose, capture joints)."""
+    return cfg.model is not None and model_kind(cached_model(cfg.model)) == "rgbd"
+
+
+def rendered_depth_noise(cfg: RunConfig):
+    """The depth noise of a rendered frame for the run's model (None: an RGB model needs no depth)."""
+    from lapp_sim.depth_noise import DepthNoiseConfig
+
+    return DepthNoiseConfig.preset(cfg.depth_noise) if needs_depth(cfg) else None
 
 
 def sampling_seed(cfg: RunConfig, problem_id: str) -> int:
@@ -86,23 +104,25 @@ def failed_row(task: str, planner: str, kind: str, problem_id: str, seed: int, r
         scene_id=problem.scene_id if problem else "", prompt=problem.prompt if problem else "",
         allowed=list(problem.allowed) if problem else [], target=problem.target if problem else -1,
         n_objects=len(problem.scene.objects) if problem else 0, success=False, reason=reason, status=status,
-        planner_solved=False, plan_time=nan, condition_time=nan, judge_time=nan, collision_calls=0, n_solves=0,
+        violation=False, through_target=False, planner_solved=False, plan_time=nan, condition_time=nan,
+        judge_time=nan, collision_calls=0, n_solves=0,
         motion_checks=0, n_waypoints=0, path_length=nan, collision_free=False, min_forbidden_distance=nan,
         push_displacement=nan, other_contacts=[], laco_prob_max=nan, recording=None, path=[], iterations="[]")
 
 
 def solve_problem(problem: Problem, combos: list[tuple[str, str]], cfg: RunConfig, out: dict[tuple[str, str], Path],
-                  image: np.ndarray | None = None) -> list[dict]:
+                  frame: RgbdFrame | None = None) -> list[dict]:
     """Plan ``problem`` with every (planner, collision) in ``combos``; judge; record; result rows.
 
-    ``image``: the scene's camera image for LACO (a dataset scene's recorded frame); None renders it.
-    A combination that raises gives a failed row (``failed_row``), not an exception.
+    ``frame``: the scene's camera frame for LACO and the recording (a dataset scene's recorded
+    one, ``ProblemScenes.frame``); None renders it. A combination that raises gives a failed row
+    (``failed_row``), not an exception.
     """
-    return [row for row, _ in _plan_combos(problem, combos, cfg, out, image, stage=False)]
+    return [row for row, _ in _plan_combos(problem, combos, cfg, out, frame, stage=False)]
 
 
 def _plan_combos(problem: Problem, combos: list[tuple[str, str]], cfg: RunConfig, out: dict[tuple[str, str], Path],
-                 image: np.ndarray | None, stage: bool) -> list[tuple[dict, Path | None]]:
+                 frame: RgbdFrame | None, stage: bool) -> list[tuple[dict, Path | None]]:
     """(row, staged recording) per combo. ``stage``: recordings go to a ``.partial-<pid>`` name
     for the caller to move into place once the row is journaled; otherwise straight into place."""
     spec = problem.scene
@@ -114,15 +134,16 @@ def _plan_combos(problem: Problem, combos: list[tuple[str, str]], cfg: RunConfig
     robot = RobotModel(spec)
     with gt:
         try:
-            image = scene_image(spec, gt.world) if image is None and (cfg.record or cfg.model is not None) else image
-            laco, condition_time = _condition_laco(problem, image, cfg)
+            if frame is None and _needs_frame(cfg):
+                frame = scene_frame(spec, gt.world, rendered_depth_noise(cfg))
+            laco, condition_time = _condition_laco(problem, frame, cfg)
         except Exception as exc:  # noqa: BLE001
             return [(_failed(problem, p, k, exc), None) for p, k in combos]
         for planner_name, kind in combos:
             final = out[(planner_name, kind)] / f"{problem.problem_id}.rrd"
             target = partial_path(final) if stage else final
             try:
-                row = _plan_one(problem, planner_name, kind, cfg, robot, gt, laco, condition_time, image, target)
+                row = _plan_one(problem, planner_name, kind, cfg, robot, gt, laco, condition_time, frame, target)
             except Exception as exc:  # noqa: BLE001
                 target.unlink(missing_ok=True)
                 results.append((_failed(problem, planner_name, kind, exc), None))
@@ -139,18 +160,23 @@ def _failed(problem: Problem, planner: str, kind: str, exc: BaseException) -> di
                       problem)
 
 
-def _condition_laco(problem: Problem, image: np.ndarray | None, cfg: RunConfig):
-    """LACO conditioned on the scene and prompt (None without a model) and the seconds it took."""
-    if cfg.model is None or image is None:
+def _needs_frame(cfg: RunConfig) -> bool:
+    """A frame is read or rendered only for LACO or a recording."""
+    return cfg.record or cfg.model is not None
+
+
+def _condition_laco(problem: Problem, frame: RgbdFrame | None, cfg: RunConfig):
+    """LACO conditioned on the scene's frame and the prompt (None without a model) and the seconds it took."""
+    if cfg.model is None or frame is None:
         return None, 0.0
     t0 = time.perf_counter()
-    laco = LacoCollision.from_model(cached_model(cfg.model), image, problem.prompt, threshold=cfg.laco_threshold,
+    laco = LacoCollision.from_model(cached_model(cfg.model), frame, problem.prompt, threshold=cfg.laco_threshold,
                                     constraint=cfg.laco_constraint)
     return laco, time.perf_counter() - t0
 
 
 def _plan_one(problem: Problem, planner_name: str, kind: str, cfg: RunConfig, robot: RobotModel,
-              gt: GroundTruthCollision, laco, condition_time: float, image: np.ndarray | None,
+              gt: GroundTruthCollision, laco, condition_time: float, frame: RgbdFrame | None,
               recording_path: Path) -> dict:
     """Plan one combination, judge it by the ground truth, write its recording: the result row."""
     spec = problem.scene
@@ -185,7 +211,8 @@ def _plan_one(problem: Problem, planner_name: str, kind: str, cfg: RunConfig, ro
     if cfg.record:
         from planning.recording import write_recording
 
-        recording = write_recording(recording_path, problem, result, verdict, image=image, world=world, robot=robot,
+        recording = write_recording(recording_path, problem, result, verdict,
+                                    image=None if frame is None else frame.colour, world=world, robot=robot,
                                     gt_flags=gt_flags, gt_distance=gt_dist, laco_prob=laco_prob,
                                     planner=planner_name, collision=kind)
     push = verdict.push or {}
@@ -193,7 +220,8 @@ def _plan_one(problem: Problem, planner_name: str, kind: str, cfg: RunConfig, ro
         problem_id=problem.problem_id, task=problem.task, planner=planner_name, collision=kind,
         seed=problem.seed, scene_id=problem.scene_id, prompt=problem.prompt, allowed=list(problem.allowed),
         target=problem.target, n_objects=len(spec.objects), success=bool(verdict.success),
-        reason=verdict.reason, status=result.status, planner_solved=bool(result.solved),
+        reason=verdict.reason, status=result.status, violation=bool(verdict.violation),
+        through_target=bool(verdict.through_target), planner_solved=bool(result.solved),
         plan_time=float(result.plan_time), condition_time=float(condition_time if kind == "laco" else 0.0),
         judge_time=judge_time, collision_calls=int(calls), n_solves=int(result.info.get("solves", 0)),
         motion_checks=int(result.info.get("motion_checks", 0)), n_waypoints=len(result.path),
@@ -232,12 +260,12 @@ def solve_job(args) -> JobResult:
         pid = problem_id(task, cfg.seed, index)
         return JobResult(task, index, None, [(p, k, failed_row(task, p, k, pid, cfg.seed, failure_reason(exc),
                                                               "generation_error"), None) for p, k in combos])
-    try:
-        image = gen.scenes.image(problem.scene_id)  # a dataset scene's recorded frame (its file may be bad)
+    try:  # a dataset scene's recorded frame (its file may be bad)
+        frame = gen.scenes.frame(problem.scene_id, depth=needs_depth(cfg)) if _needs_frame(cfg) else None
     except Exception as exc:  # noqa: BLE001
         failed = [(p, k, _failed(problem, p, k, exc), None) for p, k in combos]
         return JobResult(task, index, problem.to_dict(), failed)
-    planned = _plan_combos(problem, combos, cfg, out, image, stage=True)
+    planned = _plan_combos(problem, combos, cfg, out, frame, stage=True)
     return JobResult(task, index, problem.to_dict(),
                      [(row["planner"], row["collision"], row, staged) for row, staged in planned])
 

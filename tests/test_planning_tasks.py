@@ -13,11 +13,13 @@ import pyarrow.parquet as pq
 import pytest
 
 from lapp_data.dataset import DatasetError
-from planning.collision import GroundTruthCollision
+from planning.collision import GroundTruthCollision, allowed_for_prompt
 from planning.evaluate import judge
 from planning.physics import execute_path
 from planning.problems import TASKS, ProblemGenerator, ProblemScenes, scenes_from_shards
 from planning.recording import ENTITY_PATHS
+from planning.results import PAPER_SUCCESS, success_table, summarise
+from planning.robot import RobotModel
 from tests.test_dataset import write_dataset
 
 RERUN = Path(sys.executable).with_name("rerun")
@@ -53,6 +55,48 @@ def test_problems_are_seeded_blocked_and_valid(task):
         assert not others.any(), "exactly one object blocks the direct path"
     if task == "reach_nolang":
         assert p.prompt == "" and p.allowed == ()
+    if task == "reach_1lang_wrong":
+        named = p.info["named"]
+        assert named != p.target and p.allowed == (named,), "the prompt names another object, alone"
+        assert p.target not in allowed_for_prompt(p.scene, p.prompt), "the blocking object is forbidden"
+        others = np.delete(straight.object_collision, p.target, axis=1)
+        assert not others.any(), "exactly one object, the forbidden one, blocks the direct path"
+        paired = ProblemGenerator("reach_1lang", seed=5).problem(1)
+        assert paired.scene_id == p.scene_id and paired.target == p.target and paired.prompt != p.prompt
+        np.testing.assert_array_equal(paired.start, p.start)
+        np.testing.assert_array_equal(paired.goal, p.goal)
+
+
+def _row(**fields) -> dict:
+    """A result row with every column (``failed_row``'s), the given ones set."""
+    from planning.solve import failed_row
+
+    return {**failed_row("reach_1lang_wrong", "trajopt", "laco", "p", 0, "ok", "converged"), **fields}
+
+
+def test_violation_counts_a_path_through_a_forbidden_object_and_never_succeeds():
+    from planning.trajopt import TrajOpt
+
+    p = ProblemGenerator("reach_nolang", seed=0).problem(0)
+    with GroundTruthCollision(p.scene, p.prompt, allowed=p.allowed) as gt:
+        through = judge(p, np.stack([p.start, p.goal]), gt.world)  # the straight path crosses the target
+        around = judge(p, TrajOpt(gt, RobotModel(p.scene)).plan(p.start, p.goal, p.init).path, gt.world)
+    assert through.violation and through.through_target and not through.success
+    assert p.target in through.forbidden_hits
+    assert not around.violation and not around.through_target and around.success, around.reason
+
+
+def test_summary_reports_violations_and_plans_accepted_through_the_target():
+    rows = [_row(n_waypoints=10, success=True, planner_solved=True),
+            _row(n_waypoints=10, violation=True, through_target=True, planner_solved=True),
+            _row(n_waypoints=10, violation=True, through_target=True, planner_solved=False),  # reported failure
+            _row()]  # raised: no plan
+    s = summarise(rows, "reach_1lang_wrong", "trajopt", "laco")
+    assert (s["problems"], s["successes"], s["plans"], s["violations"]) == (4, 1, 3, 2)
+    assert s["violation_rate"] == pytest.approx(2 / 3)
+    assert s["accepted_through_target"] == 1 and s["accepted_through_target_rate"] == pytest.approx(1 / 3)
+    table = success_table([s])
+    assert "| 2/3 (67%) | 1/3 (33%) |" in table and table.rstrip().endswith("| - |")
 
 
 def test_push_success_needs_the_physics_push():
@@ -75,7 +119,7 @@ def test_scenes_from_a_shard_directory(tmp_path):
     source = ProblemScenes(scenes, shard_dir=tmp_path)
     p = ProblemGenerator("reach_nolang", seed=0, scenes=source).problem(0)
     assert p.scene_id in {"b", "c"}
-    assert source.image(p.scene_id) is None  # no images table here: the planner renders the scene
+    assert source.frame(p.scene_id) is None  # no images table here: the planner renders the scene
     with pytest.raises(DatasetError, match="manifest.json: missing, so .* is not a dataset folder .*scenes-"):
         scenes_from_shards(tmp_path / "missing")
 
@@ -91,7 +135,8 @@ def test_run_cli_ground_truth_succeeds_and_writes_verified_recordings(task, tmp_
     assert len(rows) == 2 and all(r["success"] for r in rows), [r["reason"] for r in rows]
     assert pq.read_table(out / "results.parquet").num_rows == 2
     summary = json.loads((out / "summary.json").read_text())
-    assert summary["success_rate"] == 1.0 and summary["paper_laco_trajopt"]
+    assert summary["success_rate"] == 1.0 and summary["paper_laco_trajopt"] == PAPER_SUCCESS.get(task)
+    assert summary["violation_rate"] == 0.0 and all(not r["violation"] for r in rows)
     assert "| " + task in (out / "success_table.md").read_text()
     assert json.loads((out / "config.json").read_text())["run"]["trajopt"]["mu0"] == 2.0
     rrds = sorted(out.glob("*.rrd"))
@@ -134,6 +179,7 @@ def test_run_cli_with_laco_and_plan_eval_metrics(tmp_path):
     for task in ("reach_1lang", "push_1lang"):
         assert set(metrics[task]) == {"trajopt-ground_truth", "rrtconnect-ground_truth", "trajopt-laco"}
         assert metrics[task]["trajopt-ground_truth"]["success_rate"] == 1.0
+        assert metrics[task]["trajopt-ground_truth"]["violation_rate"] == 0.0
         assert metrics[task]["rrtconnect-ground_truth"]["median_plan_time"] >= 0
     assert (metrics_out / "reach_1lang-trajopt-laco" / "results.parquet").exists()
     assert not list(metrics_out.rglob("*.rrd"))

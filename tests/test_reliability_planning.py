@@ -283,7 +283,7 @@ def test_one_bad_problem_is_a_failed_row_not_a_crash(tmp_path):
     shards = tmp_path / "shards"
     _shards_with_one_bad_image(shards)
     out = tmp_path / "out"
-    assert _run(out, "--problems", "2", "--no-rerun", "--scenes", shards) == 0
+    assert _run(out, "--problems", "2", "--scenes", shards) == 0  # recorded: the run reads the scene's image
     rows, table = _results(out)
     assert len(rows) == len(table) == 2
     bad = [r for r in rows if r["scene_id"] == "b"]
