@@ -1,22 +1,38 @@
 """Evaluate exported LACO models on a dataset's test splits, in the paper's table form.
 
     python -m lapp_model.evaluate --model models/laco_quick --shards datasets/shards --out outputs/eval \\
-        [--baseline models/laco_nolang] [--ablation "from-scratch text=models/laco_scratch"]
+        [--baseline models/laco_nolang] [--rgb-only models/laco_quick_rgb] \\
+        [--ablation "from-scratch text=models/laco_scratch"] [--point-checker]
 
-Writes ``metrics.json`` and ``tables.md``:
+Writes ``metrics.json``, ``summary.json`` (the ``--model``'s headline numbers) and ``tables.md``:
 
 1. accuracy per number of conditioned objects (paper Table 1), with a ground-truth row
-   (the labels scored against themselves, computed) and the unconditioned baseline (the
-   same network trained without language: it can only say "collides or not");
+   (the labels scored against themselves, computed), the unconditioned baseline (the same
+   network trained without language: it can only say "collides or not") and the point-cloud
+   checker (``lapp_model.point_checker``: the arm's primitives against the frame's depth
+   points, the simulator's mask deciding which points the prompt allows; an oracle for
+   grounding, so the gap to it is what grounding costs);
 2. language generalisation: default / synonym / description / colour (Table 2);
 3. unseen objects: seen class & instance / unseen instance / unseen class (Table 3);
-4. backbone ablation rows for the models given (Table 4); rows that need pretrained CLIP
-   weights, which cannot be downloaded here, are listed as not run, with the reason.
+4. backbones, accuracy per number of conditioned objects (Table 4): every model given but
+   the baseline, ``--rgb-only`` as "RGB-only LACO (today's quick profile)"; rows that need
+   pretrained CLIP weights, which cannot be downloaded here, are listed as not run, with the
+   reason.
 
-Predictions condition once per (image, prompt) and batch all its states, the way a planner
-queries LACO. Every model is loaded before the dataset is read, so a wrong ``--model`` is
-reported at once; a bad model or dataset is one line on stderr and exit 1 (``-v``: the
-traceback).
+Each table quotes the paper's own row beside ours (``PAPER_TABLE1`` .. ``PAPER_TABLE4``, the
+numbers as the paper prints them; they were measured on the paper's data, not this one).
+
+Models of either kind (``network_kind`` ``rgb``: conditioned on the colour image; ``rgbd``:
+on the colour, depth, camera pose and capture configuration) are scored the same way:
+predictions condition once per (image, prompt) and batch all its states, the way a planner
+queries LACO. An RGB-D model needs shards that carry depth (shard schema 2). The point-cloud
+checker runs whenever every test image carries depth, its mask, camera pose and capture
+joints; ``--point-checker`` makes that a requirement (an error otherwise). A model directory
+given twice (``dvc.yaml`` once gave the LACO model again as an ablation) is evaluated once
+and shown once, under its first name, with a note naming the other.
+
+Every model is loaded before the dataset is read, so a wrong ``--model`` is reported at once;
+a bad model or dataset is one line on stderr and exit 1 (``-v``: the traceback).
 """
 
 from __future__ import annotations
@@ -25,6 +41,7 @@ import argparse
 import logging
 import os
 import sys
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -34,13 +51,33 @@ from lapp_data.cli import UserInputError, user_errors
 from lapp_data.files import write_json_atomic, write_text_atomic
 from lapp_data.splits import SIM_TEST_SPLITS
 from lapp_model.metrics import binary_metrics, grouped_metrics
+from lapp_model.scene_points import RgbdFrame
 from lapp_model.shard_index import ShardIndex, decode_image, load_shard_index
 
 log = logging.getLogger("lapp_model.evaluate")
 
-PAPER_TABLE1 = {"0": 82.9, "1": 79.5, "2": 76.9, "3": 72.2, "4": 74.8}
-"""LACO's accuracy (%) per number of conditioned objects in the paper's Table 1."""
+N_CONDITIONED = ("0", "1", "2", "3", "4")
+PAPER_TABLE1 = {"LACO": {"0": 82.9, "1": 78.9, "2": 77.18, "3": 82.6, "4": 72.2},
+                "SceneCollisionNet": {"0": 67.0}}
+"""Accuracy (%) per number of conditioned objects, the paper's Table 1 (``tab:accuracy``).
+SceneCollisionNet (a learned point-cloud checker without language) has n = 0 only."""
+PAPER_TABLE2 = {"default": 78.9, "synonym": 63.9, "description": 71.4, "colour": 77.0}
+"""LACO's accuracy (%) per prompt kind, the paper's Table 2 (``tab:generalization_language``)."""
+PAPER_TABLE3 = {"seen class, seen instance": 78.9, "seen class, unseen instance": 70.6, "unseen class": 54.7}
+"""LACO's accuracy (%) on seen and unseen objects, the paper's Table 3 (``tab:generalization_object``)."""
+PAPER_TABLE4 = {"frozen CLIP ViT-B/16 (LACO)": {"0": 82.9, "1": 78.9, "2": 77.2, "3": 82.6, "4": 72.2},
+                "fine-tuned CLIP ViT-B/16": {"0": 71.5, "1": 64.9, "2": 65.14, "3": 72.9, "4": 68.9},
+                "CLIP ViT-B/16 from scratch": {"0": 82.1, "1": 72.7, "2": 77.7, "3": 75.3, "4": 71.1}}
+"""Accuracy (%) per number of conditioned objects of the single-view encoders, the paper's
+Table 4 (``tab:model_ablation``: LACO, Finetuning, From scratch; its multi-view rows have no
+counterpart here). Its LACO row prints 77.2 where Table 1 prints 77.18."""
 CLIP_ROWS = ("CLIP ViT-B/16 image + CLIP text, frozen (paper)", "CLIP ViT-B/16 image + CLIP text, fine-tuned")
+BASELINE_ROW = "unconditioned baseline"
+RGB_ONLY_ROW = "RGB-only LACO (today's quick profile)"
+POINT_CHECKER_ROW = "point-cloud checker (oracle masks)"
+
+FrameSource = Callable[[int], tuple[RgbdFrame, np.ndarray]]
+"""Image row -> (the frame, its segmentation mask): what the point-cloud checker reads."""
 
 
 class _Conditioner:
@@ -99,34 +136,44 @@ def predict(model, index: ShardIndex, rows: np.ndarray, batch_states: int = 4096
 
 def _pct(m: dict, key: str = "accuracy") -> str:
     v = m.get(key, float("nan")) if m else float("nan")
-    return "–" if v != v else f"{100 * v:.1f}"
+    return "–" if np.isnan(v) else f"{100 * v:.1f}"
 
 
-def table1(results: dict) -> str:
-    ns = ["0", "1", "2", "3", "4"]
-    lines = ["| model | " + " | ".join(f"n={n}" for n in ns) + " |", "|---|" + "---|" * len(ns)]
-    for name, res in results.items():
-        by_n = res["by_n_conditioned"]
-        for key, label in (("accuracy", "acc"), ("balanced_accuracy", "bal. acc"), ("f1", "F1")):
-            if name == "ground truth" and key != "accuracy":
-                continue
-            lines.append(f"| {name} ({label}) | " + " | ".join(_pct(by_n.get(n, {}), key) for n in ns) + " |")
-    lines.append("| paper LACO (acc, its data) | " + " | ".join(f"{PAPER_TABLE1[n]:.1f}" for n in ns) + " |")
+def _paper(value: float | None) -> str:
+    """A number as the paper prints it (82.9, 77.18)."""
+    return "–" if value is None else (f"{value:.1f}" if round(value, 1) == value else f"{value:.2f}")
+
+
+METRIC_LABELS = (("accuracy", "acc"), ("balanced_accuracy", "bal. acc"), ("f1", "F1"))
+
+
+def per_n_table(rows: dict[str, tuple[dict, tuple[str, ...]]], paper: dict[str, dict[str, float]]) -> str:
+    """Rows ``name -> (metrics by n_conditioned, metric keys to show)``, then the paper's rows."""
+    lines = ["| model | " + " | ".join(f"n={n}" for n in N_CONDITIONED) + " |", "|---|" + "---|" * len(N_CONDITIONED)]
+    labels = dict(METRIC_LABELS)
+    for name, (by_n, keys) in rows.items():
+        for key in keys:
+            lines.append(f"| {name} ({labels[key]}) | " + " | ".join(_pct(by_n.get(n, {}), key) for n in N_CONDITIONED)
+                         + " |")
+    for name, by_n in paper.items():
+        lines.append(f"| paper {name} (acc, its data) | " + " | ".join(_paper(by_n.get(n)) for n in N_CONDITIONED)
+                     + " |")
     return "\n".join(lines)
 
 
-def simple_table(header: list[str], rows: dict[str, dict[str, dict]]) -> str:
+def simple_table(header: list[str], rows: dict[str, dict[str, dict]], paper: dict[str, float] | None = None) -> str:
     lines = ["| model | " + " | ".join(header) + " |", "|---|" + "---|" * len(header)]
     for name, cols in rows.items():
         cells = [f"{_pct(cols.get(h, {}))} / {_pct(cols.get(h, {}), 'balanced_accuracy')} / "
                  f"{_pct(cols.get(h, {}), 'f1')}" for h in header]
         lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    if paper:
+        lines.append("| paper LACO (acc only, its data) | " + " | ".join(_paper(paper.get(h)) for h in header) + " |")
     return "\n".join(lines)
 
 
-def evaluate_model(model, index: ShardIndex) -> dict:
-    rows = index.select(SIM_TEST_SPLITS)
-    probs = predict(model, index, rows)
+def scores(index: ShardIndex, rows: np.ndarray, probs: np.ndarray) -> dict:
+    """Every table's metrics of one predictor's P(forbidden collision) on the sample ``rows``."""
     pred = probs > 0.5
     target = index.y_l[rows]
     split, kind, n = index.split[rows], index.prompt_kind[rows], index.n_conditioned[rows]
@@ -142,23 +189,110 @@ def evaluate_model(model, index: ShardIndex) -> dict:
     }
 
 
+def evaluate_model(model, index: ShardIndex) -> dict:
+    rows = index.select(SIM_TEST_SPLITS)
+    return scores(index, rows, predict(model, index, rows))
+
+
+def point_checker_predict(checker, index: ShardIndex, rows: np.ndarray, frames: FrameSource) -> np.ndarray:
+    """The point-cloud checker's verdict (0 or 1) for the given sample rows.
+
+    Each image's states are checked once against its objects; a sample's verdict is then
+    its state's contacts under its own allowed set (``ShardIndex.sample_allowed``).
+    """
+    from tqdm import tqdm
+
+    from lapp_model.point_checker import forbidden_contact
+
+    probs = np.empty(len(rows), dtype=np.float32)
+    image = index.sample_image[rows]
+    order = np.argsort(image, kind="stable")
+    groups = np.split(order, np.flatnonzero(np.diff(image[order])) + 1)
+    for group in tqdm(groups, desc="point-cloud checker", unit="image", leave=False):
+        check = checker.frame_check(*frames(int(image[group[0]])))
+        states, inverse = np.unique(index.sample_state[rows[group]], return_inverse=True)
+        objects, table = check.clearances(index.joints[states])
+        probs[group] = forbidden_contact(objects[inverse], table[inverse], index.sample_allowed[rows[group]])
+    return probs
+
+
+def evaluate_point_checker(index: ShardIndex, frames: FrameSource, checker=None) -> dict:
+    """The point-cloud checker's metrics, in the same form as a model's (``evaluate_model``)."""
+    from lapp_model.point_checker import PointChecker
+
+    rows = index.select(SIM_TEST_SPLITS)
+    return scores(index, rows, point_checker_predict(checker or PointChecker(), index, rows, frames))
+
+
+def shard_frames(index: ShardIndex) -> FrameSource:
+    """Frames and masks from shards that carry them (shard schema 2)."""
+    from lapp_data.image_codec import decode_depth_png
+
+    from lapp_model.point_bank import index_frame
+
+    return lambda i: (index_frame(index, i), decode_depth_png(index.image_segmentation[i]))
+
+
+def missing_geometry(index: ShardIndex, masks: bool) -> str | None:
+    """Why the test images cannot condition an RGB-D model (``masks``: or feed the point-cloud
+    checker), or None when every one can."""
+    if getattr(index, "image_depth", None) is None:
+        return "the shards carry no depth (shard schema 1: rebuild them from depth episodes with build_shards)"
+    n = len(index.image_depth)
+    gaps = {"no depth": sum(d is None for d in index.image_depth),
+            "no camera pose": int((~np.isfinite(np.asarray(index.image_camera_to_base).reshape(n, -1)).all(1)).sum()),
+            "no capture joints": int((~np.isfinite(np.asarray(index.image_capture_joints)).all(1)).sum())}
+    if masks:
+        gaps["no segmentation mask"] = sum(m is None for m in index.image_segmentation)
+    found = [f"{count} of {n} test images have {what}" for what, count in gaps.items() if count]
+    return "; ".join(found) or None
+
+
 def ground_truth(index: ShardIndex) -> dict:
     rows = index.select(["test"], ["default"])
     y = index.y_l[rows]
     return {"overall": binary_metrics(y, y), "by_n_conditioned": grouped_metrics(y, y, index.n_conditioned[rows])}
 
 
-def _models_to_evaluate(args: argparse.Namespace) -> dict[str, Path]:
-    """Table name -> exported model directory, from --model, --baseline and --ablation NAME=DIR."""
-    models = {"LACO": args.model}
+def models_to_evaluate(args: argparse.Namespace) -> tuple[dict[str, Path], dict[str, list[str]]]:
+    """Row name -> exported model directory (from --model, --baseline, --rgb-only and
+    --ablation NAME=DIR), and for each row the other names its directory was given under.
+
+    A directory given twice is one model: it keeps its first name (in the order above) and
+    is evaluated once.
+    """
+    given = [("LACO", args.model)]
     if args.baseline:
-        models["unconditioned baseline"] = args.baseline
+        given.append((BASELINE_ROW, args.baseline))
+    if args.rgb_only:
+        given.append((RGB_ONLY_ROW, args.rgb_only))
     for item in args.ablation:
         name, _, path = item.partition("=")
         if not name or not path:
             raise UserInputError(f"--ablation {item!r}: expected NAME=DIR")
-        models[name] = Path(path)
-    return models
+        given.append((name, Path(path)))
+    models: dict[str, Path] = {}
+    aliases: dict[str, list[str]] = {}
+    first_name: dict[Path, str] = {}
+    given_as: dict[str, Path] = {}
+    for name, path in given:
+        if name in given_as:
+            raise UserInputError(f"--ablation {name}={path}: the row name {name!r} is already {given_as[name]}")
+        given_as[name] = Path(path)
+        key = Path(path).resolve()
+        if key in first_name:
+            aliases[first_name[key]].append(name)
+            log.info("%s is %s (%s): evaluated once, shown as %s", name, first_name[key], path, first_name[key])
+            continue
+        first_name[key], models[name], aliases[name] = name, Path(path), []
+    return models, aliases
+
+
+def _backbone(config: dict) -> str:
+    """What a model sees, from its export config."""
+    seen = ("RGB-D points" if config.get("network_kind", "rgb") == "rgbd"
+            else f"image {config['image_encoder']['kind']}")
+    return f"{seen}, text {config['text_encoder']['kind']}"
 
 
 @user_errors
@@ -172,8 +306,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--shards", type=Path, required=True)
     parser.add_argument("--out", type=Path, required=True)
     parser.add_argument("--baseline", type=Path, help="the same network trained without language")
+    parser.add_argument("--rgb-only", type=Path, metavar="DIR",
+                        help=f"an RGB-only LACO (the quick profile before RGB-D), Table 4's {RGB_ONLY_ROW!r} row")
     parser.add_argument("--ablation", action="append", default=[], metavar="NAME=DIR",
                         help="more exported models for the backbone table")
+    parser.add_argument("--point-checker", action="store_true",
+                        help="require the point-cloud checker's rows (an error if the test images lack depth, mask, "
+                             "camera pose or capture joints; without this flag the rows are added when they can be)")
     parser.add_argument("--write-into-model", action="store_true",
                         help="also record the summary in the model's config.json (not in DVC: that dir is an output "
                              "of the export stage)")
@@ -182,41 +321,69 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     torch.set_num_threads(max(os.cpu_count() or 1, 1))
 
-    models = _models_to_evaluate(args)
+    models, aliases = models_to_evaluate(args)
     loaded = {name: load_model(path) for name, path in models.items()}
     index = load_shard_index(args.shards, splits=SIM_TEST_SPLITS)
+    for name, model in loaded.items():
+        why = getattr(model, "kind", "rgb") == "rgbd" and missing_geometry(index, masks=False)
+        if why:
+            raise UserInputError(f"{models[name]} ({name}) is an RGB-D model, but in {args.shards} {why}")
     results = {}
     for name, path in models.items():
         log.info("evaluating %s (%s)", name, path)
         results[name] = evaluate_model(loaded[name], index)
+    checker_missing = missing_geometry(index, masks=True)
+    if checker_missing and args.point_checker:
+        raise UserInputError(f"--point-checker: in {args.shards} {checker_missing}")
+    if checker_missing:
+        log.info("no point-cloud checker rows: %s", checker_missing)
+    else:
+        log.info("evaluating the %s", POINT_CHECKER_ROW)
+        checker = evaluate_point_checker(index, shard_frames(index))
     gt = ground_truth(index)
 
-    t1 = {"ground truth": gt, **{k: results[k] for k in results if k in ("LACO", "unconditioned baseline")}}
-    lang = {"LACO": {k: v for k, v in results["LACO"]["by_prompt_kind"].items()}}
+    t1 = {"ground truth": (gt["by_n_conditioned"], ("accuracy",))}
+    t1.update({name: (results[name]["by_n_conditioned"], tuple(k for k, _ in METRIC_LABELS))
+               for name in ("LACO", BASELINE_ROW) if name in results})
+    with_checker = {name: r for name, r in results.items() if name != BASELINE_ROW}
+    if not checker_missing:
+        t1[POINT_CHECKER_ROW] = (checker["by_n_conditioned"], ("accuracy", "balanced_accuracy"))
+        with_checker[POINT_CHECKER_ROW] = checker
+    lang = {name: r["by_prompt_kind"] for name, r in with_checker.items() if name in ("LACO", POINT_CHECKER_ROW)}
     unseen = {name: {"seen class, seen instance": r["by_split"].get("test", {}),
                      "seen class, unseen instance": r["by_split"].get("test_unseen_instance", {}),
-                     "unseen class": r["by_split"].get("test_unseen_class", {})} for name, r in results.items()
-              if name != "unconditioned baseline"}
-    backbone = {}
-    for name, path in models.items():
-        if name == "unconditioned baseline":
-            continue
-        cfg = read_config(path)
-        label = f"{name}: image {cfg['image_encoder']['kind']}, text {cfg['text_encoder']['kind']}"
-        backbone[label] = {"test": results[name]["overall"]}
+                     "unseen class": r["by_split"].get("test_unseen_class", {})} for name, r in with_checker.items()}
+    backbone = {f"{name}: {_backbone(read_config(models[name]))}": (results[name]["by_n_conditioned"], ("accuracy",))
+                for name in results if name != BASELINE_ROW}
     clip_note = ("not run here: needs the pretrained CLIP ViT-B/16 weights, which cannot be downloaded on this "
                  "machine (see lapp_model.backbones: put open_clip_model.safetensors under $LAPP_WEIGHTS_DIR)")
+    notes = [f"`{other}` is the same model as `{name}` (`{models[name]}`): evaluated once, shown as {name}."
+             for name, others in aliases.items() for other in others]
     md = ["# LACO evaluation", "", f"Model: `{args.model}`; dataset: `{args.shards}`.",
-          "Accuracy / balanced accuracy / F1 in %, predictions thresholded at 0.5.", "",
-          "## 1. Accuracy per number of conditioned objects (test split, default prompts)", "", table1(t1), "",
+          ("Accuracy / balanced accuracy / F1 in %, predictions thresholded at 0.5. The paper's rows are its own "
+           "numbers on its data (its Tables 1 to 4), quoted for reference."), "",
+          "## 1. Accuracy per number of conditioned objects (test split, default prompts)", "",
+          per_n_table(t1, PAPER_TABLE1), "",
           "## 2. Language generalisation (test split)", "",
-          simple_table(["default", "synonym", "description", "colour"], lang), "",
+          simple_table(["default", "synonym", "description", "colour"], lang, PAPER_TABLE2), "",
           "## 3. Unseen objects (default prompts)", "",
-          simple_table(["seen class, seen instance", "seen class, unseen instance", "unseen class"], unseen), "",
-          "## 4. Backbones (test split, default prompts)", "", simple_table(["test"], backbone)]
-    md += [f"| {row} | {clip_note} |" for row in CLIP_ROWS]
+          simple_table(["seen class, seen instance", "seen class, unseen instance", "unseen class"], unseen,
+                       PAPER_TABLE3), "",
+          "## 4. Backbones (test split, default prompts, accuracy)", "", per_n_table(backbone, PAPER_TABLE4)]
+    md += [f"| {row} | {clip_note} |" + " |" * (len(N_CONDITIONED) - 1) for row in CLIP_ROWS]
+    if not checker_missing:
+        md += ["", (f"The {POINT_CHECKER_ROW} reads no language: the mask and each sample's allowed set stand in "
+                    "for grounding, so its Table 2 row differs from its Table 1 numbers only by which samples each "
+                    "kind has.")]
+    if notes:
+        md += [""] + notes
     args.out.mkdir(parents=True, exist_ok=True)
-    metrics = {"ground_truth": gt, "models": results, "clip_rows": {row: clip_note for row in CLIP_ROWS}}
+    metrics = {"ground_truth": gt, "models": results, "clip_rows": {row: clip_note for row in CLIP_ROWS},
+               "paper": {"table1": PAPER_TABLE1, "table2": PAPER_TABLE2, "table3": PAPER_TABLE3,
+                         "table4": PAPER_TABLE4},
+               "same_model_as": {other: name for name, others in aliases.items() for other in others}}
+    if not checker_missing:
+        metrics["point_checker"] = checker
     write_json_atomic(args.out / "metrics.json", metrics)
     write_text_atomic(args.out / "tables.md", "\n".join(md) + "\n")
     summary = {"test_accuracy": results["LACO"]["overall"]["accuracy"],

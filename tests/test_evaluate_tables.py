@@ -1,0 +1,160 @@
+"""evaluate's tables: the paper's numbers as it prints them, one row per model, models of either kind.
+
+The paper's numbers are pinned here as literals, copied from its LaTeX source (the tables
+labelled ``tab:accuracy``, ``tab:generalization_language``, ``tab:generalization_object``
+and ``tab:model_ablation``, i.e. Tables 1 to 4). The repository does not ship the paper, so
+the test cannot read it; a change to a quoted number must come with a change here.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import pytest
+import torch
+
+from lapp_model import evaluate
+from pipelines import build_shards
+from tests.test_shards import write_test_episodes
+
+TINY_TEXT = {"kind": "scratch", "width": 32, "layers": 1, "heads": 2, "context_length": 16}
+
+
+def test_every_number_quoted_from_the_paper_is_the_papers():
+    assert evaluate.PAPER_TABLE1 == {"LACO": {"0": 82.9, "1": 78.9, "2": 77.18, "3": 82.6, "4": 72.2},
+                                     "SceneCollisionNet": {"0": 67.0}}
+    assert evaluate.PAPER_TABLE2 == {"default": 78.9, "synonym": 63.9, "description": 71.4, "colour": 77.0}
+    assert evaluate.PAPER_TABLE3 == {"seen class, seen instance": 78.9, "seen class, unseen instance": 70.6,
+                                     "unseen class": 54.7}
+    assert evaluate.PAPER_TABLE4 == {
+        "frozen CLIP ViT-B/16 (LACO)": {"0": 82.9, "1": 78.9, "2": 77.2, "3": 82.6, "4": 72.2},
+        "fine-tuned CLIP ViT-B/16": {"0": 71.5, "1": 64.9, "2": 65.14, "3": 72.9, "4": 68.9},
+        "CLIP ViT-B/16 from scratch": {"0": 82.1, "1": 72.7, "2": 77.7, "3": 75.3, "4": 71.1}}
+
+
+def test_the_paper_rows_print_its_numbers_as_printed():
+    table = evaluate.per_n_table({}, evaluate.PAPER_TABLE1)
+    assert "| paper LACO (acc, its data) | 82.9 | 78.9 | 77.18 | 82.6 | 72.2 |" in table
+    assert "| paper SceneCollisionNet (acc, its data) | 67.0 | – | – | – | – |" in table
+    lang = evaluate.simple_table(["default", "synonym", "description", "colour"], {}, evaluate.PAPER_TABLE2)
+    assert lang.endswith("| paper LACO (acc only, its data) | 78.9 | 63.9 | 71.4 | 77.0 |")
+
+
+def test_the_docs_quote_table_1_as_the_paper_prints_it():
+    root = Path(__file__).resolve().parent.parent
+    for doc in ("README.md", "docs/ARCHITECTURE.md"):
+        text = (root / doc).read_text()
+        assert "79.5 / 76.9" not in text, f"{doc} still quotes the misread Table 1"
+    assert "82.9 / 78.9 / 77.18 / 82.6 / 72.2" in (root / "docs/ARCHITECTURE.md").read_text()
+
+
+def _args(model, baseline=None, rgb_only=None, ablation=()):
+    return argparse.Namespace(model=Path(model), baseline=baseline and Path(baseline),
+                              rgb_only=rgb_only and Path(rgb_only), ablation=list(ablation))
+
+
+def test_a_model_directory_given_twice_is_one_row(tmp_path):
+    (tmp_path / "quick").mkdir()
+    (tmp_path / "scratch").mkdir()
+    quick, scratch = tmp_path / "quick", tmp_path / "scratch"
+    models, aliases = evaluate.models_to_evaluate(_args(
+        quick, ablation=[f"pretrained text (MiniLM)={quick}", f"from-scratch text={scratch}",
+                         f"again={tmp_path / 'scratch' / '..' / 'quick'}"]))
+    assert models == {"LACO": quick, "from-scratch text": scratch}
+    assert aliases == {"LACO": ["pretrained text (MiniLM)", "again"], "from-scratch text": []}
+    with pytest.raises(evaluate.UserInputError, match="row name 'x' is already"):
+        evaluate.models_to_evaluate(_args(quick, ablation=[f"x={quick}", f"x={scratch}"]))
+
+
+def _export_rgb(out: Path) -> Path:
+    from lapp_model.backbones import ImageEncoderSpec, TextEncoderSpec
+    from lapp_model.export import export_model
+    from lapp_model.laco import LacoConfig, LacoModel
+    from lapp_model.network import LacoNetworkConfig
+
+    torch.manual_seed(0)
+    model = LacoModel(LacoConfig(
+        image_encoder=ImageEncoderSpec(kind="scratch", image_size=32, patch_size=16, width=32, layers=1, heads=2),
+        text_encoder=TextEncoderSpec(**TINY_TEXT),
+        network=LacoNetworkConfig(d_model=32, n_layers=1, n_heads=2, state_hidden=(32,), head_hidden=(16,))))
+    return export_model(model, out)
+
+
+def _export_rgbd(out: Path) -> Path:
+    from lapp_model.backbones import TextEncoderSpec
+    from lapp_model.export import export_model
+    from lapp_model.rgbd_laco import RgbdLacoConfig, RgbdLacoModel
+    from lapp_model.rgbd_network import RgbdNetworkConfig
+
+    torch.manual_seed(0)
+    model = RgbdLacoModel(RgbdLacoConfig(text_encoder=TextEncoderSpec(**TINY_TEXT),
+                                         network=RgbdNetworkConfig(d_point=16, n_heads=2, head_hidden=(16,))))
+    return export_model(model, out)
+
+
+@pytest.fixture(scope="module")
+def colour_shards(tmp_path_factory):
+    """Shards of colour-only episodes (no depth, no masks)."""
+    root = tmp_path_factory.mktemp("tables")
+    write_test_episodes(root / "train", 10)
+    write_test_episodes(root / "unseen", 2, split="unseen_class", category_split="held_out", seed=1)
+    assert build_shards.main(["--episodes", str(root / "train"), str(root / "unseen"), "--out",
+                              str(root / "shards")]) == 0
+    return root / "shards"
+
+
+def test_tables_show_each_model_once_and_the_rgb_only_row(colour_shards, tmp_path, capsys):
+    quick, rgb_only = _export_rgb(tmp_path / "quick"), _export_rgb(tmp_path / "rgb_only")
+    out = tmp_path / "eval"
+    assert evaluate.main(["--model", str(quick), "--shards", str(colour_shards), "--out", str(out),
+                          "--rgb-only", str(rgb_only), "--ablation", f"pretrained text (MiniLM)={quick}"]) == 0
+    tables = (out / "tables.md").read_text()
+    backbones = tables[tables.index("## 4. Backbones"):]
+    assert backbones.count("| LACO: image scratch, text scratch (acc) |") == 1
+    assert f"| {evaluate.RGB_ONLY_ROW}: image scratch, text scratch (acc) |" in backbones
+    assert "pretrained text (MiniLM):" not in tables
+    assert f"`pretrained text (MiniLM)` is the same model as `LACO` (`{quick}`)" in tables
+    assert "| paper fine-tuned CLIP ViT-B/16 (acc, its data) | 71.5 | 64.9 | 65.14 | 72.9 | 68.9 |" in backbones
+    assert evaluate.POINT_CHECKER_ROW not in tables, "colour-only shards have no depth for the checker"
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert set(metrics["models"]) == {"LACO", evaluate.RGB_ONLY_ROW}
+    assert metrics["same_model_as"] == {"pretrained text (MiniLM)": "LACO"}
+    assert metrics["paper"]["table1"]["LACO"]["2"] == 77.18
+    capsys.readouterr()
+    assert evaluate.main(["--model", str(quick), "--shards", str(colour_shards), "--out", str(out),
+                          "--point-checker"]) == 1
+    assert "--point-checker: in" in capsys.readouterr().err
+
+
+def test_an_rgbd_model_needs_shards_with_depth(colour_shards, tmp_path, capsys):
+    model = _export_rgbd(tmp_path / "rgbd")
+    assert evaluate.main(["--model", str(model), "--shards", str(colour_shards), "--out", str(tmp_path / "e")]) == 1
+    err = capsys.readouterr().err
+    assert "(LACO) is an RGB-D model" in err and "no depth" in err
+
+
+def test_rgb_and_rgbd_models_and_the_checker_in_one_evaluation(tmp_path):
+    """Shards with depth and masks (shard schema 2): both kinds of model and the checker's rows."""
+    pytest.importorskip("lapp_data.image_codec", reason="shards carry depth from shard schema 2 on")
+    from pipelines import sim_render
+
+    for split, seed in (("train", 2), ("unseen_class", 3)):
+        assert sim_render.main(["--split", split, "--scenes", "4" if split == "train" else "2", "--seed", str(seed),
+                                "--states-per-scene", "20", "--out", str(tmp_path / split)]) == 0
+    shards = tmp_path / "shards"
+    assert build_shards.main(["--episodes", str(tmp_path / "train"), str(tmp_path / "unseen_class"),
+                              "--out", str(shards)]) == 0
+    rgbd, rgb = _export_rgbd(tmp_path / "rgbd"), _export_rgb(tmp_path / "rgb")
+    out = tmp_path / "eval"
+    assert evaluate.main(["--model", str(rgbd), "--rgb-only", str(rgb), "--shards", str(shards), "--out", str(out),
+                          "--point-checker"]) == 0
+    tables = (out / "tables.md").read_text()
+    assert f"| {evaluate.POINT_CHECKER_ROW} (bal. acc) |" in tables
+    assert "| LACO: RGB-D points, text scratch (acc) |" in tables
+    assert f"| {evaluate.RGB_ONLY_ROW}: image scratch, text scratch (acc) |" in tables
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["point_checker"]["by_split"]["test_unseen_class"]["accuracy"] > 0.9
+    for name in ("LACO", evaluate.RGB_ONLY_ROW):
+        assert set(metrics["models"][name]) == set(metrics["point_checker"])
