@@ -25,11 +25,15 @@ numbers as the paper prints them; they were measured on the paper's data, not th
 Models of either kind (``network_kind`` ``rgb``: conditioned on the colour image; ``rgbd``:
 on the colour, depth, camera pose and capture configuration) are scored the same way:
 predictions condition once per (image, prompt) and batch all its states, the way a planner
-queries LACO. An RGB-D model needs shards that carry depth (shard schema 2). The point-cloud
-checker runs whenever every test image carries depth, its mask, camera pose and capture
-joints; ``--point-checker`` makes that a requirement (an error otherwise). A model directory
-given twice (``dvc.yaml`` once gave the LACO model again as an ablation) is evaluated once
-and shown once, under its first name, with a note naming the other.
+queries LACO. An RGB-D model needs test images with depth, camera pose and capture joints
+(colour-only episodes make shards without them). The point-cloud checker runs whenever every
+test image carries those and its mask; ``--point-checker`` makes that a requirement (an
+error otherwise).
+
+A model directory given twice (``dvc.yaml`` gives ``models/laco_quick`` as ``--model`` and
+again as the "pretrained text (MiniLM)" ablation) is evaluated once and shown once, under its
+first name (``--model``, ``--baseline``, ``--rgb-only``, then the ablations in order), with a
+note naming the other.
 
 Every model is loaded before the dataset is read, so a wrong ``--model`` is reported at once;
 a bad model or dataset is one line on stderr and exit 1 (``-v``: the traceback).
@@ -225,9 +229,8 @@ def evaluate_point_checker(index: ShardIndex, frames: FrameSource, checker=None)
 
 
 def shard_frames(index: ShardIndex) -> FrameSource:
-    """Frames and masks from shards that carry them (shard schema 2)."""
+    """Each test image's frame and mask, decoded from the shards."""
     from lapp_data.image_codec import decode_depth_png
-
     from lapp_model.point_bank import index_frame
 
     return lambda i: (index_frame(index, i), decode_depth_png(index.image_segmentation[i]))
@@ -236,8 +239,6 @@ def shard_frames(index: ShardIndex) -> FrameSource:
 def missing_geometry(index: ShardIndex, masks: bool) -> str | None:
     """Why the test images cannot condition an RGB-D model (``masks``: or feed the point-cloud
     checker), or None when every one can."""
-    if getattr(index, "image_depth", None) is None:
-        return "the shards carry no depth (shard schema 1: rebuild them from depth episodes with build_shards)"
     n = len(index.image_depth)
     gaps = {"no depth": sum(d is None for d in index.image_depth),
             "no camera pose": int((~np.isfinite(np.asarray(index.image_camera_to_base).reshape(n, -1)).all(1)).sum()),

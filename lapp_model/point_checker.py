@@ -31,8 +31,10 @@ the geometry) costs.
   estimate of the supporting plane), tested against the moving arm's lowest point as
   ``lapp_sim.fast_collision`` does; the base stands on the table by design.
 
-Batched numpy: every (state, primitive, point) distance of a frame comes from three matrix
-products, so one frame's 160 states against a few thousand points take tens of milliseconds.
+Batched numpy. Per frame and object, the bounding sphere of its points first rules out the
+(state, primitive) pairs that cannot reach it; the others get exact distances to every point
+from matrix products. The default data's test splits (165 frames, 383,200 samples) take about
+35 s on 2 cores (``benchmarks/point_checker.py``).
 """
 
 from __future__ import annotations

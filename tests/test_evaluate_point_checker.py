@@ -25,7 +25,7 @@ from tests.conftest import random_configs
 
 @pytest.fixture(scope="module")
 def rendered(tmp_path_factory):
-    """Rendered held-out scenes with D435-like depth and masks, and their shards (old or new schema)."""
+    """Rendered held-out scenes with D435-like depth and masks, and their shards."""
     root = tmp_path_factory.mktemp("checker")
     for split, seed in (("unseen_class", 5), ("unseen_instance", 6)):
         assert sim_render.main(["--split", split, "--scenes", "3", "--seed", str(seed), "--states-per-scene", "40",
@@ -118,7 +118,7 @@ def test_contacts_agree_with_the_simulator_and_ignore_the_arms_own_pixels(render
     for episode in episodes.values():
         frame, mask = _frame(episode)
         check = checker.frame_check(frame, mask)
-        objects, table = check.clearances(episode.joints)
+        objects, _ = check.clearances(episode.joints)
         n = episode.object_collision.shape[1]
         contact = np.zeros_like(episode.object_collision)
         contact[:, :min(n, objects.shape[1])] = objects[:, :n] < 0
@@ -135,13 +135,16 @@ def test_contacts_agree_with_the_simulator_and_ignore_the_arms_own_pixels(render
 
 
 def test_the_checker_scores_the_shards_samples_through_evaluate(rendered):
-    from lapp_model.evaluate import evaluate_point_checker
+    from lapp_model.evaluate import evaluate_point_checker, missing_geometry, shard_frames
     from lapp_model.shard_index import load_shard_index
 
     episodes, shards = rendered
     index = load_shard_index(shards)
-    frames = lambda i: _frame(episodes[index.image_scene[i]])  # noqa: E731
-    result = evaluate_point_checker(index, frames)
+    assert missing_geometry(index, masks=True) is None
+    frame, mask = shard_frames(index)(0)
+    from_episode, episode_mask = _frame(episodes[index.image_scene[0]])
+    assert (frame.depth_mm == from_episode.depth_mm).all() and (mask == episode_mask).all()
+    result = evaluate_point_checker(index, shard_frames(index))
     for split in ("test_unseen_class", "test_unseen_instance"):
         assert result["by_split"][split]["accuracy"] > 0.9
         assert result["by_split"][split]["balanced_accuracy"] > 0.75

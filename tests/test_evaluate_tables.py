@@ -136,8 +136,7 @@ def test_an_rgbd_model_needs_shards_with_depth(colour_shards, tmp_path, capsys):
 
 
 def test_rgb_and_rgbd_models_and_the_checker_in_one_evaluation(tmp_path):
-    """Shards with depth and masks (shard schema 2): both kinds of model and the checker's rows."""
-    pytest.importorskip("lapp_data.image_codec", reason="shards carry depth from shard schema 2 on")
+    """Shards of rendered episodes (depth, masks): both kinds of model and the checker's rows."""
     from pipelines import sim_render
 
     for split, seed in (("train", 2), ("unseen_class", 3)):
