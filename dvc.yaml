@@ -68,20 +68,23 @@ stages:
 
   train:
     foreach:
+      laco_rgbd_quick:
+        configs: -c configs/laco_rgbd_quick.yaml
+        steps: ${train.rgbd_steps}
+        loader_workers: 0
+      laco_rgbd_nolang:
+        configs: -c configs/laco_rgbd_quick.yaml -c configs/laco_rgbd_nolang.yaml
+        steps: ${train.rgbd_baseline_steps}
+        loader_workers: 0
       laco_quick:
         configs: -c configs/laco_quick.yaml
         steps: ${train.quick_steps}
-      laco_nolang:
-        configs: -c configs/laco_quick.yaml -c configs/laco_quick_nolang.yaml
-        steps: ${train.baseline_steps}
-      laco_scratch_text:
-        configs: -c configs/laco_quick.yaml -c configs/laco_scratch_text.yaml
-        steps: ${train.baseline_steps}
+        loader_workers: ${workers}
     do:
       cmd: >-
         rm -rf outputs/train/${key} &&
         python -m lapp_model fit ${item.configs} --trainer.max_steps ${item.steps}
-        --data.num_workers ${workers} --seed_everything ${seed}
+        --data.num_workers ${item.loader_workers} --seed_everything ${seed}
       deps:
       - lapp_model
       - configs
@@ -101,7 +104,7 @@ stages:
           cache: false
 
   export:
-    foreach: [laco_quick, laco_nolang, laco_scratch_text]
+    foreach: [laco_rgbd_quick, laco_rgbd_nolang, laco_quick]
     do:
       cmd: python -m lapp_model export --ckpt 
         outputs/train/${item}/checkpoints/best.ckpt --out models/${item} 
@@ -114,15 +117,14 @@ stages:
 
   evaluate:
     cmd: >-
-      python -m lapp_model.evaluate --model models/laco_quick --baseline models/laco_nolang
-      --ablation "pretrained text (MiniLM)=models/laco_quick"
-      --ablation "from-scratch text=models/laco_scratch_text"
+      python -m lapp_model.evaluate --model models/laco_rgbd_quick --baseline models/laco_rgbd_nolang
+      --rgb-only models/laco_quick --point-checker
       --shards datasets/shards --out outputs/eval
     deps:
-    - lapp_model/evaluate.py
+    - lapp_model
+    - models/laco_rgbd_quick
+    - models/laco_rgbd_nolang
     - models/laco_quick
-    - models/laco_nolang
-    - models/laco_scratch_text
     - datasets/shards
     outs:
     - outputs/eval/tables.md:
@@ -136,14 +138,14 @@ stages:
   plan_eval:
     cmd: >-
       python -m planning.plan_eval --problems ${plan_eval.problems} --seed ${plan_eval.seed}
-      --planners ${plan_eval.planners} --workers ${workers} --model models/laco_quick
+      --planners ${plan_eval.planners} --workers ${workers} --model models/laco_rgbd_quick
       --scenes datasets/shards --out outputs/plan_eval --metrics outputs/plan_eval.json
     deps:
       - planning
       - lapp_sim
       - lapp_data
       - lapp_model
-      - models/laco_quick
+      - models/laco_rgbd_quick
       - datasets/shards
     params:
       - workers

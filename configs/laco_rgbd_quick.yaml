@@ -4,8 +4,8 @@
 # colour (lapp_model.scene_points), so no image tower is trained or needed.
 seed_everything: 0
 trainer:
-  max_steps: 1200
-  val_check_interval: 400
+  max_steps: 1500
+  val_check_interval: 500
   check_val_every_n_epoch: null
   log_every_n_steps: 50
   accelerator: cpu
@@ -39,7 +39,7 @@ model:
     point_layers: 2
     n_heads: 4
     use_language: true
-  point_weight: 1.0
+  point_weight: 2.0        # the grounding loss (sim masks, training only) counts twice
   lr: 2.0e-3
   lr_min: 1.0e-5
   weight_decay: 1.0e-4
@@ -50,6 +50,7 @@ data:
   batch_size: 64
   contexts_per_batch: 32   # 32 (image, prompt) contexts ...
   states_per_context: 16   # ... x 16 of each context's states (drawn afresh every time)
-  num_workers: 2
+  num_workers: 0          # batches are indices into the point bank: loader processes would only
+                           # take cores from the training step
   collision_weight: 3.0
   max_val_samples: 5000

@@ -15,9 +15,10 @@ query them with the robot's geometry; point transformers aggregate neighbourhood
    colour) is embedded, then ``point_layers`` EdgeConv layers aggregate its ``neighbours``
    nearest points (relative positions and features), so a point's feature describes the
    local shape and colour of the surface it lies on.
-2. **Grounding** (per frame and prompt, once): the point features attend to the prompt's
-   text tokens (cross-attention), then to each other (self-attention over the frame's
-   points, so the points of one object agree), and two per-point logits come out:
+2. **Grounding** (per frame and prompt, once): the point features attend to each other
+   (what object a point lies on), then to the prompt's text tokens and a learned "no word
+   matches" token (cross-attention), then to each other again (so the points of one object
+   agree), and two per-point logits come out:
    ``obstacle`` (the point is on an object, not table noise or a leftover) and ``allowed``
    (on an object the prompt allows). The simulator's mask supervises both during training
    (``point_targets``); it is never an input. A point's weights are then
@@ -148,8 +149,11 @@ class RgbdLacoNetwork(nn.Module):
         d = cfg.d_point
         self.point_in = _mlp([3 + 1 + 3, d, d])
         self.edges = nn.ModuleList(EdgeConv(d) for _ in range(cfg.point_layers))
+        self.object_attn = nn.MultiheadAttention(d, cfg.n_heads, batch_first=True)
+        self.object_norm = nn.LayerNorm(d)
         if cfg.use_language:
             self.text_proj = nn.Linear(cfg.text_token_dim, d)
+            self.no_match = nn.Parameter(torch.zeros(1, 1, d))
             self.cross = nn.MultiheadAttention(d, cfg.n_heads, batch_first=True)
             self.cross_norm = nn.LayerNorm(d)
         self.self_attn = nn.MultiheadAttention(d, cfg.n_heads, batch_first=True)
@@ -186,18 +190,25 @@ class RgbdLacoNetwork(nn.Module):
                text_mask: torch.Tensor | None) -> PointLogits:
         """Per-point obstacle / allowed logits for each (frame, prompt) row."""
         f = features
-        if self.cfg.use_language:
-            if text_tokens is None or text_mask is None:
-                raise ValueError("RgbdLacoNetwork.ground: this network reads the prompt; text tokens are missing")
-            t = self.text_proj(text_tokens.to(f.dtype))
-            attended, _ = self.cross(f, t, t, key_padding_mask=~text_mask.bool())
-            f = self.cross_norm(f + attended)
         keys_padding = ~valid
         # a frame without any point: let its (padding) points attend to themselves, not to nothing
         empty = keys_padding.all(dim=1)
         if bool(empty.any()):
             keys_padding = keys_padding.clone()
             keys_padding[empty] = False
+        # points first see the rest of the frame (what object they lie on), then the prompt
+        attended, _ = self.object_attn(f, f, f, key_padding_mask=keys_padding)
+        f = self.object_norm(f + attended)
+        if self.cfg.use_language:
+            if text_tokens is None or text_mask is None:
+                raise ValueError("RgbdLacoNetwork.ground: this network reads the prompt; text tokens are missing")
+            t = self.text_proj(text_tokens.to(f.dtype))
+            # a learned "no word matches me" key, so a point whose object the prompt does not
+            # name has somewhere to attend (softmax attention must put its weight somewhere)
+            t = torch.cat([self.no_match.expand(len(t), -1, -1), t], dim=1)
+            mask = torch.cat([torch.ones_like(text_mask[:, :1]), text_mask], dim=1).bool()
+            attended, _ = self.cross(f, t, t, key_padding_mask=~mask)
+            f = self.cross_norm(f + attended)
         attended, _ = self.self_attn(f, f, f, key_padding_mask=keys_padding)
         f = self.self_norm(f + attended)
         f = self.ff_norm(f + self.point_ff(f))

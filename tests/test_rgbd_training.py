@@ -1,0 +1,107 @@
+"""The RGB-D LACO profile end to end on a tiny rendered dataset: fit (CLI), export, load, condition."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+import yaml
+
+from pipelines import build_shards, sim_render
+from tests.conftest import random_configs
+
+TINY_RGBD = {"d_point": 16, "neighbours": 6, "point_layers": 1, "n_heads": 2, "head_hidden": [16]}
+
+
+@pytest.fixture(scope="module")
+def rendered_shards(tmp_path_factory):
+    root = tmp_path_factory.mktemp("rgbd_train")
+    assert sim_render.main(["--scenes", "8", "--seed", "11", "--states-per-scene", "12", "--out",
+                            str(root / "sim_train")]) == 0
+    assert build_shards.main(["--episodes", str(root / "sim_train"), "--out", str(root / "shards")]) == 0
+    return root / "shards"
+
+
+def _fit(shards: Path, out: Path, **model) -> Path:
+    from lapp_model.__main__ import main
+
+    out.mkdir(parents=True, exist_ok=True)
+    config = yaml.safe_load(Path("configs/laco_rgbd_quick.yaml").read_text())
+    config["model"]["text_encoder"] = {"kind": "scratch", "width": 32, "layers": 1, "heads": 2,
+                                       "context_length": 16}
+    config["model"]["rgbd_network"] = {**TINY_RGBD, **model}
+    (out / "tiny.yaml").write_text(yaml.safe_dump(config))
+    main(["fit", "-c", str(out / "tiny.yaml"), "--data.shards", str(shards), "--data.val_splits", "[train]",
+          "--data.feature_cache_dir", str(out / "cache"), "--data.contexts_per_batch", "4",
+          "--trainer.max_steps", "3", "--trainer.val_check_interval", "3", "--trainer.default_root_dir", str(out),
+          "--trainer.logger", "false", "--trainer.callbacks", "null",
+          "--trainer.callbacks+=lightning.pytorch.callbacks.ModelCheckpoint",
+          f"--trainer.callbacks.dirpath={out / 'ck'}", "--trainer.callbacks.save_last=true"])
+    return out / "ck" / "last.ckpt"
+
+
+def test_fit_export_load_and_condition_on_the_datasets_frame(rendered_shards, tmp_path):
+    from lapp_model import load
+    from lapp_model.export import export_checkpoint
+    from lapp_model.module import LacoTrainingModule
+    from lapp_model.point_bank import index_frame
+    from lapp_model.rgbd_laco import RgbdLacoModel
+    from lapp_model.shard_index import load_shard_index
+
+    ckpt = _fit(rendered_shards, tmp_path)
+    trained = LacoTrainingModule.load_from_checkpoint(str(ckpt), map_location="cpu", weights_only=False)
+    assert trained.is_rgbd
+    export_checkpoint(ckpt, tmp_path / "model", rendered_shards)
+    model = load(tmp_path / "model")
+    assert isinstance(model, RgbdLacoModel)
+    index = load_shard_index(rendered_shards)
+    frame = index_frame(index, 0)
+    q = random_configs(16, seed=3)
+    p, grad = model.condition(frame, "you may touch the mug").prob_and_grad(q)
+    assert p.shape == (16,) and grad.shape == (16, 7) and torch.isfinite(grad).all()
+    # the export folds the oversampling offset into the head: the exported model's logit is the
+    # trained module's corrected one
+    points = model.frame_points(frame)
+    raw = trained.model.condition(frame, "you may touch the mug", points=points).logits(q).y_l
+    exported = model.condition(frame, "you may touch the mug", points=points).logits(q).y_l
+    assert torch.allclose(exported, raw + trained.y_l_logit_offset, atol=1e-5)
+
+
+def test_the_point_bank_holds_mask_targets_and_the_no_language_baseline_trains(rendered_shards, tmp_path):
+    from lapp_model.point_bank import PointBank
+    from lapp_model.rgbd_network import XARM7_CHAIN
+    from lapp_model.scene_points import ScenePointsConfig
+    from lapp_model.shard_index import load_shard_index
+
+    index = load_shard_index(rendered_shards)
+    bank = PointBank.build(index, XARM7_CHAIN, ScenePointsConfig(), tmp_path / "points", workers=1)
+    again = PointBank.build(index, XARM7_CHAIN, ScenePointsConfig(), tmp_path / "points", workers=1)
+    assert torch.equal(bank.xyz, again.xyz), "the second build reads the cache"
+    on_objects = (bank.segment >= 1) & (bank.segment < 65535)
+    assert on_objects[bank.valid].float().mean() > 0.5
+    labelled, is_object, allowed = bank.targets(torch.tensor([0, 0]), torch.tensor([0, 0b1]))
+    assert not allowed[0].any(), "nothing allowed, no allowed point"
+    assert torch.equal(allowed[1], is_object[1] & (bank.segment[0] == 1))
+    assert (_fit(rendered_shards, tmp_path / "nolang", use_language=False)).exists()
+
+
+def test_an_rgbd_model_refuses_a_colour_only_dataset(tmp_path):
+    from lapp_model.scene_points import ScenePointsError
+    from tests.test_shards import write_test_episodes
+
+    write_test_episodes(tmp_path / "rgb", 2)
+    assert build_shards.main(["--episodes", str(tmp_path / "rgb"), "--out", str(tmp_path / "shards")]) == 0
+    with pytest.raises(ScenePointsError, match="no depth"):
+        _fit(tmp_path / "shards", tmp_path)
+
+
+def test_sample_allowed_bits_match_the_allowed_lists(rendered_shards):
+    from lapp_data.dataset import LappDataset
+    from lapp_model.shard_index import load_shard_index
+
+    index = load_shard_index(rendered_shards)
+    allowed = LappDataset.open(rendered_shards).samples(columns=["allowed"]).column("allowed").to_pylist()
+    bits = [sum(1 << k for k in row) for row in allowed]
+    assert np.array_equal(index.sample_allowed, np.asarray(bits))
