@@ -22,6 +22,26 @@ from lapp_model.rgbd_laco import RgbdLacoConfig, RgbdLacoModel
 from lapp_model.rgbd_network import RgbdNetworkConfig, point_loss
 
 
+MAX_CATEGORIES = 64
+"""Width of the category head: the vocabulary's categories, by their sorted position (24 today)."""
+MAX_OBJECT_SLOTS = 16
+
+
+def image_object_categories(index) -> torch.Tensor:
+    """(images, MAX_OBJECT_SLOTS): each image's objects as positions in the sorted vocabulary, -1 beyond."""
+    import json
+
+    vocabulary = sorted(index.manifest.vocabulary)
+    if len(vocabulary) > MAX_CATEGORIES:
+        raise ValueError(f"{index.root}: {len(vocabulary)} categories; the category head holds {MAX_CATEGORIES}")
+    table = torch.full((len(index.image_scene), MAX_OBJECT_SLOTS), -1, dtype=torch.long)
+    position = {name: i for i, name in enumerate(vocabulary)}
+    for i, scene in enumerate(index.image_scene):
+        objects = json.loads(index.scene_json[scene])["objects"][:MAX_OBJECT_SLOTS]
+        table[i, :len(objects)] = torch.tensor([position.get(o["category"], -1) for o in objects], dtype=torch.long)
+    return table
+
+
 class LacoTrainingModule(L.LightningModule):
     """How a :class:`LacoModel` (``self.model``, what export writes) is trained and validated.
 
@@ -35,13 +55,17 @@ class LacoTrainingModule(L.LightningModule):
                  network: LacoNetworkConfig = LacoNetworkConfig(), lr: float = 3e-5, lr_min: float = 1e-7,
                  weight_decay: float = 0.1, aux_weight: float = 1.0, warmup_steps: int = 0,
                  image_objectness_weight: float = 0.0, rgbd_network: RgbdNetworkConfig | None = None,
-                 point_weight: float = 1.0):
+                 point_weight: float = 1.0, category_weight: float = 0.0):
         """``image_objectness_weight`` > 0 adds a training-only per-patch "object centre here"
         loss on a trainable ViT image tower (:mod:`lapp_model.image_targets` says why).
 
         ``rgbd_network`` set: the RGB-D LACO (:mod:`lapp_model.rgbd_network`) instead of the
         RGB one (``image_encoder`` and ``network`` are then unused), trained with
-        ``point_weight`` times its grounding loss against the simulator's masks."""
+        ``point_weight`` times its grounding loss against the simulator's masks and
+        ``category_weight`` times a training-only per-point loss: which category of the
+        dataset's vocabulary the point's object is (a head of this module, not of the
+        exported network), so the point features learn shape and colour before grounding
+        has to match them with words."""
         super().__init__()
         self.save_hyperparameters()
         if rgbd_network is not None:
@@ -49,6 +73,12 @@ class LacoTrainingModule(L.LightningModule):
         else:
             self.model = LacoModel(LacoConfig(image_encoder=image_encoder, text_encoder=text_encoder, network=network))
         self.points = None
+        self.category_head = None
+        self.image_categories = None
+        if category_weight > 0:
+            if rgbd_network is None:
+                raise ValueError("LacoTrainingModule.category_weight > 0 needs rgbd_network (per-point targets)")
+            self.category_head = torch.nn.Linear(rgbd_network.d_point, MAX_CATEGORIES)
         self.objectness = None
         if image_objectness_weight > 0:
             encoder = self.model.image_encoder
@@ -74,6 +104,8 @@ class LacoTrainingModule(L.LightningModule):
         """Called by the DataModule: the prompts, (when frozen) the precomputed tokens, the
         oversampling of colliding samples to correct for and (RGB-D) every image's points."""
         self.index, self.bank, self.points = index, bank, points
+        if self.category_head is not None:
+            self.image_categories = image_object_categories(index)
         self.collision_weight = collision_weight
         if self.objectness is not None:
             from lapp_model.image_targets import image_patch_targets
@@ -112,14 +144,32 @@ class LacoTrainingModule(L.LightningModule):
         net, bank = self.model.network, self.points
         image = batch["image"].cpu()
         unique, inverse = torch.unique(image, return_inverse=True)
-        features = net.encode_points(bank.xyz[unique], bank.rgb[unique], bank.valid[unique],
-                                     bank.table_height[unique])[inverse]
-        xyz, valid, height = bank.xyz[image], bank.valid[image], bank.table_height[image]
+        dev = self.device  # the bank stays in host memory; a batch's rows go to the device
+        frame_valid = bank.valid[unique].to(dev)
+        frame_features = net.object_features(net.encode_points(bank.xyz[unique].to(dev), bank.rgb[unique].to(dev),
+                                                               frame_valid, bank.table_height[unique].to(dev)),
+                                             frame_valid)
+        features = frame_features[inverse.to(dev)]
+        xyz, valid, height = bank.xyz[image].to(dev), bank.valid[image].to(dev), bank.table_height[image].to(dev)
         text_tokens, text_mask = self._text(batch) if net.cfg.use_language else (None, None)
         point_logits = net.ground(features, valid, text_tokens, text_mask)
         logits = net.state_logits(net.context(xyz, valid, height, point_logits), batch["q"].float())
-        labelled, is_object, allowed = bank.targets(image, batch["allowed"].cpu())
-        return logits, point_loss(point_logits, valid & labelled, is_object, allowed, net.cfg.use_language)
+        labelled, is_object, allowed = (t.to(dev) for t in bank.targets(image, batch["allowed"].cpu()))
+        grounding = point_loss(point_logits, valid & labelled, is_object, allowed, net.cfg.use_language)
+        if self.category_head is not None:
+            grounding = grounding + self.hparams.category_weight * self._category_loss(frame_features, unique)
+        return logits, grounding
+
+    def _category_loss(self, features: torch.Tensor, rows: torch.Tensor) -> torch.Tensor:
+        """Cross-entropy of each object point's category; ``features`` are images ``rows``'s points'."""
+        seg = self.points.segment[rows]
+        categories = self.image_categories[rows[:, None], (seg - 1).clamp(min=0, max=MAX_OBJECT_SLOTS - 1)]
+        on_object = (seg >= 1) & (seg < 65535) & (categories >= 0)
+        if not bool(on_object.any()):
+            return features.sum() * 0.0
+        logits = self.category_head(features)
+        return torch.nn.functional.cross_entropy(logits[on_object.to(logits.device)],
+                                                 categories[on_object].to(logits.device))
 
     def _grouped_forward(self, batch: dict):
         """A batch of whole contexts (``ContextDataset``) -> its image tokens and ``(G, K)`` logits."""

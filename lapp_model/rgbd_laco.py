@@ -22,6 +22,8 @@ from lapp_model.scene_points import RgbdFrame, ScenePoints, ScenePointsError, sc
 
 __all__ = ["RgbdLacoConfig", "RgbdLacoModel"]
 
+PROMPT_CACHE_SIZE = 1024
+
 
 @dataclass(frozen=True)
 class RgbdLacoConfig:
@@ -43,6 +45,20 @@ class RgbdLacoModel(nn.Module):
             config = replace(config, network=replace(config.network, text_token_dim=self.text_encoder.token_dim))
         self.config = config
         self.network = RgbdLacoNetwork(config.network)
+        self._prompt_cache: dict[str, tuple[torch.Tensor, torch.Tensor]] = {}
+
+    def prompt_tokens(self, prompt: str) -> tuple[torch.Tensor, torch.Tensor]:
+        """The prompt's text tokens and mask; a frozen encoder's are kept (a planner asks for the
+        same few prompts over and over, and MiniLM costs ~25 ms a call on 2 cores)."""
+        cached = self._prompt_cache.get(prompt)
+        if cached is None:
+            tokens, mask = self.text_encoder([prompt])
+            cached = (tokens[0], mask[0])
+            if not self.text_encoder.trainable:
+                if len(self._prompt_cache) >= PROMPT_CACHE_SIZE:
+                    self._prompt_cache.pop(next(iter(self._prompt_cache)))
+                self._prompt_cache[prompt] = cached
+        return cached
 
     def frame_points(self, frame: RgbdFrame) -> ScenePoints:
         """The frame's obstacle points (the non-learned front end, :mod:`lapp_model.scene_points`)."""
@@ -58,10 +74,7 @@ class RgbdLacoModel(nn.Module):
         """A predictor for one frame and one prompt (``points``: the frame's, when already computed)."""
         self.eval()
         points = self.frame_points(frame) if points is None else points
-        tokens, mask = (None, None)
-        if self.config.network.use_language:
-            tokens, mask = self.text_encoder([prompt])
-            tokens, mask = tokens[0], mask[0]
+        tokens, mask = self.prompt_tokens(prompt) if self.config.network.use_language else (None, None)
         return self.network.condition(torch.from_numpy(points.xyz), torch.from_numpy(points.rgb),
                                       torch.from_numpy(points.valid), float(points.table_height), tokens, mask,
                                       chunk_size=chunk_size)

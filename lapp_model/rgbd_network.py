@@ -186,19 +186,28 @@ class RgbdLacoNetwork(nn.Module):
             f = edge(f, xyz, index)
         return f
 
-    def ground(self, features: torch.Tensor, valid: torch.Tensor, text_tokens: torch.Tensor | None,
-               text_mask: torch.Tensor | None) -> PointLogits:
-        """Per-point obstacle / allowed logits for each (frame, prompt) row."""
-        f = features
+    def object_features(self, features: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+        """Point features after one attention over the frame's points: what object a point lies on
+        (independent of the prompt, so computed once per frame)."""
+        keys_padding = self._keys_padding(valid)
+        attended, _ = self.object_attn(features, features, features, key_padding_mask=keys_padding)
+        return self.object_norm(features + attended)
+
+    @staticmethod
+    def _keys_padding(valid: torch.Tensor) -> torch.Tensor:
         keys_padding = ~valid
         # a frame without any point: let its (padding) points attend to themselves, not to nothing
         empty = keys_padding.all(dim=1)
         if bool(empty.any()):
             keys_padding = keys_padding.clone()
             keys_padding[empty] = False
-        # points first see the rest of the frame (what object they lie on), then the prompt
-        attended, _ = self.object_attn(f, f, f, key_padding_mask=keys_padding)
-        f = self.object_norm(f + attended)
+        return keys_padding
+
+    def ground(self, features: torch.Tensor, valid: torch.Tensor, text_tokens: torch.Tensor | None,
+               text_mask: torch.Tensor | None) -> PointLogits:
+        """Per-point obstacle / allowed logits for each (frame, prompt) row; ``features`` are
+        :meth:`object_features`."""
+        f = features
         if self.cfg.use_language:
             if text_tokens is None or text_mask is None:
                 raise ValueError("RgbdLacoNetwork.ground: this network reads the prompt; text tokens are missing")
@@ -209,7 +218,7 @@ class RgbdLacoNetwork(nn.Module):
             mask = torch.cat([torch.ones_like(text_mask[:, :1]), text_mask], dim=1).bool()
             attended, _ = self.cross(f, t, t, key_padding_mask=~mask)
             f = self.cross_norm(f + attended)
-        attended, _ = self.self_attn(f, f, f, key_padding_mask=keys_padding)
+        attended, _ = self.self_attn(f, f, f, key_padding_mask=self._keys_padding(valid))
         f = self.self_norm(f + attended)
         f = self.ff_norm(f + self.point_ff(f))
         out = self.point_out(f)
@@ -245,7 +254,7 @@ class RgbdLacoNetwork(nn.Module):
         with torch.no_grad():
             xyz, rgb, valid = xyz[None].to(self._dtype), rgb[None].to(self._dtype), valid[None]
             height = torch.as_tensor([table_height], dtype=self._dtype)
-            features = self.encode_points(xyz, rgb, valid, height)
+            features = self.object_features(self.encode_points(xyz, rgb, valid, height), valid)
             logits = self.ground(features, valid, None if text_tokens is None else text_tokens[None],
                                  None if text_mask is None else text_mask[None])
             ctx = self.context(xyz, valid, height, logits)

@@ -6,12 +6,12 @@ floor and the table top cover nearly all pixels and the objects well under 1 %. 
 is the non-learned front end that keeps what matters, the same for sim and real frames:
 
 1. back-project the aligned depth through the camera (``lapp_data.point_map``);
-2. remove the arm's own points with the kinematic model at the frame's capture
-   configuration (every point within ``arm_radii`` of the DH chain's link axes), not with a
+2. keep the reachable workspace (an axis-aligned box around the base);
+3. average the points into ``voxel_size`` cells (a D435's per-pixel noise at 2 m is ~1.4 cm,
+   which the median and the cell's mean bring down), carrying each cell's mean colour;
+4. remove the arm's own cells with the kinematic model at the frame's capture
+   configuration (every cell within ``arm_radii`` of the DH chain's link axes), not with a
    simulator mask, so a real frame is treated exactly like a rendered one;
-3. keep the reachable workspace (an axis-aligned box around the base);
-4. average the points into ``voxel_size`` cells (a D435's per-pixel noise at 2 m is ~1.4 cm;
-   a cell averages ~10 pixels), carrying each cell's mean colour;
 5. estimate the supporting plane's height as the densest height of the cells and split the
    cells into ``surface`` (within ``table_tolerance`` of it) and everything above it. The
    planes are summarised by their height, which the network compares with each link point's
@@ -19,8 +19,8 @@ is the non-learned front end that keeps what matters, the same for sim and real 
 6. keep at most ``max_points`` of those (farthest-point sampling, seeded, so thin objects
    keep their extremities), padded to a fixed size with a validity mask.
 
-``segment_ids`` (a training-only target) reads the simulator's mask at each kept cell's
-majority pixel; a model never sees it.
+``segment_ids`` (a training-only target) reads the simulator's mask at one pixel of each
+kept cell; a model never sees it. Step 1 is first because the median needs the image grid.
 """
 
 from __future__ import annotations
@@ -118,20 +118,16 @@ def _inside_arm(points: np.ndarray, segments: np.ndarray, radii: np.ndarray) -> 
 
 
 def _voxel_means(xyz: np.ndarray, rgb: np.ndarray, pixel: np.ndarray, size: float):
+    """Mean position and colour of the points in each ``size`` cell, a pixel of each cell, the counts."""
     cells = np.floor(xyz / size).astype(np.int64)
-    _, inverse, counts = np.unique(cells, axis=0, return_inverse=True, return_counts=True)
-    inverse = inverse.reshape(-1)
+    cells -= cells.min(axis=0)
+    span = cells.max(axis=0) + 1
+    key = (cells[:, 0] * span[1] + cells[:, 1]) * span[2] + cells[:, 2]  # one int64 per cell: a 1-D sort
+    _, first, inverse, counts = np.unique(key, return_index=True, return_inverse=True, return_counts=True)
     n = len(counts)
     mean_xyz = np.stack([np.bincount(inverse, xyz[:, k], n) for k in range(3)], 1) / counts[:, None]
     mean_rgb = np.stack([np.bincount(inverse, rgb[:, k], n) for k in range(3)], 1) / counts[:, None]
-    # the pixel nearest each cell's mean stands for it (for reading masks at the point)
-    d2 = ((xyz - mean_xyz[inverse]) ** 2).sum(1)
-    order = np.lexsort((d2, inverse))
-    first = np.ones(len(order), bool)
-    first[1:] = inverse[order][1:] != inverse[order][:-1]
-    representative = np.empty(n, np.int64)
-    representative[inverse[order][first]] = pixel[order][first]
-    return mean_xyz, mean_rgb, representative, counts
+    return mean_xyz, mean_rgb, pixel[first], counts
 
 
 def _plane_height(z: np.ndarray, weight: np.ndarray, tolerance: float) -> float:
@@ -192,21 +188,21 @@ def scene_points(colour: np.ndarray, depth_mm: np.ndarray | None, camera: Camera
     keep = valid.reshape(-1)
     lo, hi = np.asarray(config.workspace_min), np.asarray(config.workspace_max)
     keep &= np.all((np.nan_to_num(xyz, nan=1e9) >= lo) & (np.nan_to_num(xyz, nan=-1e9) <= hi), axis=1)
-    index = np.flatnonzero(keep)
-    xyz = xyz[index]
     axes = _arm_axes(chain, capture_joints)
     if len(config.arm_radii) != len(axes):
         raise ScenePointsError(f"ScenePointsConfig.arm_radii: need one radius per link axis ({len(axes)}), "
                                f"got {len(config.arm_radii)}")
-    index = index[~_inside_arm(xyz, axes, np.asarray(config.arm_radii))]
-    xyz = points.reshape(-1, 3)[index]
-    rgb = colour.reshape(-1, colour.shape[-1])[index, :3].astype(np.float64) / 255.0
+    index = np.flatnonzero(keep)
     n = config.max_points
     out_xyz, out_rgb = np.zeros((n, 3), np.float32), np.zeros((n, 3), np.float32)
     out_valid, out_pixel = np.zeros(n, bool), np.full(n, -1, np.int64)
     if not len(index):
         return ScenePoints(out_xyz, out_rgb, out_valid, 0.0, out_pixel)
-    cell_xyz, cell_rgb, cell_pixel, counts = _voxel_means(xyz, rgb, index, config.voxel_size)
+    rgb = colour.reshape(-1, colour.shape[-1])[index, :3].astype(np.float64) / 255.0
+    # cells first: every later step then handles ~10x fewer points than pixels
+    cell_xyz, cell_rgb, cell_pixel, counts = _voxel_means(xyz[index], rgb, index, config.voxel_size)
+    scene = ~_inside_arm(cell_xyz, axes, np.asarray(config.arm_radii))
+    cell_xyz, cell_rgb, cell_pixel, counts = cell_xyz[scene], cell_rgb[scene], cell_pixel[scene], counts[scene]
     height = _plane_height(cell_xyz[:, 2], counts.astype(np.float64), config.table_tolerance)
     above = np.flatnonzero(cell_xyz[:, 2] > height + config.table_tolerance)
     if len(above) > n:

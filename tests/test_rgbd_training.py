@@ -24,7 +24,7 @@ def rendered_shards(tmp_path_factory):
     return root / "shards"
 
 
-def _fit(shards: Path, out: Path, **model) -> Path:
+def _fit(shards: Path, out: Path, category_weight: float = 0.0, **model) -> Path:
     from lapp_model.__main__ import main
 
     out.mkdir(parents=True, exist_ok=True)
@@ -32,6 +32,7 @@ def _fit(shards: Path, out: Path, **model) -> Path:
     config["model"]["text_encoder"] = {"kind": "scratch", "width": 32, "layers": 1, "heads": 2,
                                        "context_length": 16}
     config["model"]["rgbd_network"] = {**TINY_RGBD, **model}
+    config["model"]["category_weight"] = category_weight
     (out / "tiny.yaml").write_text(yaml.safe_dump(config))
     main(["fit", "-c", str(out / "tiny.yaml"), "--data.shards", str(shards), "--data.val_splits", "[train]",
           "--data.feature_cache_dir", str(out / "cache"), "--data.contexts_per_batch", "4",
@@ -85,6 +86,29 @@ def test_the_point_bank_holds_mask_targets_and_the_no_language_baseline_trains(r
     assert not allowed[0].any(), "nothing allowed, no allowed point"
     assert torch.equal(allowed[1], is_object[1] & (bank.segment[0] == 1))
     assert (_fit(rendered_shards, tmp_path / "nolang", use_language=False)).exists()
+
+
+def test_the_category_head_trains_and_stays_out_of_the_export(rendered_shards, tmp_path):
+    from lapp_model.export import export_checkpoint, read_config
+    from lapp_model.module import LacoTrainingModule, image_object_categories
+    from lapp_model.shard_index import load_shard_index
+
+    ckpt = _fit(rendered_shards, tmp_path, category_weight=0.5)
+    module = LacoTrainingModule.load_from_checkpoint(str(ckpt), map_location="cpu", weights_only=False)
+    assert module.category_head is not None
+    export_checkpoint(ckpt, tmp_path / "model", rendered_shards)
+    from safetensors.torch import load_file
+
+    assert not any("category" in key for key in load_file(str(tmp_path / "model" / "model.safetensors")))
+    assert read_config(tmp_path / "model")["network_kind"] == "rgbd"
+    index = load_shard_index(rendered_shards)
+    table = image_object_categories(index)
+    vocabulary = sorted(index.manifest.vocabulary)
+    import json
+
+    first = json.loads(index.scene_json[index.image_scene[0]])["objects"]
+    assert [vocabulary[int(c)] for c in table[0, :len(first)]] == [o["category"] for o in first]
+    assert (table[0, len(first):] == -1).all()
 
 
 def test_an_rgbd_model_refuses_a_colour_only_dataset(tmp_path):

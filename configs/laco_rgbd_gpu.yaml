@@ -1,0 +1,57 @@
+# The RGB-D LACO at the paper's data size (5,000 scenes x 20-30 images; `params_paper.yaml`-style
+# data: `dvc exp run -S sim.train_scenes=5000 -S sim.frames_per_scene=20`), on one GPU. The
+# same model as configs/laco_rgbd_quick.yaml, wider and trained longer; CLIP's text tower
+# (pretrained weights under $LAPP_WEIGHTS_DIR) may replace MiniLM: text_encoder.kind open_clip.
+seed_everything: 0
+trainer:
+  max_steps: 60000
+  val_check_interval: 2000
+  check_val_every_n_epoch: null
+  log_every_n_steps: 50
+  accelerator: gpu
+  devices: 1
+  precision: bf16-mixed
+  enable_model_summary: false
+  default_root_dir: outputs/train/laco_rgbd_gpu
+  logger:
+    class_path: dvclive.lightning.DVCLiveLogger
+    init_args:
+      dir: outputs/train/laco_rgbd_gpu/dvclive
+      save_dvc_exp: false
+      dvcyaml: null
+  callbacks:
+    - class_path: lightning.pytorch.callbacks.TQDMProgressBar
+      init_args:
+        refresh_rate: 25
+    - class_path: lightning.pytorch.callbacks.ModelCheckpoint
+      init_args:
+        dirpath: outputs/train/laco_rgbd_gpu/checkpoints
+        filename: best
+        monitor: val/loss
+        mode: min
+        save_last: true
+model:
+  text_encoder:
+    kind: sentence_transformers
+    trainable: false
+  rgbd_network:
+    d_point: 128
+    neighbours: 16
+    point_layers: 3
+    n_heads: 8
+    head_hidden: [256, 128]
+    use_language: true
+  point_weight: 2.0        # the grounding loss (sim masks, training only) counts twice
+  lr: 1.0e-3
+  lr_min: 1.0e-5
+  weight_decay: 1.0e-4
+  aux_weight: 1.0
+  warmup_steps: 1000
+data:
+  shards: datasets/shards
+  batch_size: 64
+  contexts_per_batch: 128
+  states_per_context: 32
+  num_workers: 4
+  collision_weight: 3.0
+  max_val_samples: 50000
