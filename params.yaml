@@ -19,9 +19,9 @@ preview:
   split: train
 
 train:
-  rgbd_steps: 1500          # configs/laco_rgbd_quick.yaml, the CPU profile's default LACO (RGB-D)
+  rgbd_steps: 1200          # configs/laco_rgbd_quick.yaml, the CPU profile's default LACO (RGB-D)
   rgbd_baseline_steps: 500  # its unconditioned (no-language) baseline, Table 1
-  quick_steps: 1500         # configs/laco_quick.yaml, the RGB-only LACO (Table 4's row)
+  quick_steps: 1000         # configs/laco_quick.yaml, the RGB-only LACO (Table 4's row)
 
 plan_eval:
   seed: 0

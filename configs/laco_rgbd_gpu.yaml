@@ -42,6 +42,7 @@ model:
     head_hidden: [256, 128]
     use_language: true
   point_weight: 2.0        # the grounding loss (sim masks, training only) counts twice
+  category_weight: 0.5     # and each object point's category (training only; not exported)
   lr: 1.0e-3
   lr_min: 1.0e-5
   weight_decay: 1.0e-4

@@ -4,8 +4,8 @@
 # colour (lapp_model.scene_points), so no image tower is trained or needed.
 seed_everything: 0
 trainer:
-  max_steps: 1500
-  val_check_interval: 500
+  max_steps: 1200
+  val_check_interval: 400
   check_val_every_n_epoch: null
   log_every_n_steps: 50
   accelerator: cpu
@@ -40,6 +40,7 @@ model:
     n_heads: 4
     use_language: true
   point_weight: 2.0        # the grounding loss (sim masks, training only) counts twice
+  category_weight: 0.5     # and each object point's category (training only; not exported)
   lr: 2.0e-3
   lr_min: 1.0e-5
   weight_decay: 1.0e-4
