@@ -51,6 +51,7 @@ data:
   batch_size: 64
   contexts_per_batch: 32   # 32 (image, prompt) contexts ...
   states_per_context: 16   # ... x 16 of each context's states (drawn afresh every time)
+  contexts_per_image: 2    # 16 images x 2 prompts: each image's points are encoded once per batch
   num_workers: 0          # batches are indices into the point bank: loader processes would only
                            # take cores from the training step
   collision_weight: 3.0

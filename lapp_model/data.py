@@ -99,6 +99,10 @@ class ContextDataset(Dataset):
     def __len__(self) -> int:
         return len(self.bounds) - 1
 
+    def image_of_context(self) -> np.ndarray:
+        """Each context's image row."""
+        return self.index.sample_image[self.rows[self.bounds[:-1]]]
+
     def __getitem__(self, i: int) -> dict:
         ix = self.index
         rows = self.rows[self.bounds[i]:self.bounds[i + 1]]
@@ -113,6 +117,40 @@ class ContextDataset(Dataset):
         if self.with_pixels:
             item["pixels"] = torch.from_numpy(self.images[image].copy())
         return item
+
+
+class ImageGroupedBatches(torch.utils.data.Sampler):
+    """Batches of ``contexts_per_batch`` contexts, ``per_image`` of them (distinct prompts where
+    the image has enough) from each of ``contexts_per_batch / per_image`` images.
+
+    An epoch visits every image once in a seeded random order (so ``len`` is the number of
+    images / images per batch); each visit draws the image's contexts afresh, so over epochs
+    every context is seen. The order depends only on the seed and the epoch.
+    """
+
+    def __init__(self, image_of_context: np.ndarray, contexts_per_batch: int, per_image: int, seed: int) -> None:
+        if contexts_per_batch % per_image:
+            raise ValueError(f"contexts_per_batch {contexts_per_batch} is not a multiple of contexts_per_image "
+                             f"{per_image}")
+        order = np.argsort(image_of_context, kind="stable")
+        images, starts = np.unique(image_of_context[order], return_index=True)
+        self.contexts_of = np.split(order, starts[1:])
+        self.images_per_batch = contexts_per_batch // per_image
+        self.per_image, self.seed, self.epoch = per_image, seed, 0
+
+    def __len__(self) -> int:
+        return max(len(self.contexts_of) // self.images_per_batch, 1)
+
+    def __iter__(self):
+        rng = np.random.default_rng([self.seed, self.epoch])
+        self.epoch += 1
+        images = rng.permutation(len(self.contexts_of))
+        for b in range(len(self)):
+            batch = []
+            for image in images[b * self.images_per_batch:(b + 1) * self.images_per_batch]:
+                own = self.contexts_of[image]
+                batch.extend(rng.choice(own, self.per_image, replace=len(own) < self.per_image).tolist())
+            yield batch
 
 
 def collate_contexts(items: list[dict]) -> dict:
@@ -202,11 +240,14 @@ class LacoDataModule(L.LightningDataModule):
                  collision_weight: float = 3.0, train_splits: Sequence[str] = ("train",),
                  val_splits: Sequence[str] = ("val",), test_splits: Sequence[str] = ("test",),
                  feature_cache_dir: str | None = None, max_val_samples: int | None = 20000, seed: int = 0,
-                 contexts_per_batch: int | None = None, states_per_context: int | None = None):
+                 contexts_per_batch: int | None = None, states_per_context: int | None = None,
+                 contexts_per_image: int = 1):
         """``contexts_per_batch``: when set, training batches are that many (image, prompt)
         contexts with all of their states (``ContextDataset``; ``context_cached`` networks),
         or a random ``states_per_context`` of them, and ``batch_size`` applies to validation
-        and testing only."""
+        and testing only. ``contexts_per_image`` > 1 fills each batch with that many prompts
+        of each image drawn (``ImageGroupedBatches``): a model that encodes each distinct
+        image of a batch once (the RGB-D network) then does less work per batch."""
         super().__init__()
         self.save_hyperparameters()
         self.index: ShardIndex | None = None
@@ -249,6 +290,11 @@ class LacoDataModule(L.LightningDataModule):
         ds = self._dataset(hp.train_splits)
         if hp.contexts_per_batch:
             contexts = ContextDataset(self.index, ds.rows, ds.with_pixels, hp.states_per_context)
+            if hp.contexts_per_image > 1:
+                batches = ImageGroupedBatches(contexts.image_of_context(), hp.contexts_per_batch,
+                                              hp.contexts_per_image, hp.seed)
+                return DataLoader(contexts, batch_sampler=batches, collate_fn=collate_contexts,
+                                  num_workers=hp.num_workers, persistent_workers=hp.num_workers > 0)
             # a partial last batch is dropped unless it is the only one (tiny datasets)
             return DataLoader(contexts, batch_size=hp.contexts_per_batch, shuffle=True,
                               drop_last=len(contexts) > hp.contexts_per_batch,

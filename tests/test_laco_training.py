@@ -282,3 +282,24 @@ def test_grouped_validation_scores_the_same_samples_as_per_sample_validation(tin
     grouped_q = np.concatenate([b["q"][b["valid"]].numpy() for b in capped.val_dataloader()])
     assert len(flat_q) == len(grouped_q) == 50  # the same capped samples, regrouped
     np.testing.assert_array_equal(np.unique(flat_q, axis=0), np.unique(grouped_q, axis=0))
+
+
+def test_image_grouped_batches_hold_several_prompts_of_each_image(tiny_shards):
+    from lapp_model.data import ContextDataset, ImageGroupedBatches
+    from lapp_model.shard_index import load_shard_index
+
+    index = load_shard_index(tiny_shards)
+    contexts = ContextDataset(index, index.select(["train"]), with_pixels=False)
+    image_of = contexts.image_of_context()
+    sampler = ImageGroupedBatches(image_of, 4, 2, seed=0)
+    epoch = list(sampler)
+    assert len(epoch) == len(sampler) and all(len(b) == 4 for b in epoch)
+    for batch in epoch:
+        images = image_of[batch]
+        assert len(set(images.tolist())) == 2 and all((images == i).sum() == 2 for i in set(images.tolist()))
+    seen = [i for b in epoch for i in set(image_of[b].tolist())]
+    assert len(seen) == len(set(seen)), "an epoch visits each image at most once"
+    assert epoch != list(sampler), "each epoch draws a new order"
+    assert list(ImageGroupedBatches(image_of, 4, 2, seed=0)) == epoch, "and it is seeded"
+    with pytest.raises(ValueError, match="multiple"):
+        ImageGroupedBatches(image_of, 5, 2, seed=0)
