@@ -68,8 +68,8 @@ def test_scene_points_drop_the_arm_and_the_table_and_keep_every_object(rendered)
 def test_scene_points_refuse_frames_an_rgbd_model_cannot_use(rendered):
     episode, colour = rendered[0]
     image = episode.images[0]
-    args = dict(colour=colour, depth_mm=image.depth_mm, camera=image.camera, capture_joints=image.capture_joints,
-                chain=XARM7_CHAIN)
+    args = {"colour": colour, "depth_mm": image.depth_mm, "camera": image.camera, "capture_joints": image.capture_joints,
+                "chain": XARM7_CHAIN}
     with pytest.raises(ScenePointsError, match="depth"):
         scene_points(**{**args, "depth_mm": None})
     with pytest.raises(ScenePointsError, match="pose"):

@@ -82,7 +82,7 @@ def test_the_point_bank_holds_mask_targets_and_the_no_language_baseline_trains(r
     assert torch.equal(bank.xyz, again.xyz), "the second build reads the cache"
     on_objects = (bank.segment >= 1) & (bank.segment < 65535)
     assert on_objects[bank.valid].float().mean() > 0.5
-    labelled, is_object, allowed = bank.targets(torch.tensor([0, 0]), torch.tensor([0, 0b1]))
+    _labelled, is_object, allowed = bank.targets(torch.tensor([0, 0]), torch.tensor([0, 0b1]))
     assert not allowed[0].any(), "nothing allowed, no allowed point"
     assert torch.equal(allowed[1], is_object[1] & (bank.segment[0] == 1))
     assert (_fit(rendered_shards, tmp_path / "nolang", use_language=False)).exists()
