@@ -176,27 +176,32 @@ def collate_contexts(items: list[dict]) -> dict:
     return batch
 
 
+def cached_tensors(path: Path, compute):
+    """``path``'s tensors if it exists, else ``compute()``'s, saved there first.
+
+    Streamed to a temporary name (the values can be large), then renamed into place, so a
+    killed run never leaves a truncated cache that a later run would trust.
+    """
+    if path.exists():
+        return torch.load(path, weights_only=True)
+    value = compute()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = tmp_path(path)
+    try:
+        torch.save(value, tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    return value
+
+
 class FeatureBank:
     """Precomputed tokens for every image and prompt of a ShardIndex (frozen encoders only)."""
 
     def __init__(self, image_tokens: torch.Tensor | None, text_tokens: torch.Tensor | None,
                  text_mask: torch.Tensor | None):
         self.image_tokens, self.text_tokens, self.text_mask = image_tokens, text_tokens, text_mask
-
-    @staticmethod
-    def _cached(path: Path, compute) -> torch.Tensor:
-        if path.exists():
-            return torch.load(path, weights_only=True)
-        value = compute()
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = tmp_path(path)  # streamed to disk (the tokens can be large), then renamed into place
-        try:
-            torch.save(value, tmp)
-            os.replace(tmp, path)
-        except BaseException:
-            tmp.unlink(missing_ok=True)
-            raise
-        return value
 
     @classmethod
     def build(cls, index: ShardIndex, model, cache_dir: Path, batch_size: int = 64) -> "FeatureBank":
@@ -215,7 +220,7 @@ class FeatureBank:
                     out.append(model.image_encoder(model.image_encoder.preprocess(pixels)).half().cpu())
                 return torch.cat(out)
 
-            image_tokens = cls._cached(path, images)
+            image_tokens = cached_tensors(path, images)
         if not model.text_encoder.trainable:
             key = hashlib.sha256("\n".join(index.prompts).encode()).hexdigest()[:20]
             path = cache_dir / model.text_encoder.fingerprint[:20] / f"prompts-{key}.pt"
@@ -228,7 +233,7 @@ class FeatureBank:
                     masks.append(m.cpu())
                 return {"tokens": torch.cat(toks), "mask": torch.cat(masks)}
 
-            cached = cls._cached(path, prompts)
+            cached = cached_tensors(path, prompts)
             text_tokens, text_mask = cached["tokens"], cached["mask"]
         return cls(image_tokens, text_tokens, text_mask)
 

@@ -16,14 +16,13 @@ from __future__ import annotations
 import hashlib
 import json
 import multiprocessing as mp
-import os
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
 import torch
 
-from lapp_data.files import tmp_path
+from lapp_model.data import cached_tensors
 from lapp_model.kinematic_features import KinematicChain
 from lapp_model.rgbd_laco import frame_from_arrays
 from lapp_model.scene_points import RgbdFrame, ScenePointsConfig, ScenePointsError, scene_points
@@ -74,37 +73,10 @@ class PointBank:
     @classmethod
     def build(cls, index: ShardIndex, chain: KinematicChain, config: ScenePointsConfig, cache_dir: Path,
               workers: int = 2) -> "PointBank":
-        global _JOB
         key = hashlib.sha256(("".join(index.image_digest) + json.dumps(asdict(config), sort_keys=True)
                               + json.dumps(asdict(chain), sort_keys=True)).encode()).hexdigest()[:20]
         path = Path(cache_dir) / f"points-{key}.pt"
-        if path.exists():
-            return cls(**torch.load(path, weights_only=True))
-        from tqdm import tqdm
-
-        _JOB = (index, chain, config)
-        n = len(index.image_bytes)
-        try:
-            if workers > 1 and n > 64:
-                with mp.get_context("fork").Pool(workers) as pool:
-                    rows = list(tqdm(pool.imap(_frame_points, range(n), chunksize=16), total=n,
-                                     desc="scene points", unit="image"))
-            else:
-                rows = [_frame_points(i) for i in tqdm(range(n), desc="scene points", unit="image")]
-        finally:
-            _JOB = None
-        xyz, rgb, valid, height, segment = (np.stack(column) for column in zip(*rows))
-        value = {"xyz": torch.from_numpy(xyz), "rgb": torch.from_numpy(rgb), "valid": torch.from_numpy(valid),
-                 "table_height": torch.from_numpy(height.astype(np.float32)), "segment": torch.from_numpy(segment)}
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = tmp_path(path)
-        try:
-            torch.save(value, tmp)
-            os.replace(tmp, path)
-        except BaseException:
-            tmp.unlink(missing_ok=True)
-            raise
-        return cls(**value)
+        return cls(**cached_tensors(path, lambda: _compute(index, chain, config, workers)))
 
     def targets(self, image: torch.Tensor, allowed_mask: torch.Tensor) -> tuple[torch.Tensor, ...]:
         """Per point of each row's image: (labelled, on an object, on an allowed object).
@@ -117,3 +89,24 @@ class PointBank:
         bit = (seg - 1).clamp(min=0, max=62)
         allowed = is_object & (((allowed_mask[:, None] >> bit) & 1) == 1)
         return labelled, is_object, allowed
+
+
+def _compute(index: ShardIndex, chain: KinematicChain, config: ScenePointsConfig, workers: int) -> dict:
+    """Every image's points, in forked workers that inherit the index (``_JOB``)."""
+    global _JOB
+    from tqdm import tqdm
+
+    _JOB = (index, chain, config)
+    n = len(index.image_bytes)
+    try:
+        if workers > 1 and n > 64:
+            with mp.get_context("fork").Pool(workers) as pool:
+                rows = list(tqdm(pool.imap(_frame_points, range(n), chunksize=16), total=n,
+                                 desc="scene points", unit="image"))
+        else:
+            rows = [_frame_points(i) for i in tqdm(range(n), desc="scene points", unit="image")]
+    finally:
+        _JOB = None
+    xyz, rgb, valid, height, segment = (np.stack(column) for column in zip(*rows))
+    return {"xyz": torch.from_numpy(xyz), "rgb": torch.from_numpy(rgb), "valid": torch.from_numpy(valid),
+            "table_height": torch.from_numpy(height.astype(np.float32)), "segment": torch.from_numpy(segment)}

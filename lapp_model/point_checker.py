@@ -47,7 +47,7 @@ from lapp_data.cli import UserInputError
 from lapp_data.point_map import point_map
 from lapp_model.kinematic_features import KinematicChain
 from lapp_model.rgbd_network import XARM7_CHAIN
-from lapp_model.scene_points import RgbdFrame, ScenePointsConfig, _denoised, scene_points
+from lapp_model.scene_points import RgbdFrame, ScenePointsConfig, denoised_depth, scene_points
 
 __all__ = [
     "XARM7_PRIMITIVES",
@@ -235,7 +235,7 @@ class PointChecker:
                                     "the mask must be aligned to the depth (same size)")
         table_height = scene_points(frame.colour, frame.depth_mm, frame.camera, frame.capture_joints,
                                     self.config.chain, self.config.points).table_height
-        xyz, valid = point_map(_denoised(np.asarray(frame.depth_mm), self.config.points.median_size),
+        xyz, valid = point_map(denoised_depth(np.asarray(frame.depth_mm), self.config.points.median_size),
                                frame.camera)
         label = segmentation.astype(np.int64)
         keep = valid & (label >= 1) & (label != ROBOT_MASK_VALUE)

@@ -142,7 +142,7 @@ def _plane_height(z: np.ndarray, weight: np.ndarray, tolerance: float) -> float:
     return float(np.average(z[near], weights=weight[near])) if near.any() else float(centre)
 
 
-def _denoised(depth_mm: np.ndarray, size: int) -> np.ndarray:
+def denoised_depth(depth_mm: np.ndarray, size: int) -> np.ndarray:
     """A ``size`` x ``size`` median of the depth, holes kept as holes.
 
     Stereo noise is independent from pixel to pixel, and a median keeps the edges between an
@@ -183,7 +183,7 @@ def scene_points(colour: np.ndarray, depth_mm: np.ndarray | None, camera: Camera
     if colour.shape[:2] != np.shape(depth_mm):
         raise ScenePointsError(f"depth image is {np.shape(depth_mm)}, the colour image {colour.shape[:2]}: "
                                "depth must be aligned to colour (same size)")
-    points, valid = point_map(_denoised(np.asarray(depth_mm), config.median_size), camera)
+    points, valid = point_map(denoised_depth(np.asarray(depth_mm), config.median_size), camera)
     xyz = points.reshape(-1, 3)
     keep = valid.reshape(-1)
     lo, hi = np.asarray(config.workspace_min), np.asarray(config.workspace_max)
