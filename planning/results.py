@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from lapp_data.files import write_bytes_atomic, write_text_atomic
+from lapp_data.splits import RENDER_SPLITS
 from planning.journal import Journal, json_default
 from planning.run_config import RunConfig, config_dict
 
@@ -58,6 +59,11 @@ def summarise(rows: list[dict], task: str, planner: str, collision: str) -> dict
     ``accepted_through_target_rate``: the share of plans that the planner accepted (``planner_solved``)
     although their dense path penetrates the target; going around or reporting failure does not count.
     In ``reach_1lang_wrong`` the target is the forbidden blocking object: the wrong-prompt control.
+
+    ``success_by_render_split``: successes and problems per render split of the problems' scenes
+    (a dataset's test scenes mix seen instances, unseen instances and held-out classes, and a LACO
+    that cannot ground a held-out class's name fails there alone); a problem that never got a
+    scene (a generation error) counts in the totals only.
     """
     n = len(rows)
     ok = sum(r["success"] for r in rows)
@@ -82,7 +88,19 @@ def summarise(rows: list[dict], task: str, planner: str, collision: str) -> dict
                 p90_plan_time=float(np.percentile(times, 90)) if len(times) else float("nan"),
                 max_plan_time=float(times.max()) if len(times) else float("nan"),
                 median_condition_time=float(np.median(conditioning)) if len(conditioning) else float("nan"),
+                success_by_render_split=success_by_render_split(rows),
                 failures=reasons, paper_laco_trajopt=PAPER_SUCCESS.get(task))
+
+
+def success_by_render_split(rows: list[dict]) -> dict[str, dict[str, int]]:
+    """``{render split: {"successes": k, "problems": n}}`` over the rows that have a scene, in
+    ``RENDER_SPLITS`` order."""
+    counts: dict[str, dict[str, int]] = {}
+    for split in RENDER_SPLITS:
+        mine = [r for r in rows if r["render_split"] == split]
+        if mine:
+            counts[split] = dict(successes=int(sum(r["success"] for r in mine)), problems=len(mine))
+    return counts
 
 
 def _finite_times(values: list) -> np.ndarray:
@@ -93,12 +111,14 @@ def _finite_times(values: list) -> np.ndarray:
 def success_table(summaries: list[dict]) -> str:
     """Success beside the two controls: plans that violate the prompt, and (the wrong-prompt control's
     number) plans accepted through the target."""
-    lines = ["| task | planner | collision | success | rate | violations | accepted through target | "
-             "median plan time (s) | p90 (s) | paper (LACO, TrajOpt) |",
-             "|---|---|---|---|---|---|---|---|---|---|"]
+    lines = [("| task | planner | collision | success | rate | by render split | violations | "
+              "accepted through target | median plan time (s) | p90 (s) | paper (LACO, TrajOpt) |"),
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
     for s in summaries:
+        by_split = ", ".join(f"{split} {c['successes']}/{c['problems']}" for split, c in
+                             s["success_by_render_split"].items()) or "-"
         lines.append(f"| {s['task']} | {s['planner']} | {s['collision']} | {s['successes']}/{s['problems']} | "
-                     f"{s['success_rate']:.0%} | {s['violations']}/{s['plans']} ({s['violation_rate']:.0%}) | "
+                     f"{s['success_rate']:.0%} | {by_split} | {s['violations']}/{s['plans']} ({s['violation_rate']:.0%}) | "
                      f"{s['accepted_through_target']}/{s['plans']} ({s['accepted_through_target_rate']:.0%}) | "
                      f"{s['median_plan_time']:.3f} | {s['p90_plan_time']:.3f} | {s['paper_laco_trajopt'] or '-'} |")
     return "\n".join(lines) + "\n"

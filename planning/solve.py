@@ -101,7 +101,8 @@ def failed_row(task: str, planner: str, kind: str, problem_id: str, seed: int, r
     nan = float("nan")
     return dict(
         problem_id=problem_id, task=task, planner=planner, collision=kind, seed=seed,
-        scene_id=problem.scene_id if problem else "", prompt=problem.prompt if problem else "",
+        scene_id=problem.scene_id if problem else "", render_split=problem.scene.render_split if problem else "",
+        prompt=problem.prompt if problem else "",
         allowed=list(problem.allowed) if problem else [], target=problem.target if problem else -1,
         n_objects=len(problem.scene.objects) if problem else 0, success=False, reason=reason, status=status,
         violation=False, through_target=False, planner_solved=False, plan_time=nan, condition_time=nan,
@@ -218,7 +219,8 @@ def _plan_one(problem: Problem, planner_name: str, kind: str, cfg: RunConfig, ro
     push = verdict.push or {}
     return dict(
         problem_id=problem.problem_id, task=problem.task, planner=planner_name, collision=kind,
-        seed=problem.seed, scene_id=problem.scene_id, prompt=problem.prompt, allowed=list(problem.allowed),
+        seed=problem.seed, scene_id=problem.scene_id, render_split=spec.render_split, prompt=problem.prompt,
+        allowed=list(problem.allowed),
         target=problem.target, n_objects=len(spec.objects), success=bool(verdict.success),
         reason=verdict.reason, status=result.status, violation=bool(verdict.violation),
         through_target=bool(verdict.through_target), planner_solved=bool(result.solved),

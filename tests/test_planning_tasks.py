@@ -99,6 +99,18 @@ def test_summary_reports_violations_and_plans_accepted_through_the_target():
     assert "| 2/3 (67%) | 1/3 (33%) |" in table and table.rstrip().endswith("| - |")
 
 
+def test_summary_splits_success_by_the_render_split_of_the_scenes():
+    rows = [_row(render_split="unseen_class", n_waypoints=10), _row(render_split="train", success=True),
+            _row(render_split="unseen_class", success=True), _row(render_split="train", success=True),
+            _row(render_split="")]  # a generation error: no scene
+    s = summarise(rows, "push_1lang", "trajopt", "laco")
+    assert s["success_by_render_split"] == {"train": {"successes": 2, "problems": 2},
+                                            "unseen_class": {"successes": 1, "problems": 2}}
+    assert list(s["success_by_render_split"]) == ["train", "unseen_class"], "in RENDER_SPLITS order"
+    assert (s["successes"], s["problems"]) == (3, 5)
+    assert "| train 2/2, unseen_class 1/2 |" in success_table([s])
+
+
 def test_push_success_needs_the_physics_push():
     p = ProblemGenerator("push_1lang", seed=0).problem(0)
     with GroundTruthCollision(p.scene, p.prompt, allowed=p.allowed) as gt:
@@ -137,6 +149,9 @@ def test_run_cli_ground_truth_succeeds_and_writes_verified_recordings(task, tmp_
     summary = json.loads((out / "summary.json").read_text())
     assert summary["success_rate"] == 1.0 and summary["paper_laco_trajopt"] == PAPER_SUCCESS.get(task)
     assert summary["violation_rate"] == 0.0 and all(not r["violation"] for r in rows)
+    # sampled scenes are drawn from the held-out classes: every row says so
+    assert all(r["render_split"] == "unseen_class" for r in rows)
+    assert summary["success_by_render_split"] == {"unseen_class": {"successes": 2, "problems": 2}}
     assert "| " + task in (out / "success_table.md").read_text()
     assert json.loads((out / "config.json").read_text())["run"]["trajopt"]["mu0"] == 2.0
     rrds = sorted(out.glob("*.rrd"))
