@@ -66,24 +66,30 @@ stages:
     - outputs/validation.json:
         cache: false
 
+  # The baselines validate once, at their last step (the checkpoint export reads), whatever
+  # their step budget in params.yaml; the main model validates as its config says.
   train:
     foreach:
       laco_rgbd_quick:
-        configs: -c configs/laco_rgbd_quick.yaml
+        args: -c configs/laco_rgbd_quick.yaml
         steps: ${train.rgbd_steps}
         loader_workers: 0
       laco_rgbd_nolang:
-        configs: -c configs/laco_rgbd_quick.yaml -c configs/laco_rgbd_nolang.yaml
+        args: -c configs/laco_rgbd_quick.yaml -c configs/laco_rgbd_nolang.yaml --trainer.val_check_interval ${train.rgbd_baseline_steps}
         steps: ${train.rgbd_baseline_steps}
         loader_workers: 0
+      laco_blind:
+        args: -c configs/laco_quick.yaml -c configs/laco_blind.yaml --trainer.val_check_interval ${train.blind_steps}
+        steps: ${train.blind_steps}
+        loader_workers: 0
       laco_quick:
-        configs: -c configs/laco_quick.yaml
+        args: -c configs/laco_quick.yaml --trainer.val_check_interval ${train.quick_steps}
         steps: ${train.quick_steps}
         loader_workers: ${workers}
     do:
       cmd: >-
         rm -rf outputs/train/${key} &&
-        python -m lapp_model fit ${item.configs} --trainer.max_steps ${item.steps}
+        python -m lapp_model fit ${item.args} --trainer.max_steps ${item.steps}
         --data.num_workers ${item.loader_workers} --seed_everything ${seed}
       deps:
       - lapp_model
@@ -104,7 +110,7 @@ stages:
           cache: false
 
   export:
-    foreach: [laco_rgbd_quick, laco_rgbd_nolang, laco_quick]
+    foreach: [laco_rgbd_quick, laco_rgbd_nolang, laco_blind, laco_quick]
     do:
       cmd: python -m lapp_model export --ckpt 
         outputs/train/${item}/checkpoints/best.ckpt --out models/${item} 
@@ -118,12 +124,13 @@ stages:
   evaluate:
     cmd: >-
       python -m lapp_model.evaluate --model models/laco_rgbd_quick --baseline models/laco_rgbd_nolang
-      --rgb-only models/laco_quick --point-checker
+      --blind models/laco_blind --rgb-only models/laco_quick --point-checker
       --shards datasets/shards --out outputs/eval
     deps:
     - lapp_model
     - models/laco_rgbd_quick
     - models/laco_rgbd_nolang
+    - models/laco_blind
     - models/laco_quick
     - datasets/shards
     outs:

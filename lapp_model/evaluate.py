@@ -1,21 +1,23 @@
 """Evaluate exported LACO models on a dataset's test splits, in the paper's table form.
 
     python -m lapp_model.evaluate --model models/laco_quick --shards datasets/shards --out outputs/eval \\
-        [--baseline models/laco_nolang] [--rgb-only models/laco_quick_rgb] \\
+        [--baseline models/laco_nolang] [--blind models/laco_blind] [--rgb-only models/laco_quick_rgb] \\
         [--ablation "from-scratch text=models/laco_scratch"] [--point-checker]
 
 Writes ``metrics.json``, ``summary.json`` (the ``--model``'s headline numbers) and ``tables.md``:
 
 1. accuracy per number of conditioned objects (paper Table 1), with a ground-truth row
    (the labels scored against themselves, computed), the unconditioned baseline (the same
-   network trained without language: it can only say "collides or not") and the point-cloud
+   network trained without language: it can only say "collides or not"), the blind network
+   (``--blind``: a network trained on the same data that reads the prompt and the state but
+   no scene, ``configs/laco_blind.yaml``: what the prompt and the arm alone predict) and the point-cloud
    checker (``lapp_model.point_checker``: the arm's primitives against the frame's depth
    points, the simulator's mask deciding which points the prompt allows; an oracle for
    grounding, so the gap to it is what grounding costs);
 2. language generalisation: default / synonym / description / colour (Table 2);
 3. unseen objects: seen class & instance / unseen instance / unseen class (Table 3);
 4. backbones, accuracy per number of conditioned objects (Table 4): every model given but
-   the baseline, ``--rgb-only`` as "RGB-only LACO (today's quick profile)"; rows that need
+   the two baselines, ``--rgb-only`` as "RGB-only LACO (today's quick profile)"; rows that need
    pretrained CLIP weights, which cannot be downloaded here, are listed as not run, with the
    reason.
 
@@ -32,7 +34,7 @@ error otherwise).
 
 A model directory given twice (``dvc.yaml`` gives ``models/laco_quick`` as ``--model`` and
 again as the "pretrained text (MiniLM)" ablation) is evaluated once and shown once, under its
-first name (``--model``, ``--baseline``, ``--rgb-only``, then the ablations in order), with a
+first name (``--model``, ``--baseline``, ``--blind``, ``--rgb-only``, then the ablations in order), with a
 note naming the other.
 
 Every model is loaded before the dataset is read, so a wrong ``--model`` is reported at once;
@@ -77,6 +79,9 @@ Table 4 (``tab:model_ablation``: LACO, Finetuning, From scratch; its multi-view 
 counterpart here). Its LACO row prints 77.2 where Table 1 prints 77.18."""
 CLIP_ROWS = ("CLIP ViT-B/16 image + CLIP text, frozen (paper)", "CLIP ViT-B/16 image + CLIP text, fine-tuned")
 BASELINE_ROW = "unconditioned baseline"
+BLIND_ROW = "blind network (no image)"
+BASELINES = (BASELINE_ROW, BLIND_ROW)
+"""Table 1's learned baselines: scored like a model, shown in Table 1 only (not a backbone of Table 4)."""
 RGB_ONLY_ROW = "RGB-only LACO (today's quick profile)"
 POINT_CHECKER_ROW = "point-cloud checker (oracle masks)"
 
@@ -84,44 +89,84 @@ FrameSource = Callable[[int], tuple[RgbdFrame, np.ndarray]]
 """Image row -> (the frame, its segmentation mask): what the point-cloud checker reads."""
 
 
+class SharedInputs:
+    """What the models of one evaluation share, computed once for all of them.
+
+    - A frozen text encoder's tokens of each prompt, for every model with that encoder (by
+      fingerprint: the three models of ``dvc.yaml`` all read frozen MiniLM, ~20 ms a prompt,
+      1,037 prompts on the default test splits). A trainable encoder's tokens are its model's own.
+    - Each image's scene points (the RGB-D front end, :mod:`lapp_model.scene_points`), once per
+      front-end config for every RGB-D model with it: a :class:`lapp_model.point_bank.PointBank`
+      of the test images, built in ``workers`` processes and kept in the data cache as training
+      keeps its own (``LAPP_CACHE_DIR``), so a rerun reads it back.
+
+    Each prompt is still encoded alone and each frame's points are the front end's own, so the
+    predictions are the ones that conditioning one (image, prompt) at a time gives.
+    """
+
+    def __init__(self, index: ShardIndex, cache: Path | None = None, workers: int = 2) -> None:
+        self.index, self.cache, self.workers = index, cache, workers
+        self._tokens: dict[tuple, tuple[torch.Tensor, torch.Tensor]] = {}
+        self._banks: dict[str, object] = {}
+
+    def prompt_tokens(self, model, prompt: int) -> tuple[torch.Tensor, torch.Tensor]:
+        encoder = model.text_encoder
+        key = (encoder.fingerprint if not encoder.trainable else id(model), prompt)
+        if key not in self._tokens:
+            tokens, mask = encoder([self.index.prompts[prompt]])
+            self._tokens[key] = (tokens[0], mask[0])
+        return self._tokens[key]
+
+    def points(self, model):
+        """The test images' points through an RGB-D ``model``'s front end."""
+        import json
+        from dataclasses import asdict
+
+        from lapp_data.cache import cache_dir
+        from lapp_model.point_bank import PointBank
+
+        net = model.config.network
+        key = json.dumps([asdict(net.kinematics), asdict(net.points)], sort_keys=True)
+        if key not in self._banks:
+            root = self.cache if self.cache is not None else cache_dir("features") / "points"
+            self._banks[key] = PointBank.build(self.index, net.kinematics, net.points, root, workers=self.workers)
+        return self._banks[key]
+
+
 class _Conditioner:
     """Conditions a model on (image, prompt) pairs visited in image order.
 
-    One image's encoding (an RGB model's image tokens, an RGB-D model's frame and points) is
-    kept while its prompts are visited; prompt tokens are kept for the whole run.
+    An RGB model's image tokens are kept while its image's prompts are visited; prompt tokens and
+    an RGB-D model's points come from the evaluation's :class:`SharedInputs`.
     """
 
-    def __init__(self, model, index: ShardIndex) -> None:
-        self.model, self.index = model, index
+    def __init__(self, model, shared: SharedInputs) -> None:
+        self.model, self.shared, self.index = model, shared, shared.index
         self.rgbd = getattr(model, "kind", "rgb") == "rgbd"
+        self.points = shared.points(model) if self.rgbd else None
         self._image: int | None = None
         self._encoded = None
-        self._text: dict[int, tuple[torch.Tensor, torch.Tensor]] = {}
 
     def _encode_image(self, image: int):
-        if self.rgbd:
-            from lapp_model.point_bank import index_frame
-
-            frame = index_frame(self.index, image)
-            return frame, self.model.frame_points(frame)
         encoder = self.model.image_encoder
         return encoder(encoder.preprocess(decode_image(self.index.image_bytes[image])))[0]
 
     def __call__(self, image: int, prompt: int):
+        if self.rgbd:  # RgbdLacoModel.condition, with the shared points and tokens
+            bank, net = self.points, self.model.network
+            tokens, mask = self.shared.prompt_tokens(self.model, prompt) if net.cfg.use_language else (None, None)
+            return net.condition(bank.xyz[image], bank.rgb[image], bank.valid[image], float(bank.table_height[image]),
+                                 tokens, mask)
         if image != self._image:
             self._image, self._encoded = image, self._encode_image(image)
-        if self.rgbd:
-            frame, points = self._encoded
-            return self.model.condition(frame, self.index.prompts[prompt], points=points)
-        if prompt not in self._text:
-            tokens, mask = self.model.text_encoder([self.index.prompts[prompt]])
-            self._text[prompt] = (tokens[0], mask[0])
-        return self.model.network.condition(self._encoded, *self._text[prompt])
+        return self.model.network.condition(self._encoded, *self.shared.prompt_tokens(self.model, prompt))
 
 
 @torch.no_grad()
-def predict(model, index: ShardIndex, rows: np.ndarray, batch_states: int = 4096) -> np.ndarray:
-    """P(forbidden collision) for the given sample rows."""
+def predict(model, index: ShardIndex, rows: np.ndarray, batch_states: int = 4096,
+            shared: SharedInputs | None = None) -> np.ndarray:
+    """P(forbidden collision) for the given sample rows (``shared``: what other models of the same
+    evaluation have already computed)."""
     from tqdm import tqdm
 
     model.eval()
@@ -129,7 +174,7 @@ def predict(model, index: ShardIndex, rows: np.ndarray, batch_states: int = 4096
     keys = np.stack([index.sample_image[rows], index.sample_prompt[rows]], axis=1)
     order = np.lexsort((keys[:, 1], keys[:, 0]))
     groups = np.split(order, np.flatnonzero(np.any(np.diff(keys[order], axis=0) != 0, axis=1)) + 1)
-    condition = _Conditioner(model, index)
+    condition = _Conditioner(model, shared if shared is not None else SharedInputs(index))
     for group in tqdm(groups, desc="evaluate", unit="group", leave=False):
         predictor = condition(*(int(v) for v in keys[group[0]]))
         q = index.joints[index.sample_state[rows[group]]]
@@ -193,9 +238,9 @@ def scores(index: ShardIndex, rows: np.ndarray, probs: np.ndarray) -> dict:
     }
 
 
-def evaluate_model(model, index: ShardIndex) -> dict:
+def evaluate_model(model, index: ShardIndex, shared: SharedInputs | None = None) -> dict:
     rows = index.select(SIM_TEST_SPLITS)
-    return scores(index, rows, predict(model, index, rows))
+    return scores(index, rows, predict(model, index, rows, shared=shared))
 
 
 def point_checker_predict(checker, index: ShardIndex, rows: np.ndarray, frames: FrameSource) -> np.ndarray:
@@ -256,7 +301,7 @@ def ground_truth(index: ShardIndex) -> dict:
 
 
 def models_to_evaluate(args: argparse.Namespace) -> tuple[dict[str, Path], dict[str, list[str]]]:
-    """Row name -> exported model directory (from --model, --baseline, --rgb-only and
+    """Row name -> exported model directory (from --model, --baseline, --blind, --rgb-only and
     --ablation NAME=DIR), and for each row the other names its directory was given under.
 
     A directory given twice is one model: it keeps its first name (in the order above) and
@@ -265,6 +310,8 @@ def models_to_evaluate(args: argparse.Namespace) -> tuple[dict[str, Path], dict[
     given = [("LACO", args.model)]
     if args.baseline:
         given.append((BASELINE_ROW, args.baseline))
+    if args.blind:
+        given.append((BLIND_ROW, args.blind))
     if args.rgb_only:
         given.append((RGB_ONLY_ROW, args.rgb_only))
     for item in args.ablation:
@@ -307,6 +354,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--shards", type=Path, required=True)
     parser.add_argument("--out", type=Path, required=True)
     parser.add_argument("--baseline", type=Path, help="the same network trained without language")
+    parser.add_argument("--blind", type=Path, metavar="DIR",
+                        help=f"a network trained on the same data without the scene (configs/laco_blind.yaml), "
+                             f"Table 1's {BLIND_ROW!r} row")
     parser.add_argument("--rgb-only", type=Path, metavar="DIR",
                         help=f"an RGB-only LACO (the quick profile before RGB-D), Table 4's {RGB_ONLY_ROW!r} row")
     parser.add_argument("--ablation", action="append", default=[], metavar="NAME=DIR",
@@ -330,9 +380,10 @@ def main(argv: list[str] | None = None) -> int:
         if why:
             raise UserInputError(f"{models[name]} ({name}) is an RGB-D model, but in {args.shards} {why}")
     results = {}
+    shared = SharedInputs(index)
     for name, path in models.items():
         log.info("evaluating %s (%s)", name, path)
-        results[name] = evaluate_model(loaded[name], index)
+        results[name] = evaluate_model(loaded[name], index, shared)
     checker_missing = missing_geometry(index, masks=True)
     if checker_missing and args.point_checker:
         raise UserInputError(f"--point-checker: in {args.shards} {checker_missing}")
@@ -346,7 +397,9 @@ def main(argv: list[str] | None = None) -> int:
     t1 = {"ground truth": (gt["by_n_conditioned"], ("accuracy",))}
     t1.update({name: (results[name]["by_n_conditioned"], tuple(k for k, _ in METRIC_LABELS))
                for name in ("LACO", BASELINE_ROW) if name in results})
-    with_checker = {name: r for name, r in results.items() if name != BASELINE_ROW}
+    if BLIND_ROW in results:
+        t1[BLIND_ROW] = (results[BLIND_ROW]["by_n_conditioned"], ("accuracy", "balanced_accuracy"))
+    with_checker = {name: r for name, r in results.items() if name not in BASELINES}
     if not checker_missing:
         t1[POINT_CHECKER_ROW] = (checker["by_n_conditioned"], ("accuracy", "balanced_accuracy"))
         with_checker[POINT_CHECKER_ROW] = checker
@@ -355,7 +408,7 @@ def main(argv: list[str] | None = None) -> int:
                      "seen class, unseen instance": r["by_split"].get("test_unseen_instance", {}),
                      "unseen class": r["by_split"].get("test_unseen_class", {})} for name, r in with_checker.items()}
     backbone = {f"{name}: {_backbone(read_config(models[name]))}": (results[name]["by_n_conditioned"], ("accuracy",))
-                for name in results if name != BASELINE_ROW}
+                for name in results if name not in BASELINES}
     clip_note = ("not run here: needs the pretrained CLIP ViT-B/16 weights, which cannot be downloaded on this "
                  "machine (see lapp_model.backbones: put open_clip_model.safetensors under $LAPP_WEIGHTS_DIR)")
     notes = [f"`{other}` is the same model as `{name}` (`{models[name]}`): evaluated once, shown as {name}."

@@ -68,6 +68,10 @@ class LacoNetworkConfig:
     to the state token the context's image features read at the link points' pixels
     through the known camera (:mod:`lapp_model.link_pixels`; not in the paper).
     ``use_language=False`` is the unconditioned baseline: no text tokens at all.
+    ``use_image=False`` is the blind baseline: the image tokens are never read, one learned
+    token (the image type embedding) stands in for them, so the network sees the prompt and
+    the state only (Table 1's "blind network"; ``benchmarks/laco_ceiling.py`` zeroes the
+    tokens instead, which is the same function up to a constant the network learns away).
     ``readout="mean"`` feeds the heads the mean of the output tokens (the paper);
     ``"state"`` feeds them the state token's output alone. With ``context_cached``
     attention the context outputs do not depend on ``q``, so in the mean the state's
@@ -90,6 +94,7 @@ class LacoNetworkConfig:
     kinematics: KinematicChain | None = None
     link_pixels: LinkPixelConfig | None = None
     use_language: bool = True
+    use_image: bool = True
     state_dim: int = 7
 
     def __post_init__(self) -> None:
@@ -113,6 +118,9 @@ class LacoNetworkConfig:
                              "chain) and `kinematics` is only used with state_features='kinematic'")
         if isinstance(self.link_pixels, dict):
             object.__setattr__(self, "link_pixels", LinkPixelConfig(**self.link_pixels))
+        if self.link_pixels is not None and not self.use_image:
+            raise ValueError("LacoNetworkConfig.link_pixels reads the image's features; a blind network "
+                             "(use_image=False) has none")
         if self.link_pixels is not None and (self.state_features != "kinematic" or self.attention != "context_cached"):
             raise ValueError("LacoNetworkConfig.link_pixels needs state_features='kinematic' (the link points) and "
                              "attention='context_cached' (it reads the context's final image outputs)")
@@ -212,7 +220,7 @@ class LacoNetwork(nn.Module):
     def __init__(self, cfg: LacoNetworkConfig | None = None) -> None:
         super().__init__()
         self.cfg = cfg = cfg or LacoNetworkConfig()
-        self.image_proj = nn.Linear(cfg.image_token_dim, cfg.d_model)
+        self.image_proj = nn.Linear(cfg.image_token_dim, cfg.d_model) if cfg.use_image else None
         self.text_proj = nn.Linear(cfg.text_token_dim, cfg.d_model) if cfg.use_language else None
         self.type_embed = nn.Parameter(torch.randn(3 if cfg.use_language else 2, cfg.d_model) * 0.02)
         self.state_encoder = StateEncoder(cfg)
@@ -226,11 +234,11 @@ class LacoNetwork(nn.Module):
 
     @property
     def _dtype(self) -> torch.dtype:
-        return self.image_proj.weight.dtype
+        return self.type_embed.dtype
 
     @property
     def _device(self) -> torch.device:
-        return self.image_proj.weight.device
+        return self.type_embed.device
 
     def _check_tokens(self, image_tokens: torch.Tensor, text_tokens: torch.Tensor | None,
                       text_mask: torch.Tensor | None, where: str) -> tuple[torch.Tensor | None, torch.Tensor | None]:
@@ -262,7 +270,10 @@ class LacoNetwork(nn.Module):
         """Projected, type-embedded context ``(B, Tc, d)`` and its key-validity ``(B, Tc)``
         (``None`` = all valid). Text columns past the batch's last real token are trimmed:
         masked keys that no output averages are exact no-ops."""
-        x = self.image_proj(image_tokens.to(self._dtype)) + self.type_embed[self.IMAGE]
+        if self.image_proj is None:  # blind: one learned token in place of the image, whatever it shows
+            x = self.type_embed[self.IMAGE].expand(image_tokens.shape[0], 1, -1)
+        else:
+            x = self.image_proj(image_tokens.to(self._dtype)) + self.type_embed[self.IMAGE]
         if text_tokens is None or text_mask is None:
             return x, None
         cols = torch.nonzero(text_mask.any(0)).flatten()

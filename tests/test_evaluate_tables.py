@@ -50,8 +50,8 @@ def test_the_docs_quote_table_1_as_the_paper_prints_it():
     assert "82.9 / 78.9 / 77.18 / 82.6 / 72.2" in (root / "docs/ARCHITECTURE.md").read_text()
 
 
-def _args(model, baseline=None, rgb_only=None, ablation=()):
-    return argparse.Namespace(model=Path(model), baseline=baseline and Path(baseline),
+def _args(model, baseline=None, rgb_only=None, ablation=(), blind=None):
+    return argparse.Namespace(model=Path(model), baseline=baseline and Path(baseline), blind=blind and Path(blind),
                               rgb_only=rgb_only and Path(rgb_only), ablation=list(ablation))
 
 
