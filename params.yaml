@@ -20,12 +20,13 @@ preview:
 
 train:
   rgbd_steps: 1200          # configs/laco_rgbd_quick.yaml, the CPU profile's default LACO (RGB-D)
-  rgbd_baseline_steps: 250  # its unconditioned (no-language) baseline, Table 1
+  rgbd_baseline_steps: 500  # its unconditioned (no-language) baseline, Table 1
   blind_steps: 400          # configs/laco_blind.yaml, the blind network (no scene), Table 1
   quick_steps: 500          # configs/laco_quick.yaml, the RGB-only LACO (Table 4's row)
-  # The baselines' budgets are what their Table 1 numbers stop moving at (measured: the
-  # no-language baseline at 250 and 500 steps, the RGB-only LACO at 500 and 1000, which scores
-  # what the blind network scores either way); fewer steps would flatter LACO.
+  # A baseline trained too briefly flatters LACO. Measured on the val split: the no-language
+  # baseline at 250 steps loses 1.1 points at n=0 (where language changes nothing) and 11-14
+  # points of balanced accuracy at n>=2 against 500, so it keeps 500; the RGB-only LACO scores
+  # what the blind network scores at 500 steps as at 1000.
 
 plan_eval:
   seed: 0
