@@ -23,10 +23,9 @@ train:
   rgbd_baseline_steps: 500  # its unconditioned (no-language) baseline, Table 1
   blind_steps: 400          # configs/laco_blind.yaml, the blind network (no scene), Table 1
   quick_steps: 500          # configs/laco_quick.yaml, the RGB-only LACO (Table 4's row)
-  # A baseline trained too briefly flatters LACO. Measured on the val split: the no-language
-  # baseline at 250 steps loses 1.1 points at n=0 (where language changes nothing) and 11-14
-  # points of balanced accuracy at n>=2 against 500, so it keeps 500; the RGB-only LACO scores
-  # what the blind network scores at 500 steps as at 1000.
+  # A baseline trained too briefly flatters LACO, so the no-language baseline keeps 500 steps;
+  # the RGB-only LACO scores on the val split what the blind network scores, at 500 steps as at
+  # 1000 (within 0.6 points at every n).
 
 plan_eval:
   seed: 0
