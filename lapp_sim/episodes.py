@@ -17,11 +17,13 @@ import numpy as np
 
 from lapp_data.episode import Episode, EpisodeWriter
 from lapp_data.scene import SceneSpec
+from lapp_data.specs import to_dict
 from lapp_data.splits import SimRenderSplit
 from lapp_sim.depth_noise import DepthNoiseConfig, apply_depth_noise
 from lapp_sim.joint_states import ConfigurationSamplerConfig, sample_configurations
 from lapp_sim.render import episode_segmentation, render
-from lapp_sim.scene_sampler import SamplerConfig, SceneSampler, sample_camera, sample_lighting
+from lapp_sim.rig import CameraPerturbationConfig, RigConfig
+from lapp_sim.scene_sampler import SamplerConfig, SceneSampler, sample_lighting
 from lapp_sim.world import World
 
 SPLIT_OBJECTS: dict[SimRenderSplit, dict] = {
@@ -39,7 +41,8 @@ sim-to-real scenes)."""
 class EpisodeConfig:
     split: SimRenderSplit = "train"
     frames_per_scene: int = 1
-    """Images per scene; frames after the first get a fresh camera jitter and light."""
+    """Images per scene; frames after the first get a fresh camera (jitter, or with a rig a fresh
+    perturbation of its calibration) and light."""
     image_format: Literal["png", "jpeg"] = "png"
     scene_entities: bool = True
     """Also write ``/scene/entities`` so the 3-D scene opens in Foxglove."""
@@ -48,14 +51,33 @@ class EpisodeConfig:
     depth_noise: DepthNoiseConfig = field(default_factory=DepthNoiseConfig)
     """How the stored depth departs from the renderer's exact depth (D435-like by default;
     ``DepthNoiseConfig.none()`` for perfect depth)."""
+    rig: RigConfig | None = None
+    """A real set-up (``sim_render --rig FILE``, twin split only): its table, calibrated camera and
+    objects replace the sampler's (``SceneSampler``); None renders the split as without rigs."""
+    camera_perturbation: CameraPerturbationConfig = field(default_factory=CameraPerturbationConfig)
+    """How far each frame's camera departs from the rig's calibration (with a rig only)."""
 
     def __post_init__(self) -> None:
         # an episode without an image cannot be written; refuse the config before any scene is rendered
         if isinstance(self.frames_per_scene, bool) or self.frames_per_scene < 1:
             raise ValueError(f"{type(self).__name__}.frames_per_scene: must be >= 1, got {self.frames_per_scene}")
+        if self.rig is not None and self.split != "twin":
+            raise ValueError(f"{type(self).__name__}.rig: a rig renders the twin split only, got split {self.split!r}")
 
     def sampler_config(self) -> SamplerConfig:
         return replace(self.sampler, split_name=self.split, **SPLIT_OBJECTS[self.split])
+
+    def scene_sampler(self) -> SceneSampler:
+        return SceneSampler(self.sampler_config(), rig=self.rig, perturbation=self.camera_perturbation)
+
+    def record(self) -> dict:
+        """The config as plain data, for its hash and the run summary. Without a rig the rig's fields
+        are left out, so that a config hashes as it did before rigs existed and the episodes of
+        every rig-less run (their producer's ``config_hash``) stay byte for byte what they were."""
+        data = to_dict(self)
+        if self.rig is None:
+            del data["rig"], data["camera_perturbation"]
+        return data
 
 
 @dataclass
@@ -134,7 +156,7 @@ def make_episode(index: int, seed: int, config: EpisodeConfig, path: Path, produ
         seconds[name] = seconds.get(name, 0.0) + now - tick
         tick = now
 
-    sampler = sampler or SceneSampler(config.sampler_config())
+    sampler = sampler or config.scene_sampler()
     spec = sampler.sample(scene_seed(seed, config.split, index))
     rng = np.random.default_rng([spec.seed, 1])
     noise_rng = np.random.default_rng([spec.seed, DEPTH_NOISE_STREAM])
@@ -144,7 +166,7 @@ def make_episode(index: int, seed: int, config: EpisodeConfig, path: Path, produ
         lap("build_world")
         frames = []
         for frame in range(config.frames_per_scene):
-            camera = spec.camera if frame == 0 else sample_camera(rng, config.sampler.camera)
+            camera = spec.camera if frame == 0 else sampler.frame_camera(rng)
             lighting = spec.lighting if frame == 0 else sample_lighting(rng, config.sampler.randomisation)
             rendering = render(world, camera, lighting)
             frames.append((_encode(rendering.rgb, config.image_format), camera,

@@ -28,6 +28,7 @@ from lapp_data.scene import (
 )
 from lapp_data.splits import CategorySplit, RenderSplit
 from lapp_sim.geometry import yaw_quat
+from lapp_sim.rig import CameraPerturbationConfig, RigConfig, RigTable, perturb_pose
 from lapp_sim.urdf import urdf_sha256
 from lapp_sim.xarm7 import HOME
 
@@ -136,22 +137,50 @@ def _shade(rgb: tuple[float, float, float], rng: np.random.Generator, jitter: fl
 class SceneSampler:
     """Draws ``SceneSpec`` s; ``sample(seed)`` is a pure function of the seed and config."""
 
-    def __init__(self, config: SamplerConfig | None = None):
-        from lapp_sim.catalog import categories_in_split
+    def __init__(self, config: SamplerConfig | None = None, rig: RigConfig | None = None,
+                 perturbation: CameraPerturbationConfig | None = None):
+        """``rig`` (a real set-up, ``lapp_sim.rig``) replaces the config's table, camera and object pool:
+        scenes stand on the rig's table, draw a subset of its objects (each at most once: they are
+        physical objects) and are seen by its calibrated camera moved within ``perturbation``."""
+        from lapp_sim.catalog import categories_in_split, get_category
 
         self.config = config or SamplerConfig()
-        self.categories = categories_in_split(self.config.category_split)
+        self.rig = rig
+        self.perturbation = perturbation or CameraPerturbationConfig()
+        if rig is None:
+            self.categories = categories_in_split(self.config.category_split)
+            self.table = RigTable(size=self.config.table_size, centre=self.config.table_centre[:2],
+                                  height=self.config.table_centre[2])
+        else:
+            self.categories = tuple(get_category(name) for name in rig.objects)
+            self.table = rig.table
         if not self.categories:
             raise ValueError(f"SamplerConfig.category_split: no categories in split {self.config.category_split!r}")
         self._urdf_sha = urdf_sha256()
 
-    def sample(self, seed: int) -> SceneSpec:
+    def frame_camera(self, rng: np.random.Generator) -> CameraSpec:
+        """A camera of one frame: the config's look-at camera jittered, or the rig's calibration perturbed."""
+        if self.rig is None:
+            return sample_camera(rng, self.config.camera)
+        return self.rig.camera.camera_spec(perturb_pose(self.rig.camera.pose.pose(), rng, self.perturbation))
+
+    def _draw_objects(self, rng: np.random.Generator) -> np.ndarray:
+        """Indices into ``self.categories`` of one scene's objects, in scene order."""
         cfg = self.config
-        rng = np.random.default_rng(seed)
+        if self.rig is not None:
+            # a rig holds fewer objects than min_objects: every scene shows all of them
+            pool = len(self.categories)
+            n = int(rng.integers(min(cfg.min_objects, pool), min(cfg.max_objects, pool) + 1))
+            return rng.choice(pool, size=n, replace=False)
         n = int(rng.integers(cfg.min_objects, cfg.max_objects + 1))
         if not cfg.allow_repeats and n > len(self.categories):
             raise ValueError(f"cannot place {n} distinct categories from {len(self.categories)}")
-        chosen = rng.choice(len(self.categories), size=n, replace=cfg.allow_repeats)
+        return rng.choice(len(self.categories), size=n, replace=cfg.allow_repeats)
+
+    def sample(self, seed: int) -> SceneSpec:
+        cfg = self.config
+        rng = np.random.default_rng(seed)
+        chosen = self._draw_objects(rng)
         rand = cfg.randomisation
         objects = []
         for index in chosen:
@@ -165,11 +194,11 @@ class SceneSampler:
             source=cfg.source, seed=int(seed),
             robot=RobotSpec(name="xarm7", urdf_sha256=self._urdf_sha, base_pose=Pose((0.0, 0.0, 0.0)),
                             home=tuple(float(v) for v in HOME)),
-            table=TableSpec(size=cfg.table_size, pose=Pose(cfg.table_centre), rgb=_random_rgb(rng),
+            table=TableSpec(size=self.table.size, pose=Pose(self.table.top_centre), rgb=_random_rgb(rng),
                             texture=str(rng.choice(TEXTURES)), texture_seed=int(rng.integers(0, 2**31))),
             floor=FloorSpec(rgb=_random_rgb(rng), texture=str(rng.choice(TEXTURES)),
                             texture_seed=int(rng.integers(0, 2**31))),
-            objects=tuple(objects), camera=sample_camera(rng, cfg.camera), lighting=sample_lighting(rng, rand),
+            objects=tuple(objects), camera=self.frame_camera(rng), lighting=sample_lighting(rng, rand),
             render_split=cfg.split_name)
         return self._place(spec, rng)
 
@@ -204,6 +233,6 @@ class SceneSampler:
             x, y = r * math.cos(bearing), r * math.sin(bearing)
             clear = all(p is None or j == i or math.hypot(x - p[0], y - p[1]) > radii[i] + radii[j] + ws.min_gap
                         for j, p in enumerate(placed))
-            if clear:
+            if clear and self.table.holds(x, y, radii[i]):  # a rig's table may not cover the whole sector
                 return (x, y)
         raise PlacementError(f"no free spot for object {i} (footprint radius {radii[i]:.3f} m)")

@@ -8,6 +8,12 @@ exact depth, in mm) drawn from its own stream of the scene seed, so the colour i
 labels do not depend on it; its parameters are part of the config and of each episode's producer
 record (``depth_noise``, JSON).
 
+``--split twin --rig FILE`` renders the twin of a real set-up (``configs/rigs/*.yaml``,
+``lapp_sim.rig``): its table, a subset of its objects per scene, and its calibrated camera, every
+frame's pose perturbed within ``--config``'s ``camera_perturbation``. The rig's content is part of
+the config hash and its file name of each episode's producer record (``rig``); a run without
+``--rig`` hashes, and writes, exactly what it did before rigs existed.
+
 Scene ``i`` uses a seed derived from (``--seed``, split, ``i``), so any scene can be redone
 alone and the output does not depend on ``--workers``. Episodes are written to
 ``<name>.partial-<pid>`` and renamed when complete, so a file under its final name is always
@@ -64,9 +70,7 @@ _STATE: dict = {}
 
 
 def _init_worker(config, seed: int, producer: dict) -> None:
-    from lapp_sim.scene_sampler import SceneSampler
-
-    _STATE.update(config=config, seed=seed, producer=producer, sampler=SceneSampler(config.sampler_config()))
+    _STATE.update(config=config, seed=seed, producer=producer, sampler=config.scene_sampler())
 
 
 def _run(job: tuple[int, str]):
@@ -123,6 +127,10 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
                         help="noise model of the stored depth: d435 (a RealSense D435's errors, the default) or none "
                              "(the renderer's exact depth, in mm); overrides --config's depth_noise")
     parser.add_argument("--config", type=Path, help="YAML with EpisodeConfig fields (sampler, configurations, ...)")
+    parser.add_argument("--rig", type=Path,
+                        help="a rig file (configs/rigs/*.yaml, lapp_sim.rig): render the twin split on that real "
+                             "set-up's table, objects and calibrated camera, each frame's camera perturbed within "
+                             "--config's camera_perturbation")
     parser.add_argument("--start", type=non_negative, default=0, help="first scene index (to extend a dataset)")
     parser.add_argument("-v", "--verbose", action="store_true")
     return parser.parse_args(argv)
@@ -132,6 +140,7 @@ def episode_config(args: argparse.Namespace):
     """The EpisodeConfig of this run: ``--config`` YAML, then the command-line overrides."""
     from lapp_sim.depth_noise import DepthNoiseConfig
     from lapp_sim.episodes import EpisodeConfig
+    from lapp_sim.rig import load_rig
 
     data = load_yaml_config(args.config) if args.config else {}
     config = from_dict(EpisodeConfig, data, str(args.config or "config"))
@@ -143,6 +152,11 @@ def episode_config(args: argparse.Namespace):
         config = replace(config, configurations=replace(config.configurations, n_states=args.states_per_scene))
     if args.depth_noise is not None:
         config = replace(config, depth_noise=DepthNoiseConfig.preset(args.depth_noise))
+    if args.rig is not None:
+        if config.split != "twin":
+            raise UserInputError(f"--rig {args.rig}: a rig renders the twin split only (--split twin), "
+                                 f"got split {config.split!r}")
+        config = replace(config, rig=load_rig(args.rig))
     return config
 
 
@@ -252,10 +266,13 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     config = episode_config(args)
-    config_dict = {"seed": args.seed, "episode": to_dict(config)}
+    config_dict = {"seed": args.seed, "episode": config.record()}
     sha = config_hash(config_dict)
     # the noise parameters also sit in every episode's producer record, readable without the config
-    producer = producer_info("sim_render", sha, depth_noise=json.dumps(to_dict(config.depth_noise), sort_keys=True))
+    extra = {"depth_noise": json.dumps(to_dict(config.depth_noise), sort_keys=True)}
+    if args.rig is not None:
+        extra["rig"] = args.rig.name  # which set-up, for a reader; its content is in the config hash
+    producer = producer_info("sim_render", sha, **extra)
 
     prepare_output(args.out)
     requested = range(args.start, args.start + args.scenes)
