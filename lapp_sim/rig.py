@@ -116,8 +116,8 @@ class RigCamera:
     """(width, height) rendered: the calibrated size scaled by one factor, so the field of view is
     the real camera's. The default rig's 320 x 240 halves the D435's 640 x 480: about 307 px per
     radian, the angular resolution of today's 224 x 224 sim camera (292), so twin frames give the
-    RGB-D model's 1.5 cm cells as many depth readings as sim frames do at a third of the full
-    size's render time."""
+    RGB-D model's 1.5 cm cells as many depth readings as sim frames do, at about a quarter of the
+    full size's render time."""
     pose: RigCameraPose
 
     def __post_init__(self) -> None:

@@ -135,7 +135,7 @@ def _shade(rgb: tuple[float, float, float], rng: np.random.Generator, jitter: fl
 
 
 class SceneSampler:
-    """Draws ``SceneSpec`` s; ``sample(seed)`` is a pure function of the seed and config."""
+    """Draws ``SceneSpec`` s; ``sample(seed)`` is a pure function of the seed, the config and the rig."""
 
     def __init__(self, config: SamplerConfig | None = None, rig: RigConfig | None = None,
                  perturbation: CameraPerturbationConfig | None = None):
