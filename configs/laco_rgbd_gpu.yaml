@@ -1,7 +1,8 @@
 # The RGB-D LACO at the paper's data size (5,000 scenes x 20-30 images; `params_paper.yaml`-style
 # data: `dvc exp run -S sim.train_scenes=5000 -S sim.frames_per_scene=20`), on one GPU. The
-# same model as configs/laco_rgbd_quick.yaml, wider and trained longer; CLIP's text tower
-# (pretrained weights under $LAPP_WEIGHTS_DIR) may replace MiniLM: text_encoder.kind open_clip.
+# same model as configs/laco_rgbd_quick.yaml, wider and trained longer. CLIP's text tower
+# (pretrained weights under $LAPP_WEIGHTS_DIR) may replace MiniLM with text_encoder.kind open_clip
+# and rgbd_network.grounding cross_attention (phrase embeddings are MiniLM's, sentence-transformers).
 seed_everything: 0
 trainer:
   max_steps: 60000
@@ -34,6 +35,7 @@ model:
   text_encoder:
     kind: sentence_transformers
     trainable: false
+    granularity: phrases
   rgbd_network:
     d_point: 128
     neighbours: 16
@@ -41,8 +43,9 @@ model:
     n_heads: 8
     head_hidden: [256, 128]
     use_language: true
+    grounding: phrase_similarity
   point_weight: 2.0        # the grounding loss (sim masks, training only) counts twice
-  category_weight: 0.5     # and each object point's category (training only; not exported)
+  category_weight: 0.5     # and each object point's alignment with its category's name (training only)
   lr: 1.0e-3
   lr_min: 1.0e-5
   weight_decay: 1.0e-4

@@ -1,7 +1,7 @@
 # The unconditioned baseline of Table 1: the RGB-D network trained without
 # language (no text tokens), so it can only say "collides or not".
 model:
-  network:
+  rgbd_network:
     use_language: false
 trainer:
   default_root_dir: outputs/train/laco_rgbd_nolang

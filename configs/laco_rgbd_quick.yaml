@@ -33,14 +33,16 @@ model:
   text_encoder:
     kind: sentence_transformers
     trainable: false
+    granularity: phrases   # one sentence embedding per phrase: what phrase_similarity grounds with
   rgbd_network:
     d_point: 64
     neighbours: 10
     point_layers: 2
     n_heads: 4
     use_language: true
+    grounding: phrase_similarity
   point_weight: 2.0        # the grounding loss (sim masks, training only) counts twice
-  category_weight: 0.5     # and each object point's category (training only; not exported)
+  category_weight: 0.5     # and each object point's alignment with its category's name (training only)
   lr: 2.0e-3
   lr_min: 1.0e-5
   weight_decay: 1.0e-4

@@ -40,6 +40,10 @@ class CategoryTerms:
     name: str
     synonyms: tuple[str, ...] = ()
     descriptions: tuple[str, ...] = ()
+    category_split: str = ""
+    """The catalog split the category belongs to (``train``, ``held_out``, ...): a training
+    prompt's distractor names come from its scene's own split, so no held-out name is ever
+    seen in training."""
 
 
 @dataclass(frozen=True)
@@ -73,19 +77,19 @@ class PromptItem:
     phrase: str
 
 
-def parse_prompt(prompt: str, vocabulary: Vocabulary) -> tuple[PromptItem, ...]:
-    """Split a prompt on commas into (colour?, category) items.
+def prompt_phrases(prompt: str) -> tuple[str, ...]:
+    """A prompt's phrases: the comma-separated parts, normalised (none for ``""``).
 
-    Only commas separate items: descriptions may contain "and" ("four legs and a back").
+    Only commas separate phrases: descriptions may contain "and" ("four legs and a back").
+    The labels (``parse_prompt``) and a phrase-level text encoder split a prompt by this one rule.
     """
-    text = normalise_phrase(prompt)
-    if not text:
-        return ()
+    return tuple(part for part in (raw.strip() for raw in normalise_phrase(prompt).split(",")) if part)
+
+
+def parse_prompt(prompt: str, vocabulary: Vocabulary) -> tuple[PromptItem, ...]:
+    """Split a prompt into (colour?, category) items, one per phrase (``prompt_phrases``)."""
     items = []
-    for raw in text.split(","):
-        part = raw.strip()
-        if not part:
-            continue
+    for part in prompt_phrases(prompt):
         category = vocabulary.category_of(part)
         colour = None
         if category is None:

@@ -44,15 +44,16 @@ import pyarrow as pa
 
 from lapp_data.cli import UserInputError
 from lapp_data.episode.schema import JOINT_NAMES
-from lapp_data.prompts import EVAL_KINDS
+from lapp_data.prompts import AUGMENTED_KIND, EVAL_KINDS
 
 SHARD_SCHEMA_VERSION = 2
 """1: colour images only; 2 added depth, segmentation, the camera and the capture configuration per image."""
 N_JOINTS = len(JOINT_NAMES)
 """Values per row of the ``joints`` column: the episodes' joint names, in order."""
 
-PROMPT_KINDS = ("default", *EVAL_KINDS)
-"""The ``prompt_kind`` values: training prompts, then the evaluation variants (``lapp_data.prompts``)."""
+PROMPT_KINDS = ("default", AUGMENTED_KIND, *EVAL_KINDS)
+"""The ``prompt_kind`` values: training prompts (by name; augmented, training scenes only), then the
+evaluation variants (``lapp_data.prompts``)."""
 DEPTH_UNITS_M = 0.001
 """Metres per unit of a stored depth image: episodes carry millimetres (``16UC1``), and so do the shards."""
 INTRINSICS = ("fx", "fy", "cx", "cy")

@@ -25,7 +25,7 @@ import pyarrow.parquet as pq
 from lapp_data.episode import Episode, EpisodeImage
 from lapp_data.image_codec import encode_depth_png
 from lapp_data.language import Vocabulary, collision_labels
-from lapp_data.prompts import Prompt, PromptConfig, evaluation_prompts, training_prompts
+from lapp_data.prompts import Prompt, PromptConfig, augmented_prompts, evaluation_prompts, training_prompts
 from lapp_data.scene import SceneSource
 from lapp_data.shard_schema import (
     DEPTH_UNITS_M,
@@ -106,6 +106,8 @@ def scene_prompts(episode: Episode, split: DatasetSplit, vocab: Vocabulary, conf
     prompts = training_prompts(categories, colours, vocab, rng, config.prompts)
     if split in EVAL_SPLITS:
         prompts += evaluation_prompts(categories, colours, vocab, rng, config.prompts)
+    else:
+        prompts += augmented_prompts(categories, colours, vocab, rng, config.prompts)
     return prompts
 
 

@@ -280,7 +280,8 @@ class LacoDataModule(L.LightningDataModule):
                 net = model.config.network
                 points = PointBank.build(self.index, net.kinematics, net.points, root / "points",
                                          workers=max(hp.num_workers, 1))
-            self.trainer.lightning_module.attach_data(self.index, self.bank, hp.collision_weight, points)
+            self.trainer.lightning_module.attach_data(self.index, self.bank, hp.collision_weight, points,
+                                                      tuple(hp.train_splits))
         log.info("dataset %s: %d samples in %s", hp.shards, len(self.index), sorted(splits))
 
     def _dataset(self, splits, limit: int | None = None) -> SampleDataset:

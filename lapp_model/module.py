@@ -25,6 +25,8 @@ from lapp_model.rgbd_network import RgbdNetworkConfig, point_loss
 MAX_CATEGORIES = 64
 """Width of the category head: the vocabulary's categories, by their sorted position (24 today)."""
 MAX_OBJECT_SLOTS = 16
+ALIGNMENT_SCALE = 1.0 / 0.07
+"""Inverse temperature of the point-to-name alignment (CLIP's initial one)."""
 
 
 def image_object_categories(index) -> torch.Tensor:
@@ -40,6 +42,24 @@ def image_object_categories(index) -> torch.Tensor:
         objects = json.loads(index.scene_json[scene])["objects"][:MAX_OBJECT_SLOTS]
         table[i, :len(objects)] = torch.tensor([position.get(o["category"], -1) for o in objects], dtype=torch.long)
     return table
+
+
+def training_categories(index, train_splits) -> list[str]:
+    """The categories of the index's scenes in ``train_splits``, sorted."""
+    import json
+
+    images = np.unique(index.sample_image[index.select(train_splits)])
+    return sorted({o["category"] for scene in {index.image_scene[i] for i in images}
+                   for o in json.loads(index.scene_json[scene])["objects"]})
+
+
+def training_vocabulary(index, train_splits) -> tuple[str, ...]:
+    """The phrases a training run's prompts are made of: each training category by name, alone and
+    with each colour of its palette (``lapp_data.prompts``'s default and augmented prompts), in a
+    fixed order. These are the RGB-D network's anchor phrases."""
+    vocabulary = index.manifest.vocabulary
+    return tuple(phrase for name in training_categories(index, train_splits)
+                 for phrase in (name, *(f"{colour} {name}" for colour in vocabulary[name].palette)))
 
 
 class LacoTrainingModule(L.LightningModule):
@@ -63,9 +83,12 @@ class LacoTrainingModule(L.LightningModule):
         RGB one (``image_encoder`` and ``network`` are then unused), trained with
         ``point_weight`` times its grounding loss against the simulator's masks and
         ``category_weight`` times a training-only per-point loss: which category of the
-        dataset's vocabulary the point's object is (a head of this module, not of the
-        exported network), so the point features learn shape and colour before grounding
-        has to match them with words."""
+        dataset's vocabulary the point's object is, so the point features learn shape and
+        colour before grounding has to match them with words. With ``phrase_similarity``
+        grounding it is a contrastive alignment of each object point's sentence-space vector
+        with its category name's embedding, against the names of every category the training
+        scenes hold (never a held-out one); otherwise a linear head of this module (not of the
+        exported network)."""
         super().__init__()
         self.save_hyperparameters()
         if rgbd_network is not None:
@@ -78,7 +101,9 @@ class LacoTrainingModule(L.LightningModule):
         if category_weight > 0:
             if rgbd_network is None:
                 raise ValueError("LacoTrainingModule.category_weight > 0 needs rgbd_network (per-point targets)")
-            self.category_head = torch.nn.Linear(rgbd_network.d_point, MAX_CATEGORIES)
+            if not self.model.network.by_similarity:
+                self.category_head = torch.nn.Linear(rgbd_network.d_point, MAX_CATEGORIES)
+        self.category_names = None
         self.objectness = None
         if image_objectness_weight > 0:
             encoder = self.model.image_encoder
@@ -100,12 +125,18 @@ class LacoTrainingModule(L.LightningModule):
     def is_rgbd(self) -> bool:
         return isinstance(self.model, RgbdLacoModel)
 
-    def attach_data(self, index, bank, collision_weight: float = 1.0, points=None) -> None:
+    def attach_data(self, index, bank, collision_weight: float = 1.0, points=None,
+                    train_splits: tuple[str, ...] = ("train",)) -> None:
         """Called by the DataModule: the prompts, (when frozen) the precomputed tokens, the
-        oversampling of colliding samples to correct for and (RGB-D) every image's points."""
+        oversampling of colliding samples to correct for, (RGB-D) every image's points and the
+        splits it trains on (whose categories are the only names the model is taught)."""
         self.index, self.bank, self.points = index, bank, points
-        if self.category_head is not None:
+        if self.hparams.category_weight > 0:
             self.image_categories = image_object_categories(index)
+            if self.category_head is None:
+                self.category_names = self._category_name_embeddings(index, train_splits)
+        if self.is_rgbd and self.model.network.by_similarity:
+            self.model.set_anchor_phrases(training_vocabulary(index, train_splits))
         self.collision_weight = collision_weight
         if self.objectness is not None:
             from lapp_model.image_targets import image_patch_targets
@@ -152,22 +183,44 @@ class LacoTrainingModule(L.LightningModule):
         features = frame_features[inverse.to(dev)]
         xyz, valid, height = bank.xyz[image].to(dev), bank.valid[image].to(dev), bank.table_height[image].to(dev)
         text_tokens, text_mask = self._text(batch) if net.cfg.use_language else (None, None)
-        point_logits = net.ground(features, valid, text_tokens, text_mask)
+        if net.by_similarity:  # the refined points do not depend on the prompt: once per image
+            frame_features = net.refine(frame_features, frame_valid)
+            point_logits = net.ground_refined(frame_features[inverse.to(dev)], text_tokens, text_mask)
+        else:
+            point_logits = net.ground(features, valid, text_tokens, text_mask)
         logits = net.state_logits(net.context(xyz, valid, height, point_logits), batch["q"].float())
         labelled, is_object, allowed = (t.to(dev) for t in bank.targets(image, batch["allowed"].cpu()))
         grounding = point_loss(point_logits, valid & labelled, is_object, allowed, net.cfg.use_language)
-        if self.category_head is not None:
+        if self.image_categories is not None:
             grounding = grounding + self.hparams.category_weight * self._category_loss(frame_features, unique)
         return logits, grounding
 
+    def _category_name_embeddings(self, index, train_splits) -> torch.Tensor:
+        """(MAX_CATEGORIES, D) the sorted vocabulary's names as phrase embeddings; zero rows for the
+        categories no training scene holds (they are never a candidate)."""
+        vocabulary = sorted(index.manifest.vocabulary)
+        names = training_categories(index, train_splits)
+        tokens, _ = self.model.text_encoder(names)
+        table = torch.zeros(MAX_CATEGORIES, tokens.shape[-1])
+        table[[vocabulary.index(name) for name in names]] = tokens[:, 0].float().cpu()
+        return table
+
     def _category_loss(self, features: torch.Tensor, rows: torch.Tensor) -> torch.Tensor:
-        """Cross-entropy of each object point's category; ``features`` are images ``rows``'s points'."""
+        """Cross-entropy of each object point's category; ``features`` are images ``rows``'s points'
+        (with ``phrase_similarity``: refined, see ``_rgbd_forward``)."""
         seg = self.points.segment[rows]
         categories = self.image_categories[rows[:, None], (seg - 1).clamp(min=0, max=MAX_OBJECT_SLOTS - 1)]
         on_object = (seg >= 1) & (seg < 65535) & (categories >= 0)
+        if self.category_names is not None:  # only the training scenes' categories are candidates
+            on_object &= (self.category_names != 0).any(dim=1)[categories.clamp(min=0)]
         if not bool(on_object.any()):
             return features.sum() * 0.0
-        logits = self.category_head(features)
+        if self.category_head is not None:
+            logits = self.category_head(features)
+        else:
+            names = self.category_names.to(features.device, features.dtype)
+            z = self.model.network.point_text_embedding(features)
+            logits = (ALIGNMENT_SCALE * z @ names.T).masked_fill((names == 0).all(dim=1), float("-inf"))
         return torch.nn.functional.cross_entropy(logits[on_object.to(logits.device)],
                                                  categories[on_object].to(logits.device))
 
@@ -261,6 +314,13 @@ class LacoTrainingModule(L.LightningModule):
         # The export's config.json reports the validation metrics of the weights it holds.
         checkpoint["lapp_val_metrics"] = {k: float(v) for k, v in self.trainer.callback_metrics.items()
                                           if k.startswith("val/")}
+        if self.is_rgbd:  # the data-derived part of the network's config (not a hyper-parameter)
+            checkpoint["lapp_anchor_phrases"] = list(self.model.config.network.anchor_phrases)
+
+    def on_load_checkpoint(self, checkpoint: dict) -> None:
+        phrases = checkpoint.get("lapp_anchor_phrases")
+        if phrases and self.is_rgbd:
+            self.model.set_anchor_phrases(tuple(phrases))
 
     # -- optimiser ---------------------------------------------------------------------
     def configure_optimizers(self):

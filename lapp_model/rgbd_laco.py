@@ -27,8 +27,15 @@ PROMPT_CACHE_SIZE = 1024
 
 @dataclass(frozen=True)
 class RgbdLacoConfig:
-    text_encoder: TextEncoderSpec = field(default_factory=lambda: TextEncoderSpec(kind="sentence_transformers"))
+    text_encoder: TextEncoderSpec = field(
+        default_factory=lambda: TextEncoderSpec(kind="sentence_transformers", granularity="phrases"))
     network: RgbdNetworkConfig = field(default_factory=RgbdNetworkConfig)
+
+    def __post_init__(self) -> None:
+        net, text = self.network, self.text_encoder
+        if net.use_language and net.grounding == "phrase_similarity" and text.granularity != "phrases":
+            raise ValueError("RgbdLacoConfig: rgbd_network.grounding 'phrase_similarity' compares points with phrase "
+                             "embeddings; set text_encoder.granularity: phrases (or grounding: cross_attention)")
 
 
 class RgbdLacoModel(nn.Module):
@@ -46,6 +53,27 @@ class RgbdLacoModel(nn.Module):
         self.config = config
         self.network = RgbdLacoNetwork(config.network)
         self._prompt_cache: dict[str, tuple[torch.Tensor, torch.Tensor]] = {}
+        if config.network.anchor_phrases:
+            self.set_anchor_phrases(config.network.anchor_phrases)
+
+    def set_anchor_phrases(self, phrases: tuple[str, ...]) -> None:
+        """Fix the anchor vocabulary (``RgbdNetworkConfig.anchor_phrases``) and its embeddings."""
+        from dataclasses import replace
+
+        if phrases and not self.network.by_similarity:
+            raise ValueError("RgbdLacoModel.set_anchor_phrases: anchors need rgbd_network.grounding "
+                             "phrase_similarity with language")
+        if phrases and self.text_encoder.trainable:
+            raise ValueError("RgbdLacoModel.set_anchor_phrases: anchors need a frozen text encoder (their "
+                             "embeddings are not weights)")
+        phrases = tuple(phrases)
+        self.config = replace(self.config, network=replace(self.config.network, anchor_phrases=phrases))
+        self.network.cfg = self.config.network
+        if self.network.by_similarity:
+            tokens, mask = self.text_encoder(list(phrases)) if phrases else (torch.zeros(0, 1, 1), None)
+            if mask is not None and not bool(mask[:, 0].all()):
+                raise ValueError("RgbdLacoModel.set_anchor_phrases: an anchor phrase is empty")
+            self.network.set_anchors(tokens[:, 0] if phrases else self.network.anchors[:0])
 
     def prompt_tokens(self, prompt: str) -> tuple[torch.Tensor, torch.Tensor]:
         """The prompt's text tokens and mask; a frozen encoder's are kept (a planner asks for the

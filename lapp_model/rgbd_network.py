@@ -16,11 +16,23 @@ query them with the robot's geometry; point transformers aggregate neighbourhood
    nearest points (relative positions and features), so a point's feature describes the
    local shape and colour of the surface it lies on.
 2. **Grounding** (per frame and prompt, once): the point features attend to each other
-   (what object a point lies on), then to the prompt's text tokens and a learned "no word
-   matches" token (cross-attention), then to each other again (so the points of one object
-   agree), and two per-point logits come out:
-   ``obstacle`` (the point is on an object, not table noise or a leftover) and ``allowed``
-   (on an object the prompt allows). The simulator's mask supervises both during training
+   (what object a point lies on), and two per-point logits come out: ``obstacle`` (the point
+   is on an object, not table noise or a leftover) and ``allowed`` (on an object the prompt
+   allows). ``grounding`` says how the prompt enters:
+
+   - ``phrase_similarity`` (the default): the text encoder gives one unit sentence embedding
+     per phrase of the prompt (``TextEncoderSpec.granularity="phrases"``). Each point, after
+     a second attention over the frame's points (so the points of one object agree), is
+     mapped to a unit vector in that sentence space, and ``allowed`` is a learned affine map
+     of its best cosine similarity to any phrase. The prompt thus enters only through
+     similarities in the text model's own space, where a synonym or a description lies near
+     the name (what CLIP-style zero-shot classifiers and OpenScene's distilled point features
+     rely on): a phrase never seen in training still grounds if its meaning is near a seen
+     one, and a prompt naming nothing in the scene allows nothing. Training aligns the point
+     vectors with their category names' embeddings (``LacoTrainingModule.category_weight``).
+   - ``cross_attention``: the points attend to the prompt's word tokens and a learned "no
+     word matches" token, then to each other again.
+ The simulator's mask supervises both during training
    (``point_targets``); it is never an input. A point's weights are then
    ``w_y = p(obstacle)`` and ``w_y_l = p(obstacle) * (1 - p(allowed))``.
 3. **Collision head** (per state): the configuration's link points (the DH chain of
@@ -40,6 +52,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import Literal
 
 import torch
 import torch.nn.functional as F
@@ -72,6 +85,18 @@ class RgbdNetworkConfig:
     head_hidden: tuple[int, ...] = (128, 64)
     use_language: bool = True
     """False: the no-language baseline (no text tokens; ``allowed`` is never predicted)."""
+    grounding: Literal["phrase_similarity", "cross_attention"] = "phrase_similarity"
+    """How the prompt enters (module docstring); ``phrase_similarity`` needs phrase tokens."""
+    match_scale: float = 10.0
+    """Initial slope of ``allowed`` in the best cosine similarity (``phrase_similarity``)."""
+    match_threshold: float = 0.7
+    """Initial cosine similarity at which ``allowed`` is 0.5 (learned from there)."""
+    anchor_phrases: tuple[str, ...] = ()
+    """``phrase_similarity``: the training vocabulary (each training category's name, alone and
+    with each colour of its palette), set by training and exported. A prompt's phrase is re-expressed
+    as a softmax mixture of these phrases' embeddings (:meth:`RgbdLacoNetwork.snap`); () = as is."""
+    anchor_temperature: float = 30.0
+    """Inverse temperature of that mixture (cosine similarity units)."""
     kinematics: KinematicChain = field(default_factory=lambda: XARM7_CHAIN)
     points: ScenePointsConfig = field(default_factory=ScenePointsConfig)
     state_dim: int = 7
@@ -151,7 +176,18 @@ class RgbdLacoNetwork(nn.Module):
         self.edges = nn.ModuleList(EdgeConv(d) for _ in range(cfg.point_layers))
         self.object_attn = nn.MultiheadAttention(d, cfg.n_heads, batch_first=True)
         self.object_norm = nn.LayerNorm(d)
-        if cfg.use_language:
+        if cfg.grounding not in ("phrase_similarity", "cross_attention"):
+            raise ValueError(f"RgbdNetworkConfig.grounding: {cfg.grounding!r} is not phrase_similarity or "
+                             f"cross_attention")
+        self.by_similarity = cfg.use_language and cfg.grounding == "phrase_similarity"
+        if self.by_similarity:
+            self.text_space = nn.Linear(d, cfg.text_token_dim)
+            # the anchor phrases' embeddings: a function of the config and the frozen text encoder,
+            # so not part of the weights (RgbdLacoModel.set_anchor_phrases computes them)
+            self.register_buffer("anchors", torch.zeros(0, cfg.text_token_dim), persistent=False)
+            self.match_scale = nn.Parameter(torch.tensor(float(cfg.match_scale)))
+            self.match_bias = nn.Parameter(torch.tensor(-cfg.match_scale * cfg.match_threshold))
+        elif cfg.use_language:
             self.text_proj = nn.Linear(cfg.text_token_dim, d)
             self.no_match = nn.Parameter(torch.zeros(1, 1, d))
             self.cross = nn.MultiheadAttention(d, cfg.n_heads, batch_first=True)
@@ -160,7 +196,7 @@ class RgbdLacoNetwork(nn.Module):
         self.self_norm = nn.LayerNorm(d)
         self.point_ff = _mlp([d, 2 * d, d])
         self.ff_norm = nn.LayerNorm(d)
-        self.point_out = nn.Linear(d, 2)  # obstacle, allowed
+        self.point_out = nn.Linear(d, 1 if self.by_similarity else 2)  # obstacle (, allowed)
         self.link_points = LinkPoints(cfg.kinematics)
         n_links = cfg.kinematics.n_points
         self.link_embed = nn.Parameter(torch.zeros(n_links, 8))
@@ -207,10 +243,12 @@ class RgbdLacoNetwork(nn.Module):
                text_mask: torch.Tensor | None) -> PointLogits:
         """Per-point obstacle / allowed logits for each (frame, prompt) row; ``features`` are
         :meth:`object_features`."""
+        if self.cfg.use_language and (text_tokens is None or text_mask is None):
+            raise ValueError("RgbdLacoNetwork.ground: this network reads the prompt; text tokens are missing")
+        if self.by_similarity:
+            return self.ground_refined(self.refine(features, valid), text_tokens, text_mask)
         f = features
         if self.cfg.use_language:
-            if text_tokens is None or text_mask is None:
-                raise ValueError("RgbdLacoNetwork.ground: this network reads the prompt; text tokens are missing")
             t = self.text_proj(text_tokens.to(f.dtype))
             # a learned "no word matches me" key, so a point whose object the prompt does not
             # name has somewhere to attend (softmax attention must put its weight somewhere)
@@ -218,11 +256,54 @@ class RgbdLacoNetwork(nn.Module):
             mask = torch.cat([torch.ones_like(text_mask[:, :1]), text_mask], dim=1).bool()
             attended, _ = self.cross(f, t, t, key_padding_mask=~mask)
             f = self.cross_norm(f + attended)
+        out = self.point_out(self.refine(f, valid))
+        return PointLogits(obstacle=out[..., 0], allowed=out[..., 1])
+
+    def refine(self, f: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+        """A second attention over the frame's points and a feed-forward layer: the points of one
+        object agree (with ``phrase_similarity`` this is independent of the prompt)."""
         attended, _ = self.self_attn(f, f, f, key_padding_mask=self._keys_padding(valid))
         f = self.self_norm(f + attended)
-        f = self.ff_norm(f + self.point_ff(f))
-        out = self.point_out(f)
-        return PointLogits(obstacle=out[..., 0], allowed=out[..., 1])
+        return self.ff_norm(f + self.point_ff(f))
+
+    def ground_refined(self, refined: torch.Tensor, phrases: torch.Tensor, phrase_mask: torch.Tensor) -> PointLogits:
+        """``phrase_similarity``: the logits from :meth:`refine`'d points (which do not depend on the
+        prompt, so a frame's can serve all of its prompts)."""
+        return PointLogits(obstacle=self.point_out(refined)[..., 0],
+                           allowed=self.phrase_match(self.point_text_embedding(refined), self.snap(phrases),
+                                                     phrase_mask))
+
+    def snap(self, phrases: torch.Tensor) -> torch.Tensor:
+        """Each phrase embedding re-expressed as a mixture of the anchor phrases' embeddings, weighted
+        by a softmax of its cosine similarity to each.
+
+        Why: the point vectors are trained against the training vocabulary's phrases only, so the
+        similarity of an unseen phrase to them is not calibrated: a synonym sits at cosine 0.6-0.8
+        from its name, below the threshold that a colour ("red chair" / "blue chair", 0.8 apart)
+        forces. The text model already knows which known phrases a new one is near (MiniLM puts
+        31 of 33 training-class synonyms nearest their own name); the mixture carries that over, so
+        "aircraft" is grounded as "airplane" is, and a name far from every anchor stays a blend
+        that matches little. Padding rows give padding (the mask drops them)."""
+        if not self.by_similarity or self.anchors.shape[0] == 0:
+            return phrases
+        anchors = self.anchors.to(phrases.dtype)
+        weights = torch.softmax(self.cfg.anchor_temperature * phrases @ anchors.T, dim=-1)
+        return F.normalize(weights @ anchors, dim=-1)
+
+    def set_anchors(self, embeddings: torch.Tensor) -> None:
+        """The anchor phrases' unit embeddings (A, text_token_dim), from the text encoder."""
+        self.anchors = embeddings.detach().to(self.anchors.device, self.anchors.dtype)
+
+    def point_text_embedding(self, refined: torch.Tensor) -> torch.Tensor:
+        """(B, N, text_token_dim) unit vectors of :meth:`refine`'d points in the sentence space."""
+        return F.normalize(self.text_space(refined), dim=-1)
+
+    def phrase_match(self, z: torch.Tensor, phrases: torch.Tensor, phrase_mask: torch.Tensor) -> torch.Tensor:
+        """``allowed`` logits (B, N): an affine map of each point's best cosine similarity to a
+        phrase; a prompt without phrases counts as similarity -1 (it allows nothing)."""
+        sim = z @ phrases.to(z.dtype).transpose(1, 2)  # (B, N, P); the phrases are unit vectors
+        best = sim.masked_fill(~phrase_mask.bool()[:, None, :], -1.0).max(dim=-1).values
+        return self.match_scale * best + self.match_bias
 
     def context(self, xyz, valid, table_height, logits: PointLogits) -> SceneContext:
         obstacle = torch.sigmoid(logits.obstacle) * valid

@@ -90,7 +90,8 @@ def _export_rgbd(out: Path) -> Path:
 
     torch.manual_seed(0)
     model = RgbdLacoModel(RgbdLacoConfig(text_encoder=TextEncoderSpec(**TINY_TEXT),
-                                         network=RgbdNetworkConfig(d_point=16, n_heads=2, head_hidden=(16,))))
+                                         network=RgbdNetworkConfig(d_point=16, n_heads=2, head_hidden=(16,),
+                                                                   grounding="cross_attention")))
     return export_model(model, out)
 
 

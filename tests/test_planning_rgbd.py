@@ -29,7 +29,7 @@ def tiny_rgbd_laco(tmp_path_factory):
     from lapp_model.rgbd_laco import RgbdLacoConfig, RgbdLacoModel
     from lapp_model.rgbd_network import RgbdNetworkConfig
 
-    cfg = RgbdLacoConfig(text_encoder=TextEncoderSpec(kind="scratch", context_length=8, width=32, layers=1, heads=2),
+    cfg = RgbdLacoConfig(text_encoder=TextEncoderSpec(kind="sentence_transformers", granularity="phrases"),
                          network=RgbdNetworkConfig(d_point=16, neighbours=4, point_layers=1, n_heads=2,
                                                    head_hidden=(16,)))
     out = tmp_path_factory.mktemp("rgbd_tiny")

@@ -17,7 +17,8 @@ from lapp_model.scene_points import RgbdFrame, ScenePointsConfig, ScenePointsErr
 from pipelines import sim_render
 from tests.conftest import random_configs
 
-TINY_TEXT = TextEncoderSpec(kind="scratch", width=32, layers=1, heads=2, context_length=16)
+PHRASES = TextEncoderSpec(kind="sentence_transformers", granularity="phrases")
+"""The default text path: MiniLM (pip-installed) sentence embeddings, one per phrase."""
 
 
 @pytest.fixture(scope="module")
@@ -37,7 +38,7 @@ def _frame(episode, colour) -> RgbdFrame:
 @pytest.fixture(scope="module")
 def model():
     torch.manual_seed(0)
-    return RgbdLacoModel(RgbdLacoConfig(text_encoder=TINY_TEXT, network=RgbdNetworkConfig(d_point=16, n_heads=2,
+    return RgbdLacoModel(RgbdLacoConfig(text_encoder=PHRASES, network=RgbdNetworkConfig(d_point=16, n_heads=2,
                                                                                           head_hidden=(16,))))
 
 
@@ -119,3 +120,56 @@ def test_export_and_load_give_the_same_predictions(model, rendered, tmp_path):
     assert isinstance(loaded, RgbdLacoModel)
     frame, q = _frame(*rendered[1]), random_configs(5, seed=2)
     assert torch.allclose(model.condition(frame, "the cup").prob(q), loaded.condition(frame, "the cup").prob(q))
+
+
+def test_phrase_similarity_grounds_by_meaning_in_the_text_models_space():
+    """``allowed`` is an affine map of a point's best cosine similarity to a phrase: a point whose
+    sentence-space vector is the name "airplane" is allowed by the unseen synonym "aircraft" more
+    than by "laptop"; a masked (padding) phrase never counts, and no phrase allows nothing."""
+    from lapp_model.backbones import build_text_encoder
+    from lapp_model.rgbd_network import RgbdLacoNetwork
+
+    encoder = build_text_encoder(PHRASES)
+    net = RgbdLacoNetwork(RgbdNetworkConfig(d_point=16, n_heads=2, head_hidden=(16,)))
+    names, _ = encoder(["airplane"])
+    z = names[:, :1]  # (1, 1 point, D): the point's vector is the name's embedding
+    tokens, mask = encoder(["aircraft", "laptop", "airplane, laptop", ""])
+    with torch.no_grad():
+        allowed = torch.cat([net.phrase_match(z, tokens[i:i + 1], mask[i:i + 1]) for i in range(4)])[:, 0]
+    assert allowed[0] > allowed[1], "a synonym of the point's name allows it more than another name"
+    scale, bias = net.match_scale.item(), net.match_bias.item()
+    assert float(allowed[2]) == pytest.approx(scale + bias, abs=1e-4), "the best phrase decides: cos 1"
+    assert float(allowed[3]) == pytest.approx(-scale + bias, abs=1e-4), "no phrase: similarity -1"
+    padded = tokens[2:3].clone()
+    padded[0, 1] = z[0, 0]
+    hidden = mask[1:2].clone()  # "laptop" alone: its padding slot now holds the point's own vector
+    padded[0, 0] = tokens[1, 0]
+    assert torch.allclose(net.phrase_match(z, padded, hidden), net.phrase_match(z, tokens[1:2], mask[1:2]))
+
+
+def test_phrase_similarity_needs_phrase_tokens():
+    with pytest.raises(ValueError, match="granularity: phrases"):
+        RgbdLacoConfig(text_encoder=TextEncoderSpec(kind="sentence_transformers"), network=RgbdNetworkConfig())
+    cross = RgbdLacoConfig(text_encoder=TextEncoderSpec(kind="sentence_transformers"),
+                           network=RgbdNetworkConfig(grounding="cross_attention"))
+    assert cross.network.grounding == "cross_attention"
+
+
+def test_snap_carries_an_unseen_phrase_to_the_anchor_it_means():
+    """With anchors, a phrase is a softmax mixture of anchor embeddings: an anchor maps (almost) onto
+    itself, the unseen synonym "aircraft" onto "airplane", and without anchors a phrase is unchanged."""
+    model = RgbdLacoModel(RgbdLacoConfig(text_encoder=PHRASES, network=RgbdNetworkConfig(d_point=16, n_heads=2,
+                                                                                         head_hidden=(16,))))
+    tokens, _ = model.text_encoder(["aircraft", "airplane", "laptop"])
+    e = tokens[:, 0]
+    assert torch.equal(model.network.snap(e), e), "no anchors: unchanged"
+    model.set_anchor_phrases(("airplane", "laptop", "red laptop"))
+    assert model.config.network.anchor_phrases == ("airplane", "laptop", "red laptop")
+    snapped = model.network.snap(e)
+    assert torch.allclose(snapped.norm(dim=-1), torch.ones(3), atol=1e-5)
+    assert float(snapped[0] @ e[1]) > 0.99 > float(e[0] @ e[1]), "the synonym lands on its name"
+    assert float(snapped[1] @ e[1]) > 0.99 and float(snapped[2] @ e[2]) > 0.9
+    with pytest.raises(ValueError, match="phrase_similarity"):
+        RgbdLacoModel(RgbdLacoConfig(text_encoder=TextEncoderSpec(kind="sentence_transformers"),
+                                     network=RgbdNetworkConfig(d_point=16, n_heads=2, head_hidden=(16,),
+                                                               grounding="cross_attention"))).set_anchor_phrases(("x",))

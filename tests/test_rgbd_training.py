@@ -24,13 +24,13 @@ def rendered_shards(tmp_path_factory):
     return root / "shards"
 
 
-def _fit(shards: Path, out: Path, category_weight: float = 0.0, **model) -> Path:
+def _fit(shards: Path, out: Path, category_weight: float = 0.0, text_encoder: dict | None = None, **model) -> Path:
     from lapp_model.__main__ import main
 
     out.mkdir(parents=True, exist_ok=True)
     config = yaml.safe_load(Path("configs/laco_rgbd_quick.yaml").read_text())
-    config["model"]["text_encoder"] = {"kind": "scratch", "width": 32, "layers": 1, "heads": 2,
-                                       "context_length": 16}
+    if text_encoder is not None:
+        config["model"]["text_encoder"] = text_encoder
     config["model"]["rgbd_network"] = {**TINY_RGBD, **model}
     config["model"]["category_weight"] = category_weight
     (out / "tiny.yaml").write_text(yaml.safe_dump(config))
@@ -68,6 +68,16 @@ def test_fit_export_load_and_condition_on_the_datasets_frame(rendered_shards, tm
     raw = trained.model.condition(frame, "you may touch the mug", points=points).logits(q).y_l
     exported = model.condition(frame, "you may touch the mug", points=points).logits(q).y_l
     assert torch.allclose(exported, raw + trained.y_l_logit_offset, atol=1e-5)
+    # the anchor vocabulary is the training scenes' names with their palettes' colours, and travels
+    # from the run through the checkpoint into the export (computed again from the frozen encoder)
+    from lapp_model.module import training_vocabulary
+
+    vocabulary = training_vocabulary(index, ["train"])
+    assert vocabulary and all(len(p.split()) <= 3 for p in vocabulary)
+    assert trained.model.config.network.anchor_phrases == vocabulary
+    assert model.config.network.anchor_phrases == vocabulary
+    assert torch.allclose(model.network.anchors, trained.model.network.anchors)
+    assert model.network.anchors.shape[0] == len(vocabulary)
 
 
 def test_the_point_bank_holds_mask_targets_and_the_no_language_baseline_trains(rendered_shards, tmp_path):
@@ -88,14 +98,17 @@ def test_the_point_bank_holds_mask_targets_and_the_no_language_baseline_trains(r
     assert (_fit(rendered_shards, tmp_path / "nolang", use_language=False)).exists()
 
 
-def test_the_category_head_trains_and_stays_out_of_the_export(rendered_shards, tmp_path):
+@pytest.mark.parametrize("grounding", ["phrase_similarity", "cross_attention"])
+def test_the_category_loss_trains_and_stays_out_of_the_export(rendered_shards, tmp_path, grounding):
     from lapp_model.export import export_checkpoint, read_config
     from lapp_model.module import LacoTrainingModule, image_object_categories
     from lapp_model.shard_index import load_shard_index
 
-    ckpt = _fit(rendered_shards, tmp_path, category_weight=0.5)
+    text = None if grounding == "phrase_similarity" else {"kind": "scratch", "width": 32, "layers": 1, "heads": 2,
+                                                          "context_length": 16}
+    ckpt = _fit(rendered_shards, tmp_path, category_weight=0.5, text_encoder=text, grounding=grounding)
     module = LacoTrainingModule.load_from_checkpoint(str(ckpt), map_location="cpu", weights_only=False)
-    assert module.category_head is not None
+    assert (module.category_head is not None) == (grounding == "cross_attention")
     export_checkpoint(ckpt, tmp_path / "model", rendered_shards)
     from safetensors.torch import load_file
 
@@ -109,6 +122,32 @@ def test_the_category_head_trains_and_stays_out_of_the_export(rendered_shards, t
     first = json.loads(index.scene_json[index.image_scene[0]])["objects"]
     assert [vocabulary[int(c)] for c in table[0, :len(first)]] == [o["category"] for o in first]
     assert (table[0, len(first):] == -1).all()
+
+
+def test_the_name_alignment_candidates_are_the_training_scenes_categories(rendered_shards):
+    """The point-to-name alignment contrasts each point with the training scenes' category names
+    only: a held-out (or absent) category's name is never a candidate, and the rows are the
+    text encoder's own phrase embeddings of the names."""
+    import json
+
+    from lapp_model.backbones import TextEncoderSpec
+    from lapp_model.module import LacoTrainingModule
+    from lapp_model.rgbd_network import RgbdNetworkConfig
+    from lapp_model.shard_index import load_shard_index
+
+    index = load_shard_index(rendered_shards)
+    module = LacoTrainingModule(text_encoder=TextEncoderSpec(kind="sentence_transformers", granularity="phrases"),
+                                rgbd_network=RgbdNetworkConfig(**TINY_RGBD), category_weight=0.5)
+    module.attach_data(index, None, train_splits=("train",))
+    vocabulary = sorted(index.manifest.vocabulary)
+    trained = {o["category"] for r in range(len(index.image_scene))
+               if set(index.split[index.sample_image == r]) == {"train"}
+               for o in json.loads(index.scene_json[index.image_scene[r]])["objects"]}
+    candidates = {vocabulary[i] for i in np.flatnonzero((module.category_names != 0).any(dim=1).numpy())}
+    assert candidates == trained and not candidates & {"mug", "basket", "bag", "can", "train"}
+    tokens, _ = module.model.text_encoder(sorted(trained))
+    rows = torch.stack([module.category_names[vocabulary.index(name)] for name in sorted(trained)])
+    assert torch.allclose(rows, tokens[:, 0], atol=1e-6)
 
 
 def test_an_rgbd_model_refuses_a_colour_only_dataset(tmp_path):
@@ -129,3 +168,22 @@ def test_sample_allowed_bits_match_the_allowed_lists(rendered_shards):
     allowed = LappDataset.open(rendered_shards).samples(columns=["allowed"]).column("allowed").to_pylist()
     bits = [sum(1 << k for k in row) for row in allowed]
     assert np.array_equal(index.sample_allowed, np.asarray(bits))
+
+
+@pytest.mark.parametrize("configs, field, expected", [
+    (["configs/laco_rgbd_quick.yaml"], ("rgbd_network", "use_language"), True),
+    (["configs/laco_rgbd_quick.yaml", "configs/laco_rgbd_nolang.yaml"], ("rgbd_network", "use_language"), False),
+    (["configs/laco_rgbd_quick.yaml"], ("rgbd_network", "grounding"), "phrase_similarity"),
+    (["configs/laco_rgbd_quick.yaml"], ("text_encoder", "granularity"), "phrases"),
+])
+def test_the_profiles_compose_to_the_networks_they_claim(configs, field, expected, capsys):
+    """What LightningCLI resolves from the dvc.yaml `-c` chains (the no-language baseline once set
+    the RGB network's field, which the RGB-D network never reads, and so trained with language)."""
+    from lapp_model.__main__ import cli_main
+
+    args = ["fit"] + [a for c in configs for a in ("-c", c)] + ["--print_config"]
+    with pytest.raises(SystemExit) as stop:
+        cli_main(args)
+    assert stop.value.code in (0, None)
+    model = yaml.safe_load(capsys.readouterr().out)["model"]
+    assert model[field[0]][field[1]] == expected

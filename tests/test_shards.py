@@ -126,6 +126,34 @@ def test_training_prompts_cover_sizes_and_eval_kinds_label_correctly():
     assert {p.kind for p in evals} == {"synonym", "description", "colour_true", "colour_false"}
 
 
+def test_augmented_prompts_say_names_with_colours_and_distractors_of_the_scenes_split_only():
+    """Augmented prompts (training scenes) name categories only by name; a false colour or a
+    distractor allows nothing; a distractor is a category of the scene's own catalog split that
+    the scene does not hold (never a held-out class); every label is what parse_prompt +
+    allowed_objects say."""
+    from lapp_data.prompts import AUGMENTED_KIND, augmented_prompts
+
+    categories, colours = ["airplane", "chair", "pot", "chair"], ["red", "blue", "gray", "pink"]
+    config = PromptConfig(augmented_per_scene=400, colour_rate=0.5, false_colour_rate=0.5, distractor_rate=0.5)
+    prompts = augmented_prompts(categories, colours, VOCAB, np.random.default_rng(3), config)
+    assert len(prompts) == 400 and {p.kind for p in prompts} == {AUGMENTED_KIND}
+    held_out = {name for name, t in VOCAB.terms.items() if t.category_split != "train"}
+    seen = {"distractor": 0, "true colour": 0, "false colour": 0, "nothing allowed": 0}
+    for p in prompts:
+        items = parse_prompt(p.text, VOCAB)
+        assert p.allowed == allowed_objects(items, categories, colours)
+        assert all(item.phrase in (item.category, f"{item.colour} {item.category}") for item in items), p
+        assert not {item.category for item in items} & held_out, p
+        for item in items:
+            if item.category not in categories:
+                seen["distractor"] += 1
+            elif item.colour is not None:
+                seen["true colour" if item.colour in {c for cat, c in zip(categories, colours)
+                                                      if cat == item.category} else "false colour"] += 1
+        seen["nothing allowed"] += not p.allowed
+    assert min(seen.values()) > 20, seen
+
+
 def test_tiny_scene_gets_every_distinct_subset_once():
     prompts = training_prompts(["mug", "can"], ["red", "blue"], VOCAB, np.random.default_rng(1))
     assert sorted(p.text for p in prompts) == ["", "can", "mug"]

@@ -47,6 +47,8 @@ class BackboneLoadError(BackboneError, RuntimeError):
 #: Default token-sequence length for text encoders whose model does not fix one
 #: (sentence-transformers): CLIP's 77, so that both text families give the same shapes.
 DEFAULT_TEXT_TOKENS = 77
+DEFAULT_PHRASES = 8
+"""Phrases per prompt of a ``granularity="phrases"`` text encoder (the default profile's prompts have at most 5)."""
 
 _SCRATCH_IMAGE_DEFAULTS = dict(image_size=64, patch_size=8, width=128, layers=2, heads=4)
 _SCRATCH_TEXT_DEFAULTS = dict(context_length=32, width=128, layers=2, heads=4)
@@ -165,6 +167,12 @@ class TextEncoderSpec:
             77 for sentence-transformers, 32 for scratch.
         seed: seed of any random initialisation.
         width, layers, heads, mlp_ratio: scratch only: the text transformer's shape.
+        granularity: ``"tokens"``: the tower's per-token outputs (T = ``context_length``
+            tokens). ``"phrases"`` (sentence_transformers only): one unit-length sentence
+            embedding per phrase of the prompt (``lapp_data.language.prompt_phrases``: its
+            comma-separated parts), pooled as the sentence model was trained to pool, so that
+            phrases of like meaning ("aircraft", "airplane") land near each other; T =
+            ``context_length`` phrases (default 8), and ``""`` has none.
     """
 
     kind: Literal["open_clip", "sentence_transformers", "scratch"]
@@ -179,11 +187,15 @@ class TextEncoderSpec:
     layers: int = _SCRATCH_TEXT_DEFAULTS["layers"]
     heads: int = _SCRATCH_TEXT_DEFAULTS["heads"]
     mlp_ratio: float = 4.0
+    granularity: Literal["tokens", "phrases"] = "tokens"
 
     def __post_init__(self) -> None:
         _validate_types(self)
         _check_positive(self, ("context_length", "width", "layers", "heads", "mlp_ratio"))
-        if self.context_length is not None and self.context_length < 2:
+        if self.granularity == "phrases" and self.kind != "sentence_transformers":
+            raise BackboneConfigError(f"TextEncoderSpec.granularity='phrases' needs kind='sentence_transformers' "
+                                      f"(a sentence embedding per phrase), not {self.kind!r}.")
+        if self.granularity == "tokens" and self.context_length is not None and self.context_length < 2:
             raise BackboneConfigError("TextEncoderSpec.context_length must be >= 2 (start and end tokens).")
         arch = ("width", "layers", "heads", "mlp_ratio")
         if self.kind == "scratch":

@@ -86,4 +86,5 @@ def vocabulary():
     """The catalog's language as a ``lapp_data.language.Vocabulary`` (for labels and prompts)."""
     from lapp_data.language import CategoryTerms, Vocabulary
 
-    return Vocabulary.build(CategoryTerms(c.name, tuple(c.synonyms), tuple(c.descriptions)) for c in CATALOG.values())
+    return Vocabulary.build(CategoryTerms(c.name, tuple(c.synonyms), tuple(c.descriptions), c.split)
+                            for c in CATALOG.values())
