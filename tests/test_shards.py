@@ -170,11 +170,15 @@ def test_shards_match_the_contract_and_validate(dataset):
     joints = states.schema.field("joints").type
     assert joints.list_size == 7 and str(joints.value_type) == "float"
     samples = pq.read_table(dataset / "samples-00000.parquet").to_pydict()
-    assert set(samples["prompt_kind"]) == {"default", "synonym", "description", "colour_true", "colour_false"}
+    assert set(samples["prompt_kind"]) == {"default", "augmented", "synonym", "description", "colour_true",
+                                           "colour_false"}
     scenes = pq.read_table(dataset / "scenes-00000.parquet").to_pydict()
     test_scenes = {sid for sid, split in zip(scenes["scene_id"], scenes["split"]) if split.startswith("test")}
-    eval_scenes = {sid for sid, kind in zip(samples["scene_id"], samples["prompt_kind"]) if kind != "default"}
+    eval_scenes = {sid for sid, kind in zip(samples["scene_id"], samples["prompt_kind"])
+                   if kind not in ("default", "augmented")}
+    augmented_scenes = {sid for sid, kind in zip(samples["scene_id"], samples["prompt_kind"]) if kind == "augmented"}
     assert eval_scenes and eval_scenes <= test_scenes
+    assert augmented_scenes and not augmented_scenes & test_scenes, "augmented prompts are for training scenes"
     assert validate.main([str(dataset)]) == 0
 
 
