@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import hashlib
 import logging
+import math
 import os
 from pathlib import Path
 from typing import Sequence
@@ -27,6 +28,7 @@ import torch
 from torch.utils.data import DataLoader, Dataset, WeightedRandomSampler
 
 from lapp_data.cache import cache_dir
+from lapp_data.cli import UserInputError
 from lapp_data.files import tmp_path
 from lapp_model.shard_index import ShardIndex, decode_image, load_shard_index
 
@@ -36,6 +38,10 @@ log = logging.getLogger(__name__)
 DECODED_IMAGE_CACHE = 2048
 """Decoded images kept per loader worker: a scene's image is paired with ~400 samples, so
 decoding it once instead of per sample removes most of the PNG work."""
+
+
+class DataConfigError(UserInputError, ValueError):
+    """A ``data:`` setting that cannot apply to this dataset or this way of batching."""
 
 
 class DecodedImages:
@@ -103,6 +109,10 @@ class ContextDataset(Dataset):
         """Each context's image row."""
         return self.index.sample_image[self.rows[self.bounds[:-1]]]
 
+    def split_of_context(self) -> np.ndarray:
+        """Each context's dataset split (a scene's, so every context of an image has the same)."""
+        return self.index.split[self.rows[self.bounds[:-1]]]
+
     def __getitem__(self, i: int) -> dict:
         ix = self.index
         rows = self.rows[self.bounds[i]:self.bounds[i + 1]]
@@ -126,9 +136,20 @@ class ImageGroupedBatches(torch.utils.data.Sampler):
     An epoch visits every image once in a seeded random order (so ``len`` is the number of
     images / images per batch); each visit draws the image's contexts afresh, so over epochs
     every context is seen. The order depends only on the seed and the epoch.
+
+    ``split_weights`` (with ``split_of_context``) mixes dataset splits instead: each split's share
+    of a batch's images is its weight over the weights' sum, whatever the splits' sizes, so a
+    fine-tuning run on a few real scenes keeps seeing twin scenes (and does not forget them). The
+    image slots go to the splits by smooth weighted round-robin (each slot to the split furthest
+    below its share so far): each split's count so far stays within one image of its share, so with
+    two splits every batch holds each split's share to within one image (exactly, when it divides
+    the batch); each split's images come in seeded random orders, a new one
+    each time that split runs out (a small split repeats within an epoch). An epoch is as long as
+    without weights.
     """
 
-    def __init__(self, image_of_context: np.ndarray, contexts_per_batch: int, per_image: int, seed: int) -> None:
+    def __init__(self, image_of_context: np.ndarray, contexts_per_batch: int, per_image: int, seed: int,
+                 split_of_context: np.ndarray | None = None, split_weights: dict[str, float] | None = None) -> None:
         if contexts_per_batch % per_image:
             raise ValueError(f"contexts_per_batch {contexts_per_batch} is not a multiple of contexts_per_image "
                              f"{per_image}")
@@ -137,6 +158,13 @@ class ImageGroupedBatches(torch.utils.data.Sampler):
         self.contexts_of = np.split(order, starts[1:])
         self.images_per_batch = contexts_per_batch // per_image
         self.per_image, self.seed, self.epoch = per_image, seed, 0
+        self.images_of_split: list[np.ndarray] = []
+        self.shares = np.zeros(0)
+        if split_weights is not None:
+            split_of_image = np.asarray(split_of_context)[order[starts]]
+            self.images_of_split = [np.flatnonzero(split_of_image == split) for split in split_weights]
+            weights = np.asarray(list(split_weights.values()), dtype=np.float64)
+            self.shares = weights / weights.sum()
 
     def __len__(self) -> int:
         return max(len(self.contexts_of) // self.images_per_batch, 1)
@@ -144,13 +172,30 @@ class ImageGroupedBatches(torch.utils.data.Sampler):
     def __iter__(self):
         rng = np.random.default_rng([self.seed, self.epoch])
         self.epoch += 1
-        images = rng.permutation(len(self.contexts_of))
+        images = rng.permutation(len(self.contexts_of)) if not self.images_of_split else self._mixed_images(rng)
         for b in range(len(self)):
             batch = []
             for image in images[b * self.images_per_batch:(b + 1) * self.images_per_batch]:
                 own = self.contexts_of[image]
                 batch.extend(rng.choice(own, self.per_image, replace=len(own) < self.per_image).tolist())
             yield batch
+
+    def _mixed_images(self, rng: np.random.Generator) -> np.ndarray:
+        """An epoch's image slots, filled split by split as ``split_weights`` asks (class docstring)."""
+        slots = len(self) * self.images_per_batch
+        credit = np.zeros(len(self.shares))
+        taken = [0] * len(self.shares)
+        orders = [rng.permutation(own) for own in self.images_of_split]
+        out = np.empty(slots, dtype=np.int64)
+        for slot in range(slots):
+            credit += self.shares
+            split = int(np.argmax(credit))
+            credit[split] -= 1.0
+            if taken[split] == len(orders[split]):
+                orders[split], taken[split] = rng.permutation(self.images_of_split[split]), 0
+            out[slot] = orders[split][taken[split]]
+            taken[split] += 1
+        return out
 
 
 def collate_contexts(items: list[dict]) -> dict:
@@ -246,7 +291,7 @@ class LacoDataModule(L.LightningDataModule):
                  val_splits: Sequence[str] = ("val",), test_splits: Sequence[str] = ("test",),
                  feature_cache_dir: str | None = None, max_val_samples: int | None = 20000, seed: int = 0,
                  contexts_per_batch: int | None = None, states_per_context: int | None = None,
-                 contexts_per_image: int = 1):
+                 contexts_per_image: int = 1, split_weights: dict[str, float] | None = None):
         """``contexts_per_batch``: when set, training batches are that many (image, prompt)
         contexts with all of their states (``ContextDataset``; ``context_cached`` networks),
         or a random ``states_per_context`` of them, and ``batch_size`` applies to validation
@@ -265,6 +310,8 @@ class LacoDataModule(L.LightningDataModule):
         hp = self.hparams
         splits = {*hp.train_splits, *hp.val_splits, *hp.test_splits}
         self.index = load_shard_index(hp.shards, splits=sorted(splits))
+        if hp.split_weights is not None:
+            self._check_split_weights()
         model = self.trainer.lightning_module.model if self.trainer is not None else None
         if model is not None:
             root = Path(hp.feature_cache_dir) if hp.feature_cache_dir else cache_dir("features")
@@ -284,6 +331,20 @@ class LacoDataModule(L.LightningDataModule):
                                                       tuple(hp.train_splits))
         log.info("dataset %s: %d samples in %s", hp.shards, len(self.index), sorted(splits))
 
+    def _check_split_weights(self) -> None:
+        hp = self.hparams
+        weights, splits = dict(hp.split_weights), list(hp.train_splits)
+        if not hp.contexts_per_batch:
+            raise DataConfigError("data.split_weights mixes batches of whole contexts; set data.contexts_per_batch")
+        if set(weights) != set(splits):
+            raise DataConfigError(f"data.split_weights: weights for {sorted(weights)}, but data.train_splits is "
+                                  f"{splits}: give each training split one weight")
+        for split, weight in weights.items():
+            if not (isinstance(weight, (int, float)) and math.isfinite(weight) and weight > 0):
+                raise DataConfigError(f"data.split_weights.{split}: {weight!r} is not a positive number")
+            if not len(self.index.select([split])):
+                raise DataConfigError(f"data.split_weights.{split}: {hp.shards} holds no samples of split {split}")
+
     def _dataset(self, splits, limit: int | None = None) -> SampleDataset:
         rows = self.index.select(splits)
         if limit is not None and len(rows) > limit:
@@ -296,9 +357,10 @@ class LacoDataModule(L.LightningDataModule):
         ds = self._dataset(hp.train_splits)
         if hp.contexts_per_batch:
             contexts = ContextDataset(self.index, ds.rows, ds.with_pixels, hp.states_per_context)
-            if hp.contexts_per_image > 1:
+            if hp.contexts_per_image > 1 or hp.split_weights is not None:
+                weights = None if hp.split_weights is None else {s: float(hp.split_weights[s]) for s in hp.train_splits}
                 batches = ImageGroupedBatches(contexts.image_of_context(), hp.contexts_per_batch,
-                                              hp.contexts_per_image, hp.seed)
+                                              hp.contexts_per_image, hp.seed, contexts.split_of_context(), weights)
                 return DataLoader(contexts, batch_sampler=batches, collate_fn=collate_contexts,
                                   num_workers=hp.num_workers, persistent_workers=hp.num_workers > 0)
             # a partial last batch is dropped unless it is the only one (tiny datasets)

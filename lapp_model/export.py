@@ -184,7 +184,8 @@ def _json_type(kind: type) -> str:
     return {dict: "object", str: "string", int: "integer"}[kind]
 
 
-def _config_from_export(path: Path, config: dict) -> LacoConfig | RgbdLacoConfig:
+def config_from_export(path: Path, config: dict) -> LacoConfig | RgbdLacoConfig:
+    """The model config that ``path``'s ``config.json`` (as :func:`read_config` returned it) describes."""
     from lapp_data.specs import SpecError, from_dict
 
     where = path / CONFIG_FILE
@@ -250,10 +251,21 @@ def load(path: Path | str, device: str | torch.device = "cpu") -> AnyLacoModel:
     """Rebuild an exported LACO model (no Lightning, no unpickling)."""
     path = Path(path)
     config = read_config(path)
+    model_config = config_from_export(path, config)
+    model = RgbdLacoModel(model_config) if isinstance(model_config, RgbdLacoConfig) else LacoModel(model_config)
+    load_weights(model, path, config)
+    return model.to(device).eval()
+
+
+def load_weights(model: AnyLacoModel, path: Path, config: dict) -> None:
+    """Fill ``model`` with the weights of the export at ``path`` (``config``: its :func:`read_config`).
+
+    All of them or none: the file must hold exactly the tensors ``model`` exports, with their shapes
+    and dtypes, finite, and the encoders ``model`` rebuilt must have the export's fingerprints.
+    ``load`` builds the model from the export's own config; fine-tuning
+    (``LacoTrainingModule.init_from``) passes the one its config built, checked to match first."""
     weights = path / WEIGHTS_FILE
     state = _read_weights(weights, config)
-    model_config = _config_from_export(path, config)
-    model = RgbdLacoModel(model_config) if isinstance(model_config, RgbdLacoConfig) else LacoModel(model_config)
     _check_weights(weights, state, _exported_tensors(model))
     for prefix, module in _exported_parts(model).items():
         part = {k[len(prefix) + 1:]: v for k, v in state.items() if k.startswith(f"{prefix}.")}
@@ -266,7 +278,6 @@ def load(path: Path | str, device: str | torch.device = "cpu") -> AnyLacoModel:
             raise ModelLoadError(f"{path}: the {name} built from config.json has fingerprint "
                                  f"{getattr(model, name).fingerprint[:12]}, the model was trained with {expected[:12]} "
                                  "(different backbone weights on this machine)")
-    return model.to(device).eval()
 
 
 def fold_logit_offset(model: AnyLacoModel, offset: float) -> None:
@@ -337,7 +348,9 @@ def _module_from_checkpoint(ckpt: Path):
 
     try:
         with torch.serialization.safe_globals(list(CHECKPOINT_TYPES)):
-            return LacoTrainingModule.load_from_checkpoint(str(ckpt), map_location="cpu", weights_only=True)
+            # init_from=None: the checkpoint holds the weights; the export a run started from is not read again
+            return LacoTrainingModule.load_from_checkpoint(str(ckpt), map_location="cpu", weights_only=True,
+                                                           init_from=None)
     except (RuntimeError, ValueError, TypeError, KeyError) as exc:  # weights or hyper-parameters unlike ours
         raise CheckpointError(f"{ckpt}: not a LACO checkpoint of this code ({_first_sentence(exc)})") from exc
 

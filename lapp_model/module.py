@@ -8,13 +8,20 @@ the network learn geometry independent of language. AdamW with a cosine decay to
 
 from __future__ import annotations
 
+import json
 import math
+from collections.abc import Sequence
+from dataclasses import asdict
+from pathlib import Path
 
 import lightning as L
 import numpy as np
 import torch
 
+from lapp_data.cli import UserInputError
 from lapp_model.backbones import ImageEncoderSpec, TextEncoderSpec
+from lapp_model.export import (CONFIG_FILE, ModelLoadError, config_from_export, fold_logit_offset, load_weights,
+                               read_config)
 from lapp_model.laco import LacoConfig, LacoModel
 from lapp_model.metrics import binary_metrics, grouped_metrics
 from lapp_model.network import LacoLogits, LacoNetworkConfig, bce_loss
@@ -31,8 +38,6 @@ ALIGNMENT_SCALE = 1.0 / 0.07
 
 def image_object_categories(index) -> torch.Tensor:
     """(images, MAX_OBJECT_SLOTS): each image's objects as positions in the sorted vocabulary, -1 beyond."""
-    import json
-
     vocabulary = sorted(index.manifest.vocabulary)
     if len(vocabulary) > MAX_CATEGORIES:
         raise ValueError(f"{index.root}: {len(vocabulary)} categories; the category head holds {MAX_CATEGORIES}")
@@ -46,8 +51,6 @@ def image_object_categories(index) -> torch.Tensor:
 
 def training_categories(index, train_splits) -> list[str]:
     """The categories of the index's scenes in ``train_splits``, sorted."""
-    import json
-
     images = np.unique(index.sample_image[index.select(train_splits)])
     return sorted({o["category"] for scene in {index.image_scene[i] for i in images}
                    for o in json.loads(index.scene_json[scene])["objects"]})
@@ -60,6 +63,85 @@ def training_vocabulary(index, train_splits) -> tuple[str, ...]:
     vocabulary = index.manifest.vocabulary
     return tuple(phrase for name in training_categories(index, train_splits)
                  for phrase in (name, *(f"{colour} {name}" for colour in vocabulary[name].palette)))
+
+
+class FreezeError(UserInputError, ValueError):
+    """``model.freeze`` names something that is not a part of the network."""
+
+
+def anchor_union(inherited: Sequence[str], vocabulary: Sequence[str]) -> tuple[str, ...]:
+    """A fine-tuned model's anchor phrases: the export's (in their order), then the fine-tuning
+    data's phrases it lacked. The model keeps every name it was trained to ground and gains the
+    new data's (a twin rig's YCB objects); without an export this is ``vocabulary`` itself."""
+    known = set(inherited)
+    return (*inherited, *(phrase for phrase in vocabulary if phrase not in known))
+
+
+def freeze_parts(network: torch.nn.Module, names: Sequence[str]) -> None:
+    """Keep the named parts of ``network`` at their weights: a part is a sub-module or parameter as the
+    network names it (``point_in``, ``edges``, ``edges.0``, ``head``, ``link_embed``; for the RGB-D network's
+    point encoder, ``point_in`` and ``edges``). The optimiser takes only trainable parameters, so a frozen
+    part gets neither steps nor weight decay. An unknown name is an error, listing the parts there are."""
+    parameters = dict(network.named_parameters())
+    parts = sorted({key.split(".", 1)[0] for key in parameters})
+    for name in names:
+        chosen = [p for key, p in parameters.items() if key == name or key.startswith(f"{name}.")]
+        if not chosen:
+            raise FreezeError(f"model.freeze: {name!r} is not a part of the network; its parts are "
+                              f"{', '.join(parts)}")
+        for parameter in chosen:
+            parameter.requires_grad_(False)
+
+
+def _comparable(config: LacoConfig | RgbdLacoConfig) -> dict:
+    """A model config as nested plain data, without the RGB-D anchor phrases (data-derived, see
+    :func:`anchor_union`): what a fine-tuning config must share with its export."""
+    data = json.loads(json.dumps(asdict(config)))  # tuples -> lists, as the export's JSON holds them
+    data["network"].pop("anchor_phrases", None)
+    return data
+
+
+def _first_difference(export: dict, own: dict, where: str = "") -> tuple[str, object, object] | None:
+    """The first field (dotted path, in the export's order) whose value differs, or None."""
+    for key in {**export, **own}:
+        a, b = export.get(key), own.get(key)
+        path = f"{where}.{key}" if where else key
+        if isinstance(a, dict) and isinstance(b, dict):
+            found = _first_difference(a, b, path)
+            if found:
+                return found
+        elif a != b:
+            return path, a, b
+    return None
+
+
+def start_from_export(model: LacoModel | RgbdLacoModel, path: Path) -> tuple[str, ...]:
+    """Load the exported model at ``path`` into ``model`` (built from the fine-tuning config) and return
+    its anchor phrases (() for an RGB model), which ``model`` then holds too.
+
+    The configs must agree in every field but the anchors, else it is refused naming the first field
+    that differs: loading weights into another shape of network would fail half-way, and into the same
+    shape with other settings (radii, a text encoder) would silently mean something else. The weights
+    are then checked as ``lapp_model.load`` checks them (all tensors, shapes, dtypes, finite,
+    encoder fingerprints)."""
+    path = Path(path)
+    where = path / CONFIG_FILE
+    config = read_config(path)
+    kind = config.get("network_kind", "rgb")
+    asks = "rgbd" if isinstance(model, RgbdLacoModel) else "rgb"
+    if kind != asks:
+        raise ModelLoadError(f"{where}: network_kind is {json.dumps(kind)}, the config asks {json.dumps(asks)} "
+                             f"({'model.rgbd_network is set' if asks == 'rgbd' else 'no model.rgbd_network'})")
+    exported = config_from_export(path, config)
+    difference = _first_difference(_comparable(exported), _comparable(model.config))
+    if difference:
+        field, theirs, ours = difference
+        raise ModelLoadError(f"{where}: {field} is {json.dumps(theirs)}, the config asks {json.dumps(ours)}")
+    load_weights(model, path, config)
+    anchors = exported.network.anchor_phrases if isinstance(exported, RgbdLacoConfig) else ()
+    if anchors:
+        model.set_anchor_phrases(anchors)
+    return tuple(anchors)
 
 
 class LacoTrainingModule(L.LightningModule):
@@ -75,7 +157,8 @@ class LacoTrainingModule(L.LightningModule):
                  network: LacoNetworkConfig = LacoNetworkConfig(), lr: float = 3e-5, lr_min: float = 1e-7,
                  weight_decay: float = 0.1, aux_weight: float = 1.0, warmup_steps: int = 0,
                  image_objectness_weight: float = 0.0, rgbd_network: RgbdNetworkConfig | None = None,
-                 point_weight: float = 1.0, category_weight: float = 0.0):
+                 point_weight: float = 1.0, category_weight: float = 0.0, init_from: str | None = None,
+                 freeze: Sequence[str] = ()):
         """``image_objectness_weight`` > 0 adds a training-only per-patch "object centre here"
         loss on a trainable ViT image tower (:mod:`lapp_model.image_targets` says why).
 
@@ -88,13 +171,26 @@ class LacoTrainingModule(L.LightningModule):
         grounding it is a contrastive alignment of each object point's sentence-space vector
         with its category name's embedding, against the names of every category the training
         scenes hold (never a held-out one); otherwise a linear head of this module (not of the
-        exported network)."""
+        exported network).
+
+        ``init_from``: fine-tune, starting from the exported model in that directory (``models/NAME``;
+        :func:`start_from_export` says what must match). Its ``y_l`` head holds the calibrated logit
+        (the export folded the sampling prior in), so ``attach_data`` takes the prior out again: training
+        resumes at the optimum of its own weighted loss and validation reports the export's
+        probabilities before the first step. Its anchor phrases stay and the fine-tuning data's are
+        added (:func:`anchor_union`). ``freeze``: parts of the network kept at their weights
+        (:func:`freeze_parts`), e.g. ``[point_in, edges]``, the RGB-D point encoder."""
         super().__init__()
         self.save_hyperparameters()
         if rgbd_network is not None:
             self.model = RgbdLacoModel(RgbdLacoConfig(text_encoder=text_encoder, network=rgbd_network))
         else:
             self.model = LacoModel(LacoConfig(image_encoder=image_encoder, text_encoder=text_encoder, network=network))
+        freeze_parts(self.model.network, freeze)
+        self.inherited_anchor_phrases: tuple[str, ...] = ()
+        if init_from is not None:
+            self.inherited_anchor_phrases = start_from_export(self.model, Path(init_from))
+        self._prior_folded_in = init_from is not None
         self.points = None
         self.category_head = None
         self.image_categories = None
@@ -136,7 +232,8 @@ class LacoTrainingModule(L.LightningModule):
             if self.category_head is None:
                 self.category_names = self._category_name_embeddings(index, train_splits)
         if self.is_rgbd and self.model.network.by_similarity:
-            self.model.set_anchor_phrases(training_vocabulary(index, train_splits))
+            self.model.set_anchor_phrases(anchor_union(self.inherited_anchor_phrases,
+                                                       training_vocabulary(index, train_splits)))
         self.collision_weight = collision_weight
         if self.objectness is not None:
             from lapp_model.image_targets import image_patch_targets
@@ -147,6 +244,9 @@ class LacoTrainingModule(L.LightningModule):
             self.image_targets = tuple(torch.from_numpy(a) for a in
                                        image_patch_targets(index.scene_json, index.image_scene, grid))
         self.y_l_logit_offset.fill_(-math.log(collision_weight) if collision_weight > 0 else 0.0)
+        if self._prior_folded_in:  # an export's head: take the sampling prior out again (see __init__)
+            fold_logit_offset(self.model, -float(self.y_l_logit_offset))
+            self._prior_folded_in = False
 
     # -- tokens ------------------------------------------------------------------------
     def _tokens(self, batch: dict):
