@@ -298,7 +298,8 @@ def build(episode_dirs: list[Path], out: Path, config: ShardConfig, workers: int
 @user_errors
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--episodes", type=Path, nargs="+", required=True, help="directories of *.mcap episodes")
+    parser.add_argument("--episodes", type=Path, nargs="+", action="extend", required=True,
+                        help="directories of *.mcap episodes (repeat the flag or list several: all are read)")
     parser.add_argument("--out", type=Path, required=True,
                         help="dataset folder: absent, empty, or a dataset build_shards wrote (else refused)")
     parser.add_argument("--config", type=Path, help="YAML with ShardConfig fields (scenes_per_shard, prompts, ...)")

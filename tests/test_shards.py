@@ -195,10 +195,14 @@ def test_shards_are_readable_by_duckdb(dataset):
 
 
 def test_build_is_deterministic(episode_dirs, dataset, tmp_path):
+    """The same episodes give the same shards, whether the folders follow one --episodes flag or
+    each its own (a repeated flag once kept only the last folder, silently)."""
     again = tmp_path / "again"
-    assert build_shards.main(["--episodes", *map(str, episode_dirs), "--out", str(again)]) == 0
+    repeated = [a for d in episode_dirs for a in ("--episodes", str(d))]
+    assert build_shards.main([*repeated, "--out", str(again)]) == 0
     a = json.loads((dataset / "manifest.json").read_text())
     b = json.loads((again / "manifest.json").read_text())
+    assert len(episode_dirs) > 1
     assert [s["sha256"] for s in a["shards"]] == [s["sha256"] for s in b["shards"]]
 
 
