@@ -1,4 +1,5 @@
-"""The proxy-real renderer (``lapp_sim.proxy_render``): OpenGL through pybullet's EGL plugin, headless.
+"""The proxy-real renderer (``lapp_sim.proxy_render``): OpenGL through pybullet's EGL plugin, headless,
+and one proxy-real capture (``lapp_sim.proxy_real``).
 
 Its depth must be metric and aligned with its colour and with ``CameraSpec`` (the table's pixels
 back-project onto the rig's table; its object masks are TinyRenderer's), and its appearance must
@@ -7,6 +8,7 @@ not be TinyRenderer's."""
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -17,6 +19,7 @@ from lapp_data.point_map import point_map
 from lapp_data.scene import DEFAULT_LIGHTING
 from lapp_sim.depth_noise import DepthNoiseConfig
 from lapp_sim.episodes import stored_depth
+from lapp_sim.proxy_real import ProxyRealConfig, capture_scene
 from lapp_sim.proxy_render import EglWorld, ProxyRenderConfig, proxy_lighting, render_proxy
 from lapp_sim.render import render
 from lapp_sim.rig import CameraPerturbationConfig, load_rig, perturb_pose
@@ -32,8 +35,8 @@ def rig_scene():
     sampler = SceneSampler(SamplerConfig(min_objects=3, max_objects=5, split_name="twin", source="twin",
                                          category_split="real_twin"), rig=rig)
     spec = sampler.sample(3)
-    camera = spec.camera.__class__(**{**spec.camera.__dict__, "pose": perturb_pose(
-        spec.camera.pose, np.random.default_rng(7), CameraPerturbationConfig(0.006, 1.5))})
+    camera = replace(spec.camera, pose=perturb_pose(spec.camera.pose, np.random.default_rng(7),
+                                                    CameraPerturbationConfig(0.006, 1.5)))
     with World(spec) as world:
         tiny = render(world, camera)
     with EglWorld(spec) as world:
@@ -91,3 +94,42 @@ def test_render_proxy_refuses_a_world_without_the_plugin_and_a_bad_config(rig_sc
         render_proxy(world)
     with pytest.raises(UserInputError, match=r"light_elevation_deg: need 0 < low <= high <= 90, got \[40.0, 20.0\]"):
         ProxyRenderConfig(light_elevation_deg=(40.0, 20.0))
+
+
+def _table_bias(depth_mm, camera, segmentation, table) -> float:
+    """The 90th percentile over 16 x 16-pixel blocks of the table's pixels of the block's mean height
+    error (m): the blocks average the D435 noise away, so what remains is the camera's pose error."""
+    points, valid = point_map(depth_mm, camera)
+    inside = (valid & (segmentation == 0)
+              & (np.abs(points[..., 0] - table.centre[0]) < table.size[0] / 2 - 0.05)
+              & (np.abs(points[..., 1] - table.centre[1]) < table.size[1] / 2 - 0.05))
+    error = np.where(inside, points[..., 2] - table.height, 0.0)
+    rows, cols = (s // 16 for s in error.shape)
+    count = inside[:rows * 16, :cols * 16].reshape(rows, 16, cols, 16).sum(axis=(1, 3))
+    total = error[:rows * 16, :cols * 16].reshape(rows, 16, cols, 16).sum(axis=(1, 3))
+    full = count >= 128
+    assert full.sum() > 50
+    return float(np.percentile(np.abs(total[full] / count[full]), 90))
+
+
+def test_a_proxy_capture_is_seen_from_the_true_camera_and_labelled_with_the_calibration(rig_scene):
+    """The depth lies on the table through the true camera (D435 noise only), and misses it through
+    the calibration the recording will carry; colour is the sensor's, not the clean rendering's."""
+    rig, spec, *_ = rig_scene
+    config = ProxyRealConfig(frames_per_scene=3)
+    frames = capture_scene(spec, rig, config)
+    assert len(frames) == 3
+    calibrated = rig.camera.camera_spec()
+    true_errors, calibrated_errors = [], []
+    for frame in frames:
+        assert frame.calibrated_camera == calibrated and frame.true_camera.pose != calibrated.pose
+        assert frame.colour.shape == (240, 320, 3) and frame.depth_mm.dtype == np.uint16
+        assert 0 < np.mean(frame.depth_mm == 0) < 0.4  # holes (and the sky past 3 m), but mostly readings
+        assert set(np.unique(frame.segmentation)) >= {0, 1, 2, 3}
+        true_errors.append(_table_bias(frame.depth_mm, frame.true_camera, frame.segmentation, rig.table))
+        calibrated_errors.append(_table_bias(frame.depth_mm, calibrated, frame.segmentation, rig.table))
+    assert max(true_errors) < 0.001 and min(calibrated_errors) > 0.002
+    assert len({f.artefacts.jpeg_quality for f in frames} | {round(f.artefacts.exposure_gain, 9) for f in frames}) > 3
+    again = capture_scene(spec, rig, config)
+    assert [f.artefacts for f in again] == [f.artefacts for f in frames]
+    assert all(np.abs(a.colour.astype(float) - b.colour.astype(float)).mean() < 0.5 for a, b in zip(frames, again))
