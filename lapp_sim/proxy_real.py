@@ -9,6 +9,12 @@ calibration (``calibrated_camera``), never the true pose: calibration error is p
 The ground truth (``true_camera``, ``segmentation``, the drawn ``artefacts``) is kept beside it
 for labelling and for the dataset card.
 
+``scene_labels`` writes the label file (``lapp_data.real_labels``' schema) as a careful person
+would: what is on the table by category and colour name, the calibrated camera pose, the home
+configuration, and for each joint state which objects (and whether the table) it touches, from
+the simulator's ground truth. Object poses are left out: a person labelling a recording does not
+measure them, and the real-data path must not depend on them.
+
 Every draw comes from ``[spec.seed, PROXY_REAL_STREAM]``, so a scene's capture is remade alone.
 """
 
@@ -18,6 +24,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from lapp_data.episode.schema import JOINT_NAMES
 from lapp_data.scene import CameraSpec, LightingSpec, SceneSpec
 from lapp_data.specs import SpecError
 from lapp_sim.proxy_render import EglWorld, ProxyRenderConfig, proxy_lighting, render_proxy
@@ -30,6 +37,7 @@ from lapp_sim.sensor_artefacts import (
     sensor_colour,
     sensor_depth,
 )
+from lapp_sim.world import World
 
 PROXY_REAL_STREAM = 3
 """The scene seed's stream for the proxy capture, apart from streams 1 (frames, configurations) and
@@ -85,4 +93,31 @@ def capture_scene(spec: SceneSpec, rig: RigConfig, config: ProxyRealConfig) -> l
     return frames
 
 
-__all__ = ["PROXY_REAL_STREAM", "ProxyFrame", "ProxyRealConfig", "capture_scene"]
+def scene_labels(spec: SceneSpec, calibrated_camera: CameraSpec, joints: np.ndarray, joint_csv: str) -> dict:
+    """The label file of a proxy recording of ``spec`` (plain data for YAML; module docstring):
+    ``joints`` (S x 7, radians) are the states labelled, which ``joint_csv`` (a file name beside the
+    label file, written with ``joint_csv_text``) holds in the same order."""
+    joints = np.atleast_2d(np.asarray(joints, dtype=np.float64))
+    with World(spec) as world:
+        truth = world.query(joints)
+    pose = calibrated_camera.pose
+    return {
+        "robot": spec.robot.name,
+        "objects": [{"category": obj.category, "colour": obj.colour} for obj in spec.objects],
+        "frames": "all",
+        "joint_states": {"csv": joint_csv},
+        "contacts": [[bool(flag) for flag in row] for row in truth.object_collision],
+        "table_contacts": [bool(flag) for flag in truth.table_collision],
+        "camera_pose": {"position": [float(v) for v in pose.position],
+                        "orientation": [float(v) for v in pose.orientation]},
+        "home": [float(v) for v in spec.robot.home],
+    }
+
+
+def joint_csv_text(joints: np.ndarray) -> str:
+    """The joint CSV a label file names: a header of joint names, one row of radians per state."""
+    rows = [",".join(JOINT_NAMES)] + [",".join(repr(float(v)) for v in q) for q in np.atleast_2d(joints)]
+    return "\n".join(rows) + "\n"
+
+
+__all__ = ["PROXY_REAL_STREAM", "ProxyFrame", "ProxyRealConfig", "capture_scene", "joint_csv_text", "scene_labels"]

@@ -19,7 +19,7 @@ from lapp_data.point_map import point_map
 from lapp_data.scene import DEFAULT_LIGHTING
 from lapp_sim.depth_noise import DepthNoiseConfig
 from lapp_sim.episodes import stored_depth
-from lapp_sim.proxy_real import ProxyRealConfig, capture_scene
+from lapp_sim.proxy_real import ProxyRealConfig, capture_scene, joint_csv_text, scene_labels
 from lapp_sim.proxy_render import EglWorld, ProxyRenderConfig, proxy_lighting, render_proxy
 from lapp_sim.render import render
 from lapp_sim.rig import CameraPerturbationConfig, load_rig, perturb_pose
@@ -133,3 +133,30 @@ def test_a_proxy_capture_is_seen_from_the_true_camera_and_labelled_with_the_cali
     again = capture_scene(spec, rig, config)
     assert [f.artefacts for f in again] == [f.artefacts for f in frames]
     assert all(np.abs(a.colour.astype(float) - b.colour.astype(float)).mean() < 0.5 for a, b in zip(frames, again))
+
+
+def test_proxy_labels_are_a_valid_label_file_of_the_ground_truth(rig_scene, tmp_path):
+    """The label file parses with the real-data loader, says the calibration (not the true pose),
+    and its contacts are the simulator's for the joint states its CSV holds."""
+    import yaml
+
+    from lapp_data.real_labels import joint_csv_path, load_labels, read_joint_csv
+    from lapp_sim.joint_states import ConfigurationSamplerConfig, sample_configurations
+
+    rig, spec, *_ = rig_scene
+    joints = sample_configurations(spec, np.random.default_rng(0), ConfigurationSamplerConfig(n_states=8)).q
+    (tmp_path / "scene.joints.csv").write_text(joint_csv_text(joints))
+    calibrated = rig.camera.camera_spec()
+    label_path = tmp_path / "scene.labels.yaml"
+    label_path.write_text(yaml.safe_dump(scene_labels(spec, calibrated, joints, "scene.joints.csv"), sort_keys=False))
+    labels = load_labels(label_path)
+    assert [(o.category, o.colour) for o in labels.objects] == [(o.category, o.colour) for o in spec.objects]
+    assert all(o.pose is None for o in labels.objects)
+    assert np.allclose(labels.camera_pose.position, calibrated.pose.position)
+    assert np.allclose(labels.camera_pose.orientation, calibrated.pose.orientation)
+    read_back, _ = read_joint_csv(joint_csv_path(label_path, labels), label_path.name)
+    assert np.array_equal(read_back, joints)
+    with World(spec) as world:
+        truth = world.query(joints)
+    assert np.array_equal(np.array(labels.contacts), truth.object_collision) and truth.object_collision.any()
+    assert np.array_equal(np.array(labels.table_contacts), truth.table_collision)
