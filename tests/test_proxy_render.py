@@ -7,12 +7,14 @@ not be TinyRenderer's."""
 
 from __future__ import annotations
 
+import io
 import math
 from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 import pytest
+from PIL import Image
 
 from lapp_data.cli import UserInputError
 from lapp_data.point_map import point_map
@@ -160,3 +162,38 @@ def test_proxy_labels_are_a_valid_label_file_of_the_ground_truth(rig_scene, tmp_
         truth = world.query(joints)
     assert np.array_equal(np.array(labels.contacts), truth.object_collision) and truth.object_collision.any()
     assert np.array_equal(np.array(labels.table_contacts), truth.table_collision)
+
+
+def test_a_proxy_recording_goes_through_ingest_real_like_a_viewer_bag(rig_scene, tmp_path):
+    """Bag + label file + joint CSV -> ``pipelines.ingest_real`` -> one real episode holding the
+    sensor's colour and depth, seen by the calibrated camera, labelled with the ground truth."""
+    import yaml
+
+    from lapp_data.episode import read_episode
+    from lapp_sim.joint_states import ConfigurationSamplerConfig, sample_configurations
+    from lapp_sim.proxy_bag import write_viewer_bag
+    from pipelines import ingest_real
+
+    rig, spec, *_ = rig_scene
+    frames = capture_scene(spec, rig, ProxyRealConfig(frames_per_scene=2))
+    recordings = tmp_path / "recordings"
+    recordings.mkdir()
+    write_viewer_bag(recordings / "proxy_000.bag", frames, rig.camera.render_intrinsics())
+    joints = sample_configurations(spec, np.random.default_rng(0), ConfigurationSamplerConfig(n_states=6)).q
+    (recordings / "proxy_000.joints.csv").write_text(joint_csv_text(joints))
+    labels = scene_labels(spec, rig.camera.camera_spec(), joints, "proxy_000.joints.csv")
+    (recordings / "proxy_000.labels.yaml").write_text(yaml.safe_dump(labels, sort_keys=False))
+    assert ingest_real.main(["--input", str(recordings), "--out", str(tmp_path / "episodes")]) == 0
+    episode = read_episode(tmp_path / "episodes" / "real_proxy_000.mcap")
+    assert episode.scene.source == "real" and episode.producer["depth"] == "viewer_aligned"
+    assert [o.category for o in episode.scene.objects] == [o.category for o in spec.objects]
+    assert len(episode.images) == 2
+    calibrated = rig.camera.camera_spec()
+    for image, frame in zip(episode.images, frames):
+        assert np.allclose(image.camera.pose.matrix(), calibrated.pose.matrix(), atol=1e-6)
+        assert (image.camera.fx, image.camera.cx) == pytest.approx((calibrated.fx, calibrated.cx))
+        assert image.format == "png"  # ingest stores raw rgb8 losslessly
+        assert np.array_equal(np.asarray(Image.open(io.BytesIO(image.data)).convert("RGB")), frame.colour)
+        stored = np.asarray(image.depth_mm)
+        both = (stored > 0) & (frame.depth_mm > 0)
+        assert both.mean() > 0.5 and np.median(np.abs(stored[both].astype(int) - frame.depth_mm[both])) <= 1
