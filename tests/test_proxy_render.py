@@ -197,3 +197,28 @@ def test_a_proxy_recording_goes_through_ingest_real_like_a_viewer_bag(rig_scene,
         stored = np.asarray(image.depth_mm)
         both = (stored > 0) & (frame.depth_mm > 0)
         assert both.mean() > 0.5 and np.median(np.abs(stored[both].astype(int) - frame.depth_mm[both])) <= 1
+
+
+def test_make_proxy_real_writes_recordings_that_ingest_real_reads(tmp_path, capsys):
+    import json
+
+    from lapp_data.episode import read_episode
+    from pipelines import ingest_real, make_proxy_real
+
+    out = tmp_path / "proxy"
+    assert make_proxy_real.main(["--rig", str(DEFAULT_RIG), "--scenes", "2", "--frames-per-scene", "2",
+                                 "--states-per-scene", "4", "--out", str(out)]) == 0
+    assert sorted(p.name for p in out.iterdir()) == sorted(
+        [f"proxy_0000{i}{suffix}" for i in range(2) for suffix in (".bag", ".labels.yaml", ".joints.csv")]
+        + ["make_proxy_real.json"])
+    summary = json.loads((out / "make_proxy_real.json").read_text())
+    assert summary["what"].startswith("A PROXY for real recordings, not real data")
+    assert ingest_real.main(["--input", str(out), "--out", str(tmp_path / "episodes")]) == 0
+    episodes = [read_episode(p) for p in sorted((tmp_path / "episodes").glob("*.mcap"))]
+    assert len(episodes) == 2 and all(len(e.images) == 2 and e.images[0].depth_mm is not None for e in episodes)
+    assert episodes[0].scene.categories != episodes[1].scene.categories or \
+        episodes[0].scene.objects[0].colour != episodes[1].scene.objects[0].colour
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(DEFAULT_RIG.read_text().replace("spam", "teapot"))
+    assert make_proxy_real.main(["--rig", str(bad), "--scenes", "1", "--out", str(tmp_path / "b")]) == 1
+    assert f"error: {bad}: objects[0]: unknown category 'teapot'" in capsys.readouterr().err
