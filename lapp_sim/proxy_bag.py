@@ -8,7 +8,13 @@ as a Viewer recording, and ``pipelines.ingest_real`` turns them into episodes li
   ``info/camera_info`` (the rig's calibrated intrinsics scaled to the rendered size);
 - ``/device_0/sensor_0/Depth_0/image/data``: ``mono16`` depth in the sensor's ``Depth Units``
   (``option/Depth Units/value``: 0.001 m), with its ``camera_info`` and each stream's extrinsic
-  ``tf/0`` from the group's reference (the depth stream).
+  ``tf/0`` from the group's reference (the depth stream);
+- ``/xarm/joint_states``: ``sensor_msgs/JointState`` (joint1..joint7), the robot's driver logged
+  into the same bag. State 0 is the configuration the arm stood in while the frames were taken,
+  stamped at the middle of the frames, so it is every frame's nearest joint state and
+  ``ingest_real`` records it as each frame's capture configuration (which the RGB-D model needs
+  to remove the arm's own points); the labelled states follow one second after the last frame,
+  ``JOINT_PERIOD_NS`` apart, as the arm moved through them.
 
 As librealsense writes them, image headers carry its version ("1") as ``frame_id`` and a float32
 (the depth units, 0 for colour) is appended after each image's fields; frame ``i`` is stamped
@@ -27,6 +33,7 @@ from pathlib import Path
 import numpy as np
 
 from lapp_data.depth_alignment import PinholeIntrinsics
+from lapp_data.episode.schema import JOINT_NAMES
 from lapp_sim.proxy_real import ProxyFrame
 
 COLOUR_TOPIC = "/device_0/sensor_1/Color_0/image/data"
@@ -38,6 +45,9 @@ DEPTH_TF_TOPIC = "/device_0/sensor_0/Depth_0/tf/0"
 DEPTH_UNITS_TOPIC = "/device_0/sensor_0/option/Depth Units/value"
 DEPTH_UNITS = 0.001
 """Metres per depth unit: the D435's default, and the millimetres of ``ProxyFrame.depth_mm``."""
+JOINTS_TOPIC = "/xarm/joint_states"
+JOINT_PERIOD_NS = 100_000_000
+"""Time between the labelled joint states after the frames (10 Hz)."""
 LIBREALSENSE_VERSION = "1"
 """What librealsense writes as an image header's ``frame_id``."""
 START_NS = 1_700_000_000 * 10**9
@@ -78,11 +88,19 @@ def _identity_transform(types):
     return types["geometry_msgs/msg/Transform"](translation=vector, rotation=rotation)
 
 
-def write_viewer_bag(path: Path, frames: list[ProxyFrame], intrinsics: PinholeIntrinsics, fps: float = 30.0) -> Path:
-    """Write ``frames`` to ``path`` as a RealSense Viewer ROS 1 bag (module docstring).
+def _joint_state(types, header, q: np.ndarray):
+    return types["sensor_msgs/msg/JointState"](header=header, name=list(JOINT_NAMES),
+                                               position=np.asarray(q, dtype=np.float64), velocity=np.zeros(0),
+                                               effort=np.zeros(0))
+
+
+def write_viewer_bag(path: Path, frames: list[ProxyFrame], intrinsics: PinholeIntrinsics, joint_states: np.ndarray,
+                     fps: float = 30.0) -> Path:
+    """Write ``frames`` and ``joint_states`` to ``path`` as a RealSense Viewer ROS 1 bag (module docstring).
 
     ``intrinsics`` are the rendered camera's in the OpenCV convention
-    (``RigCamera.render_intrinsics``), what the Viewer stores as the colour stream's calibration.
+    (``RigCamera.render_intrinsics``), what the Viewer stores as the colour stream's calibration;
+    ``joint_states`` (S x 7, radians) are written in order, row 0 the arm's configuration during the frames.
     """
     from rosbags.rosbag1 import Writer
 
@@ -96,7 +114,7 @@ def write_viewer_bag(path: Path, frames: list[ProxyFrame], intrinsics: PinholeIn
         DEPTH_UNITS_TOPIC: [(START_NS, types["std_msgs/msg/Float32"](data=DEPTH_UNITS), b"")],
         DEPTH_TF_TOPIC: [(START_NS, _identity_transform(types), b"")],
         COLOUR_TF_TOPIC: [(START_NS, _identity_transform(types), b"")],
-        COLOUR_TOPIC: [], DEPTH_TOPIC: [],
+        COLOUR_TOPIC: [], DEPTH_TOPIC: [], JOINTS_TOPIC: [],
     }
     for index, frame in enumerate(frames):
         stamp = START_NS + index * period_ns
@@ -104,6 +122,12 @@ def write_viewer_bag(path: Path, frames: list[ProxyFrame], intrinsics: PinholeIn
         messages[COLOUR_TOPIC].append((stamp, _image(types, header, frame.colour, "rgb8"), struct.pack("<f", 0.0)))
         messages[DEPTH_TOPIC].append((stamp, _image(types, header, frame.depth_mm.astype("<u2"), "mono16"),
                                       struct.pack("<f", DEPTH_UNITS)))
+    last_frame = START_NS + (len(frames) - 1) * period_ns
+    stamps = [START_NS + (last_frame - START_NS) // 2] + [
+        last_frame + 10**9 + k * JOINT_PERIOD_NS for k in range(len(joint_states) - 1)]
+    for index, (stamp, q) in enumerate(zip(stamps, np.atleast_2d(joint_states))):
+        header = _header(types, index, stamp, "")
+        messages[JOINTS_TOPIC].append((stamp, _joint_state(types, header, q), b""))
     path = Path(path)
     with Writer(path) as writer:
         for topic, items in messages.items():
@@ -114,4 +138,4 @@ def write_viewer_bag(path: Path, frames: list[ProxyFrame], intrinsics: PinholeIn
     return path
 
 
-__all__ = ["COLOUR_TOPIC", "DEPTH_TOPIC", "DEPTH_UNITS", "write_viewer_bag"]
+__all__ = ["COLOUR_TOPIC", "DEPTH_TOPIC", "DEPTH_UNITS", "JOINTS_TOPIC", "write_viewer_bag"]

@@ -24,7 +24,6 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from lapp_data.episode.schema import JOINT_NAMES
 from lapp_data.scene import CameraSpec, LightingSpec, SceneSpec
 from lapp_data.specs import SpecError
 from lapp_sim.proxy_render import EglWorld, ProxyRenderConfig, proxy_lighting, render_proxy
@@ -93,10 +92,10 @@ def capture_scene(spec: SceneSpec, rig: RigConfig, config: ProxyRealConfig) -> l
     return frames
 
 
-def scene_labels(spec: SceneSpec, calibrated_camera: CameraSpec, joints: np.ndarray, joint_csv: str) -> dict:
+def scene_labels(spec: SceneSpec, calibrated_camera: CameraSpec, joints: np.ndarray, joint_states: dict) -> dict:
     """The label file of a proxy recording of ``spec`` (plain data for YAML; module docstring):
-    ``joints`` (S x 7, radians) are the states labelled, which ``joint_csv`` (a file name beside the
-    label file, written with ``joint_csv_text``) holds in the same order."""
+    ``joints`` (S x 7, radians) are the states labelled, in the order the recording's
+    ``joint_states`` source (``{"topic": ...}`` or ``{"csv": ...}``) holds them."""
     joints = np.atleast_2d(np.asarray(joints, dtype=np.float64))
     with World(spec) as world:
         truth = world.query(joints)
@@ -105,7 +104,7 @@ def scene_labels(spec: SceneSpec, calibrated_camera: CameraSpec, joints: np.ndar
         "robot": spec.robot.name,
         "objects": [{"category": obj.category, "colour": obj.colour} for obj in spec.objects],
         "frames": "all",
-        "joint_states": {"csv": joint_csv},
+        "joint_states": dict(joint_states),
         "contacts": [[bool(flag) for flag in row] for row in truth.object_collision],
         "table_contacts": [bool(flag) for flag in truth.table_collision],
         "camera_pose": {"position": [float(v) for v in pose.position],
@@ -114,10 +113,4 @@ def scene_labels(spec: SceneSpec, calibrated_camera: CameraSpec, joints: np.ndar
     }
 
 
-def joint_csv_text(joints: np.ndarray) -> str:
-    """The joint CSV a label file names: a header of joint names, one row of radians per state."""
-    rows = [",".join(JOINT_NAMES)] + [",".join(repr(float(v)) for v in q) for q in np.atleast_2d(joints)]
-    return "\n".join(rows) + "\n"
-
-
-__all__ = ["PROXY_REAL_STREAM", "ProxyFrame", "ProxyRealConfig", "capture_scene", "joint_csv_text", "scene_labels"]
+__all__ = ["PROXY_REAL_STREAM", "ProxyFrame", "ProxyRealConfig", "capture_scene", "scene_labels"]

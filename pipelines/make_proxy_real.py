@@ -4,8 +4,9 @@
 
 There are no real recordings here, so the sim-to-real gap is measured on a proxy that takes
 exactly the path a recording takes: each scene of the rig becomes ``DIR/proxy_NNNNN.bag`` (the
-Viewer's layout, ``lapp_sim.proxy_bag``), ``proxy_NNNNN.labels.yaml`` and
-``proxy_NNNNN.joints.csv`` (``lapp_sim.proxy_real.scene_labels``), which
+Viewer's layout with the arm's joint states, ``lapp_sim.proxy_bag``) and ``proxy_NNNNN.labels.yaml``
+(``lapp_sim.proxy_real.scene_labels``: the home configuration the frames were taken in, then the
+sampled states), which
 ``python -m pipelines.ingest_real --input DIR`` reads like any recording. It is a proxy, not real
 data: the frames come from a second renderer (OpenGL through EGL, lit from outside the training
 range: ``lapp_sim.proxy_render``) with a camera's artefacts (``lapp_sim.sensor_artefacts``), and
@@ -14,7 +15,7 @@ says so, with the config and its hash.
 
 Scene ``i`` uses a seed derived from (``--seed``, ``i``) apart from every sim and twin scene. Each
 file appears whole (``lapp_data.files``); the bag is written last, so a recording whose bag is
-there has its label file and CSV beside it.
+there has its label file beside it.
 """
 
 from __future__ import annotations
@@ -32,8 +33,8 @@ from lapp_data.files import tmp_path, write_json_atomic, write_text_atomic
 from lapp_data.specs import to_dict
 from lapp_sim.episodes import EpisodeConfig
 from lapp_sim.joint_states import ConfigurationSamplerConfig, sample_configurations
-from lapp_sim.proxy_bag import write_viewer_bag
-from lapp_sim.proxy_real import ProxyRealConfig, capture_scene, joint_csv_text, scene_labels
+from lapp_sim.proxy_bag import JOINTS_TOPIC, write_viewer_bag
+from lapp_sim.proxy_real import ProxyRealConfig, capture_scene, scene_labels
 from lapp_sim.rig import load_rig
 from pipelines.common import config_hash, producer_info
 
@@ -76,18 +77,18 @@ def scene_name(index: int) -> str:
 
 def write_scene(out: Path, index: int, seed: int, episode: EpisodeConfig, proxy: ProxyRealConfig,
                 states: ConfigurationSamplerConfig) -> None:
-    """One scene's recording: joint CSV, label file, then the bag (each file whole)."""
+    """One scene's recording: the label file, then the bag (each file whole)."""
     rig = episode.rig
     scene_seed = int(np.random.SeedSequence([seed, PROXY_SCENE_STREAM, index]).generate_state(1)[0])
     spec = episode.scene_sampler().sample(scene_seed)
-    joints = sample_configurations(spec, np.random.default_rng([scene_seed, JOINTS_STREAM]), states).q
+    sampled = sample_configurations(spec, np.random.default_rng([scene_seed, JOINTS_STREAM]), states).q
+    joints = np.vstack([np.asarray(spec.robot.home, dtype=np.float64), sampled])
     name = scene_name(index)
-    write_text_atomic(out / f"{name}.joints.csv", joint_csv_text(joints))
-    labels = scene_labels(spec, rig.camera.camera_spec(), joints, f"{name}.joints.csv")
+    labels = scene_labels(spec, rig.camera.camera_spec(), joints, {"topic": JOINTS_TOPIC})
     write_text_atomic(out / f"{name}.labels.yaml", yaml.safe_dump(labels, sort_keys=False))
     bag = out / f"{name}.bag"
     partial = tmp_path(bag)
-    write_viewer_bag(partial, capture_scene(spec, rig, proxy), rig.camera.render_intrinsics())
+    write_viewer_bag(partial, capture_scene(spec, rig, proxy), rig.camera.render_intrinsics(), joints)
     partial.replace(bag)
 
 
@@ -107,7 +108,7 @@ def main(argv: list[str] | None = None) -> int:
     start = time.perf_counter()
     for index in range(args.scenes):
         write_scene(args.out, index, args.seed, episode, proxy, states)
-        log.info("%s: %d frames, %d labelled states", scene_name(index), proxy.frames_per_scene, states.n_states)
+        log.info("%s: %d frames, %d labelled states", scene_name(index), proxy.frames_per_scene, states.n_states + 1)
     elapsed = time.perf_counter() - start
     write_json_atomic(args.out / SUMMARY_NAME, {"what": PROXY_STATEMENT, "producer": producer_info(STAGE, sha),
                                                 "config": config, "config_hash": sha,

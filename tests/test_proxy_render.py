@@ -21,7 +21,7 @@ from lapp_data.point_map import point_map
 from lapp_data.scene import DEFAULT_LIGHTING
 from lapp_sim.depth_noise import DepthNoiseConfig
 from lapp_sim.episodes import stored_depth
-from lapp_sim.proxy_real import ProxyRealConfig, capture_scene, joint_csv_text, scene_labels
+from lapp_sim.proxy_real import ProxyRealConfig, capture_scene, scene_labels
 from lapp_sim.proxy_render import EglWorld, ProxyRenderConfig, proxy_lighting, render_proxy
 from lapp_sim.render import render
 from lapp_sim.rig import CameraPerturbationConfig, load_rig, perturb_pose
@@ -139,25 +139,23 @@ def test_a_proxy_capture_is_seen_from_the_true_camera_and_labelled_with_the_cali
 
 def test_proxy_labels_are_a_valid_label_file_of_the_ground_truth(rig_scene, tmp_path):
     """The label file parses with the real-data loader, says the calibration (not the true pose),
-    and its contacts are the simulator's for the joint states its CSV holds."""
+    and its contacts are the simulator's for the joint states labelled."""
     import yaml
 
-    from lapp_data.real_labels import joint_csv_path, load_labels, read_joint_csv
+    from lapp_data.real_labels import load_labels
     from lapp_sim.joint_states import ConfigurationSamplerConfig, sample_configurations
 
     rig, spec, *_ = rig_scene
     joints = sample_configurations(spec, np.random.default_rng(0), ConfigurationSamplerConfig(n_states=8)).q
-    (tmp_path / "scene.joints.csv").write_text(joint_csv_text(joints))
     calibrated = rig.camera.camera_spec()
     label_path = tmp_path / "scene.labels.yaml"
-    label_path.write_text(yaml.safe_dump(scene_labels(spec, calibrated, joints, "scene.joints.csv"), sort_keys=False))
+    data = scene_labels(spec, calibrated, joints, {"topic": "/xarm/joint_states"})
+    label_path.write_text(yaml.safe_dump(data, sort_keys=False))
     labels = load_labels(label_path)
     assert [(o.category, o.colour) for o in labels.objects] == [(o.category, o.colour) for o in spec.objects]
-    assert all(o.pose is None for o in labels.objects)
+    assert all(o.pose is None for o in labels.objects) and labels.joint_states.topic == "/xarm/joint_states"
     assert np.allclose(labels.camera_pose.position, calibrated.pose.position)
     assert np.allclose(labels.camera_pose.orientation, calibrated.pose.orientation)
-    read_back, _ = read_joint_csv(joint_csv_path(label_path, labels), label_path.name)
-    assert np.array_equal(read_back, joints)
     with World(spec) as world:
         truth = world.query(joints)
     assert np.array_equal(np.array(labels.contacts), truth.object_collision) and truth.object_collision.any()
@@ -165,32 +163,35 @@ def test_proxy_labels_are_a_valid_label_file_of_the_ground_truth(rig_scene, tmp_
 
 
 def test_a_proxy_recording_goes_through_ingest_real_like_a_viewer_bag(rig_scene, tmp_path):
-    """Bag + label file + joint CSV -> ``pipelines.ingest_real`` -> one real episode holding the
-    sensor's colour and depth, seen by the calibrated camera, labelled with the ground truth."""
+    """Bag (with the arm's joint states) + label file -> ``pipelines.ingest_real`` -> one real episode
+    holding the sensor's colour and depth, seen by the calibrated camera, each frame captured at home,
+    labelled with the ground truth."""
     import yaml
 
     from lapp_data.episode import read_episode
     from lapp_sim.joint_states import ConfigurationSamplerConfig, sample_configurations
-    from lapp_sim.proxy_bag import write_viewer_bag
+    from lapp_sim.proxy_bag import JOINTS_TOPIC, write_viewer_bag
     from pipelines import ingest_real
 
     rig, spec, *_ = rig_scene
     frames = capture_scene(spec, rig, ProxyRealConfig(frames_per_scene=2))
     recordings = tmp_path / "recordings"
     recordings.mkdir()
-    write_viewer_bag(recordings / "proxy_000.bag", frames, rig.camera.render_intrinsics())
-    joints = sample_configurations(spec, np.random.default_rng(0), ConfigurationSamplerConfig(n_states=6)).q
-    (recordings / "proxy_000.joints.csv").write_text(joint_csv_text(joints))
-    labels = scene_labels(spec, rig.camera.camera_spec(), joints, "proxy_000.joints.csv")
+    sampled = sample_configurations(spec, np.random.default_rng(0), ConfigurationSamplerConfig(n_states=6)).q
+    joints = np.vstack([spec.robot.home, sampled])
+    write_viewer_bag(recordings / "proxy_000.bag", frames, rig.camera.render_intrinsics(), joints)
+    labels = scene_labels(spec, rig.camera.camera_spec(), joints, {"topic": JOINTS_TOPIC})
     (recordings / "proxy_000.labels.yaml").write_text(yaml.safe_dump(labels, sort_keys=False))
     assert ingest_real.main(["--input", str(recordings), "--out", str(tmp_path / "episodes")]) == 0
     episode = read_episode(tmp_path / "episodes" / "real_proxy_000.mcap")
     assert episode.scene.source == "real" and episode.producer["depth"] == "viewer_aligned"
     assert [o.category for o in episode.scene.objects] == [o.category for o in spec.objects]
-    assert len(episode.images) == 2
+    assert len(episode.images) == 2 and np.allclose(episode.joints, joints, atol=1e-6)
+    assert np.array_equal(episode.object_collision, np.array(labels["contacts"]))
     calibrated = rig.camera.camera_spec()
     for image, frame in zip(episode.images, frames):
         assert np.allclose(image.camera.pose.matrix(), calibrated.pose.matrix(), atol=1e-6)
+        assert np.allclose(image.capture_joints, spec.robot.home, atol=1e-6)
         assert (image.camera.fx, image.camera.cx) == pytest.approx((calibrated.fx, calibrated.cx))
         assert image.format == "png"  # ingest stores raw rgb8 losslessly
         assert np.array_equal(np.asarray(Image.open(io.BytesIO(image.data)).convert("RGB")), frame.colour)
@@ -209,13 +210,14 @@ def test_make_proxy_real_writes_recordings_that_ingest_real_reads(tmp_path, caps
     assert make_proxy_real.main(["--rig", str(DEFAULT_RIG), "--scenes", "2", "--frames-per-scene", "2",
                                  "--states-per-scene", "4", "--out", str(out)]) == 0
     assert sorted(p.name for p in out.iterdir()) == sorted(
-        [f"proxy_0000{i}{suffix}" for i in range(2) for suffix in (".bag", ".labels.yaml", ".joints.csv")]
+        [f"proxy_0000{i}{suffix}" for i in range(2) for suffix in (".bag", ".labels.yaml")]
         + ["make_proxy_real.json"])
     summary = json.loads((out / "make_proxy_real.json").read_text())
     assert summary["what"].startswith("A PROXY for real recordings, not real data")
     assert ingest_real.main(["--input", str(out), "--out", str(tmp_path / "episodes")]) == 0
     episodes = [read_episode(p) for p in sorted((tmp_path / "episodes").glob("*.mcap"))]
-    assert len(episodes) == 2 and all(len(e.images) == 2 and e.images[0].depth_mm is not None for e in episodes)
+    assert len(episodes) == 2 and all(len(e.images) == 2 and e.num_states == 5 for e in episodes)
+    assert all(i.depth_mm is not None and i.capture_joints is not None for e in episodes for i in e.images)
     assert episodes[0].scene.categories != episodes[1].scene.categories or \
         episodes[0].scene.objects[0].colour != episodes[1].scene.objects[0].colour
     bad = tmp_path / "bad.yaml"
