@@ -40,13 +40,11 @@ import numpy as np
 from lapp_data.colours import COLOUR_NAMES
 from lapp_data.episode.schema import JOINT_NAMES
 from lapp_data.rosbag_source import BagError, joint_order
-from lapp_data.specs import SpecError, from_dict
+from lapp_data.specs import SpecError, document_from_dict
 
 LABEL_SUFFIX = ".labels.yaml"
 _QUAT_TOLERANCE = 1e-3
 """Hand-typed quaternions ([0.7071, 0, 0, 0.7071]) are renormalised when within this of unit norm."""
-_ROOT = "\x00labels"
-"""Placeholder path handed to ``from_dict``; stripped from its messages so fields read ``contacts[2]``."""
 
 
 @dataclass(frozen=True)
@@ -171,18 +169,9 @@ class RealLabels:
         return self.table_contacts if self.table_contacts is not None else (False,) * len(self.contacts)
 
 
-def _relabel(message: str) -> str:
-    return message.replace(f"{_ROOT}.", "").replace(_ROOT, "(top level)")
-
-
 def parse_labels(data: Any, name: str) -> RealLabels:
     """``RealLabels`` from parsed YAML; SpecError messages start with ``name`` (the file name)."""
-    if not isinstance(data, dict):
-        raise SpecError(f"{name}: expected a mapping at the top level, got {type(data).__name__}")
-    try:
-        return from_dict(RealLabels, data, _ROOT)
-    except SpecError as exc:
-        raise SpecError(f"{name}: {_relabel(str(exc))}") from None
+    return document_from_dict(RealLabels, data, name)
 
 
 def load_labels(path: Path) -> RealLabels:

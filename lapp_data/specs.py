@@ -38,6 +38,21 @@ def from_dict(cls: type, data: Any, path: str) -> Any:
     return _convert(cls, data, path)
 
 
+_DOCUMENT_ROOT = "\x00document"
+
+
+def document_from_dict(cls: type, data: Any, name: str, error: type[SpecError] = SpecError) -> Any:
+    """Build ``cls`` from a whole parsed file (a label file, a rig): errors start with ``name``
+    (the file) and give field paths from the file's top level (``camera.pose.rotation``)."""
+    if not isinstance(data, dict):
+        raise error(f"{name}: expected a mapping at the top level, got {type(data).__name__}")
+    try:
+        return from_dict(cls, data, _DOCUMENT_ROOT)
+    except SpecError as exc:
+        message = str(exc).replace(f"{_DOCUMENT_ROOT}.", "").replace(_DOCUMENT_ROOT, "(top level)")
+        raise error(f"{name}: {message}") from None
+
+
 def _convert(tp: Any, value: Any, path: str) -> Any:
     origin = get_origin(tp)
     if tp is Any:

@@ -35,7 +35,7 @@ import pybullet as pb
 
 from lapp_data.scene import DEFAULT_LIGHTING, CameraSpec, LightingSpec
 from lapp_data.specs import SpecError
-from lapp_sim.render import Rendering, apply_appearance, camera_matrices, depth_buffer_to_metres, lighting_kwargs
+from lapp_sim.render import Rendering, render
 from lapp_sim.world import World
 
 EGL_PLUGIN_MODULE = "eglRenderer"
@@ -99,18 +99,7 @@ def render_proxy(world: EglWorld, camera: CameraSpec | None = None, lighting: Li
     """
     if not isinstance(world, EglWorld):
         raise TypeError(f"render_proxy: needs an EglWorld (the plugin must precede the bodies), got {type(world).__name__}")
-    camera = camera or world.spec.camera
-    lighting = lighting or world.spec.lighting or DEFAULT_LIGHTING
-    apply_appearance(world)
-    view, proj = camera_matrices(camera)
-    w, h, rgba, depth, seg = pb.getCameraImage(
-        camera.width, camera.height, viewMatrix=view, projectionMatrix=proj,
-        renderer=pb.ER_BULLET_HARDWARE_OPENGL, physicsClientId=world.client, **lighting_kwargs(lighting))
-    rgba = np.asarray(rgba, dtype=np.uint8).reshape(h, w, 4)
-    seg = np.asarray(seg, dtype=np.int32).reshape(h, w)
-    metric = depth_buffer_to_metres(np.asarray(depth).reshape(h, w), float(camera.near), float(camera.far))
-    return Rendering(rgb=np.ascontiguousarray(rgba[..., :3]), segmentation=seg, depth=metric.astype(np.float32),
-                     object_ids=tuple(int(b) for b in world.objects))
+    return render(world, camera, lighting, renderer=pb.ER_BULLET_HARDWARE_OPENGL)
 
 
 __all__ = ["EGL_PLUGIN_MODULE", "EglWorld", "ProxyRenderConfig", "ProxyRenderError", "egl_plugin_path",

@@ -335,15 +335,17 @@ def episode_segmentation(segmentation: np.ndarray, object_ids, robot_id: int) ->
     return lookup[seg + 1]
 
 
-def render(world, camera: CameraSpec | None = None, lighting: LightingSpec | None = None) -> Rendering:
-    """Render ``world`` with TinyRenderer; camera and light default to ``world.spec``'s."""
+def render(world, camera: CameraSpec | None = None, lighting: LightingSpec | None = None,
+           renderer: int = pb.ER_TINY_RENDERER) -> Rendering:
+    """Render ``world`` with TinyRenderer (or ``renderer``: the proxy-real domain's OpenGL through
+    the EGL plugin, ``lapp_sim.proxy_render``); camera and light default to ``world.spec``'s."""
     camera = camera or world.spec.camera
     lighting = lighting or world.spec.lighting or DEFAULT_LIGHTING
     apply_appearance(world)
-    view, proj = camera_matrices(camera, renderer=pb.ER_TINY_RENDERER)
+    view, proj = camera_matrices(camera, renderer=renderer)
     w, h, rgba, depth, seg = pb.getCameraImage(
         camera.width, camera.height, viewMatrix=view, projectionMatrix=proj,
-        renderer=pb.ER_TINY_RENDERER, physicsClientId=world.client, **lighting_kwargs(lighting))
+        renderer=renderer, physicsClientId=world.client, **lighting_kwargs(lighting))
     rgba = np.asarray(rgba, dtype=np.uint8).reshape(h, w, 4)
     seg = np.asarray(seg, dtype=np.int32).reshape(h, w)
     metric = depth_buffer_to_metres(np.asarray(depth).reshape(h, w), float(camera.near), float(camera.far))

@@ -47,14 +47,12 @@ import numpy as np
 from lapp_data.depth_alignment import PinholeIntrinsics, camera_spec
 from lapp_data.point_map import DepthError
 from lapp_data.scene import CameraSpec, Pose
-from lapp_data.specs import SpecError, from_dict
+from lapp_data.specs import SpecError, document_from_dict
 
 QUATERNION_TOLERANCE = 1e-3
 """A hand-copied quaternion ([0.7071, 0, 0, 0.7071]) is renormalised when within this of unit norm;
 further off it is not a rotation (a typo, or a matrix's entries), and refused."""
 
-_ROOT = "\x00rig"
-"""Placeholder path handed to ``from_dict``; stripped from its messages so fields read ``camera.pose``."""
 
 
 class RigError(SpecError):
@@ -225,18 +223,9 @@ def perturb_pose(pose: Pose, rng: np.random.Generator, config: CameraPerturbatio
     return Pose.from_matrix(pose.matrix() @ delta)
 
 
-def _relabel(message: str) -> str:
-    return message.replace(f"{_ROOT}.", "").replace(_ROOT, "(top level)")
-
-
 def parse_rig(data: Any, name: str) -> RigConfig:
     """``RigConfig`` from parsed YAML; errors start with ``name`` (the file)."""
-    if not isinstance(data, dict):
-        raise RigError(f"{name}: expected a mapping at the top level, got {type(data).__name__}")
-    try:
-        return from_dict(RigConfig, data, _ROOT)
-    except SpecError as exc:
-        raise RigError(f"{name}: {_relabel(str(exc))}") from None
+    return document_from_dict(RigConfig, data, name, RigError)
 
 
 def load_rig(path: Path) -> RigConfig:
