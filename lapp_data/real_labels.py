@@ -25,6 +25,8 @@ Schema (documented for dataset users in ``datasets/README.md``, "Label file sche
     table_contacts: [false]       # optional, one per joint state
     camera_pose: {position: [x, y, z], orientation: [x, y, z, w]}   # optional
     home: [7 joint values]        # optional, radians
+    split: test                   # optional: train, val or test (the dataset split real_<split>);
+                                  # omitted: assigned by a hash of the scene id, as for rendered scenes
 """
 
 from __future__ import annotations
@@ -136,6 +138,10 @@ class RealLabels:
     """Measured camera extrinsics; the nominal simulator camera pose when omitted."""
     home: tuple[float, float, float, float, float, float, float] | None = None
     """The robot's resting configuration in the images (radians); ``lapp_sim.xarm7.HOME`` when omitted."""
+    split: Literal["train", "val", "test"] | None = None
+    """Which dataset split the recording goes to (``real_train`` / ``real_val`` / ``real_test``): with a
+    handful of real scenes a hash may leave the test split empty, and a person holding out recordings
+    (another day, another table) decides which; omitted: by a hash of the scene id."""
 
     def __post_init__(self) -> None:
         if not self.objects:

@@ -20,7 +20,7 @@ import numpy as np
 
 from lapp_data.colours import COLOUR_NAMES
 from lapp_data.specs import SpecError, from_dict, to_dict
-from lapp_data.splits import RenderSplit
+from lapp_data.splits import DatasetSplit, RenderSplit
 
 SCENE_SCHEMA_VERSION = 1
 SceneSource = Literal["sim", "twin", "real"]
@@ -186,6 +186,11 @@ class SceneSpec:
     instances it draws, and so which dataset split it lands in. Stored under the JSON key
     ``"split"`` (see ``to_dict``)."""
     schema_version: int = SCENE_SCHEMA_VERSION
+    dataset_split: DatasetSplit | None = None
+    """The dataset split its recorder chose (a real recording's label file ``split``: whoever holds
+    out recordings for testing decides which); ``None``, as for every rendered scene: assigned by a
+    hash of the scene id (``lapp_data.shards.assign_split``). Written only when set, so the scenes
+    written before the field existed stay byte-identical."""
 
     def __post_init__(self) -> None:
         if self.schema_version != SCENE_SCHEMA_VERSION:
@@ -199,7 +204,8 @@ class SceneSpec:
     def to_dict(self) -> dict:
         """The JSON form. ``render_split`` is written under its version-1 key ``"split"``,
         so episodes and shards stay byte-identical to those written before the rename."""
-        return {JSON_KEYS.get(key, key): value for key, value in to_dict(self).items()}
+        return {JSON_KEYS.get(key, key): value for key, value in to_dict(self).items()
+                if not (key == "dataset_split" and value is None)}
 
     def to_json(self, indent: int | None = None) -> str:
         return json.dumps(self.to_dict(), indent=indent, sort_keys=False)

@@ -73,13 +73,24 @@ def _unit_hash(text: str) -> float:
     return int(hashlib.sha256(text.encode()).hexdigest()[:12], 16) / float(16**12)
 
 
-def assign_split(scene_id: str, render_split: RenderSplit, source: SceneSource, config: SplitConfig) -> DatasetSplit:
-    """The dataset split of a scene: held-out renders keep theirs, the rest split by hash."""
+def assign_split(scene_id: str, render_split: RenderSplit, source: SceneSource, config: SplitConfig,
+                 chosen: DatasetSplit | None = None) -> DatasetSplit:
+    """The dataset split of a scene: held-out renders keep theirs, a split its recorder chose
+    (``SceneSpec.dataset_split``) is kept, the rest split by hash."""
+    prefix = {"sim": "", "twin": "twin_", "real": "real_"}[source]
     if render_split in HELD_OUT_SPLITS:
+        if chosen is not None and chosen != HELD_OUT_SPLITS[render_split]:
+            raise ValueError(f"scene {scene_id}: dataset_split {chosen!r}, but a {render_split!r} render belongs "
+                             f"to {HELD_OUT_SPLITS[render_split]!r}")
         return HELD_OUT_SPLITS[render_split]
+    if chosen is not None:
+        allowed = tuple(prefix + base for base in ("train", "val", "test"))
+        if chosen not in allowed:
+            raise ValueError(f"scene {scene_id}: dataset_split {chosen!r} is not one of a {source} scene's splits "
+                             f"({', '.join(allowed)})")
+        return chosen
     u = _unit_hash(f"{config.salt}:{scene_id}")
     base = "test" if u < config.test_fraction else "val" if u < config.test_fraction + config.val_fraction else "train"
-    prefix = {"sim": "", "twin": "twin_", "real": "real_"}[source]
     return prefix + base
 
 
@@ -114,7 +125,7 @@ def scene_prompts(episode: Episode, split: DatasetSplit, vocab: Vocabulary, conf
 def episode_rows(episode: Episode, scene_id: str, episode_name: str, vocab: Vocabulary,
                  config: ShardConfig) -> SceneRows:
     spec = episode.scene
-    split = assign_split(scene_id, spec.render_split, spec.source, config.splits)
+    split = assign_split(scene_id, spec.render_split, spec.source, config.splits, spec.dataset_split)
     n_states, n_obj = episode.object_collision.shape
     n_images = len(episode.images)
     prompts = scene_prompts(episode, split, vocab, config, scene_id)

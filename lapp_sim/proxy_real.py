@@ -92,10 +92,12 @@ def capture_scene(spec: SceneSpec, rig: RigConfig, config: ProxyRealConfig) -> l
     return frames
 
 
-def scene_labels(spec: SceneSpec, calibrated_camera: CameraSpec, joints: np.ndarray, joint_states: dict) -> dict:
+def scene_labels(spec: SceneSpec, calibrated_camera: CameraSpec, joints: np.ndarray, joint_states: dict,
+                 split: str | None = None) -> dict:
     """The label file of a proxy recording of ``spec`` (plain data for YAML; module docstring):
     ``joints`` (S x 7, radians) are the states labelled, in the order the recording's
-    ``joint_states`` source (``{"topic": ...}`` or ``{"csv": ...}``) holds them."""
+    ``joint_states`` source (``{"topic": ...}`` or ``{"csv": ...}``) holds them; ``split``
+    (``train`` / ``val`` / ``test``), the recording's dataset split as its label file pins it."""
     joints = np.atleast_2d(np.asarray(joints, dtype=np.float64))
     with World(spec) as world:
         truth = world.query(joints)
@@ -110,6 +112,7 @@ def scene_labels(spec: SceneSpec, calibrated_camera: CameraSpec, joints: np.ndar
         "camera_pose": {"position": [float(v) for v in pose.position],
                         "orientation": [float(v) for v in pose.orientation]},
         "home": [float(v) for v in spec.robot.home],
+        **({} if split is None else {"split": split}),
     }
 
 

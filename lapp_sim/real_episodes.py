@@ -133,7 +133,8 @@ def real_scene(name: str, labels: RealLabels, camera_info: PinholeIntrinsics) ->
         source="real", seed=episode_seed(name),
         robot=RobotSpec(name="xarm7", urdf_sha256=urdf_sha256(), base_pose=Pose((0.0, 0.0, 0.0)), home=home),
         table=TableSpec(size=nominal.table_size, pose=Pose(nominal.table_centre), rgb=NOMINAL_TABLE_RGB),
-        floor=None, objects=tuple(objects), camera=camera, lighting=None, render_split="real")
+        floor=None, objects=tuple(objects), camera=camera, lighting=None, render_split="real",
+        dataset_split=None if labels.split is None else f"real_{labels.split}")
 
 
 def _check_categories(labels: RealLabels, label_name: str) -> None:

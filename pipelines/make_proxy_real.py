@@ -13,9 +13,18 @@ range: ``lapp_sim.proxy_render``) with a camera's artefacts (``lapp_sim.sensor_a
 the scenes are the rig's twin scenes, drawn from their own seed stream. ``DIR/make_proxy_real.json``
 says so, with the config and its hash.
 
+Which recordings are held out is the label files' ``split``: the last ``--test-scenes`` scenes
+are ``test`` and the ``--val-scenes`` before them ``val``, the rest ``train`` (a real dataset of
+twenty-odd recordings is split by hand too; a hash could leave its test split empty).
+
+Beside each recording, ``proxy_NNNNN.truth.json`` keeps what no recording holds: the true scene
+(``SceneSpec``, with every object's pose, the rig's table and the calibrated camera). ``ingest_real``
+never reads it; ``planning.plan_eval --truth DIR`` builds its worlds from it, so plans that LACO
+makes from the proxy frames are judged by the scene they show.
+
 Scene ``i`` uses a seed derived from (``--seed``, ``i``) apart from every sim and twin scene. Each
 file appears whole (``lapp_data.files``); the bag is written last, so a recording whose bag is
-there has its label file beside it.
+there has its label file and its truth beside it.
 """
 
 from __future__ import annotations
@@ -67,24 +76,46 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--frames-per-scene", type=positive, default=ProxyRealConfig().frames_per_scene)
     parser.add_argument("--states-per-scene", type=positive, default=ConfigurationSamplerConfig().n_states)
+    parser.add_argument("--val-scenes", type=int, default=0,
+                        help="scenes labelled split: val (before the test scenes; default 0)")
+    parser.add_argument("--test-scenes", type=int, default=0,
+                        help="the last scenes, labelled split: test (default 0: every split by hash at build_shards)")
     parser.add_argument("-v", "--verbose", action="store_true")
-    return parser.parse_args(argv)
+    args = parser.parse_args(argv)
+    for flag in ("val_scenes", "test_scenes"):
+        if getattr(args, flag) < 0:
+            parser.error(f"--{flag.replace('_', '-')}: must be >= 0, got {getattr(args, flag)}")
+    if args.val_scenes + args.test_scenes > args.scenes:
+        parser.error(f"--val-scenes {args.val_scenes} + --test-scenes {args.test_scenes} exceed --scenes {args.scenes}")
+    return args
+
+
+TRUTH_SUFFIX = ".truth.json"
 
 
 def scene_name(index: int) -> str:
     return f"proxy_{index:05d}"
 
 
+def scene_split(index: int, scenes: int, val_scenes: int, test_scenes: int) -> str:
+    """The label file's ``split`` of scene ``index``: the last ``test_scenes`` test, the ``val_scenes``
+    before them val, the rest train."""
+    if index >= scenes - test_scenes:
+        return "test"
+    return "val" if index >= scenes - test_scenes - val_scenes else "train"
+
+
 def write_scene(out: Path, index: int, seed: int, episode: EpisodeConfig, proxy: ProxyRealConfig,
-                states: ConfigurationSamplerConfig) -> None:
-    """One scene's recording: the label file, then the bag (each file whole)."""
+                states: ConfigurationSamplerConfig, split: str | None = None) -> None:
+    """One scene's recording: the truth, the label file, then the bag (each file whole)."""
     rig = episode.rig
     scene_seed = int(np.random.SeedSequence([seed, PROXY_SCENE_STREAM, index]).generate_state(1)[0])
     spec = episode.scene_sampler().sample(scene_seed)
     sampled = sample_configurations(spec, np.random.default_rng([scene_seed, JOINTS_STREAM]), states).q
     joints = np.vstack([np.asarray(spec.robot.home, dtype=np.float64), sampled])
     name = scene_name(index)
-    labels = scene_labels(spec, rig.camera.camera_spec(), joints, {"topic": JOINTS_TOPIC})
+    write_text_atomic(out / f"{name}{TRUTH_SUFFIX}", spec.to_json(indent=1))
+    labels = scene_labels(spec, rig.camera.camera_spec(), joints, {"topic": JOINTS_TOPIC}, split)
     write_text_atomic(out / f"{name}.labels.yaml", yaml.safe_dump(labels, sort_keys=False))
     bag = out / f"{name}.bag"
     partial = tmp_path(bag)
@@ -101,13 +132,16 @@ def main(argv: list[str] | None = None) -> int:
     episode = EpisodeConfig(split="twin", rig=rig)
     proxy = ProxyRealConfig(frames_per_scene=args.frames_per_scene)
     states = ConfigurationSamplerConfig(n_states=args.states_per_scene)
-    config = {"seed": args.seed, "scenes": args.scenes, "rig": to_dict(rig), "proxy": to_dict(proxy),
+    config = {"seed": args.seed, "scenes": args.scenes, "val_scenes": args.val_scenes, "test_scenes": args.test_scenes,
+              "rig": to_dict(rig), "proxy": to_dict(proxy),
               "configurations": to_dict(states)}
     sha = config_hash(config)
     args.out.mkdir(parents=True, exist_ok=True)
     start = time.perf_counter()
     for index in range(args.scenes):
-        write_scene(args.out, index, args.seed, episode, proxy, states)
+        split = scene_split(index, args.scenes, args.val_scenes, args.test_scenes) \
+            if args.val_scenes or args.test_scenes else None
+        write_scene(args.out, index, args.seed, episode, proxy, states, split)
         log.info("%s: %d frames, %d labelled states", scene_name(index), proxy.frames_per_scene, states.n_states + 1)
     elapsed = time.perf_counter() - start
     write_json_atomic(args.out / SUMMARY_NAME, {"what": PROXY_STATEMENT, "producer": producer_info(STAGE, sha),

@@ -522,3 +522,41 @@ def test_label_loader_messages(tmp_path):
         parse_labels({"robot": "xarm7", "objects": [{"category": "spam", "colour": "red"}],
                       "joint_states": {"topic": "/j"}, "contacts": [[True]], "home": [0, 0, float("nan"), 0, 0, 0, 0]},
                      "x.labels.yaml")
+
+
+def test_label_split_pins_the_dataset_split(tmp_path):
+    """``split:`` in a label file decides the recording's dataset split; without it, the hash does."""
+    import json
+
+    from lapp_data.scene import SceneSpec
+    from lapp_data.shards import SplitConfig, assign_split
+    from pipelines import build_shards
+
+    src, out, shards = tmp_path / "in", tmp_path / "episodes", tmp_path / "shards"
+    src.mkdir()
+    viewer_episode(src, name="held_out", split="test")
+    viewer_episode(src, name="checked", split="val")
+    viewer_episode(src, name="free")
+    assert run(src, out) == 0
+    held_out = read_episode(out / "real_held_out.mcap").scene
+    assert held_out.dataset_split == "real_test"
+    free = read_episode(out / "real_free.mcap").scene
+    assert free.dataset_split is None and "dataset_split" not in free.to_dict()  # unset: not written
+    assert SceneSpec.from_json(held_out.to_json()) == held_out
+    assert build_shards.main(["--episodes", str(out), "--out", str(shards)]) == 0
+    counts = json.loads((shards / "manifest.json").read_text())["counts"]["scenes"]
+    hashed = assign_split("real_free", "real", "real", SplitConfig())
+    expected = {"real_test": 1, "real_val": 1}
+    expected[hashed] = expected.get(hashed, 0) + 1
+    assert counts == expected
+    with pytest.raises(ValueError, match="twin_test.*real_train, real_val, real_test"):
+        assign_split("real_x", "real", "real", SplitConfig(), "twin_test")
+    with pytest.raises(ValueError, match="test_unseen_class"):
+        assign_split("sim_x", "unseen_class", "sim", SplitConfig(), "test")
+
+
+def test_label_split_must_be_a_known_split(tmp_path):
+    path = write_labels(tmp_path / "x.labels.yaml", joint_states={"topic": "/j"}, contacts=[[False, False]],
+                        split="holdout")
+    with pytest.raises(SpecError, match=r"x.labels.yaml: split"):
+        load_labels(path)

@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import yaml
 from PIL import Image
 
 from lapp_data.cli import UserInputError
@@ -206,12 +207,18 @@ def test_make_proxy_real_writes_recordings_that_ingest_real_reads(tmp_path, caps
     from lapp_data.episode import read_episode
     from pipelines import ingest_real, make_proxy_real
 
+    from lapp_data.scene import SceneSpec
+
     out = tmp_path / "proxy"
     assert make_proxy_real.main(["--rig", str(DEFAULT_RIG), "--scenes", "2", "--frames-per-scene", "2",
-                                 "--states-per-scene", "4", "--out", str(out)]) == 0
+                                 "--states-per-scene", "4", "--test-scenes", "1", "--out", str(out)]) == 0
     assert sorted(p.name for p in out.iterdir()) == sorted(
-        [f"proxy_0000{i}{suffix}" for i in range(2) for suffix in (".bag", ".labels.yaml")]
+        [f"proxy_0000{i}{suffix}" for i in range(2) for suffix in (".bag", ".labels.yaml", ".truth.json")]
         + ["make_proxy_real.json"])
+    truth = SceneSpec.from_json((out / "proxy_00001.truth.json").read_text())
+    assert truth.source == "twin" and all(o.pose is not None for o in truth.objects)
+    assert [yaml.safe_load((out / f"proxy_0000{i}.labels.yaml").read_text()).get("split") for i in range(2)] == \
+        ["train", "test"]
     summary = json.loads((out / "make_proxy_real.json").read_text())
     assert summary["what"].startswith("A PROXY for real recordings, not real data")
     assert ingest_real.main(["--input", str(out), "--out", str(tmp_path / "episodes")]) == 0
@@ -220,6 +227,12 @@ def test_make_proxy_real_writes_recordings_that_ingest_real_reads(tmp_path, caps
     assert all(i.depth_mm is not None and i.capture_joints is not None for e in episodes for i in e.images)
     assert episodes[0].scene.categories != episodes[1].scene.categories or \
         episodes[0].scene.objects[0].colour != episodes[1].scene.objects[0].colour
+    assert [e.scene.dataset_split for e in episodes] == ["real_train", "real_test"]
+    assert [o.category for o in truth.objects] == list(episodes[1].scene.categories)
+    with pytest.raises(SystemExit) as exit_info:
+        make_proxy_real.main(["--rig", str(DEFAULT_RIG), "--scenes", "2", "--val-scenes", "2", "--test-scenes", "1",
+                              "--out", str(tmp_path / "c")])
+    assert exit_info.value.code == 2 and "exceed --scenes 2" in capsys.readouterr().err
     bad = tmp_path / "bad.yaml"
     bad.write_text(DEFAULT_RIG.read_text().replace("spam", "teapot"))
     assert make_proxy_real.main(["--rig", str(bad), "--scenes", "1", "--out", str(tmp_path / "b")]) == 1

@@ -93,7 +93,10 @@ def _scene_problems(row: dict, config: ShardConfig | None) -> list[str]:
     if PurePosixPath(row["episode"]).stem != row["scene_id"]:
         problems.append(f"episode {row['episode']!r} is not the scene's episode ({row['scene_id']}.mcap)")
     if config is not None:
-        split = assign_split(row["scene_id"], spec.render_split, spec.source, config.splits)
+        try:
+            split = assign_split(row["scene_id"], spec.render_split, spec.source, config.splits, spec.dataset_split)
+        except ValueError as exc:
+            return [str(exc)]
         if row["split"] != split:
             problems.append(f"split {row['split']!r}, recomputed {split!r} from the scene id, render split "
                             f"{spec.render_split!r} and {MANIFEST} config.splits")
