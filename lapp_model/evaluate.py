@@ -2,7 +2,8 @@
 
     python -m lapp_model.evaluate --model models/laco_quick --shards datasets/shards --out outputs/eval \\
         [--baseline models/laco_nolang] [--blind models/laco_blind] [--rgb-only models/laco_quick_rgb] \\
-        [--ablation "from-scratch text=models/laco_scratch"] [--point-checker]
+        [--ablation "from-scratch text=models/laco_scratch"] [--point-checker] \
+        [--sim2real-shards datasets/shards_s2r --twin-model models/laco_twin --finetuned-model models/laco_finetune]
 
 Writes ``metrics.json``, ``summary.json`` (the ``--model``'s headline numbers) and ``tables.md``:
 
@@ -19,7 +20,11 @@ Writes ``metrics.json``, ``summary.json`` (the ``--model``'s headline numbers) a
 4. backbones, accuracy per number of conditioned objects (Table 4): every model given but
    the two baselines, ``--rgb-only`` as "RGB-only LACO (today's quick profile)"; rows that need
    pretrained CLIP weights, which cannot be downloaded here, are listed as not run, with the
-   reason.
+   reason;
+5. sim to real (``--sim2real-shards DIR`` with ``--twin-model`` and ``--finetuned-model``): the
+   general sim model (``--model``), the twin model and the twin model fine-tuned, on the twin test
+   scenes and on the held-out proxy-real recordings of one rig, and the twin model's drop between
+   them with the share that fine-tuning recovers (``lapp_model.sim2real_table``).
 
 Each table quotes the paper's own row beside ours (``PAPER_TABLE1`` .. ``PAPER_TABLE4``, the
 numbers as the paper prints them; they were measured on the paper's data, not this one).
@@ -336,6 +341,24 @@ def models_to_evaluate(args: argparse.Namespace) -> tuple[dict[str, Path], dict[
     return models, aliases
 
 
+def sim2real_rows(args: argparse.Namespace, loaded: dict) -> dict:
+    """Table 5's loaded models by row (``lapp_model.sim2real_table``): --model as the general sim
+    model, then --twin-model and --finetuned-model; empty without --sim2real-shards."""
+    from lapp_model.export import load as load_model
+    from lapp_model.sim2real_table import FINETUNED_ROW, GENERAL_ROW, TWIN_ROW
+
+    if args.sim2real_shards is None:
+        for flag in ("twin_model", "finetuned_model"):
+            if getattr(args, flag) is not None:
+                raise UserInputError(f"--{flag.replace('_', '-')}: needs --sim2real-shards (Table 5's dataset)")
+        return {}
+    rows = {GENERAL_ROW: loaded["LACO"]}
+    for row, path in ((TWIN_ROW, args.twin_model), (FINETUNED_ROW, args.finetuned_model)):
+        if path is not None:
+            rows[row] = load_model(path)
+    return rows
+
+
 def _backbone(config: dict) -> str:
     """What a model sees, from its export config."""
     seen = ("RGB-D points" if config.get("network_kind", "rgb") == "rgbd"
@@ -364,6 +387,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--point-checker", action="store_true",
                         help="require the point-cloud checker's rows (an error if the test images lack depth, mask, "
                              "camera pose or capture joints; without this flag the rows are added when they can be)")
+    parser.add_argument("--sim2real-shards", type=Path, metavar="DIR",
+                        help="Table 5: a sim-to-real dataset (twin scenes and recordings of one rig, with twin_test "
+                             "and real_test splits) on which --model, --twin-model and --finetuned-model are scored")
+    parser.add_argument("--twin-model", type=Path, metavar="DIR", help="Table 5's twin model (configs/laco_twin.yaml)")
+    parser.add_argument("--finetuned-model", type=Path, metavar="DIR",
+                        help="Table 5's twin model fine-tuned on recordings (configs/laco_finetune.yaml)")
     parser.add_argument("--write-into-model", action="store_true",
                         help="also record the summary in the model's config.json (not in DVC: that dir is an output "
                              "of the export stage)")
@@ -374,6 +403,7 @@ def main(argv: list[str] | None = None) -> int:
 
     models, aliases = models_to_evaluate(args)
     loaded = {name: load_model(path) for name, path in models.items()}
+    sim2real_models = sim2real_rows(args, loaded)
     index = load_shard_index(args.shards, splits=SIM_TEST_SPLITS)
     for name, model in loaded.items():
         why = getattr(model, "kind", "rgb") == "rgbd" and missing_geometry(index, masks=False)
@@ -431,6 +461,18 @@ def main(argv: list[str] | None = None) -> int:
                     "kind has.")]
     if notes:
         md += [""] + notes
+    sim2real = None
+    if sim2real_models:
+        from lapp_model.sim2real_table import SIM2REAL_SPLITS, evaluate_sim2real, table5_markdown
+
+        index5 = load_shard_index(args.sim2real_shards, splits=SIM2REAL_SPLITS)
+        why = missing_geometry(index5, masks=False)
+        if why:
+            raise UserInputError(f"--sim2real-shards {args.sim2real_shards}: {why}")
+        log.info("Table 5 on %s", args.sim2real_shards)
+        sim2real = evaluate_sim2real(sim2real_models, index5)
+        md += ["", "## 5. Sim to real (twin test vs proxy-real test, default prompts)", "",
+               table5_markdown(sim2real, str(args.sim2real_shards))]
     args.out.mkdir(parents=True, exist_ok=True)
     metrics = {"ground_truth": gt, "models": results, "clip_rows": {row: clip_note for row in CLIP_ROWS},
                "paper": {"table1": PAPER_TABLE1, "table2": PAPER_TABLE2, "table3": PAPER_TABLE3,
@@ -438,12 +480,26 @@ def main(argv: list[str] | None = None) -> int:
                "same_model_as": {other: name for name, others in aliases.items() for other in others}}
     if not checker_missing:
         metrics["point_checker"] = checker
+    if sim2real is not None:
+        from dataclasses import asdict
+
+        from lapp_model.sim2real_table import gap
+
+        metrics["sim2real"] = {"shards": str(args.sim2real_shards), "models": sim2real,
+                               "gap": asdict(gap(sim2real))}
     write_json_atomic(args.out / "metrics.json", metrics)
     write_text_atomic(args.out / "tables.md", "\n".join(md) + "\n")
     summary = {"test_accuracy": results["LACO"]["overall"]["accuracy"],
                "test_balanced_accuracy": results["LACO"]["overall"]["balanced_accuracy"],
                "test_f1": results["LACO"]["overall"]["f1"],
                "accuracy_by_n_conditioned": {k: v["accuracy"] for k, v in results["LACO"]["by_n_conditioned"].items()}}
+    if sim2real is not None:
+        from dataclasses import asdict
+
+        from lapp_model.sim2real_table import gap
+
+        summary["sim2real"] = {**asdict(gap(sim2real)), "real_test_accuracy": {
+            name: by_split["real_test"]["overall"].get("accuracy") for name, by_split in sim2real.items()}}
     write_json_atomic(args.out / "summary.json", summary)
     if args.write_into_model:
         config = read_config(args.model)

@@ -38,6 +38,9 @@ from lapp_sim.sensor_artefacts import (
 )
 from lapp_sim.world import World
 
+TRUTH_SUFFIX = ".truth.json"
+"""``NAME.truth.json`` beside a proxy recording ``NAME.bag``: its true scene (``SceneSpec`` JSON), which
+no recording holds; read by ``planning`` (``--truth``) to pose and judge problems, never by ingest."""
 PROXY_REAL_STREAM = 3
 """The scene seed's stream for the proxy capture, apart from streams 1 (frames, configurations) and
 2 (twin depth noise) of ``lapp_sim.episodes``."""
@@ -116,4 +119,4 @@ def scene_labels(spec: SceneSpec, calibrated_camera: CameraSpec, joints: np.ndar
     }
 
 
-__all__ = ["PROXY_REAL_STREAM", "ProxyFrame", "ProxyRealConfig", "capture_scene", "scene_labels"]
+__all__ = ["PROXY_REAL_STREAM", "TRUTH_SUFFIX", "ProxyFrame", "ProxyRealConfig", "capture_scene", "scene_labels"]

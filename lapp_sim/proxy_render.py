@@ -71,6 +71,21 @@ def proxy_lighting(rng: np.random.Generator, config: ProxyRenderConfig) -> Light
                         specular=DEFAULT_LIGHTING.specular, shadow=DEFAULT_LIGHTING.shadow)
 
 
+def load_llvm_users_first() -> None:
+    """Import triton (when installed: torch's CUDA wheels bring it) before the EGL plugin loads.
+
+    The plugin brings Mesa's llvmpipe and its LLVM into the process; triton's own LLVM imported
+    after that crashes the process (a segmentation fault in ``import triton``, which
+    ``import torch._dynamo``, torchvision and so lapp_model do: seen with torch 2.14.1, Mesa 22.3).
+    Loaded in the other order, both work, so a process may render proxy frames and then train or
+    evaluate a model.
+    """
+    import importlib.util
+
+    if importlib.util.find_spec("triton") is not None:
+        import triton  # noqa: F401
+
+
 def egl_plugin_path() -> str:
     """The plugin's shared library, from the installed pybullet."""
     loader = pkgutil.get_loader(EGL_PLUGIN_MODULE)
@@ -84,6 +99,7 @@ class EglWorld(World):
     because the plugin sees only bodies created after it)."""
 
     def _build(self) -> None:
+        load_llvm_users_first()
         plugin = pb.loadPlugin(egl_plugin_path(), "_eglRendererPlugin", physicsClientId=self.client)
         if plugin < 0:
             raise ProxyRenderError("pybullet could not load its EGL renderer plugin (no EGL driver: libEGL_mesa?)")

@@ -45,6 +45,14 @@ from lapp_sim.xarm7 import HOME
 log = logging.getLogger(__name__)
 
 NOMINAL_TABLE_RGB = (0.5, 0.5, 0.5)
+EPISODE_PREFIX = "real_"
+"""A recording ``NAME`` becomes episode ``real_NAME.mcap``, so its scene id is ``real_NAME``
+(``real_scene_id``): what joins a recording to its rows in the shards."""
+
+
+def real_scene_id(name: str) -> str:
+    """The scene id (episode stem) of recording ``name``."""
+    return f"{EPISODE_PREFIX}{name}"
 """The real table's colour is not measured; a neutral grey (the images show the real one)."""
 
 
@@ -253,5 +261,5 @@ def _check_finite(joints: _JointStates) -> None:
                                f"got {joints.q[state, joint]}")
 
 
-__all__ = ["DEFAULT_DEPTH_TOLERANCE_MS", "NOMINAL_TABLE_RGB", "RealEpisodeConfig", "RealEpisodeError", "RealEpisodeResult", "Recording",
-           "episode_seed", "make_real_episode", "real_scene"]
+__all__ = ["DEFAULT_DEPTH_TOLERANCE_MS", "EPISODE_PREFIX", "NOMINAL_TABLE_RGB", "RealEpisodeConfig", "RealEpisodeError",
+           "RealEpisodeResult", "Recording", "episode_seed", "make_real_episode", "real_scene", "real_scene_id"]

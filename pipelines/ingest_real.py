@@ -46,18 +46,25 @@ from lapp_data.files import remove_dead_leftovers, sha256_file
 from lapp_data.real_labels import LABEL_SUFFIX, joint_csv_path, parse_labels
 from lapp_data.rosbag_source import is_ros2_bag
 from lapp_data.specs import SpecError
-from lapp_sim.real_episodes import DEFAULT_DEPTH_TOLERANCE_MS, RealEpisodeConfig, Recording, make_real_episode
+from lapp_sim.real_episodes import (
+    DEFAULT_DEPTH_TOLERANCE_MS,
+    EPISODE_PREFIX,
+    RealEpisodeConfig,
+    Recording,
+    make_real_episode,
+    real_scene_id,
+)
 from pipelines.common import config_hash, producer_info
 
 log = logging.getLogger("pipelines.ingest_real")
 
 STAGE = "ingest_real"
-OUTPUT_PREFIX = "real_"
+OUTPUT_PREFIX = EPISODE_PREFIX
 
 
 def output_name(name: str) -> str:
     """The episode file a recording ``name`` becomes (``build_shards`` reads every ``*.mcap``)."""
-    return f"{OUTPUT_PREFIX}{name}.mcap"
+    return f"{real_scene_id(name)}.mcap"
 
 
 @dataclass(frozen=True)

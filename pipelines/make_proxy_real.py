@@ -43,7 +43,7 @@ from lapp_data.specs import to_dict
 from lapp_sim.episodes import EpisodeConfig
 from lapp_sim.joint_states import ConfigurationSamplerConfig, sample_configurations
 from lapp_sim.proxy_bag import JOINTS_TOPIC, write_viewer_bag
-from lapp_sim.proxy_real import ProxyRealConfig, capture_scene, scene_labels
+from lapp_sim.proxy_real import TRUTH_SUFFIX, ProxyRealConfig, capture_scene, scene_labels
 from lapp_sim.rig import load_rig
 from pipelines.common import config_hash, producer_info
 
@@ -88,9 +88,6 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     if args.val_scenes + args.test_scenes > args.scenes:
         parser.error(f"--val-scenes {args.val_scenes} + --test-scenes {args.test_scenes} exceed --scenes {args.scenes}")
     return args
-
-
-TRUTH_SUFFIX = ".truth.json"
 
 
 def scene_name(index: int) -> str:

@@ -168,6 +168,32 @@ def scenes_from_shards(directory: Path | str) -> list[tuple[str, SceneSpec]]:
     return sorted(scenes, key=lambda x: x[0])
 
 
+def scenes_from_truth(directory: Path | str, truth: Path | str) -> list[tuple[str, SceneSpec]]:
+    """(scene_id, true spec) of every held-out recording (``real_test``) of a dataset, in scene-id order.
+
+    A recording's scene in the shards is what its label file says (no object poses); its true scene
+    (``make_proxy_real``'s ``NAME.truth.json`` in ``truth``) is what a problem needs to be posed and
+    judged in, so the two are joined by the recording's name (``lapp_sim.real_episodes.real_scene_id``).
+    """
+    from lapp_sim.proxy_real import TRUTH_SUFFIX
+    from lapp_sim.real_episodes import EPISODE_PREFIX
+
+    recorded = LappDataset.open(directory).scene_specs(["real_test"])
+    if not recorded:
+        raise ValueError(f"--scenes {directory}: no recording in the real_test split (label files' split: test)")
+    scenes = []
+    for scene_id, spec in sorted(recorded, key=lambda x: x[0]):
+        path = Path(truth) / f"{scene_id.removeprefix(EPISODE_PREFIX)}{TRUTH_SUFFIX}"
+        if not path.is_file():
+            raise ValueError(f"--truth {truth}: no {path.name} for recording {scene_id}")
+        true = SceneSpec.from_json(path.read_text(), str(path))
+        if true.categories != spec.categories:
+            raise ValueError(f"{path}: objects {list(true.categories)}, but recording {scene_id} is labelled "
+                             f"{list(spec.categories)}")
+        scenes.append((scene_id, true))
+    return scenes
+
+
 class ProblemScenes:
     """Scenes for problems: a fixed list (from a dataset), or fresh held-out-class scenes by seed."""
 

@@ -40,6 +40,7 @@ CLI_FIELDS = (
     ("seed", "seed", "--seed"),
     ("problems", "problems", "--problems"),
     ("scenes", "scenes", "--scenes"),
+    ("truth", "truth", "--truth"),
     ("model", "model", "--model"),
     ("workers", "workers", "--workers"),
     ("no_rerun", "record", "--no-rerun"),
@@ -65,6 +66,10 @@ def add_common_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", type=Path, required=True, help="output directory")
     parser.add_argument("--scenes", type=Path, default=None,
                         help="shard directory: use its test-split scenes (default: fresh held-out-class scenes)")
+    parser.add_argument("--truth", type=Path, default=None,
+                        help="with --scenes: a folder of true scenes of its recordings (make_proxy_real's "
+                             "NAME.truth.json): plan on the held-out recordings (real_test), judged by their true "
+                             "scenes")
     parser.add_argument("--model", type=Path, default=None, help="exported LACO model directory (lapp_model.load)")
     parser.add_argument("--workers", type=int, default=None, help=f"worker processes (default {defaults.workers})")
     parser.add_argument("--no-rerun", action="store_true", default=None, help="do not write .rrd recordings")

@@ -40,6 +40,10 @@ class RunConfig:
     problems: int = 10
     scenes: str | None = None
     """Shard directory whose test-split scenes are used; None = fresh held-out-class scenes."""
+    truth: str | None = None
+    """A folder of true scenes for the recordings of ``scenes`` (``make_proxy_real``'s
+    ``NAME.truth.json``): the problems are then its held-out recordings (``real_test``), posed in and
+    judged by each one's true scene while LACO reads the recording's frame. None: simulated test scenes."""
     model: str | None = None
     """Exported LACO model directory (``lapp_model.load``): needed for ``laco``; with the ground
     truth it only adds LACO's per-waypoint probability to the recordings."""
@@ -85,6 +89,8 @@ class RunConfig:
         check_field(self.depth_noise in DEPTH_NOISE_PRESETS, "depth_noise",
                     f"must be one of {', '.join(DEPTH_NOISE_PRESETS)}", self.depth_noise)
         check_field(self.sampling_margin >= 0, "sampling_margin", "must be >= 0 (m)", self.sampling_margin)
+        check_field(self.truth is None or self.scenes is not None, "truth",
+                    "needs scenes (the shards holding the recordings' frames)", self.truth)
 
 
 def config_dict(cfg: RunConfig) -> dict:
@@ -97,7 +103,9 @@ def config_key(cfg: RunConfig, task: str, planner: str, collision: str) -> str:
     settings = {k: v for k, v in config_dict(cfg).items() if k not in RESUME_NEUTRAL_FIELDS}
     data = dict(row_format=ROW_FORMAT, settings=settings, task=task, planner=planner,
                 collision=collision, model=_file_digest(Path(cfg.model) / "config.json") if cfg.model else None,
-                scenes=_file_digest(Path(cfg.scenes) / "manifest.json") if cfg.scenes else None)  # the card lists every shard's sha256
+                # the card lists every shard's sha256
+                scenes=_file_digest(Path(cfg.scenes) / "manifest.json") if cfg.scenes else None,
+                truth=_folder_digest(Path(cfg.truth)) if cfg.truth else None)
     return hashlib.sha256(json.dumps(data, sort_keys=True).encode()).hexdigest()[:KEY_HEX_DIGITS]
 
 
@@ -106,3 +114,11 @@ KEY_HEX_DIGITS = 16
 
 def _file_digest(path: Path) -> str | None:
     return sha256_file(path) if path.is_file() else None
+
+
+def _folder_digest(folder: Path) -> str:
+    """The names and contents of a folder's true scenes (``--truth``)."""
+    from lapp_sim.proxy_real import TRUTH_SUFFIX
+
+    files = sorted(folder.glob(f"*{TRUTH_SUFFIX}"))
+    return hashlib.sha256(json.dumps([(f.name, sha256_file(f)) for f in files]).encode()).hexdigest()

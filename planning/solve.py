@@ -29,7 +29,14 @@ from planning.evaluate import judge
 from planning.journal import json_default
 from planning.ompl_planner import OmplPlanner
 from planning.path import path_length
-from planning.problems import Problem, ProblemGenerator, ProblemScenes, problem_id, scenes_from_shards
+from planning.problems import (
+    Problem,
+    ProblemGenerator,
+    ProblemScenes,
+    problem_id,
+    scenes_from_shards,
+    scenes_from_truth,
+)
 from planning.results import nan_to_null
 from planning.robot import RobotModel
 from planning.run_config import PLANNERS, RunConfig
@@ -45,11 +52,15 @@ _CACHE: dict = {}
 
 
 def scene_source(cfg: RunConfig) -> ProblemScenes:
-    """The run's scenes: its shards' test split, or fresh held-out-class scenes (cached)."""
-    key = ("scenes", cfg.scenes)
+    """The run's scenes: its shards' test split, its held-out recordings in their true scenes
+    (``cfg.truth``), or fresh held-out-class scenes (cached)."""
+    key = ("scenes", cfg.scenes, cfg.truth)
     if key not in _CACHE:
-        _CACHE[key] = (ProblemScenes(scenes_from_shards(cfg.scenes), shard_dir=cfg.scenes) if cfg.scenes
-                       else ProblemScenes())
+        if cfg.truth:
+            _CACHE[key] = ProblemScenes(scenes_from_truth(cfg.scenes, cfg.truth), shard_dir=cfg.scenes)
+        else:
+            _CACHE[key] = (ProblemScenes(scenes_from_shards(cfg.scenes), shard_dir=cfg.scenes) if cfg.scenes
+                           else ProblemScenes())
     return _CACHE[key]
 
 

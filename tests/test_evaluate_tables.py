@@ -158,3 +158,77 @@ def test_rgb_and_rgbd_models_and_the_checker_in_one_evaluation(tmp_path):
     assert metrics["point_checker"]["by_split"]["test_unseen_class"]["accuracy"] > 0.9
     for name in ("LACO", evaluate.RGB_ONLY_ROW):
         assert set(metrics["models"][name]) == set(metrics["point_checker"])
+
+
+def _twin_test_start(seed: int) -> int:
+    """A scene index whose twin render the hash puts in twin_test (a two-scene dataset must have one)."""
+    from lapp_data.shards import SplitConfig, assign_split
+
+    return next(i for i in range(1000)
+                if assign_split(f"sim-twin-s{seed}-{i:06d}", "twin", "twin", SplitConfig()) == "twin_test")
+
+
+def test_table_5_scores_the_three_models_on_twin_and_proxy_real_test(tmp_path):
+    """``--sim2real-shards`` with ``--twin-model`` and ``--finetuned-model``: Table 5's rows, computed from
+    each model's predictions on the twin test scenes and on the held-out proxy-real recordings."""
+    from lapp_model import sim2real_table
+    from pipelines import ingest_real, make_proxy_real, sim_render
+
+    rig = Path(__file__).resolve().parents[1] / "configs" / "rigs" / "xarm7_d435_table.yaml"
+    assert sim_render.main(["--split", "unseen_class", "--scenes", "1", "--seed", "2", "--states-per-scene", "12",
+                            "--out", str(tmp_path / "sim")]) == 0
+    assert build_shards.main(["--episodes", str(tmp_path / "sim"), "--out", str(tmp_path / "shards")]) == 0
+    assert sim_render.main(["--split", "twin", "--rig", str(rig), "--scenes", "1", "--start", str(_twin_test_start(0)),
+                            "--states-per-scene", "12", "--out", str(tmp_path / "twin")]) == 0
+    assert make_proxy_real.main(["--rig", str(rig), "--scenes", "2", "--test-scenes", "1", "--frames-per-scene", "1",
+                                 "--states-per-scene", "12", "--out", str(tmp_path / "proxy")]) == 0
+    assert ingest_real.main(["--input", str(tmp_path / "proxy"), "--out", str(tmp_path / "real")]) == 0
+    s2r = tmp_path / "shards_s2r"
+    assert build_shards.main(["--episodes", str(tmp_path / "twin"), str(tmp_path / "real"), "--out", str(s2r)]) == 0
+    general, twin = _export_rgbd(tmp_path / "general"), _export_rgbd(tmp_path / "twin_model")
+    torch.manual_seed(1)
+    finetuned = _export_rgbd(tmp_path / "finetuned")
+    out = tmp_path / "eval"
+    assert evaluate.main(["--model", str(general), "--shards", str(tmp_path / "shards"), "--out", str(out),
+                          "--sim2real-shards", str(s2r), "--twin-model", str(twin),
+                          "--finetuned-model", str(finetuned)]) == 0
+    tables = (out / "tables.md").read_text()
+    table5 = tables[tables.index("## 5. Sim to real"):]
+    for row in sim2real_table.TABLE5_ROWS:
+        for split in ("twin test", "proxy-real test"):
+            assert f"| {row}, {split} (acc) |" in table5 and f"| {row}, {split} (bal. acc) |" in table5
+    metrics = json.loads((out / "metrics.json").read_text())["sim2real"]
+    assert list(metrics["models"]) == list(sim2real_table.TABLE5_ROWS)
+
+    from lapp_model.evaluate import SharedInputs, predict
+    from lapp_model.export import load
+    from lapp_model.shard_index import load_shard_index
+
+    index = load_shard_index(s2r, splits=sim2real_table.SIM2REAL_SPLITS)
+    shared = SharedInputs(index)
+    for row, path in zip(sim2real_table.TABLE5_ROWS, (general, twin, finetuned), strict=True):
+        model = load(path)
+        for split in sim2real_table.SIM2REAL_SPLITS:
+            rows = index.select([split], ["default"])
+            assert len(rows), split
+            acc = float(((predict(model, index, rows, shared=shared) > 0.5) == index.y_l[rows]).mean())
+            assert metrics["models"][row][split]["overall"]["accuracy"] == pytest.approx(acc)
+    twin_drop = 100 * (metrics["models"]["twin model"]["twin_test"]["overall"]["accuracy"]
+                       - metrics["models"]["twin model"]["real_test"]["overall"]["accuracy"])
+    assert metrics["gap"]["twin_gap"] == pytest.approx(twin_drop)
+    summary = json.loads((out / "summary.json").read_text())
+    assert set(summary["sim2real"]["real_test_accuracy"]) == set(sim2real_table.TABLE5_ROWS)
+    assert evaluate.main(["--model", str(general), "--shards", str(tmp_path / "shards"), "--out", str(out),
+                          "--twin-model", str(twin)]) == 1
+
+
+def test_the_gap_and_what_fine_tuning_recovers():
+    from lapp_model.sim2real_table import gap
+
+    def row(sim, real):
+        return {"twin_test": {"overall": {"accuracy": sim}}, "real_test": {"overall": {"accuracy": real}}}
+
+    g = gap({"twin model": row(0.95, 0.85), "twin + fine-tuned": row(0.94, 0.91)})
+    assert g.twin_gap == pytest.approx(10.0) and g.recovered == pytest.approx(0.6)
+    assert g.twin_test_cost == pytest.approx(1.0)
+    assert gap({"twin model": row(0.9, 0.92)}).recovered is None

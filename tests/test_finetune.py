@@ -229,3 +229,22 @@ def test_the_data_module_mixes_the_fine_tuning_splits(mixed_shards):
                              split_weights=weights)
         with pytest.raises(DataConfigError, match=message):
             bad.setup("fit")
+
+
+def test_the_twin_profile_is_the_finetuning_profile_on_twin_splits(capsys):
+    """``-c configs/laco_finetune.yaml -c configs/laco_twin.yaml`` (dvc.yaml's twin model) resolves to a
+    twin-only, unfrozen run writing under its own folder."""
+    from lapp_model.__main__ import cli_main
+
+    with pytest.raises(SystemExit) as stop:
+        cli_main(["fit", "-c", "configs/laco_finetune.yaml", "-c", "configs/laco_twin.yaml", "--print_config"])
+    assert stop.value.code in (0, None)
+    config = yaml.safe_load(capsys.readouterr().out)
+    assert config["model"]["freeze"] == [] and config["model"]["lr"] == pytest.approx(1e-3)
+    assert config["model"]["rgbd_network"]["grounding"] == "phrase_similarity"
+    data = config["data"]
+    assert (data["train_splits"], data["val_splits"], data["test_splits"], data["split_weights"]) == \
+        (["twin_train"], ["twin_val"], ["twin_test"], None)
+    dirs = [c["init_args"]["dirpath"] for c in config["trainer"]["callbacks"] if "dirpath" in c["init_args"]]
+    assert config["trainer"]["default_root_dir"] == "outputs/train/laco_twin"
+    assert dirs == ["outputs/train/laco_twin/checkpoints"]

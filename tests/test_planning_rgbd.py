@@ -193,3 +193,38 @@ def test_planning_with_an_rgbd_model_reads_the_datasets_frame(tiny_rgbd_laco, tm
                 and "depth" in row["reason"], row["reason"]
     summary = json.loads((tmp_path / "out" / "reach_nolang-trajopt-laco" / "summary.json").read_text())
     assert summary["plans"] == 2 and summary["problems"] == 3
+
+
+def test_planning_on_proxy_real_recordings_is_judged_by_their_true_scenes(tiny_rgbd_laco, tmp_path):
+    """``--scenes SHARDS --truth DIR``: problems on the held-out recordings, posed in and judged by the
+    true scene (make_proxy_real's NAME.truth.json), LACO conditioned on the recording's frame."""
+    from lapp_data.scene import SceneSpec
+    from lapp_data.specs import SpecError
+    from pipelines import build_shards, ingest_real, make_proxy_real
+    from planning.runner import PlanningInputError
+    from planning.solve import scene_source
+
+    proxy, shards = tmp_path / "proxy", tmp_path / "shards"
+    rig = Path(__file__).resolve().parents[1] / "configs" / "rigs" / "xarm7_d435_table.yaml"
+    assert make_proxy_real.main(["--rig", str(rig), "--scenes", "2", "--test-scenes", "1",
+                                 "--frames-per-scene", "1", "--states-per-scene", "4", "--out", str(proxy)]) == 0
+    assert ingest_real.main(["--input", str(proxy), "--out", str(tmp_path / "episodes")]) == 0
+    assert build_shards.main(["--episodes", str(tmp_path / "episodes"), "--out", str(shards)]) == 0
+    path, _ = tiny_rgbd_laco
+    cfg = RunConfig(model=str(path), record=False, scenes=str(shards), truth=str(proxy), problems=2)
+    true = SceneSpec.from_json((proxy / "proxy_00001.truth.json").read_text())
+    assert scene_source(cfg).scenes == [("real_proxy_00001", true)]
+    frame = scene_source(cfg).frame("real_proxy_00001", depth=True)
+    assert frame.depth_mm is not None and frame.capture_joints is not None
+    rows = run_matrix(["reach_nolang"], [("trajopt", "ground_truth"), ("trajopt", "laco")], cfg, tmp_path / "out")
+    assert {r["scene_id"] for r in rows} == {"real_proxy_00001"} and len(rows) == 4
+    assert all(r["render_split"] == "twin" for r in rows)
+    assert all(r["status"] != "error" for r in rows), [r["reason"] for r in rows]
+    assert all(r["condition_time"] > 0 for r in rows if r["collision"] == "laco")
+
+    (tmp_path / "no_truth").mkdir()
+    with pytest.raises(PlanningInputError, match="no proxy_00001.truth.json for recording real_proxy_00001"):
+        run_matrix(["reach_nolang"], [("trajopt", "ground_truth")], replace(cfg, truth=str(tmp_path / "no_truth")),
+                   tmp_path / "out2")
+    with pytest.raises(SpecError, match="truth: needs scenes"):
+        RunConfig(truth=str(proxy))

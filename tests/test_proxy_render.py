@@ -237,3 +237,23 @@ def test_make_proxy_real_writes_recordings_that_ingest_real_reads(tmp_path, caps
     bad.write_text(DEFAULT_RIG.read_text().replace("spam", "teapot"))
     assert make_proxy_real.main(["--rig", str(bad), "--scenes", "1", "--out", str(tmp_path / "b")]) == 1
     assert f"error: {bad}: objects[0]: unknown category 'teapot'" in capsys.readouterr().err
+
+
+def test_a_process_that_rendered_proxy_frames_can_still_import_torch_dynamo(tmp_path):
+    """Mesa's LLVM (the EGL plugin) before triton's crashed ``import torch._dynamo``; in a fresh process,
+    as a user's script would: render first, then import what lapp_model imports."""
+    import subprocess
+    import sys
+
+    script = ("from lapp_sim.proxy_render import EglWorld, render_proxy\n"
+              "from lapp_sim.rig import load_rig\n"
+              "from lapp_sim.episodes import EpisodeConfig\n"
+              f"rig = load_rig({str(DEFAULT_RIG)!r})\n"
+              "spec = EpisodeConfig(split='twin', rig=rig).scene_sampler().sample(0)\n"
+              "with EglWorld(spec) as world:\n"
+              "    render_proxy(world)\n"
+              "import torch._dynamo\n"
+              "print('ok')\n")
+    done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120,
+                          cwd=Path(__file__).resolve().parents[1])
+    assert done.returncode == 0 and done.stdout.strip().endswith("ok"), done.stderr[-2000:]
