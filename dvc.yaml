@@ -1,3 +1,22 @@
+# `dvc plots show`: each training stage's DVCLive curves (the stages' own `plots`) and these.
+plots:
+  - Table 1, accuracy per number of conditioned objects:
+      template: linear
+      x: n
+      x_label: objects the prompt names (n)
+      y_label: accuracy on the test split (default prompts)
+      y:
+        outputs/eval/accuracy_by_n.csv: [laco_accuracy, unconditioned_baseline_accuracy,
+          blind_network_no_image_accuracy, point_cloud_checker_oracle_masks_accuracy]
+  - Table 1, balanced accuracy per number of conditioned objects:
+      template: linear
+      x: n
+      x_label: objects the prompt names (n)
+      y_label: balanced accuracy on the test split (default prompts)
+      y:
+        outputs/eval/accuracy_by_n.csv: [laco_balanced_accuracy, unconditioned_baseline_balanced_accuracy,
+          blind_network_no_image_balanced_accuracy, point_cloud_checker_oracle_masks_balanced_accuracy]
+
 stages:
   preview:
     cmd: python -m pipelines.preview --seed ${preview.seed} --scenes 
@@ -66,6 +85,86 @@ stages:
     - outputs/validation.json:
         cache: false
 
+  # --- sim to real (issue 14): the rig's twin scenes, proxy-real recordings of the same rig taken
+  # through the real-data path (bags + label files -> ingest_real -> shards), the twin model and
+  # its fine-tuning on the recordings, Table 5 (in evaluate) and planning on the held-out recordings.
+  sim_render_twin:
+    cmd: >-
+      python -m pipelines.sim_render --split twin --rig ${sim2real.rig} --scenes ${sim2real.twin_scenes}
+      --seed ${seed} --frames-per-scene ${sim2real.twin_frames_per_scene}
+      --states-per-scene ${sim2real.twin_states_per_scene} --depth-noise ${sim.depth_noise}
+      --workers ${workers} --out datasets/sim_twin
+    deps:
+    - pipelines/sim_render.py
+    - pipelines/common.py
+    - lapp_sim
+    - lapp_data
+    - ${sim2real.rig}
+    params:
+    - seed
+    - workers
+    - sim.depth_noise
+    - sim2real
+    outs:
+    - datasets/sim_twin
+
+  make_proxy_real:
+    cmd: >-
+      python -m pipelines.make_proxy_real --rig ${sim2real.rig} --scenes ${sim2real.proxy_scenes}
+      --val-scenes ${sim2real.proxy_val_scenes} --test-scenes ${sim2real.proxy_test_scenes}
+      --frames-per-scene ${sim2real.proxy_frames_per_scene}
+      --states-per-scene ${sim2real.proxy_states_per_scene} --seed ${seed} --out datasets/proxy_real
+    deps:
+    - pipelines/make_proxy_real.py
+    - pipelines/common.py
+    - lapp_sim
+    - lapp_data
+    - ${sim2real.rig}
+    params:
+    - seed
+    - sim2real
+    outs:
+    - datasets/proxy_real
+
+  ingest_real:
+    cmd: python -m pipelines.ingest_real --input datasets/proxy_real --out datasets/real
+    deps:
+    - pipelines/ingest_real.py
+    - pipelines/common.py
+    - lapp_sim
+    - lapp_data
+    - datasets/proxy_real
+    outs:
+    - datasets/real
+
+  build_shards_sim2real:
+    cmd: >-
+      python -m pipelines.build_shards --episodes datasets/sim_twin datasets/real --seed ${seed}
+      --workers ${workers} --out datasets/shards_s2r
+    deps:
+    - pipelines/build_shards.py
+    - pipelines/common.py
+    - lapp_data
+    - lapp_sim
+    - datasets/sim_twin
+    - datasets/real
+    params:
+    - seed
+    outs:
+    - datasets/shards_s2r
+
+  validate_sim2real:
+    cmd: python -m pipelines.validate datasets/shards_s2r --report outputs/validation_s2r.json
+    deps:
+    - pipelines/validate.py
+    - pipelines/common.py
+    - lapp_data
+    - lapp_sim
+    - datasets/shards_s2r
+    metrics:
+    - outputs/validation_s2r.json:
+        cache: false
+
   # The baselines validate once, at their last step (the checkpoint export reads), whatever
   # their step budget in params.yaml; the main model validates as its config says.
   train:
@@ -91,6 +190,8 @@ stages:
         rm -rf outputs/train/${key} &&
         python -m lapp_model fit ${item.args} --trainer.max_steps ${item.steps}
         --data.num_workers ${item.loader_workers} --seed_everything ${seed}
+        --trainer.accelerator ${train.accelerator} --trainer.devices ${train.devices}
+        --trainer.strategy ${train.strategy}
       deps:
       - lapp_model
       - configs
@@ -121,22 +222,80 @@ stages:
       outs:
       - models/${item}
 
+  # The twin model starts from the general sim model's export, the fine-tuned one from the twin
+  # model's (configs/laco_twin.yaml, configs/laco_finetune.yaml: --model.init_from an export).
+  train_sim2real:
+    foreach:
+      laco_twin:
+        args: -c configs/laco_finetune.yaml -c configs/laco_twin.yaml
+        init_from: models/laco_rgbd_quick
+        steps: ${sim2real.twin_steps}
+      laco_finetune:
+        args: -c configs/laco_finetune.yaml
+        init_from: models/laco_twin
+        steps: ${sim2real.finetune_steps}
+    do:
+      cmd: >-
+        rm -rf outputs/train/${key} &&
+        python -m lapp_model fit ${item.args} --model.init_from ${item.init_from}
+        --data.shards datasets/shards_s2r --trainer.max_steps ${item.steps}
+        --trainer.val_check_interval ${item.steps} --seed_everything ${seed}
+        --trainer.accelerator ${train.accelerator} --trainer.devices ${train.devices}
+        --trainer.strategy ${train.strategy}
+      deps:
+      - lapp_model
+      - configs
+      - datasets/shards_s2r
+      - ${item.init_from}
+      params:
+      - seed
+      - sim2real
+      - train.accelerator
+      - train.devices
+      - train.strategy
+      outs:
+      - outputs/train/${key}/checkpoints
+      metrics:
+      - outputs/train/${key}/dvclive/metrics.json:
+          cache: false
+      plots:
+      - outputs/train/${key}/dvclive/plots/metrics:
+          x: step
+          cache: false
+
+  export_sim2real:
+    foreach: [laco_twin, laco_finetune]
+    do:
+      cmd: python -m lapp_model export --ckpt outputs/train/${item}/checkpoints/best.ckpt --out models/${item}
+        --shards datasets/shards_s2r
+      deps:
+      - lapp_model/export.py
+      - outputs/train/${item}/checkpoints
+      outs:
+      - models/${item}
+
   evaluate:
     cmd: >-
       python -m lapp_model.evaluate --model models/laco_rgbd_quick --baseline models/laco_rgbd_nolang
       --blind models/laco_blind --rgb-only models/laco_quick --point-checker
       --shards datasets/shards --out outputs/eval
+      --sim2real-shards datasets/shards_s2r --twin-model models/laco_twin --finetuned-model models/laco_finetune
     deps:
     - lapp_model
     - models/laco_rgbd_quick
     - models/laco_rgbd_nolang
     - models/laco_blind
     - models/laco_quick
+    - models/laco_twin
+    - models/laco_finetune
     - datasets/shards
+    - datasets/shards_s2r
     outs:
     - outputs/eval/tables.md:
         cache: false
     - outputs/eval/metrics.json:
+        cache: false
+    - outputs/eval/accuracy_by_n.csv:
         cache: false
     metrics:
     - outputs/eval/summary.json:
@@ -161,4 +320,31 @@ stages:
       - outputs/plan_eval
     metrics:
       - outputs/plan_eval.json:
+          cache: false
+
+  # LACO TrajOpt (the fine-tuned model) on the held-out proxy-real recordings, each problem posed in
+  # and judged by its recording's true scene (make_proxy_real's NAME.truth.json); the ground-truth
+  # TrajOpt beside it on the same problems.
+  plan_eval_real:
+    cmd: >-
+      python -m planning.plan_eval --tasks ${plan_eval_real.tasks} --problems ${plan_eval_real.problems}
+      --seed ${plan_eval.seed} --planners ${plan_eval_real.planners} --workers ${workers}
+      --model models/laco_finetune --scenes datasets/shards_s2r --truth datasets/proxy_real
+      --out outputs/plan_eval_real --metrics outputs/plan_eval_real.json
+    deps:
+      - planning
+      - lapp_sim
+      - lapp_data
+      - lapp_model
+      - models/laco_finetune
+      - datasets/shards_s2r
+      - datasets/proxy_real
+    params:
+      - workers
+      - plan_eval.seed
+      - plan_eval_real
+    outs:
+      - outputs/plan_eval_real
+    metrics:
+      - outputs/plan_eval_real.json:
           cache: false

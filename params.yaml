@@ -13,6 +13,19 @@ sim:
                              # scene a render; with this few scenes LACO is short of examples
                              # of where the arm meets objects, so each scene gives 4x as many
 
+sim2real:                    # issue 14: one real rig, its twin scenes and proxy-real recordings
+  rig: configs/rigs/xarm7_d435_table.yaml
+  twin_scenes: 120           # the paper: 500 twin scenes
+  twin_frames_per_scene: 3   # camera perturbed per frame within the calibration error
+  twin_states_per_scene: 80
+  proxy_scenes: 30           # recordings: 18 train + 2 val for fine-tuning (the paper: 20), 10 held out
+  proxy_val_scenes: 2
+  proxy_test_scenes: 10
+  proxy_frames_per_scene: 8  # the paper: 20-30 images per real scene
+  proxy_states_per_scene: 80
+  twin_steps: 400            # the twin model: from the general sim model's export, twin splits only
+  finetune_steps: 300        # then fine-tuned on the recordings, half of every batch twin scenes
+
 preview:
   seed: 0
   scenes: 6
@@ -23,6 +36,9 @@ train:
   rgbd_baseline_steps: 500  # its unconditioned (no-language) baseline, Table 1
   blind_steps: 400          # configs/laco_blind.yaml, the blind network (no scene), Table 1
   quick_steps: 500          # configs/laco_quick.yaml, the RGB-only LACO (Table 4's row)
+  accelerator: cpu          # every training stage's --trainer.accelerator (cpu, gpu, auto)
+  devices: 1                # processes or GPUs per training stage; more than 1 with strategy ddp
+  strategy: auto            # auto, or ddp (gloo on CPU, NCCL on GPU): the batch size is per process
   # A baseline trained too briefly flatters LACO, so the no-language baseline keeps 500 steps;
   # the RGB-only LACO scores on the val split what the blind network scores, at 500 steps as at
   # 1000 (within 0.6 points at every n).
@@ -31,3 +47,8 @@ plan_eval:
   seed: 0
   problems: 30            # per task and planner; success judged by the ground truth
   planners: trajopt,rrtconnect
+
+plan_eval_real:           # LACO TrajOpt with the fine-tuned model on the held-out proxy-real recordings
+  problems: 30
+  tasks: reach_nolang,reach_1lang
+  planners: trajopt

@@ -305,6 +305,26 @@ def ground_truth(index: ShardIndex) -> dict:
     return {"overall": binary_metrics(y, y), "by_n_conditioned": grouped_metrics(y, y, index.n_conditioned[rows])}
 
 
+PER_N_CSV = "accuracy_by_n.csv"
+"""Table 1 as a DVC plot (``dvc plots show``, dvc.yaml's top-level ``plots``): one row per n, one
+accuracy and one balanced-accuracy column per model, named by ``plot_column``."""
+
+
+def plot_column(row: str) -> str:
+    """A table row's name as a plot column: lower case, words joined by underscores."""
+    return "_".join("".join(c if c.isalnum() else " " for c in row.lower()).split())
+
+
+def per_n_csv(rows: dict[str, dict]) -> str:
+    header = ["n"] + [f"{plot_column(name)}_{key}" for name in rows for key in ("accuracy", "balanced_accuracy")]
+    lines = [",".join(header)]
+    for n in N_CONDITIONED:
+        cells = [n] + [f"{rows[name]['by_n_conditioned'].get(n, {}).get(key, float('nan')):.4f}"
+                       for name in rows for key in ("accuracy", "balanced_accuracy")]
+        lines.append(",".join(cells))
+    return "\n".join(lines) + "\n"
+
+
 def models_to_evaluate(args: argparse.Namespace) -> tuple[dict[str, Path], dict[str, list[str]]]:
     """Row name -> exported model directory (from --model, --baseline, --blind, --rgb-only and
     --ablation NAME=DIR), and for each row the other names its directory was given under.
@@ -488,6 +508,8 @@ def main(argv: list[str] | None = None) -> int:
         metrics["sim2real"] = {"shards": str(args.sim2real_shards), "models": sim2real,
                                "gap": asdict(gap(sim2real))}
     write_json_atomic(args.out / "metrics.json", metrics)
+    write_text_atomic(args.out / PER_N_CSV, per_n_csv({**{name: r for name, r in results.items()},
+                                                       **({POINT_CHECKER_ROW: checker} if not checker_missing else {})}))
     write_text_atomic(args.out / "tables.md", "\n".join(md) + "\n")
     summary = {"test_accuracy": results["LACO"]["overall"]["accuracy"],
                "test_balanced_accuracy": results["LACO"]["overall"]["balanced_accuracy"],

@@ -156,6 +156,18 @@ def test_rgb_and_rgbd_models_and_the_checker_in_one_evaluation(tmp_path):
     assert f"| {evaluate.RGB_ONLY_ROW}: image scratch, text scratch (acc) |" in tables
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["point_checker"]["by_split"]["test_unseen_class"]["accuracy"] > 0.9
+    import csv
+
+    per_n = {row["n"]: row for row in csv.DictReader((out / evaluate.PER_N_CSV).open())}
+    assert list(per_n) == list(evaluate.N_CONDITIONED)
+    for n, row in per_n.items():
+        if n not in metrics["models"]["LACO"]["by_n_conditioned"]:  # no test sample names n objects
+            assert row["laco_accuracy"] == "nan"
+            continue
+        assert float(row["laco_balanced_accuracy"]) == pytest.approx(
+            metrics["models"]["LACO"]["by_n_conditioned"][n]["balanced_accuracy"], abs=1e-4)
+        assert float(row["point_cloud_checker_oracle_masks_accuracy"]) == pytest.approx(
+            metrics["point_checker"]["by_n_conditioned"][n]["accuracy"], abs=1e-4)
     for name in ("LACO", evaluate.RGB_ONLY_ROW):
         assert set(metrics["models"][name]) == set(metrics["point_checker"])
 
