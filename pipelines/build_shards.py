@@ -27,15 +27,12 @@ import fcntl
 import glob
 import json
 import logging
-import multiprocessing as mp
 import os
 import shutil
 import sys
 from collections.abc import Iterator
-from contextlib import contextmanager
+from contextlib import closing, contextmanager
 from pathlib import Path
-
-from tqdm import tqdm
 
 from lapp_data.cli import UserInputError, user_errors
 from lapp_data.episode import EpisodeError, read_episode
@@ -44,6 +41,7 @@ from lapp_data.shard_schema import TABLES
 from lapp_data.shards import DatasetStats, ShardConfig, episode_rows, manifest, shard_tables, write_table
 from lapp_data.specs import SpecError, from_dict
 from pipelines.common import load_yaml_config, producer_info, write_json_atomic
+from pipelines.executor import ExecutorConfig, TaskFailure, add_executor_arguments, executor_config, map_jobs
 
 log = logging.getLogger("pipelines.build_shards")
 
@@ -227,7 +225,8 @@ def _swap_into_place(staging: Path, out: Path) -> None:
 
 # --- the build ------------------------------------------------------------------------------
 
-def build(episode_dirs: list[Path], out: Path, config: ShardConfig, workers: int = 1) -> tuple[dict, list[dict]]:
+def build(episode_dirs: list[Path], out: Path, config: ShardConfig,
+          executor: ExecutorConfig = ExecutorConfig()) -> tuple[dict, list[dict]]:
     jobs = find_episodes(episode_dirs)
     check_out_apart_from_episodes(out, episode_dirs)
     check_out_replaceable(out)
@@ -254,32 +253,32 @@ def build(episode_dirs: list[Path], out: Path, config: ShardConfig, workers: int
     try:
         from lapp_sim.catalog import vocabulary
 
-        _set_context(config, vocabulary())
-        if workers > 1:
+        vocab = vocabulary()
+        _set_context(config, vocab)
+        if executor.kind == "pool" and executor.workers > 1:
             # fork, not spawn: a forked worker has the parent's imports (numpy, pyarrow, protobuf)
             # and context and starts in milliseconds; a spawned one re-imports them, ~0.3 s per
             # worker, as long as reading hundreds of episodes. Workers only read files and compute.
             # scipy's rotations (each image's camera_to_base, ``Pose.matrix``) are imported here
             # for the same reason: imported lazily, every worker would pay ~0.7 s for them.
             import scipy.spatial.transform  # noqa: F401
-            pool = mp.get_context("fork").Pool(workers)
-            results = pool.imap(_load, jobs, chunksize=16)
-        else:
-            pool = None
-            results = map(_load, jobs)
-        for result in tqdm(results, total=len(jobs), desc="build_shards", unit="episode"):
-            if isinstance(result, dict):
-                log.error("skipped %s: %s", result["episode"], result["reason"])
-                skipped.append(result)
-                continue
-            stats.add(result)
-            buffer.append(result)
-            if len(buffer) >= config.scenes_per_shard:
-                flush()
+        # in job order, whatever the executor: shard k holds the same scenes however the rows were made
+        results = map_jobs(_load, jobs, executor, ordered=True, initializer=_set_context, initargs=(config, vocab),
+                           desc="build_shards", unit="episode", start_method="fork", chunksize=16)
+        with closing(results):  # a failed flush stops the workers at once
+            for result in results:
+                if isinstance(result, TaskFailure):  # not a bad episode (those are skips) but a bug or a lost worker
+                    raise RuntimeError(f"build_shards: reading {result.job[2]} failed in worker {result.worker}: "
+                                       f"{result.error}\n{result.traceback}")
+                if isinstance(result, dict):
+                    log.error("skipped %s: %s", result["episode"], result["reason"])
+                    skipped.append(result)
+                    continue
+                stats.add(result)
+                buffer.append(result)
+                if len(buffer) >= config.scenes_per_shard:
+                    flush()
         flush()
-        if pool is not None:
-            pool.close()
-            pool.join()
         if not shards:
             raise BuildError(f"--episodes: all {len(skipped)} episode(s) were skipped (first: "
                              f"{skipped[0]['episode']}: {skipped[0]['reason']}); nothing built, {out} left as it was")
@@ -303,8 +302,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", type=Path, required=True,
                         help="dataset folder: absent, empty, or a dataset build_shards wrote (else refused)")
     parser.add_argument("--config", type=Path, help="YAML with ShardConfig fields (scenes_per_shard, prompts, ...)")
-    parser.add_argument("--workers", type=int, default=1)
     parser.add_argument("--seed", type=int, help="prompt sampling seed (overrides the config)")
+    add_executor_arguments(parser)
     parser.add_argument("-v", "--verbose", action="store_true")
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
@@ -313,7 +312,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.seed is not None:
         data["seed"] = args.seed
     config = from_dict(ShardConfig, data, str(args.config or "config"))
-    card, skipped = build(args.episodes, args.out, config, args.workers)
+    card, skipped = build(args.episodes, args.out, config, executor_config(args))
     counts = card["counts"]
     log.info("wrote %s: %d shards, scenes per split %s, samples per split %s, y_l rate %.3f",
              args.out, len(card["shards"]), counts["scenes"], counts["samples"], counts["collision_rate"]["y_l"])

@@ -13,23 +13,36 @@ range: ``lapp_sim.proxy_render``) with a camera's artefacts (``lapp_sim.sensor_a
 the scenes are the rig's twin scenes, drawn from their own seed stream. ``DIR/make_proxy_real.json``
 says so, with the config and its hash.
 
-Scene ``i`` uses a seed derived from (``--seed``, ``i``) apart from every sim and twin scene. Each
-file appears whole (``lapp_data.files``); the bag is written last, so a recording whose bag is
-there has its label file beside it.
+Scene ``i`` uses a seed derived from (``--seed``, ``i``) apart from every sim and twin scene, so
+the recordings do not depend on ``--workers`` or ``--executor`` (``pool``, or ``ray`` with
+``--ray-address``: ``pipelines.executor``). Each file appears whole (``lapp_data.files``); the bag
+is written last, so a recording whose bag is there has its label file beside it.
+
+A rerun resumes. A file under its final name is whole, but it may be another config's: the
+summary says which. ``make_proxy_real.json`` is rewritten after every finished recording and
+lists those of its ``config_hash`` (which covers the seed, rig, renderer and states, not
+``--scenes``, so a larger ``--scenes`` extends a folder). A recording is kept when the summary of
+this config lists it and its bag and label file are both there; everything else is written
+again. A run of another config first rewrites the summary with none listed, so a kill after that
+never lets an old recording pass for a new one. Leftover temporary files of dead runs are removed.
+A failed scene is logged with its seeds and the worker's traceback, listed in the summary
+(``scenes_failed``), and the run exits 1 with the other recordings written.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import logging
 import time
+from contextlib import closing
 from pathlib import Path
 
 import numpy as np
 import yaml
 
-from lapp_data.cli import user_errors
-from lapp_data.files import tmp_path, write_json_atomic, write_text_atomic
+from lapp_data.cli import UserInputError, user_errors
+from lapp_data.files import remove_dead_leftovers, tmp_path, write_json_atomic, write_text_atomic
 from lapp_data.specs import to_dict
 from lapp_sim.episodes import EpisodeConfig
 from lapp_sim.joint_states import ConfigurationSamplerConfig, sample_configurations
@@ -37,6 +50,7 @@ from lapp_sim.proxy_bag import JOINTS_TOPIC, write_viewer_bag
 from lapp_sim.proxy_real import ProxyRealConfig, capture_scene, scene_labels
 from lapp_sim.rig import load_rig
 from pipelines.common import config_hash, producer_info
+from pipelines.executor import TaskFailure, add_executor_arguments, executor_config, map_jobs
 
 log = logging.getLogger("pipelines.make_proxy_real")
 
@@ -51,6 +65,10 @@ PROXY_STATEMENT = ("A PROXY for real recordings, not real data: rig twin scenes 
                    "(OpenGL) renderer instead of TinyRenderer, lit from 12-30 deg elevation (training: 35-85), "
                    "with sensor artefacts (calibration error, motion blur, exposure and white balance, noise, JPEG, "
                    "D435 depth); labels from the simulator's ground truth.")
+LEFTOVER_PATTERNS = (".proxy_*.tmp-*", f".{SUMMARY_NAME}.*tmp-*")
+"""What a killed run leaves (a label file, bag or summary being written); removed once its writer is gone."""
+
+_STATE: dict = {}
 
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
@@ -67,6 +85,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--frames-per-scene", type=positive, default=ProxyRealConfig().frames_per_scene)
     parser.add_argument("--states-per-scene", type=positive, default=ConfigurationSamplerConfig().n_states)
+    add_executor_arguments(parser)
     parser.add_argument("-v", "--verbose", action="store_true")
     return parser.parse_args(argv)
 
@@ -75,11 +94,15 @@ def scene_name(index: int) -> str:
     return f"proxy_{index:05d}"
 
 
+def proxy_scene_seed(seed: int, index: int) -> int:
+    return int(np.random.SeedSequence([seed, PROXY_SCENE_STREAM, index]).generate_state(1)[0])
+
+
 def write_scene(out: Path, index: int, seed: int, episode: EpisodeConfig, proxy: ProxyRealConfig,
                 states: ConfigurationSamplerConfig) -> None:
     """One scene's recording: the label file, then the bag (each file whole)."""
     rig = episode.rig
-    scene_seed = int(np.random.SeedSequence([seed, PROXY_SCENE_STREAM, index]).generate_state(1)[0])
+    scene_seed = proxy_scene_seed(seed, index)
     spec = episode.scene_sampler().sample(scene_seed)
     sampled = sample_configurations(spec, np.random.default_rng([scene_seed, JOINTS_STREAM]), states).q
     joints = np.vstack([np.asarray(spec.robot.home, dtype=np.float64), sampled])
@@ -88,8 +111,52 @@ def write_scene(out: Path, index: int, seed: int, episode: EpisodeConfig, proxy:
     write_text_atomic(out / f"{name}.labels.yaml", yaml.safe_dump(labels, sort_keys=False))
     bag = out / f"{name}.bag"
     partial = tmp_path(bag)
-    write_viewer_bag(partial, capture_scene(spec, rig, proxy), rig.camera.render_intrinsics(), joints)
-    partial.replace(bag)
+    try:
+        write_viewer_bag(partial, capture_scene(spec, rig, proxy), rig.camera.render_intrinsics(), joints)
+        partial.replace(bag)
+    except BaseException:
+        partial.unlink(missing_ok=True)
+        raise
+
+
+def _init_worker(out: Path, seed: int, episode: EpisodeConfig, proxy: ProxyRealConfig,
+                 states: ConfigurationSamplerConfig) -> None:
+    _STATE.update(out=out, seed=seed, episode=episode, proxy=proxy, states=states)
+
+
+def _run(index: int) -> int:
+    """Write scene ``index`` (in a worker); an exception becomes the executor's ``TaskFailure``."""
+    s = _STATE
+    write_scene(s["out"], index, s["seed"], s["episode"], s["proxy"], s["states"])
+    return index
+
+
+# --- the folder and its summary -----------------------------------------------------------------
+
+def prepare_output(out: Path) -> None:
+    if out.exists() and not out.is_dir():
+        raise UserInputError(f"--out {out}: exists and is not a folder")
+    out.mkdir(parents=True, exist_ok=True)
+    remove_leftovers(out)
+
+
+def remove_leftovers(out: Path) -> None:
+    for pattern in LEFTOVER_PATTERNS:
+        for leftover in remove_dead_leftovers(out, pattern):
+            log.info("removed %s, left by a killed run", leftover.name)
+
+
+def complete_recordings(out: Path, sha: str) -> set[str]:
+    """The recordings of this config in ``out``: listed by its summary of ``sha``, bag and label file there."""
+    try:
+        summary = json.loads((out / SUMMARY_NAME).read_text())
+    except (OSError, ValueError):
+        return set()
+    if not isinstance(summary, dict) or summary.get("config_hash") != sha:
+        return set()
+    listed = summary.get("recordings")
+    return {name for name in (listed if isinstance(listed, list) else []) if isinstance(name, str)
+            and (out / f"{name}.bag").is_file() and (out / f"{name}.labels.yaml").is_file()}
 
 
 @user_errors
@@ -97,24 +164,53 @@ def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    executor = executor_config(args)
     rig = load_rig(args.rig)
     episode = EpisodeConfig(split="twin", rig=rig)
     proxy = ProxyRealConfig(frames_per_scene=args.frames_per_scene)
     states = ConfigurationSamplerConfig(n_states=args.states_per_scene)
-    config = {"seed": args.seed, "scenes": args.scenes, "rig": to_dict(rig), "proxy": to_dict(proxy),
-              "configurations": to_dict(states)}
+    # what makes one recording: --scenes is not part of it, so a rerun with more scenes keeps the others
+    config = {"seed": args.seed, "rig": to_dict(rig), "proxy": to_dict(proxy), "configurations": to_dict(states)}
     sha = config_hash(config)
-    args.out.mkdir(parents=True, exist_ok=True)
+    prepare_output(args.out)
+    recordings = complete_recordings(args.out, sha)
+    todo = [i for i in range(args.scenes) if scene_name(i) not in recordings]
+    log.info("%d recordings requested, %d already complete, %d to write", args.scenes, args.scenes - len(todo),
+             len(todo))
+    failures: list[dict] = []
+
+    def write_summary(**final) -> None:
+        write_json_atomic(args.out / SUMMARY_NAME, {
+            "what": PROXY_STATEMENT, "producer": producer_info(STAGE, sha), "config": config, "config_hash": sha,
+            "scenes_requested": args.scenes, "recordings": sorted(recordings), "scenes_failed": failures,
+            **final}, indent=2)
+
+    write_summary(complete=False)  # before any file: from here on the folder lists only this config's recordings
     start = time.perf_counter()
-    for index in range(args.scenes):
-        write_scene(args.out, index, args.seed, episode, proxy, states)
-        log.info("%s: %d frames, %d labelled states", scene_name(index), proxy.frames_per_scene, states.n_states + 1)
+    with closing(map_jobs(_run, todo, executor, ordered=False, initializer=_init_worker,
+                          initargs=(args.out, args.seed, episode, proxy, states), desc=STAGE,
+                          unit="recording")) as outcomes:
+        for result in outcomes:
+            if isinstance(result, TaskFailure):
+                failures.append({"index": result.job, "name": scene_name(result.job), "seed": args.seed,
+                                 "scene_seed": proxy_scene_seed(args.seed, result.job), "reason": result.error,
+                                 "worker": result.worker, "traceback": result.traceback})
+                log.error("scene %d (seed %d, scene seed %d) failed in worker %s: %s\n%s", result.job, args.seed,
+                          failures[-1]["scene_seed"], result.worker, result.error, result.traceback.rstrip())
+                continue
+            recordings.add(scene_name(result))
+            write_summary(complete=False)
     elapsed = time.perf_counter() - start
-    write_json_atomic(args.out / SUMMARY_NAME, {"what": PROXY_STATEMENT, "producer": producer_info(STAGE, sha),
-                                                "config": config, "config_hash": sha,
-                                                "recordings": [scene_name(i) for i in range(args.scenes)],
-                                                "seconds": round(elapsed, 1)}, indent=2)
-    log.info("wrote %d proxy recordings to %s in %.1f s", args.scenes, args.out, elapsed)
+    failures.sort(key=lambda f: f["index"])
+    write_summary(complete=not failures, recordings_written=len(todo) - len(failures), seconds=round(elapsed, 1))
+    remove_leftovers(args.out)
+    log.info("wrote %d proxy recordings to %s in %.1f s (%d kept)", len(todo) - len(failures), args.out, elapsed,
+             args.scenes - len(todo))
+    if failures:
+        log.error("%d scene(s) failed:\n%s", len(failures), "\n".join(
+            f"  scene {f['index']} (seed {f['seed']}, scene seed {f['scene_seed']}) {f['name']}: {f['reason']}"
+            for f in failures))
+        return 1
     return 0
 
 

@@ -37,14 +37,12 @@ from __future__ import annotations
 import argparse
 import json
 import logging
-import multiprocessing as mp
 import re
 import sys
 import time
+from contextlib import closing
 from dataclasses import replace
 from pathlib import Path
-
-from tqdm import tqdm
 
 from lapp_data.cli import UserInputError, user_errors
 from lapp_data.episode import EpisodeError, read_episode
@@ -53,6 +51,7 @@ from lapp_data.specs import from_dict, to_dict
 from lapp_data.splits import SIM_RENDER_SPLITS
 from lapp_sim.depth_noise import DEPTH_NOISE_PRESETS
 from pipelines.common import config_hash, load_yaml_config, producer_info, write_json_atomic
+from pipelines.executor import ExecutorConfig, TaskFailure, add_executor_arguments, executor_config, map_jobs
 
 log = logging.getLogger("pipelines.sim_render")
 
@@ -74,15 +73,21 @@ def _init_worker(config, seed: int, producer: dict) -> None:
 
 
 def _run(job: tuple[int, str]):
+    """Render one scene (in a worker); an exception becomes the executor's ``TaskFailure``."""
     from lapp_sim.episodes import make_episode
 
     index, path = job
     s = _STATE
-    try:
-        return make_episode(index, s["seed"], s["config"], Path(path), s["producer"], sampler=s["sampler"])
-    except Exception as exc:  # one bad scene must not stop the run; it is reported and the run fails
-        log.exception("scene %d failed", index)
-        return {"index": index, "path": path, "reason": f"{type(exc).__name__}: {exc}"}
+    return make_episode(index, s["seed"], s["config"], Path(path), s["producer"], sampler=s["sampler"])
+
+
+def failure_record(failure: TaskFailure, config, seed: int) -> dict:
+    """A failed scene as the summary lists it: which scene, its seeds, the error and the worker's traceback."""
+    from lapp_sim.episodes import scene_seed
+
+    index, path = failure.job
+    return {"index": index, "path": path, "seed": seed, "scene_seed": scene_seed(seed, config.split, index),
+            "reason": failure.error, "worker": failure.worker, "traceback": failure.traceback}
 
 
 def episode_path(out: Path, split: str, seed: int, index: int) -> Path:
@@ -118,7 +123,6 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--scenes", type=positive, required=True)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", type=Path, required=True)
-    parser.add_argument("--workers", type=positive, default=1)
     parser.add_argument("--split", choices=SIM_RENDER_SPLITS)
     parser.add_argument("--frames-per-scene", type=positive)
     parser.add_argument("--states-per-scene", type=positive,
@@ -132,6 +136,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
                              "set-up's table, objects and calibrated camera, each frame's camera perturbed within "
                              "--config's camera_perturbation")
     parser.add_argument("--start", type=non_negative, default=0, help="first scene index (to extend a dataset)")
+    add_executor_arguments(parser)
     parser.add_argument("-v", "--verbose", action="store_true")
     return parser.parse_args(argv)
 
@@ -225,19 +230,20 @@ def survey(out: Path, split: str, seed: int, sha: str) -> tuple[dict, dict[int, 
 
 # --- rendering and the summary ----------------------------------------------------------------
 
-def render(todo: list[tuple[int, str]], workers: int, config, seed: int, producer: dict) -> tuple[list, list]:
-    """Render ``todo`` ((index, path) jobs); returns (results, failures)."""
+def render(todo: list[tuple[int, str]], executor: ExecutorConfig, config, seed: int,
+           producer: dict) -> tuple[list, list]:
+    """Render ``todo`` ((index, path) jobs); returns (results, failures), each by scene index."""
     results, failures = [], []
-    if workers > 1 and len(todo) > 1:
-        with mp.get_context("spawn").Pool(workers, _init_worker, (config, seed, producer)) as pool:
-            iterator = pool.imap_unordered(_run, todo)
-            for result in tqdm(iterator, total=len(todo), desc="sim_render", unit="scene"):
-                (failures if isinstance(result, dict) else results).append(result)
-    else:
-        _init_worker(config, seed, producer)
-        for job in tqdm(todo, desc="sim_render", unit="scene"):
-            result = _run(job)
-            (failures if isinstance(result, dict) else results).append(result)
+    with closing(map_jobs(_run, todo, executor, ordered=False, initializer=_init_worker,
+                          initargs=(config, seed, producer), desc="sim_render", unit="scene")) as outcomes:
+        for result in outcomes:
+            if isinstance(result, TaskFailure):
+                failure = failure_record(result, config, seed)
+                log.error("scene %d (seed %d, scene seed %d) failed in worker %s: %s\n%s", failure["index"], seed,
+                          failure["scene_seed"], failure["worker"], failure["reason"], failure["traceback"].rstrip())
+                failures.append(failure)
+            else:
+                results.append(result)
     return sorted(results, key=lambda r: r.index), sorted(failures, key=lambda f: f["index"])
 
 
@@ -266,6 +272,7 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     config = episode_config(args)
+    executor = executor_config(args)
     config_dict = {"seed": args.seed, "episode": config.record()}
     sha = config_hash(config_dict)
     # the noise parameters also sit in every episode's producer record, readable without the config
@@ -287,7 +294,7 @@ def main(argv: list[str] | None = None) -> int:
     log.info("%d scenes requested, %d already complete, %d to render", len(requested), kept, len(todo))
 
     start = time.perf_counter()
-    results, failures = render(todo, args.workers, config, args.seed, producer)
+    results, failures = render(todo, executor, config, args.seed, producer)
     elapsed = time.perf_counter() - start
 
     episodes = {**good, **{r.index: r for r in results}}
@@ -305,7 +312,9 @@ def main(argv: list[str] | None = None) -> int:
         log.info("%s: %d episodes of this config; %.1f%% of %d states touch an object", args.out,
                  summary["episodes"], 100 * summary["fraction_states_touching_an_object"], summary["states"])
     if failures:
-        log.error("%d scene(s) failed:\n%s", len(failures), "\n".join(f"  {f['path']}: {f['reason']}" for f in failures))
+        log.error("%d scene(s) failed:\n%s", len(failures), "\n".join(
+            f"  scene {f['index']} (seed {f['seed']}, scene seed {f['scene_seed']}) {f['path']}: {f['reason']}"
+            for f in failures))
         return 1
     return 0
 
