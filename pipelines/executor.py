@@ -122,6 +122,8 @@ def executor_config(args: argparse.Namespace) -> ExecutorConfig:
     config = ExecutorConfig(args.executor, args.workers, args.ray_address)
     if config.kind == "ray":
         _import_ray()
+        if config.ray_address is not None:
+            _check_reachable(config.ray_address)
     return config
 
 
@@ -227,6 +229,21 @@ def _importable(fn: Callable | None) -> Callable | None:
     if spec is None:
         raise ValueError(f"{fn.__qualname__}: a Ray job function must live in an importable module")
     return getattr(importlib.import_module(spec.name), fn.__qualname__)
+
+
+def _check_reachable(address: str) -> None:
+    """Fail at once when nothing listens at a ``HOST:PORT`` address (Ray itself retries for minutes).
+
+    ``auto`` and other forms without a port are left to Ray.
+    """
+    host, sep, port = address.removeprefix("ray://").rpartition(":")
+    if not sep or not port.isdigit() or not host:
+        return
+    try:
+        socket.create_connection((host.strip("[]"), int(port)), timeout=5).close()
+    except OSError as exc:
+        raise ExecutorError(f"--ray-address {address}: cannot connect ({exc.strerror or exc}); "
+                            "is a Ray head node running there (ray start --head)?") from exc
 
 
 _WORKER_CONTEXT: list = [None]
