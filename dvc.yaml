@@ -27,6 +27,7 @@ stages:
       deps:
       - pipelines/sim_render.py
       - pipelines/common.py
+      - pipelines/executor.py
       - lapp_sim
       - lapp_data
       params:
@@ -43,6 +44,7 @@ stages:
     deps:
     - pipelines/build_shards.py
     - pipelines/common.py
+    - pipelines/executor.py
     - lapp_data
     - lapp_sim
     - datasets/sim_train

@@ -4,7 +4,9 @@
 
 The dataset is staged in a sibling directory and swapped into place only when every shard
 and the manifest are written, so an interrupted build never leaves a half dataset behind
-and a rerun simply rebuilds. A bad episode is skipped with its reason (file and field);
+and a rerun simply rebuilds. Episodes are read by ``--workers`` processes or by Ray tasks
+(``--executor ray``, ``pipelines.executor``), their rows taken in episode order either way, so the
+shards are the same bytes. A bad episode is skipped with its reason (file and field);
 the rest are built, and the command exits non-zero with a summary.
 
 ``--out`` is replaced only when it is absent, empty, or a dataset this tool wrote (its
@@ -226,7 +228,8 @@ def _swap_into_place(staging: Path, out: Path) -> None:
 # --- the build ------------------------------------------------------------------------------
 
 def build(episode_dirs: list[Path], out: Path, config: ShardConfig,
-          executor: ExecutorConfig = ExecutorConfig()) -> tuple[dict, list[dict]]:
+          executor: ExecutorConfig | None = None) -> tuple[dict, list[dict]]:
+    executor = executor or ExecutorConfig()
     jobs = find_episodes(episode_dirs)
     check_out_apart_from_episodes(out, episode_dirs)
     check_out_replaceable(out)
@@ -268,7 +271,7 @@ def build(episode_dirs: list[Path], out: Path, config: ShardConfig,
         with closing(results):  # a failed flush stops the workers at once
             for result in results:
                 if isinstance(result, TaskFailure):  # not a bad episode (those are skips) but a bug or a lost worker
-                    raise RuntimeError(f"build_shards: reading {result.job[2]} failed in worker {result.worker}: "
+                    raise RuntimeError(  # noqa: TRY004 (a failed job, not a value of the wrong type)f"build_shards: reading {result.job[2]} failed in worker {result.worker}: "
                                        f"{result.error}\n{result.traceback}")
                 if isinstance(result, dict):
                     log.error("skipped %s: %s", result["episode"], result["reason"])

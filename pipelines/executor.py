@@ -133,7 +133,7 @@ def _guarded(fn: Callable, job) -> Any:
     """``fn(job)``, or the ``TaskFailure`` of what it raised (with this worker's traceback)."""
     try:
         return fn(job)
-    except Exception as exc:  # one bad job must not stop the run: the stage reports it
+    except Exception as exc:  # noqa: BLE001 (one bad job must not stop the run: the stage reports it)
         return TaskFailure(job, _one_line(exc), traceback.format_exc(), f"pid {os.getpid()} on {socket.gethostname()}")
 
 

@@ -15,7 +15,9 @@ the config hash and its file name of each episode's producer record (``rig``); a
 ``--rig`` hashes, and writes, exactly what it did before rigs existed.
 
 Scene ``i`` uses a seed derived from (``--seed``, split, ``i``), so any scene can be redone
-alone and the output does not depend on ``--workers``. Episodes are written to
+alone and the output does not depend on ``--workers`` or ``--executor`` (a process pool, or Ray
+with ``--executor ray [--ray-address ADDR]``: ``pipelines.executor``). A scene that fails is
+logged with its seeds and its worker's traceback, and listed in the summary's ``scenes_failed``. Episodes are written to
 ``<name>.partial-<pid>`` and renamed when complete, so a file under its final name is always
 a finished episode.
 

@@ -15,7 +15,6 @@ from pathlib import Path
 
 import pytest
 
-from lapp_data.episode import read_episode
 from pipelines import build_shards, executor, make_proxy_real, sim_render
 from tests.test_shards import write_test_episodes
 
@@ -103,7 +102,7 @@ def test_sim_render_joins_a_running_cluster_with_ray_address(ray_instance, pool_
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])}
     done = subprocess.run([sys.executable, "-m", "pipelines.sim_render", "--scenes", "1", "--seed", "5",
                            "--states-per-scene", "8", "--out", str(out), "--executor", "ray", "--ray-address", address],
-                          env=env, capture_output=True, text=True, timeout=120)
+                          env=env, capture_output=True, text=True, timeout=120, check=False)
     assert done.returncode == 0, done.stderr
     name = sim_render.episode_path(out, "train", 5, 0).name
     assert (out / name).read_bytes() == (pool_episodes / name).read_bytes()
