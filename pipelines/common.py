@@ -1,7 +1,8 @@
-"""What every stage shares: config files, provenance, atomic small-file writes."""
+"""What every stage shares: config files, provenance, atomic small-file writes, argument types."""
 
 from __future__ import annotations
 
+import argparse
 import hashlib
 import json
 from pathlib import Path
@@ -39,3 +40,18 @@ def load_yaml_config(path: Path) -> dict:
     if not isinstance(data, dict):
         raise SpecError(f"--config {path}: expected a mapping at the top level")
     return data
+
+
+def int_at_least(minimum: int):
+    """An argparse type: an integer >= ``minimum`` (argparse prints the one-line error and exits 2)."""
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+        if value < minimum:
+            raise argparse.ArgumentTypeError(f"must be >= {minimum}, got {value}")
+        return value
+
+    return parse

@@ -45,6 +45,7 @@ from typing import Any
 from tqdm import tqdm
 
 from lapp_data.cli import UserInputError
+from pipelines.common import int_at_least
 
 log = logging.getLogger("pipelines.executor")
 
@@ -95,19 +96,9 @@ class TaskFailure:
 
 # --- arguments ----------------------------------------------------------------------------------
 
-def _positive(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
-    return value
-
-
 def add_executor_arguments(parser: argparse.ArgumentParser) -> None:
     """``--workers``, ``--executor`` and ``--ray-address``, the same for every data stage."""
-    parser.add_argument("--workers", type=_positive, default=1,
+    parser.add_argument("--workers", type=int_at_least(1), default=1,
                         help="worker processes (pool), or CPUs of the local Ray instance (default 1)")
     parser.add_argument("--executor", choices=EXECUTORS, default="pool",
                         help="pool: local processes (the default); ray: one Ray task per job "

@@ -49,7 +49,7 @@ from lapp_sim.joint_states import ConfigurationSamplerConfig, sample_configurati
 from lapp_sim.proxy_bag import JOINTS_TOPIC, write_viewer_bag
 from lapp_sim.proxy_real import ProxyRealConfig, capture_scene, scene_labels
 from lapp_sim.rig import load_rig
-from pipelines.common import config_hash, producer_info
+from pipelines.common import config_hash, int_at_least, producer_info
 from pipelines.executor import TaskFailure, add_executor_arguments, executor_config, map_jobs
 
 log = logging.getLogger("pipelines.make_proxy_real")
@@ -72,12 +72,7 @@ _STATE: dict = {}
 
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
-    def positive(text: str) -> int:
-        value = int(text)
-        if value < 1:
-            raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
-        return value
-
+    positive = int_at_least(1)
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--rig", type=Path, required=True)
     parser.add_argument("--scenes", type=positive, required=True)

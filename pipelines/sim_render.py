@@ -52,7 +52,7 @@ from lapp_data.files import remove_dead_leftovers, tmp_path
 from lapp_data.specs import from_dict, to_dict
 from lapp_data.splits import SIM_RENDER_SPLITS
 from lapp_sim.depth_noise import DEPTH_NOISE_PRESETS
-from pipelines.common import config_hash, load_yaml_config, producer_info, write_json_atomic
+from pipelines.common import config_hash, int_at_least, load_yaml_config, producer_info, write_json_atomic
 from pipelines.executor import ExecutorConfig, TaskFailure, add_executor_arguments, executor_config, map_jobs
 
 log = logging.getLogger("pipelines.sim_render")
@@ -104,23 +104,8 @@ def _episode_index(path: Path, split: str, seed: int) -> int | None:
 
 # --- arguments --------------------------------------------------------------------------------
 
-def _int_at_least(minimum: int):
-    """An argparse type: an integer >= ``minimum`` (argparse prints the one-line error and exits 2)."""
-
-    def parse(text: str) -> int:
-        try:
-            value = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
-        if value < minimum:
-            raise argparse.ArgumentTypeError(f"must be >= {minimum}, got {value}")
-        return value
-
-    return parse
-
-
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
-    positive, non_negative = _int_at_least(1), _int_at_least(0)
+    positive, non_negative = int_at_least(1), int_at_least(0)
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--scenes", type=positive, required=True)
     parser.add_argument("--seed", type=int, default=0)
