@@ -212,18 +212,18 @@ def test_planning_on_proxy_real_recordings_is_judged_by_their_true_scenes(tiny_r
     assert build_shards.main(["--episodes", str(tmp_path / "episodes"), "--out", str(shards)]) == 0
     path, _ = tiny_rgbd_laco
     cfg = RunConfig(model=str(path), record=False, scenes=str(shards), truth=str(proxy), problems=2)
-    true = SceneSpec.from_json((proxy / "proxy_00001.truth.json").read_text())
-    assert scene_source(cfg).scenes == [("real_proxy_00001", true)]
-    frame = scene_source(cfg).frame("real_proxy_00001", depth=True)
+    true = SceneSpec.from_json((proxy / "proxy_00000.truth.json").read_text())
+    assert scene_source(cfg).scenes == [("real_proxy_00000", true)]
+    frame = scene_source(cfg).frame("real_proxy_00000", depth=True)
     assert frame.depth_mm is not None and frame.capture_joints is not None
     rows = run_matrix(["reach_nolang"], [("trajopt", "ground_truth"), ("trajopt", "laco")], cfg, tmp_path / "out")
-    assert {r["scene_id"] for r in rows} == {"real_proxy_00001"} and len(rows) == 4
+    assert {r["scene_id"] for r in rows} == {"real_proxy_00000"} and len(rows) == 4
     assert all(r["render_split"] == "twin" for r in rows)
     assert all(r["status"] != "error" for r in rows), [r["reason"] for r in rows]
     assert all(r["condition_time"] > 0 for r in rows if r["collision"] == "laco")
 
     (tmp_path / "no_truth").mkdir()
-    with pytest.raises(PlanningInputError, match="no proxy_00001.truth.json for recording real_proxy_00001"):
+    with pytest.raises(PlanningInputError, match="no proxy_00000.truth.json for recording real_proxy_00000"):
         run_matrix(["reach_nolang"], [("trajopt", "ground_truth")], replace(cfg, truth=str(tmp_path / "no_truth")),
                    tmp_path / "out2")
     with pytest.raises(SpecError, match="truth: needs scenes"):
