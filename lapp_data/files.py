@@ -12,13 +12,16 @@ still exists.
 
 from __future__ import annotations
 
+import fcntl
 import hashlib
 import json
 import os
 import re
 import shutil
 import threading
+from contextlib import contextmanager
 from pathlib import Path
+from typing import Iterator
 
 _PID_SUFFIX = re.compile(r"(?:\.partial|\.tmp|\.old)-(\d+)$")
 
@@ -92,6 +95,23 @@ def remove_dead_leftovers(folder: Path, pattern: str = "*") -> list[Path]:
             candidate.unlink(missing_ok=True)
         removed.append(candidate)
     return removed
+
+
+@contextmanager
+def folder_lock(folder: Path) -> Iterator[None]:
+    """Hold an exclusive ``flock`` on ``folder`` itself, waiting for any other holder.
+
+    Locking the folder leaves no lock file behind, and the kernel releases the lock when its
+    holder dies, so a killed process never blocks the next one. Processes that must not do one
+    piece of work at the same time (two builds swapping one dataset, the ranks of a training run
+    filling one cache entry) take it in turns; the lock is advisory, on one machine's file system.
+    """
+    fd = os.open(folder, os.O_RDONLY | os.O_DIRECTORY)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX)
+        yield
+    finally:
+        os.close(fd)
 
 
 def write_bytes_atomic(path: Path, data: bytes, mode: int = 0o644) -> None:

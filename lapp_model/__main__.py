@@ -61,7 +61,10 @@ def cli_main(argv: list[str] | None = None):
                 self.parser.save(self.config, str(directory / self.config_filename), skip_none=False,
                                  overwrite=True, multifile=self.multifile)
 
+    # LacoDataModule shards its loaders by rank itself (lapp_model.data.RankShard): Lightning's
+    # DistributedSampler injection cannot handle its batch sampler and would shard the others twice
     return LightningCLI(LacoTrainingModule, LacoDataModule, args=argv,
+                        trainer_defaults={"use_distributed_sampler": False},
                         save_config_callback=SaveConfigBesideOutputs,
                         save_config_kwargs={"overwrite": True, "save_to_log_dir": False})
 

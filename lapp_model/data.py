@@ -25,11 +25,11 @@ from typing import Sequence
 import lightning as L
 import numpy as np
 import torch
-from torch.utils.data import DataLoader, Dataset, WeightedRandomSampler
+from torch.utils.data import DataLoader, Dataset, RandomSampler, SequentialSampler, WeightedRandomSampler
 
 from lapp_data.cache import cache_dir
 from lapp_data.cli import UserInputError
-from lapp_data.files import tmp_path
+from lapp_data.files import folder_lock, tmp_path
 from lapp_model.shard_index import ShardIndex, decode_image, load_shard_index
 
 log = logging.getLogger(__name__)
@@ -198,6 +198,56 @@ class ImageGroupedBatches(torch.utils.data.Sampler):
         return out
 
 
+class RankShard(torch.utils.data.Sampler):
+    """One rank's share of a sampler's pass: the items at positions ``rank``, ``rank + world_size``, ...
+
+    Every rank of a distributed run builds the same sampler from the same seed and draws the same
+    passes in the same order (``ImageGroupedBatches``' seed and epoch, a seeded generator), so the
+    shares are disjoint and together they are one pass. Lightning cannot inject its
+    ``DistributedSampler`` into a custom batch sampler, so the DataModule shards every loader itself
+    (``trainer.use_distributed_sampler: false``, the CLI's default).
+
+    ``even`` (training): every rank yields ``len(sampler) // world_size`` items, so all ranks take the
+    same number of optimiser steps (a rank waiting for a gradient all-reduce the others never join
+    would hang the run); the pass's last ``len % world_size`` items are left out of this epoch (the
+    next pass draws anew). A pass shorter than ``world_size`` gives each rank one item, ranks then
+    sharing items. Not ``even`` (evaluation): every item once, the ranks' counts differing by one.
+    """
+
+    def __init__(self, sampler, rank: int, world_size: int, even: bool) -> None:
+        if not 0 <= rank < world_size:
+            raise ValueError(f"RankShard: rank {rank} outside 0..{world_size - 1}")
+        self.sampler, self.rank, self.world_size, self.even = sampler, rank, world_size, even
+
+    def __len__(self) -> int:
+        n = len(self.sampler)
+        if not self.even:
+            return len(range(self.rank, n, self.world_size))
+        return max(n // self.world_size, 1) if n else 0
+
+    def __iter__(self):
+        items = iter(self.sampler)  # the whole pass is drawn on every rank: the samplers stay in step
+        if self.even and len(self.sampler) < self.world_size:
+            drawn = list(items)
+            if drawn:
+                yield drawn[self.rank % len(drawn)]
+            return
+        take = len(self)
+        for position, item in enumerate(items):
+            if position % self.world_size == self.rank and position // self.world_size < take:
+                yield item
+
+
+def rank_and_world(trainer=None) -> tuple[int, int]:
+    """This process's rank and the number of ranks: the trainer's, else an initialised
+    ``torch.distributed`` group's, else (0, 1)."""
+    if trainer is not None:
+        return int(trainer.global_rank), int(trainer.world_size)
+    if torch.distributed.is_available() and torch.distributed.is_initialized():
+        return torch.distributed.get_rank(), torch.distributed.get_world_size()
+    return 0, 1
+
+
 def collate_contexts(items: list[dict]) -> dict:
     """Contexts -> a batch padded to the longest: ``q (G, K, 7)``, labels and ``n_conditioned``
     ``(G, K)`` and ``valid (G, K)`` marking real states (padding states are zeros and carry no loss)."""
@@ -225,19 +275,27 @@ def cached_tensors(path: Path, compute):
     """``path``'s tensors if it exists, else ``compute()``'s, saved there first.
 
     Streamed to a temporary name (the values can be large), then renamed into place, so a
-    killed run never leaves a truncated cache that a later run would trust.
+    killed run never leaves a truncated cache that a later run would trust. Processes that miss
+    the same file at once (the ranks of a DDP run, two runs on one machine) take turns under a
+    lock on its folder (``lapp_data.files.folder_lock``): the first computes and writes it, the
+    others wait and then read it. A file lock rather than a barrier: it needs no process group,
+    and a long first computation (a paper-scale point bank) cannot run into a collective's timeout.
     """
+    path = Path(path)
     if path.exists():
         return torch.load(path, weights_only=True)
-    value = compute()
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = tmp_path(path)
-    try:
-        torch.save(value, tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
+    with folder_lock(path.parent):
+        if path.exists():  # another process wrote it while this one waited
+            return torch.load(path, weights_only=True)
+        value = compute()
+        tmp = tmp_path(path)
+        try:
+            torch.save(value, tmp)
+            os.replace(tmp, path)
+        except BaseException:
+            tmp.unlink(missing_ok=True)
+            raise
     return value
 
 
@@ -305,6 +363,7 @@ class LacoDataModule(L.LightningDataModule):
         self.rgbd = False
 
     def setup(self, stage: str | None = None) -> None:
+        self._check_distributed()
         if self.index is not None:
             return
         hp = self.hparams
@@ -331,6 +390,20 @@ class LacoDataModule(L.LightningDataModule):
                                                       tuple(hp.train_splits))
         log.info("dataset %s: %d samples in %s", hp.shards, len(self.index), sorted(splits))
 
+    def _check_distributed(self) -> None:
+        """Under DDP this module shards its loaders itself (``RankShard``); Lightning's own sampler
+        injection would shard them again (or fail on the image-grouped batch sampler)."""
+        connector = getattr(self.trainer, "_accelerator_connector", None)
+        if rank_and_world(self.trainer)[1] > 1 and getattr(connector, "use_distributed_sampler", False):
+            raise DataConfigError("trainer.use_distributed_sampler is true, but LacoDataModule shards its loaders "
+                                  "by rank itself: set trainer.use_distributed_sampler: false (the default of "
+                                  "python -m lapp_model)")
+
+    def _shard(self, sampler, even: bool):
+        """``sampler`` as it is in one process; under DDP this rank's share of it (``RankShard``)."""
+        rank, world = rank_and_world(self.trainer)
+        return sampler if world == 1 else RankShard(sampler, rank, world, even)
+
     def _check_split_weights(self) -> None:
         hp = self.hparams
         weights, splits = dict(hp.split_weights), list(hp.train_splits)
@@ -353,6 +426,8 @@ class LacoDataModule(L.LightningDataModule):
         return SampleDataset(self.index, rows, with_pixels)
 
     def train_dataloader(self) -> DataLoader:
+        """Training batches; under DDP each rank takes every ``world_size``-th batch (or sample) of the
+        same seeded pass, the same number on every rank (``RankShard``)."""
         hp = self.hparams
         ds = self._dataset(hp.train_splits)
         if hp.contexts_per_batch:
@@ -361,30 +436,42 @@ class LacoDataModule(L.LightningDataModule):
                 weights = None if hp.split_weights is None else {s: float(hp.split_weights[s]) for s in hp.train_splits}
                 batches = ImageGroupedBatches(contexts.image_of_context(), hp.contexts_per_batch,
                                               hp.contexts_per_image, hp.seed, contexts.split_of_context(), weights)
-                return DataLoader(contexts, batch_sampler=batches, collate_fn=collate_contexts,
+                return DataLoader(contexts, batch_sampler=self._shard(batches, even=True), collate_fn=collate_contexts,
                                   num_workers=hp.num_workers, persistent_workers=hp.num_workers > 0)
+            # shuffle=True with this generator, written out so that DDP can shard the sampler
+            generator = torch.Generator().manual_seed(hp.seed)
+            order = self._shard(RandomSampler(contexts, generator=generator), even=True)
             # a partial last batch is dropped unless it is the only one (tiny datasets)
-            return DataLoader(contexts, batch_size=hp.contexts_per_batch, shuffle=True,
-                              drop_last=len(contexts) > hp.contexts_per_batch,
+            return DataLoader(contexts, batch_size=hp.contexts_per_batch, sampler=order,
+                              drop_last=len(order) > hp.contexts_per_batch,
                               collate_fn=collate_contexts, num_workers=hp.num_workers,
-                              persistent_workers=hp.num_workers > 0,
-                              generator=torch.Generator().manual_seed(hp.seed))
+                              persistent_workers=hp.num_workers > 0, generator=generator)
         weights = np.where(self.index.y_l[ds.rows], self.hparams.collision_weight, 1.0)
         sampler = WeightedRandomSampler(torch.as_tensor(weights, dtype=torch.double), num_samples=len(ds),
                                         replacement=True, generator=torch.Generator().manual_seed(self.hparams.seed))
-        return DataLoader(ds, batch_size=self.hparams.batch_size, sampler=sampler, num_workers=self.hparams.num_workers,
-                          persistent_workers=self.hparams.num_workers > 0, drop_last=True)
+        return DataLoader(ds, batch_size=self.hparams.batch_size, sampler=self._shard(sampler, even=True),
+                          num_workers=self.hparams.num_workers, persistent_workers=self.hparams.num_workers > 0,
+                          drop_last=True)
 
     def _eval_loader(self, splits, limit: int | None) -> DataLoader:
         """Per-sample batches, or with ``contexts_per_batch`` the same samples (the same
         seeded ``limit`` of them) grouped by context: the image and context then run once
-        per context instead of once per sample, and the metrics are unchanged."""
+        per context instead of once per sample, and the metrics are unchanged.
+
+        Under DDP each rank scores every ``world_size``-th item, each item once (the module sums
+        the ranks' counts: ``LacoTrainingModule._eval_totals``); every rank needs at least one."""
         hp = self.hparams
         ds = self._dataset(splits, limit)
+        items = ds if not hp.contexts_per_batch else ContextDataset(self.index, ds.rows, ds.with_pixels)
+        order = self._shard(SequentialSampler(items), even=False)
+        if len(items) and not len(order):
+            raise DataConfigError(f"{hp.shards}: splits {list(splits)} hold {len(items)} evaluation items for "
+                                  f"{rank_and_world(self.trainer)[1]} ranks; each rank needs at least one "
+                                  "(use fewer devices or more evaluation data)")
         if not hp.contexts_per_batch:
-            return DataLoader(ds, batch_size=max(hp.batch_size, 256), num_workers=hp.num_workers)
-        return DataLoader(ContextDataset(self.index, ds.rows, ds.with_pixels), batch_size=hp.contexts_per_batch,
-                          collate_fn=collate_contexts, num_workers=hp.num_workers)
+            return DataLoader(ds, batch_size=max(hp.batch_size, 256), sampler=order, num_workers=hp.num_workers)
+        return DataLoader(items, batch_size=hp.contexts_per_batch, sampler=order, collate_fn=collate_contexts,
+                          num_workers=hp.num_workers)
 
     def val_dataloader(self) -> DataLoader:
         return self._eval_loader(self.hparams.val_splits, self.hparams.max_val_samples)

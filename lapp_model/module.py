@@ -23,7 +23,7 @@ from lapp_model.backbones import ImageEncoderSpec, TextEncoderSpec
 from lapp_model.export import (CONFIG_FILE, ModelLoadError, config_from_export, fold_logit_offset, load_weights,
                                read_config)
 from lapp_model.laco import LacoConfig, LacoModel
-from lapp_model.metrics import binary_metrics, grouped_metrics
+from lapp_model.metrics import confusion_counts, metrics_from_counts
 from lapp_model.network import LacoLogits, LacoNetworkConfig, bce_loss
 from lapp_model.rgbd_laco import RgbdLacoConfig, RgbdLacoModel
 from lapp_model.rgbd_network import RgbdNetworkConfig, point_loss
@@ -338,7 +338,7 @@ class LacoTrainingModule(L.LightningModule):
             logits, grounding = self._rgbd_forward(batch)
             weight = batch["valid"] * torch.where(batch["y_l"] > 0.5, self.collision_weight, 1.0)
             loss = bce_loss(logits, batch["y_l"], batch["y"], self.hparams.aux_weight, weight=weight)
-            self.log("train/grounding_loss", grounding, batch_size=len(batch["image"]))
+            self.log("train/grounding_loss", grounding, batch_size=len(batch["image"]), sync_dist=True)
             loss = loss + self.hparams.point_weight * grounding
             n = int(batch["valid"].sum())
         elif "valid" in batch:  # grouped: (G contexts, K states each), see ContextDataset
@@ -353,7 +353,7 @@ class LacoTrainingModule(L.LightningModule):
             logits = self(batch)
             loss = bce_loss(logits, batch["y_l"], batch["y"], self.hparams.aux_weight)
             n = len(batch["q"])
-        self.log("train/loss", loss, prog_bar=True, batch_size=n)
+        self.log("train/loss", loss, prog_bar=True, batch_size=n, sync_dist=True)  # the mean over ranks
         return loss
 
     def _objectness_loss(self, image_tokens: torch.Tensor, batch: dict) -> torch.Tensor:
@@ -364,7 +364,7 @@ class LacoTrainingModule(L.LightningModule):
             logits, targets[idx].to(logits), reduction="none").mean(-1)
         w = has[idx].to(logits)
         loss = (per * w).sum() / w.sum().clamp_min(1.0)
-        self.log("train/objectness_loss", loss, batch_size=len(idx))
+        self.log("train/objectness_loss", loss, batch_size=len(idx), sync_dist=True)
         return loss
 
     def _eval_step(self, batch: dict) -> None:
@@ -388,21 +388,47 @@ class LacoTrainingModule(L.LightningModule):
         self._eval_step(batch)
 
     def _eval_epoch_end(self, prefix: str) -> None:
-        if not self._eval_outputs:
+        """The epoch's metrics over the whole evaluation set. Under DDP each rank scored its own shard
+        (``LacoDataModule._eval_loader``): the ranks sum their confusion counts and losses
+        (:func:`_eval_totals`), so every rank logs the same numbers, the ones one process would, and
+        ``ModelCheckpoint`` on every rank sees the same ``val/loss``. Logged with ``sync_dist``: the mean
+        of the ranks' equal values, Lightning's own contract for epoch-level metrics."""
+        totals = self._eval_totals()
+        if totals is None:
             return
-        p = np.concatenate([o["p"] for o in self._eval_outputs])
-        y = np.concatenate([o["y_l"] for o in self._eval_outputs])
-        n = np.concatenate([o["n"] for o in self._eval_outputs])
-        loss = sum(o["loss"] for o in self._eval_outputs) / len(p)
-        self._eval_outputs.clear()
-        overall = binary_metrics(p > 0.5, y)
-        self.log(f"{prefix}/loss", loss)
+        loss, counts = totals
+        overall = metrics_from_counts(counts[0])
+        self.log(f"{prefix}/loss", loss, sync_dist=True)
         for key in ("accuracy", "balanced_accuracy", "f1"):
-            self.log(f"{prefix}/{key}", overall[key], prog_bar=key == "accuracy")
-        for group, m in grouped_metrics(p > 0.5, y, n).items():
+            self.log(f"{prefix}/{key}", overall[key], prog_bar=key == "accuracy", sync_dist=True)
+        for group, row in enumerate(counts[1:]):
+            m = metrics_from_counts(row)
             for key in ("accuracy", "balanced_accuracy", "f1"):
                 if not math.isnan(m[key]):
-                    self.log(f"{prefix}/n{group}/{key}", m[key])
+                    self.log(f"{prefix}/n{group}/{key}", m[key], sync_dist=True)
+
+    def _eval_totals(self) -> tuple[float, np.ndarray] | None:
+        """The epoch's mean loss and confusion counts (row 0 overall, row 1 + g for ``n_conditioned`` g),
+        summed over the ranks of a distributed run; None when no rank scored a sample."""
+        outputs, self._eval_outputs = self._eval_outputs, []
+        distributed = self._trainer is not None and self.trainer.world_size > 1
+        if not outputs and not distributed:
+            return None
+
+        def column(key: str, dtype) -> np.ndarray:
+            return np.concatenate([o[key] for o in outputs] or [np.zeros(0, dtype)])
+
+        p, y, n = column("p", np.float32), column("y_l", bool), column("n", np.int64).astype(np.int64)
+        # every rank must count the same groups: the dataset's, not its shard's
+        groups = int(self.index.n_conditioned.max()) + 1 if self.index is not None else int(n.max(initial=-1)) + 1
+        counts = np.concatenate([confusion_counts(p > 0.5, y), confusion_counts(p > 0.5, y, n, groups)])
+        loss_sum, count = sum(o["loss"] for o in outputs), len(p)
+        if distributed:
+            totals = torch.tensor([loss_sum, count, *counts.ravel().tolist()], dtype=torch.float64, device=self.device)
+            totals = self.trainer.strategy.reduce(totals, reduce_op="sum").cpu()
+            loss_sum, count = float(totals[0]), int(totals[1])
+            counts = totals[2:].round().long().numpy().reshape(counts.shape)
+        return (loss_sum / count, counts) if count else None
 
     def on_validation_epoch_end(self) -> None:
         self._eval_epoch_end("val")

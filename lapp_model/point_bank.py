@@ -8,7 +8,9 @@ point (the grounding targets; -1 where a frame has no mask, e.g. real data), whi
 never reads as an input.
 
 Cached under the data cache (``lapp_data.cache``) keyed by the images' digests and the
-front-end config, like the frozen encoders' features (``lapp_model.data.FeatureBank``).
+front-end config, like the frozen encoders' features (``lapp_model.data.FeatureBank``). The
+ranks of a DDP run share the cache: one computes the bank (with its forked pool, which runs
+inside a rank's process as in any other) while the others wait for it (``cached_tensors``).
 """
 
 from __future__ import annotations
@@ -31,6 +33,8 @@ from lapp_model.shard_index import ShardIndex, decode_image
 __all__ = ["PointBank", "index_frame"]
 
 _JOB: tuple | None = None  # (index, chain, config) inherited by forked workers
+POOL_MIN_IMAGES = 64
+"""This many images or fewer are computed in this process: a pool's start would cost more than it saves."""
 
 
 def index_frame(index: ShardIndex, i: int) -> RgbdFrame:
@@ -99,7 +103,7 @@ def _compute(index: ShardIndex, chain: KinematicChain, config: ScenePointsConfig
     _JOB = (index, chain, config)
     n = len(index.image_bytes)
     try:
-        if workers > 1 and n > 64:
+        if workers > 1 and n > POOL_MIN_IMAGES:
             with mp.get_context("fork").Pool(workers) as pool:
                 rows = list(tqdm(pool.imap(_frame_points, range(n), chunksize=16), total=n,
                                  desc="scene points", unit="image"))

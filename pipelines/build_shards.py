@@ -23,7 +23,6 @@ touched.
 from __future__ import annotations
 
 import argparse
-import fcntl
 import glob
 import json
 import logging
@@ -31,15 +30,13 @@ import multiprocessing as mp
 import os
 import shutil
 import sys
-from collections.abc import Iterator
-from contextlib import contextmanager
 from pathlib import Path
 
 from tqdm import tqdm
 
 from lapp_data.cli import UserInputError, user_errors
 from lapp_data.episode import EpisodeError, read_episode
-from lapp_data.files import pid_alive, remove_dead_leftovers, sha256_file, writer_pid
+from lapp_data.files import folder_lock, pid_alive, remove_dead_leftovers, sha256_file, writer_pid
 from lapp_data.shard_schema import TABLES
 from lapp_data.shards import DatasetStats, ShardConfig, episode_rows, manifest, shard_tables, write_table
 from lapp_data.specs import SpecError, from_dict
@@ -167,19 +164,10 @@ def check_out_replaceable(out: Path) -> None:
 
 # --- the swap -------------------------------------------------------------------------------
 
-@contextmanager
-def swap_lock(out: Path) -> Iterator[None]:
-    """Hold an exclusive lock on ``out``'s parent folder: one build at a time inspects or swaps ``out``.
-
-    Locking the folder itself leaves no lock file behind; the kernel releases the lock when
-    its holder dies, so a killed build never blocks the next one.
-    """
-    fd = os.open(out.parent, os.O_RDONLY)
-    try:
-        fcntl.flock(fd, fcntl.LOCK_EX)
-        yield
-    finally:
-        os.close(fd)
+def swap_lock(out: Path):
+    """Hold an exclusive lock on ``out``'s parent folder (``lapp_data.files.folder_lock``): one build
+    at a time inspects or swaps ``out``, and a killed build never blocks the next one."""
+    return folder_lock(out.parent)
 
 
 def _hidden(out: Path, kind: str) -> str:
