@@ -3,6 +3,18 @@
 # same model as configs/laco_rgbd_quick.yaml, wider and trained longer. CLIP's text tower
 # (pretrained weights under $LAPP_WEIGHTS_DIR) may replace MiniLM with text_encoder.kind open_clip
 # and rgbd_network.grounding cross_attention (phrase embeddings are MiniLM's, sentence-transformers).
+#
+# Several GPUs (DDP, NCCL; untested here: the project's machine has no GPU, DDP itself is tested on
+# 2 CPU processes with gloo in tests/test_ddp_training.py):
+#   python -m lapp_model fit -c configs/laco_rgbd_gpu.yaml --trainer.strategy ddp --trainer.devices N
+# The data: numbers are per rank: each of the N processes draws its own batch of contexts_per_batch
+# contexts x states_per_context states (the effective batch is N times that), starts num_workers
+# loader processes and holds its own copy of the shard index and point bank in host memory. An epoch
+# is split between the ranks (lapp_model.data.RankShard), validation too (its metrics are of the
+# whole set). max_steps, val_check_interval and warmup_steps count optimiser steps, each of which
+# now sees N batches: the same max_steps trains on N times the data (divide the three by N to keep
+# this profile's data budget). lr is not scaled: it was chosen for one GPU's batch; a larger batch
+# usually takes a larger lr (linearly or by sqrt(N), with the warmup) -- not measured here.
 seed_everything: 0
 trainer:
   max_steps: 60000
@@ -10,7 +22,7 @@ trainer:
   check_val_every_n_epoch: null
   log_every_n_steps: 50
   accelerator: gpu
-  devices: 1
+  devices: 1               # --trainer.devices N --trainer.strategy ddp for N GPUs (see the top)
   precision: bf16-mixed
   enable_model_summary: false
   default_root_dir: outputs/train/laco_rgbd_gpu

@@ -7,7 +7,6 @@ second rank by re-running the command line, which from inside pytest would be py
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 import subprocess
@@ -19,57 +18,12 @@ import numpy as np
 import pytest
 import torch
 import yaml
-from lightning.pytorch.callbacks import Callback
 
-from pipelines import build_shards, sim_render
+from tests.test_rgbd_training import TINY_RGBD, rendered_shards  # noqa: F401  (module fixture: 8 RGB-D scenes)
 
 ROOT = Path(__file__).resolve().parents[1]
-TINY_RGBD = {"d_point": 16, "neighbours": 6, "point_layers": 1, "n_heads": 2, "head_hidden": [16]}
 TRAIN_SPLITS = ["train", "test"]
 CONTEXTS_PER_BATCH = 2  # with contexts_per_image 2: one image a batch
-
-
-class SeenBatches(Callback):
-    """What one rank trained and validated on, written to ``out/rank<R>.json`` at the end of fit.
-
-    Training batches as (image, prompt) pairs per step, validation contexts, the validation metrics
-    each rank logged, the torch threads it ran with, and a digest of its network's weights."""
-
-    def __init__(self, out: str) -> None:
-        self.out = Path(out)
-        self.train: list[list[list[int]]] = []
-        self.val: list[list[int]] = []
-        self.metrics: dict[str, float] = {}
-
-    def on_train_batch_start(self, trainer, pl_module, batch, batch_idx) -> None:
-        self.train.append([[int(i), int(p)] for i, p in zip(batch["image"], batch["prompt"])])
-
-    def on_validation_batch_start(self, trainer, pl_module, batch, batch_idx, dataloader_idx=0) -> None:
-        if not trainer.sanity_checking:
-            self.val.extend([int(i), int(p), int(v)] for i, p, v in zip(batch["image"], batch["prompt"],
-                                                                         batch["valid"].sum(dim=1)))
-
-    def on_validation_end(self, trainer, pl_module) -> None:
-        if not trainer.sanity_checking:
-            self.metrics = {k: float(v) for k, v in trainer.callback_metrics.items() if k.startswith("val/")}
-
-    def on_train_end(self, trainer, pl_module) -> None:
-        digest = hashlib.sha256()
-        for key, value in sorted(pl_module.model.network.state_dict().items()):
-            digest.update(key.encode() + value.detach().cpu().numpy().tobytes())
-        self.out.mkdir(parents=True, exist_ok=True)
-        (self.out / f"rank{trainer.global_rank}.json").write_text(json.dumps({
-            "rank": trainer.global_rank, "world_size": trainer.world_size, "threads": torch.get_num_threads(),
-            "train": self.train, "val": self.val, "metrics": self.metrics, "weights": digest.hexdigest()}))
-
-
-@pytest.fixture(scope="module")
-def ddp_shards(tmp_path_factory):
-    root = tmp_path_factory.mktemp("ddp")
-    assert sim_render.main(["--scenes", "8", "--seed", "11", "--states-per-scene", "12", "--out",
-                            str(root / "sim_train")]) == 0
-    assert build_shards.main(["--episodes", str(root / "sim_train"), "--out", str(root / "shards")]) == 0
-    return root / "shards"
 
 
 def _config(shards: Path, out: Path, **trainer) -> Path:
@@ -81,7 +35,7 @@ def _config(shards: Path, out: Path, **trainer) -> Path:
     config["trainer"]["callbacks"][1]["init_args"]["dirpath"] = str(out / "ck")
     config["data"].update(shards=str(shards), train_splits=TRAIN_SPLITS, contexts_per_batch=CONTEXTS_PER_BATCH,
                           states_per_context=8, feature_cache_dir=str(out / "cache"))
-    path = out / "config.yaml" if trainer else out / "single.yaml"
+    path = out / "config.yaml"
     out.mkdir(parents=True, exist_ok=True)
     path.write_text(yaml.safe_dump(config))
     return path
@@ -106,16 +60,16 @@ def _single_process_epoch(shards: Path) -> tuple[list[list[list[int]]], list[lis
             pairs(val.dataset, range(len(val.dataset))))
 
 
-def test_ddp_on_two_cpu_processes_sees_each_sample_once_and_exports(ddp_shards, tmp_path):
+def test_ddp_on_two_cpu_processes_sees_each_sample_once_and_exports(rendered_shards, tmp_path):  # noqa: F811
     from lapp_model import load
     from lapp_model.__main__ import cli_main, main
     from lapp_model.point_bank import index_frame
     from lapp_model.shard_index import load_shard_index
 
     out = tmp_path / "run"
-    config = _config(ddp_shards, out, strategy="ddp", devices=2)
+    config = _config(rendered_shards, out, strategy="ddp", devices=2)
     text = yaml.safe_load(config.read_text())
-    text["trainer"]["callbacks"].append({"class_path": "tests.test_ddp_training.SeenBatches",
+    text["trainer"]["callbacks"].append({"class_path": "tests.ddp_probe.SeenBatches",
                                          "init_args": {"out": str(out / "seen")}})
     config.write_text(yaml.safe_dump(text))
     env = {k: v for k, v in os.environ.items() if k != "OMP_NUM_THREADS"}
@@ -131,7 +85,7 @@ def test_ddp_on_two_cpu_processes_sees_each_sample_once_and_exports(ddp_shards, 
     assert ranks[0]["weights"] == ranks[1]["weights"], "DDP keeps the ranks' replicas equal"
 
     # every training batch of the epoch on exactly one rank: rank r takes batches r, r + 2, ...
-    epoch, val_contexts = _single_process_epoch(ddp_shards)
+    epoch, val_contexts = _single_process_epoch(rendered_shards)
     assert len(epoch) == 6 and all(len(r["train"]) == 3 for r in ranks)
     assert ranks[0]["train"] == epoch[0::2] and ranks[1]["train"] == epoch[1::2]
     images = [pair[0] for r in ranks for batch in r["train"] for pair in batch]
@@ -146,7 +100,8 @@ def test_ddp_on_two_cpu_processes_sees_each_sample_once_and_exports(ddp_shards, 
 
     # the sharded validation scores what one process scores on the same weights
     checkpoints = out / "ck"
-    single = cli_main(["validate", "-c", str(_config(ddp_shards, tmp_path / "single")), "--trainer.logger", "false",
+    single = cli_main(["validate", "-c", str(_config(rendered_shards, tmp_path / "single")), "--trainer.logger",
+                       "false", "--data.feature_cache_dir", str(out / "cache"),
                        "--ckpt_path", str(checkpoints / "last.ckpt")])
     for key, value in ranks[0]["metrics"].items():
         assert float(single.trainer.callback_metrics[key]) == pytest.approx(value, rel=1e-4, abs=1e-6), key
@@ -161,7 +116,7 @@ def test_ddp_on_two_cpu_processes_sees_each_sample_once_and_exports(ddp_shards, 
     exported = json.loads((tmp_path / "model" / "config.json").read_text())
     assert exported["trained_steps"] == 3
     assert exported["metrics"]["validation"]["val/loss"] == pytest.approx(ranks[0]["metrics"]["val/loss"])
-    frame = index_frame(load_shard_index(ddp_shards), 0)
+    frame = index_frame(load_shard_index(rendered_shards), 0)
     p = model.condition(frame, "you may touch the mug").prob(np.zeros((4, 7), np.float32))
     assert p.shape == (4,) and torch.isfinite(torch.as_tensor(p)).all()
 
@@ -230,14 +185,16 @@ def _ids(batch: dict) -> list[int]:
     return (batch["row"] if "row" in batch else batch["image"] * 1000 + batch["prompt"]).tolist()
 
 
-def test_every_loader_of_the_data_module_is_sharded_by_rank(ddp_shards):
+def test_every_loader_of_the_data_module_is_sharded_by_rank(rendered_shards):  # noqa: F811
     from lapp_model.data import DataConfigError, LacoDataModule
 
     for data in ({}, {"contexts_per_batch": 3}, {"contexts_per_batch": 2, "contexts_per_image": 2}):
         seen = []
         for rank in (None, 0, 1):
-            dm = LacoDataModule(str(ddp_shards), train_splits=TRAIN_SPLITS, max_val_samples=None, batch_size=8, **data)
+            dm = LacoDataModule(str(rendered_shards), train_splits=TRAIN_SPLITS, max_val_samples=None, batch_size=8,
+                                **data)
             dm.setup("fit")
+            dm.rgbd = True  # batches of indices, no pixels (as an RGB-D model's setup makes them)
             if rank is not None:
                 _as_rank(dm, rank, 2)
             seen.append({name: [_ids(b) for b in loader()] for name, loader in
@@ -252,7 +209,7 @@ def test_every_loader_of_the_data_module_is_sharded_by_rank(ddp_shards):
             elif data:  # whole contexts: none twice (per sample they are drawn with replacement)
                 assert len(ids) == len(set(ids)) and set(ids) <= set(every), data
     with pytest.raises(DataConfigError, match="trainer.use_distributed_sampler is true"):
-        _as_rank(LacoDataModule(str(ddp_shards)), 0, 2, use_distributed_sampler=True).setup("fit")
+        _as_rank(LacoDataModule(str(rendered_shards)), 0, 2, use_distributed_sampler=True).setup("fit")
 
 
 def _fill_cache(rank: int, shards: str, cache: str, init: str, calls: str) -> None:
@@ -283,7 +240,7 @@ def _fill_cache(rank: int, shards: str, cache: str, init: str, calls: str) -> No
     dist.destroy_process_group()
 
 
-def test_ranks_missing_one_cache_file_compute_it_once_with_the_pool(ddp_shards, tmp_path):
+def test_ranks_missing_one_cache_file_compute_it_once_with_the_pool(rendered_shards, tmp_path):  # noqa: F811
     """The ranks of a run share the point bank (and the frozen features: the same ``cached_tensors``):
     one computes it, in its forked pool inside a gloo rank, and the other waits and reads it."""
     from lapp_model.point_bank import PointBank
@@ -294,10 +251,10 @@ def test_ranks_missing_one_cache_file_compute_it_once_with_the_pool(ddp_shards, 
     calls = tmp_path / "calls"
     calls.mkdir()
     torch.multiprocessing.start_processes(_fill_cache, nprocs=2, start_method="fork", args=(
-        str(ddp_shards), str(tmp_path / "cache"), f"file://{tmp_path / 'rendezvous'}", str(calls)))
+        str(rendered_shards), str(tmp_path / "cache"), f"file://{tmp_path / 'rendezvous'}", str(calls)))
     assert sorted(p.name for p in calls.iterdir() if p.name.startswith("rank")) in (["rank0"], ["rank1"])
     assert (calls / "xyz0").read_bytes() == (calls / "xyz1").read_bytes()
-    alone = PointBank.build(load_shard_index(ddp_shards), XARM7_CHAIN, ScenePointsConfig(), tmp_path / "alone",
+    alone = PointBank.build(load_shard_index(rendered_shards), XARM7_CHAIN, ScenePointsConfig(), tmp_path / "alone",
                             workers=1)
     assert alone.xyz.numpy().tobytes() == (calls / "xyz0").read_bytes(), "the pool computes what one process does"
     assert [p.name for p in (tmp_path / "cache").iterdir()] == [next((tmp_path / "alone").iterdir()).name]
