@@ -136,7 +136,7 @@ def test_make_proxy_real_on_a_pool_or_ray_equals_serial_and_resumes(ray_instance
     for name, extra in outs.items():
         assert _proxy(tmp_path / name, *extra) == 0
     recordings = {name: _bytes(tmp_path / name, "proxy_*") for name in outs}
-    assert len(recordings["serial"]) == 4
+    assert len(recordings["serial"]) == 6  # a bag, a label file and a truth per scene
     assert recordings["pool"] == recordings["serial"] and recordings["ray"] == recordings["serial"]
 
     out = tmp_path / "ray"
