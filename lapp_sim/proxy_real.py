@@ -33,6 +33,7 @@ from lapp_sim.sensor_artefacts import (
     FrameArtefacts,
     SensorArtefactConfig,
     draw_frame_artefacts,
+    luminance_of,
     sensor_colour,
     sensor_depth,
 )
@@ -88,7 +89,8 @@ def capture_scene(spec: SceneSpec, rig: RigConfig, config: ProxyRealConfig) -> l
             rendering = render_proxy(world, true_camera, lighting)
             frames.append(ProxyFrame(
                 colour=sensor_colour(rendering.rgb, artefacts, rng, config.artefacts),
-                depth_mm=sensor_depth(rendering.depth, true_camera.far, rng, config.artefacts),
+                depth_mm=sensor_depth(rendering.depth, true_camera.far, rng, config.artefacts,
+                                      luminance_of(rendering.rgb)),
                 calibrated_camera=calibrated, true_camera=true_camera,
                 segmentation=episode_segmentation(rendering.segmentation, rendering.object_ids, world.robot),
                 lighting=lighting, artefacts=artefacts))

@@ -118,8 +118,11 @@ def _table_bias(depth_mm, camera, segmentation, table) -> float:
 def test_a_proxy_capture_is_seen_from_the_true_camera_and_labelled_with_the_calibration(rig_scene):
     """The depth lies on the table through the true camera (D435 noise only), and misses it through
     the calibration the recording will carry; colour is the sensor's, not the clean rendering's."""
+    from lapp_sim.sensor_artefacts import SensorArtefactConfig, StereoDepthConfig
+
     rig, spec, *_ = rig_scene
-    config = ProxyRealConfig(frames_per_scene=3)
+    # the training data's depth model only: the real camera's scale error would bias the table on purpose
+    config = ProxyRealConfig(frames_per_scene=3, artefacts=SensorArtefactConfig(stereo=StereoDepthConfig.off()))
     frames = capture_scene(spec, rig, config)
     assert len(frames) == 3
     calibrated = rig.camera.camera_spec()

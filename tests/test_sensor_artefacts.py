@@ -4,12 +4,14 @@ camera does to a frame, within its config, and a seed remakes it."""
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
 
 from lapp_data.cli import UserInputError
 from lapp_data.scene import Pose
+from lapp_data.specs import SpecError
 from lapp_sim.rig import CameraPerturbationConfig
 from lapp_sim.sensor_artefacts import (
     SensorArtefactConfig,
@@ -20,6 +22,7 @@ from lapp_sim.sensor_artefacts import (
     motion_blur,
     motion_blur_kernel,
     sensor_colour,
+    StereoDepthConfig,
     sensor_depth,
 )
 
@@ -123,7 +126,7 @@ def test_depth_holes_are_zeros_and_fall_at_object_edges_more_often():
     interior[90:150, 110:210] = True
     rates_edge, rates_interior = [], []
     for seed in range(10):
-        mm = sensor_depth(depth, 50.0, np.random.default_rng(seed), SensorArtefactConfig())
+        mm = sensor_depth(depth, 50.0, np.random.default_rng(seed), SensorArtefactConfig(stereo=StereoDepthConfig.off()))
         assert mm.dtype == np.uint16 and np.all(mm[:10] == 0)
         rates_edge.append(np.mean(mm[edge] == 0))
         rates_interior.append(np.mean(mm[interior] == 0))
@@ -141,3 +144,50 @@ def test_depth_holes_are_zeros_and_fall_at_object_edges_more_often():
 def test_a_bad_config_is_one_line_naming_the_field(field, value, message):
     with pytest.raises(UserInputError, match=message):
         SensorArtefactConfig(**{field: value})
+
+
+def _box_scene() -> np.ndarray:
+    depth = np.full((240, 320), 1.5, dtype=np.float32)
+    depth[80:160, 100:220] = 1.3
+    return depth
+
+
+def test_the_real_camera_reads_depth_long_by_its_scale_error():
+    off = StereoDepthConfig.off()
+    for scale in (1.0, 1.012):
+        config = SensorArtefactConfig(stereo=replace(off, depth_scale=scale))
+        mm = sensor_depth(_box_scene(), 50.0, np.random.default_rng(0), config)[90:150, 110:210]
+        assert np.median(mm[mm > 0]) == pytest.approx(1300 * scale, abs=1.5)
+
+
+def test_stereo_noise_is_correlated_over_the_matching_window_and_flying_pixels_fill_edges():
+    depth = _box_scene()
+    off = StereoDepthConfig.off()
+    correlated = SensorArtefactConfig(stereo=replace(off, correlated_subpixel=0.08))
+    iid = SensorArtefactConfig(stereo=off)
+
+    def neighbour_correlation(mm):
+        d = mm[20:70, 20:300].astype(float)  # inside the far plane
+        both = (d[:, :-1] > 0) & (d[:, 1:] > 0)
+        return np.corrcoef(d[:, :-1][both], d[:, 1:][both])[0, 1]
+
+    assert neighbour_correlation(sensor_depth(depth, 50.0, np.random.default_rng(1), correlated)) > 0.3  # half its variance
+    assert abs(neighbour_correlation(sensor_depth(depth, 50.0, np.random.default_rng(1), iid))) < 0.1
+
+    flying = SensorArtefactConfig(stereo=replace(off, flying_rate=0.5), depth_noise=replace(
+        SensorArtefactConfig().depth_noise, edge_dropout=0.0))
+    mm = sensor_depth(depth, 50.0, np.random.default_rng(2), flying).astype(float)
+    between = (mm > 1340) & (mm < 1460)  # over 5 sigma of the noise from either surface
+    assert between[78:83, 100:220].mean() > 0.1, "the box's top edge band reads depths between the surfaces"
+    assert between[20:60, 20:300].mean() == 0 and between[100:140, 120:200].mean() == 0
+
+
+def test_dark_surfaces_lose_depth():
+    depth = _box_scene()
+    luminance = np.full(depth.shape, 0.5)
+    luminance[80:160, 100:220] = 0.01  # a black box
+    config = SensorArtefactConfig(stereo=replace(StereoDepthConfig.off(), dark_dropout=0.6))
+    mm = sensor_depth(depth, 50.0, np.random.default_rng(3), config, luminance)
+    assert 0.45 < np.mean(mm[90:150, 110:210] == 0) < 0.9 and np.mean(mm[20:60, 20:300] == 0) < 0.05
+    with pytest.raises(SpecError, match="dark_dropout"):
+        StereoDepthConfig(dark_dropout=1.5)
