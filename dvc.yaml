@@ -162,3 +162,33 @@ stages:
     metrics:
       - outputs/plan_eval.json:
           cache: false
+
+  # The notebooks executed on the outputs above and rendered to HTML (pipelines/notebooks.py);
+  # the test suite runs the same notebooks on small data (tests/test_notebooks.py).
+  notebooks:
+    cmd: >-
+      python -m pipelines.notebooks notebooks/01_dataset.ipynb notebooks/02_training.ipynb
+      notebooks/03_planning.ipynb --out outputs/notebooks
+      --param train_runs=laco_rgbd_quick,laco_rgbd_nolang,laco_blind,laco_quick
+    deps:
+      - pipelines/notebooks.py
+      - notebooks
+      - lapp_data
+      - lapp_sim
+      - lapp_model
+      - planning
+      - datasets/shards
+      - datasets/sim_train
+      - datasets/sim_unseen_instance
+      - datasets/sim_unseen_class
+      - outputs/train/laco_rgbd_quick/dvclive
+      - outputs/train/laco_rgbd_nolang/dvclive
+      - outputs/train/laco_blind/dvclive
+      - outputs/train/laco_quick/dvclive
+      - outputs/eval/metrics.json
+      - outputs/eval/tables.md
+      - outputs/plan_eval
+      - outputs/plan_eval.json
+    outs:
+      - outputs/notebooks:
+          cache: false

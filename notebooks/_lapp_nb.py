@@ -112,7 +112,7 @@ def grouped_bars(ax, groups: list[str], series: dict[str, list[float]], ylabel: 
                 if np.isfinite(v):
                     ax.annotate(f"{v:.0f}", (bar.get_x() + bar.get_width() / 2, v), ha="center", va="bottom",
                                 fontsize=7)
-    ax.set_xticks(x, ["\n".join(textwrap.wrap(g, 16)) for g in groups])
+    ax.set_xticks(x, ["\n".join(textwrap.wrap(g, 18, break_long_words=False)) for g in groups])
     ax.set_ylabel(ylabel)
     legend(ax, legend_loc)
 

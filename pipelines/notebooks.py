@@ -16,7 +16,7 @@ notebook imports its helpers (``notebooks/_lapp_nb.py``) and the same ``lapp_*``
 runner. Paths in parameters are relative to the current directory (the repository root in the
 DVC stage ``notebooks``).
 
-A notebook whose cell raises is one line, ``error: NOTEBOOK: cell K raised ...``, exit 1, and
+A notebook whose cell raises is one line, ``error: NOTEBOOK: cell K (its first line) raised ...``, exit 1, and
 writes no HTML; a page appears whole, under its final name, only for a notebook that ran through.
 The page loads nothing from the network (no MathJax, require.js or mermaid from a CDN): the
 figures are inline PNGs.
@@ -30,6 +30,7 @@ import copy
 import logging
 import os
 import sys
+import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -161,9 +162,13 @@ def with_parameters(nb, parameters: dict[str, object], path: Path):
     return nb
 
 
-def this_python_kernel():
+def this_python_kernel(sockets: Path):
     """A kernel manager that starts ``sys.executable``'s ipykernel, ignoring installed kernel specs
-    (a user's ``python3`` spec may name another interpreter; CI's venv has none of its own)."""
+    (a user's ``python3`` spec may name another interpreter; CI's venv has none of its own).
+
+    It talks to the kernel over Unix sockets in the folder ``sockets`` (an absolute path: the
+    kernel runs in another working folder), not TCP ports, so only this machine's user reaches it.
+    """
     from jupyter_client import KernelManager
     from jupyter_client.kernelspec import KernelSpec, KernelSpecManager
 
@@ -173,7 +178,8 @@ def this_python_kernel():
                                     "{connection_file}"], display_name=f"Python ({sys.executable})",
                               language="python", name=kernel_name)
 
-    return KernelManager(kernel_name="python3", kernel_spec_manager=ThisPython())
+    return KernelManager(kernel_name="python3", kernel_spec_manager=ThisPython(), transport="ipc",
+                         ip=str(sockets.resolve() / "kernel"))
 
 
 def kernel_env(notebook_dir: Path) -> dict[str, str]:
@@ -183,13 +189,16 @@ def kernel_env(notebook_dir: Path) -> dict[str, str]:
     return env
 
 
-def _failed_cell(nb) -> tuple[int, str]:
-    """(index, ``ename: evalue``) of the cell with an error output."""
-    for i, cell in enumerate(nb.cells):
+def _failed_cell(nb) -> str:
+    """Which cell raised what: ``cell K (first line) raised ename: evalue``, K counted from 1 in the
+    notebook's file (the injected parameters cell is not counted)."""
+    cells = [cell for cell in nb.cells if INJECTED_TAG not in cell.get("metadata", {}).get("tags", [])]
+    for number, cell in enumerate(cells, 1):
         for out in cell.get("outputs", []):
             if out.get("output_type") == "error":
-                return i, f"{out.get('ename')}: {one_line(out.get('evalue', ''))}"
-    return -1, "no cell output says which"
+                first = next((line for line in cell.source.splitlines() if line.strip()), "")[:60]
+                return f"cell {number} ({first}) raised {out.get('ename')}: {one_line(out.get('evalue', ''))}"
+    return "a cell raised, and no output says which"
 
 
 def execute(path: Path | str, parameters: dict[str, object] | None = None, cwd: Path | str | None = None,
@@ -202,15 +211,15 @@ def execute(path: Path | str, parameters: dict[str, object] | None = None, cwd: 
     parameters = dict(parameters or {})
     nb = with_parameters(read_notebook(path), parameters, path)
     cwd = Path(cwd or Path.cwd())
-    client = NotebookClient(nb, km=this_python_kernel(), timeout=timeout, allow_errors=False)
     t0 = time.perf_counter()
-    try:
-        client.execute(env=kernel_env(path.parent), cwd=str(cwd))
-    except CellExecutionError as exc:
-        index, what = _failed_cell(nb)
-        raise NotebookError(f"{path}: cell {index} raised {what}") from exc
-    except (CellTimeoutError, DeadKernelError) as exc:
-        raise NotebookError(f"{path}: {one_line(exc)}") from exc
+    with tempfile.TemporaryDirectory(prefix="lapp-kernel-") as sockets:
+        client = NotebookClient(nb, km=this_python_kernel(Path(sockets)), timeout=timeout, allow_errors=False)
+        try:
+            client.execute(env=kernel_env(path.parent), cwd=str(cwd))
+        except CellExecutionError as exc:
+            raise NotebookError(f"{path}: {_failed_cell(nb)}") from exc
+        except (CellTimeoutError, DeadKernelError) as exc:
+            raise NotebookError(f"{path}: {one_line(exc)}") from exc
     return ExecutedNotebook(path=path, notebook=nb, parameters=parameters, seconds=time.perf_counter() - t0)
 
 
@@ -252,6 +261,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("-v", "--verbose", action="store_true", help="show the traceback of an error")
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    logging.getLogger("traitlets").setLevel(logging.WARNING)  # nbclient's per-notebook chatter
     for path in args.notebooks:
         if not path.is_file():
             raise NotebookError(f"{path}: no such notebook")
