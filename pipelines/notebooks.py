@@ -167,7 +167,8 @@ def this_python_kernel(sockets: Path):
     (a user's ``python3`` spec may name another interpreter; CI's venv has none of its own).
 
     It talks to the kernel over Unix sockets in the folder ``sockets`` (an absolute path: the
-    kernel runs in another working folder), not TCP ports, so only this machine's user reaches it.
+    kernel runs in another working folder), not TCP ports, so only this machine's user reaches it;
+    the connection file goes there too, so nothing is left in Jupyter's runtime folder.
     """
     from jupyter_client import KernelManager
     from jupyter_client.kernelspec import KernelSpec, KernelSpecManager
@@ -178,8 +179,9 @@ def this_python_kernel(sockets: Path):
                                     "{connection_file}"], display_name=f"Python ({sys.executable})",
                               language="python", name=kernel_name)
 
+    sockets = sockets.resolve()
     return KernelManager(kernel_name="python3", kernel_spec_manager=ThisPython(), transport="ipc",
-                         ip=str(sockets.resolve() / "kernel"))
+                         ip=str(sockets / "kernel"), connection_file=str(sockets / "kernel.json"))
 
 
 def kernel_env(notebook_dir: Path) -> dict[str, str]:

@@ -51,6 +51,7 @@ def make_small_outputs(root: Path) -> Path:
     (run / "tiny.yaml").write_text(yaml.safe_dump(config))
     lapp_model_cli(["fit", "-c", str(run / "tiny.yaml"), "--data.shards", str(datasets / "shards"),
                     "--data.feature_cache_dir", str(root / "cache"), "--data.contexts_per_batch", "4",
+                    "--data.max_val_samples", "128", "--trainer.num_sanity_val_steps", "0",
                     "--trainer.max_steps", "4", "--trainer.val_check_interval", "2", "--trainer.log_every_n_steps", "1",
                     "--trainer.default_root_dir", str(run),
                     "--trainer.logger.init_args.dir", str(run / "dvclive"),
