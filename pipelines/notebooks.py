@@ -135,13 +135,15 @@ def parse_value(name: str, text: str, default: object, where: str) -> object:
 
 
 def check_value(name: str, value: object, default: object, where: str) -> object:
-    """A value given from Python: the default's type (an int where a float is expected is fine)."""
-    ok = (default is None or (isinstance(value, type(default)) and not (isinstance(value, bool)
-                                                                        and not isinstance(default, bool)))
-          or (isinstance(default, float) and isinstance(value, int) and not isinstance(value, bool)))
-    if not ok:
+    """A value given from Python: of the default's type (an int where a float is expected is fine;
+    a bool is no int here)."""
+    if default is None:
+        return value
+    if isinstance(default, float) and type(value) is int:
+        return float(value)
+    if type(value) is not type(default):
         raise NotebookError(f"{where}: parameter {name}: expected {type(default).__name__}, got {value!r}")
-    return float(value) if isinstance(default, float) else value
+    return value
 
 
 def with_parameters(nb, parameters: dict[str, object], path: Path):

@@ -5,12 +5,12 @@
 - ``datasets/sim_train``, ``datasets/sim_unseen_class``: rendered episodes (``sim_render``);
 - ``datasets/shards``: their shards (``build_shards``, with large val / test fractions so a handful
   of scenes fills every split);
-- ``outputs/train/tiny/dvclive``: a few steps of the RGB-D profile with its DVCLive logger, a tiny
+- ``outputs/train/tiny/dvclive``: two steps of the RGB-D profile with its DVCLive logger, a tiny
   network (``lapp_model fit``), and its export ``models/tiny``; ``models/tiny_baseline``, its
   best-validation checkpoint exported as a second model (the tables' baseline row);
 - ``outputs/eval``: ``lapp_model.evaluate`` with the point-cloud checker;
-- ``outputs/plan_eval`` and ``outputs/plan_eval.json``: ``planning.plan_eval`` with LACO, one
-  problem per task, with recordings.
+- ``outputs/plan_eval`` and ``outputs/plan_eval.json``: ``planning.plan_eval``, TrajOpt with the
+  ground truth and with LACO, one problem per task, with recordings.
 
 So a notebook run with its default parameters in ``root`` reads what it reads in a real checkout.
 """
@@ -52,7 +52,7 @@ def make_small_outputs(root: Path) -> Path:
     lapp_model_cli(["fit", "-c", str(run / "tiny.yaml"), "--data.shards", str(datasets / "shards"),
                     "--data.feature_cache_dir", str(root / "cache"), "--data.contexts_per_batch", "4",
                     "--data.max_val_samples", "128", "--trainer.num_sanity_val_steps", "0",
-                    "--trainer.max_steps", "4", "--trainer.val_check_interval", "2", "--trainer.log_every_n_steps", "1",
+                    "--trainer.max_steps", "2", "--trainer.val_check_interval", "1", "--trainer.log_every_n_steps", "1",
                     "--trainer.default_root_dir", str(run),
                     "--trainer.logger.init_args.dir", str(run / "dvclive"),
                     "--trainer.callbacks.init_args.dirpath", str(run / "checkpoints")])
@@ -61,7 +61,7 @@ def make_small_outputs(root: Path) -> Path:
 
     assert evaluate.main(["--model", str(models / "tiny"), "--baseline", str(models / "tiny_baseline"),
                           "--point-checker", "--shards", str(datasets / "shards"), "--out", str(outputs / "eval")]) == 0
-    assert plan_eval(["--tasks", PLAN_TASKS, "--planners", "trajopt,rrtconnect", "--problems", "1",
+    assert plan_eval(["--tasks", PLAN_TASKS, "--planners", "trajopt", "--problems", "1",
                       "--model", str(models / "tiny"), "--scenes", str(datasets / "shards"),
                       "--out", str(outputs / "plan_eval"), "--metrics", str(outputs / "plan_eval.json")]) == 0
     return root

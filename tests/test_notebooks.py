@@ -68,8 +68,9 @@ def test_parameters_are_typed_and_injected_after_the_parameters_cell(tmp_path):
     assert len(given.cells) == len(nb.cells) + 1 and runner.with_parameters(nb, {}, DATASET).cells == nb.cells
     with pytest.raises(runner.NotebookError, match="no parameter nope"):
         runner.with_parameters(nb, {"nope": 1}, DATASET)
-    with pytest.raises(runner.NotebookError, match="parameter images_per_split: expected int"):
-        runner.with_parameters(nb, {"images_per_split": "2"}, DATASET)
+    for wrong in ("2", True, 2.0):
+        with pytest.raises(runner.NotebookError, match="parameter images_per_split: expected int"):
+            runner.with_parameters(nb, {"images_per_split": wrong}, DATASET)
     assert runner.parse_value("x", "false", True, "nb") is False and runner.parse_value("x", "3", 1.0, "nb") == 3.0
     with pytest.raises(runner.NotebookError, match="expected int"):
         runner.parse_value("x", "three", 1, "nb")
