@@ -99,6 +99,11 @@ def legend(ax, where: str = "below", ncol: int = 2) -> None:
         ax.legend(loc=where, fontsize=8, framealpha=0.9)
 
 
+def _wrap(label: str, width: int = 16) -> str:
+    """A tick label on lines of about ``width`` characters, broken at spaces or after underscores."""
+    return "\n".join(textwrap.wrap(label.replace("_", "_ "), width, break_long_words=False)).replace("_ ", "_")
+
+
 def grouped_bars(ax, groups: list[str], series: dict[str, list[float]], ylabel: str, *, label_bars: bool = True,
                  legend_loc: str = "below") -> None:
     """One bar per series within each group (NaN: no bar), values written on the bars, and a legend."""
@@ -112,7 +117,7 @@ def grouped_bars(ax, groups: list[str], series: dict[str, list[float]], ylabel: 
                 if np.isfinite(v):
                     ax.annotate(f"{v:.0f}", (bar.get_x() + bar.get_width() / 2, v), ha="center", va="bottom",
                                 fontsize=7)
-    ax.set_xticks(x, ["\n".join(textwrap.wrap(g, 18, break_long_words=False)) for g in groups])
+    ax.set_xticks(x, [_wrap(g) for g in groups])
     ax.set_ylabel(ylabel)
     legend(ax, legend_loc)
 
