@@ -52,6 +52,7 @@ model:
     n_heads: 4
     use_language: true
     grounding: phrase_similarity
+    near_points: 96        # each link point counts its 96 nearest of the 384 points (rgbd_network.RgbdNetworkConfig)
   point_weight: 2.0
   category_weight: 0.5
   lr: 4.0e-4               # laco_rgbd_quick's 2e-3 / 5
