@@ -173,3 +173,31 @@ def test_snap_carries_an_unseen_phrase_to_the_anchor_it_means():
         RgbdLacoModel(RgbdLacoConfig(text_encoder=TextEncoderSpec(kind="sentence_transformers"),
                                      network=RgbdNetworkConfig(d_point=16, n_heads=2, head_hidden=(16,),
                                                                grounding="cross_attention"))).set_anchor_phrases(("x",))
+
+
+def test_near_points_keep_the_counts_of_the_points_that_matter():
+    """Counting each link point's nearest points gives the all-points logits and gradients when the rest
+    are far, and padding (weight 0) never displaces a real point however near it lies."""
+    import torch
+
+    from lapp_model.rgbd_network import RgbdLacoNetwork, RgbdNetworkConfig, SceneContext
+
+    torch.manual_seed(0)
+    b, n, near = 2, 200, 48
+    xyz = torch.rand(b, n, 3) * torch.tensor([0.6, 0.8, 0.3]) + torch.tensor([0.2, -0.4, 0.0])
+    xyz[:, near // 2:] += 5.0  # all but a few points far from the arm
+    w = torch.rand(b, n)
+    pad = torch.zeros(b, 30, 3)  # padding at the base, nearer than anything: weight 0
+    ctx = SceneContext(xyz=torch.cat([xyz, pad], 1), w_y_l=torch.cat([w, torch.zeros(b, 30)], 1),
+                       w_y=torch.cat([w, torch.zeros(b, 30)], 1), table_height=torch.zeros(b))
+    q = ((torch.rand(b, 5, 7) - 0.5) * 2)
+    outs = []
+    for k in (None, near):
+        torch.manual_seed(1)
+        net = RgbdLacoNetwork(RgbdNetworkConfig(near_points=k))
+        qq = q.clone().requires_grad_(True)
+        logits = net.state_logits(ctx, qq)
+        (logits.y_l.sum() + logits.y.sum()).backward()
+        outs.append((logits.y_l.detach(), logits.y.detach(), qq.grad))
+    for full, truncated in zip(outs[0], outs[1], strict=True):
+        torch.testing.assert_close(truncated, full, atol=1e-5, rtol=1e-4)
