@@ -3,7 +3,7 @@
 #
 #   dvc exp run -n paper $(python -m pipelines.exp_preset params_paper.yaml)
 #
-# Projected cost from this repository's measured per-scene and per-step figures: README, "Scaling out".
+# The projected data cost (measured per-scene figures) is in README.md, beside the Ray executor.
 workers: 16
 
 sim:
