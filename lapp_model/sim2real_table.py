@@ -94,7 +94,8 @@ def table5_markdown(results: dict, shards: str) -> str:
         if g.recovered is not None:
             said += f"; fine-tuning recovers {100 * g.recovered:.0f} % of that"
         if g.twin_test_cost is not None:
-            said += f" and costs {g.twin_test_cost:.1f} points on twin test"
+            said += (f" and costs {g.twin_test_cost:.1f} points on twin test" if g.twin_test_cost >= 0.05 else
+                     f" at no cost on twin test ({-g.twin_test_cost:+.1f} points there)")
         lines += ["", said + "."]
     lines += ["", (f"Dataset `{shards}`: its twin test scenes and its held-out proxy-real recordings (a proxy for "
                    "RealSense recordings, not real data: `datasets/README.md`), default prompts; n is the number "

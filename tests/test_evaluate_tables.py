@@ -244,3 +244,13 @@ def test_the_gap_and_what_fine_tuning_recovers():
     assert g.twin_gap == pytest.approx(10.0) and g.recovered == pytest.approx(0.6)
     assert g.twin_test_cost == pytest.approx(1.0)
     assert gap({"twin model": row(0.9, 0.92)}).recovered is None
+    from lapp_model.sim2real_table import table5_markdown
+
+    def full(sim, real):
+        return {split: {"overall": {"accuracy": v, "balanced_accuracy": v}, "by_n_conditioned": {}}
+                for split, v in (("twin_test", sim), ("real_test", real))}
+
+    said = table5_markdown({"twin model": full(0.95, 0.85), "twin + fine-tuned": full(0.9502, 0.91)}, "d")
+    assert "loses 10.0 points" in said and "recovers 60 %" in said and "at no cost on twin test (+0.0" in said
+    said = table5_markdown({"twin model": full(0.95, 0.85), "twin + fine-tuned": full(0.93, 0.91)}, "d")
+    assert "costs 2.0 points on twin test" in said
