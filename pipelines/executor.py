@@ -93,6 +93,20 @@ class TaskFailure:
     worker: str
     """``pid N on HOST`` of the worker that ran it, or ``ray`` when the task was lost."""
 
+    def record(self, logger: logging.Logger, **where) -> dict:
+        """Log the failure and return it as a stage's summary lists it: ``where`` (which scene: its
+        ``index``, file, ``seed`` and ``scene_seed``), then the error and the worker's traceback."""
+        logger.error("scene %d (seed %d, scene seed %d) failed in worker %s: %s\n%s", where["index"], where["seed"],
+                     where["scene_seed"], self.worker, self.error, self.traceback.rstrip())
+        return {**where, "reason": self.error, "worker": self.worker, "traceback": self.traceback}
+
+
+def log_failures(logger: logging.Logger, failures: list[dict], file_key: str) -> None:
+    """The run's closing error line: every failed scene's record (``TaskFailure.record``), one line each."""
+    logger.error("%d scene(s) failed:\n%s", len(failures), "\n".join(
+        f"  scene {f['index']} (seed {f['seed']}, scene seed {f['scene_seed']}) {f[file_key]}: {f['reason']}"
+        for f in failures))
+
 
 # --- arguments ----------------------------------------------------------------------------------
 

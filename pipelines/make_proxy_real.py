@@ -60,7 +60,7 @@ from lapp_sim.proxy_bag import JOINTS_TOPIC, write_viewer_bag
 from lapp_sim.proxy_real import TRUTH_SUFFIX, ProxyRealConfig, capture_scene, scene_labels
 from lapp_sim.rig import load_rig
 from pipelines.common import config_hash, int_at_least, producer_info
-from pipelines.executor import TaskFailure, add_executor_arguments, executor_config, map_jobs
+from pipelines.executor import TaskFailure, add_executor_arguments, executor_config, log_failures, map_jobs
 
 log = logging.getLogger("pipelines.make_proxy_real")
 
@@ -215,11 +215,8 @@ def main(argv: list[str] | None = None) -> int:
                           unit="recording")) as outcomes:
         for result in outcomes:
             if isinstance(result, TaskFailure):
-                failures.append({"index": result.job, "name": scene_name(result.job), "seed": args.seed,
-                                 "scene_seed": proxy_scene_seed(args.seed, result.job), "reason": result.error,
-                                 "worker": result.worker, "traceback": result.traceback})
-                log.error("scene %d (seed %d, scene seed %d) failed in worker %s: %s\n%s", result.job, args.seed,
-                          failures[-1]["scene_seed"], result.worker, result.error, result.traceback.rstrip())
+                failures.append(result.record(log, index=result.job, name=scene_name(result.job), seed=args.seed,
+                                              scene_seed=proxy_scene_seed(args.seed, result.job)))
                 continue
             recordings.add(scene_name(result))
             write_summary(complete=False)
@@ -230,9 +227,7 @@ def main(argv: list[str] | None = None) -> int:
     log.info("wrote %d proxy recordings to %s in %.1f s (%d kept)", len(todo) - len(failures), args.out, elapsed,
              args.scenes - len(todo))
     if failures:
-        log.error("%d scene(s) failed:\n%s", len(failures), "\n".join(
-            f"  scene {f['index']} (seed {f['seed']}, scene seed {f['scene_seed']}) {f['name']}: {f['reason']}"
-            for f in failures))
+        log_failures(log, failures, "name")
         return 1
     return 0
 

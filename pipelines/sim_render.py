@@ -53,7 +53,14 @@ from lapp_data.specs import from_dict, to_dict
 from lapp_data.splits import SIM_RENDER_SPLITS
 from lapp_sim.depth_noise import DEPTH_NOISE_PRESETS
 from pipelines.common import config_hash, int_at_least, load_yaml_config, producer_info, write_json_atomic
-from pipelines.executor import ExecutorConfig, TaskFailure, add_executor_arguments, executor_config, map_jobs
+from pipelines.executor import (
+    ExecutorConfig,
+    TaskFailure,
+    add_executor_arguments,
+    executor_config,
+    log_failures,
+    map_jobs,
+)
 
 log = logging.getLogger("pipelines.sim_render")
 
@@ -84,12 +91,11 @@ def _run(job: tuple[int, str]):
 
 
 def failure_record(failure: TaskFailure, config, seed: int) -> dict:
-    """A failed scene as the summary lists it: which scene, its seeds, the error and the worker's traceback."""
+    """A failed scene as the summary lists it (logged): which scene, its seeds, the error and the traceback."""
     from lapp_sim.episodes import scene_seed
 
     index, path = failure.job
-    return {"index": index, "path": path, "seed": seed, "scene_seed": scene_seed(seed, config.split, index),
-            "reason": failure.error, "worker": failure.worker, "traceback": failure.traceback}
+    return failure.record(log, index=index, path=path, seed=seed, scene_seed=scene_seed(seed, config.split, index))
 
 
 def episode_path(out: Path, split: str, seed: int, index: int) -> Path:
@@ -225,10 +231,7 @@ def render(todo: list[tuple[int, str]], executor: ExecutorConfig, config, seed: 
                           initargs=(config, seed, producer), desc="sim_render", unit="scene")) as outcomes:
         for result in outcomes:
             if isinstance(result, TaskFailure):
-                failure = failure_record(result, config, seed)
-                log.error("scene %d (seed %d, scene seed %d) failed in worker %s: %s\n%s", failure["index"], seed,
-                          failure["scene_seed"], failure["worker"], failure["reason"], failure["traceback"].rstrip())
-                failures.append(failure)
+                failures.append(failure_record(result, config, seed))
             else:
                 results.append(result)
     return sorted(results, key=lambda r: r.index), sorted(failures, key=lambda f: f["index"])
@@ -299,9 +302,7 @@ def main(argv: list[str] | None = None) -> int:
         log.info("%s: %d episodes of this config; %.1f%% of %d states touch an object", args.out,
                  summary["episodes"], 100 * summary["fraction_states_touching_an_object"], summary["states"])
     if failures:
-        log.error("%d scene(s) failed:\n%s", len(failures), "\n".join(
-            f"  scene {f['index']} (seed {f['seed']}, scene seed {f['scene_seed']}) {f['path']}: {f['reason']}"
-            for f in failures))
+        log_failures(log, failures, "path")
         return 1
     return 0
 
