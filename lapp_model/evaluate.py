@@ -141,8 +141,9 @@ class SharedInputs:
 class _Conditioner:
     """Conditions a model on (image, prompt) pairs visited in image order.
 
-    An RGB model's image tokens are kept while its image's prompts are visited; prompt tokens and
-    an RGB-D model's points come from the evaluation's :class:`SharedInputs`.
+    A model's encoding of the image (an RGB model's image tokens, an RGB-D model's
+    :class:`lapp_model.rgbd_network.FrameEncoding`) is kept while its image's prompts are visited;
+    prompt tokens and an RGB-D model's points come from the evaluation's :class:`SharedInputs`.
     """
 
     def __init__(self, model, shared: SharedInputs) -> None:
@@ -159,9 +160,12 @@ class _Conditioner:
     def __call__(self, image: int, prompt: int):
         if self.rgbd:  # RgbdLacoModel.condition, with the shared points and tokens
             bank, net = self.points, self.model.network
+            if image != self._image:
+                self._image = image
+                self._encoded = net.encode_frame(bank.xyz[image], bank.rgb[image], bank.valid[image],
+                                                 float(bank.table_height[image]))
             tokens, mask = self.shared.prompt_tokens(self.model, prompt) if net.cfg.use_language else (None, None)
-            return net.condition(bank.xyz[image], bank.rgb[image], bank.valid[image], float(bank.table_height[image]),
-                                 tokens, mask)
+            return net.condition_encoded(self._encoded, tokens, mask)
         if image != self._image:
             self._image, self._encoded = image, self._encode_image(image)
         return self.model.network.condition(self._encoded, *self.shared.prompt_tokens(self.model, prompt))

@@ -283,9 +283,11 @@ class LacoTrainingModule(L.LightningModule):
         features = frame_features[inverse.to(dev)]
         xyz, valid, height = bank.xyz[image].to(dev), bank.valid[image].to(dev), bank.table_height[image].to(dev)
         text_tokens, text_mask = self._text(batch) if net.cfg.use_language else (None, None)
-        if net.by_similarity:  # the refined points do not depend on the prompt: once per image
-            frame_features = net.refine(frame_features, frame_valid)
-            point_logits = net.ground_refined(frame_features[inverse.to(dev)], text_tokens, text_mask)
+        if net.refines_without_prompt:  # the refined points do not depend on the prompt: once per image
+            refined = net.refine(frame_features, frame_valid)
+            point_logits = net.ground_refined(refined[inverse.to(dev)], text_tokens, text_mask)
+            if net.by_similarity:  # the category loss aligns the points that phrases are matched with
+                frame_features = refined
         else:
             point_logits = net.ground(features, valid, text_tokens, text_mask)
         logits = net.state_logits(net.context(xyz, valid, height, point_logits), batch["q"].float())

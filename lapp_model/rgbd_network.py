@@ -62,7 +62,7 @@ from lapp_model.kinematic_features import KinematicChain, LinkPoints
 from lapp_model.network import ConditionedPredictor, LacoLogits
 from lapp_model.scene_points import ScenePointsConfig
 
-__all__ = ["PointLogits", "RgbdLacoNetwork", "RgbdNetworkConfig", "SceneContext"]
+__all__ = ["FrameEncoding", "PointLogits", "RgbdLacoNetwork", "RgbdNetworkConfig", "SceneContext"]
 
 XARM7_CHAIN = KinematicChain(
     d=(0.267, 0.0, 0.293, 0.0, 0.3425, 0.0, 0.097), a=(0.0, 0.0, 0.0, 0.0525, 0.0775, 0.0, 0.076),
@@ -234,7 +234,7 @@ class RgbdLacoNetwork(nn.Module):
         """Point features after one attention over the frame's points: what object a point lies on
         (independent of the prompt, so computed once per frame)."""
         keys_padding = self._keys_padding(valid)
-        attended, _ = self.object_attn(features, features, features, key_padding_mask=keys_padding)
+        attended, _ = self.object_attn(features, features, features, key_padding_mask=keys_padding, need_weights=False)
         return self.object_norm(features + attended)
 
     @staticmethod
@@ -251,32 +251,44 @@ class RgbdLacoNetwork(nn.Module):
                text_mask: torch.Tensor | None) -> PointLogits:
         """Per-point obstacle / allowed logits for each (frame, prompt) row; ``features`` are
         :meth:`object_features`."""
-        if self.cfg.use_language and (text_tokens is None or text_mask is None):
-            raise ValueError("RgbdLacoNetwork.ground: this network reads the prompt; text tokens are missing")
-        if self.by_similarity:
+        self._check_tokens(text_tokens, text_mask)
+        if self.refines_without_prompt:
             return self.ground_refined(self.refine(features, valid), text_tokens, text_mask)
         f = features
-        if self.cfg.use_language:
-            t = self.text_proj(text_tokens.to(f.dtype))
-            # a learned "no word matches me" key, so a point whose object the prompt does not
-            # name has somewhere to attend (softmax attention must put its weight somewhere)
-            t = torch.cat([self.no_match.expand(len(t), -1, -1), t], dim=1)
-            mask = torch.cat([torch.ones_like(text_mask[:, :1]), text_mask], dim=1).bool()
-            attended, _ = self.cross(f, t, t, key_padding_mask=~mask)
-            f = self.cross_norm(f + attended)
+        t = self.text_proj(text_tokens.to(f.dtype))
+        # a learned "no word matches me" key, so a point whose object the prompt does not
+        # name has somewhere to attend (softmax attention must put its weight somewhere)
+        t = torch.cat([self.no_match.expand(len(t), -1, -1), t], dim=1)
+        mask = torch.cat([torch.ones_like(text_mask[:, :1]), text_mask], dim=1).bool()
+        attended, _ = self.cross(f, t, t, key_padding_mask=~mask, need_weights=False)
+        f = self.cross_norm(f + attended)
         out = self.point_out(self.refine(f, valid))
         return PointLogits(obstacle=out[..., 0], allowed=out[..., 1])
+
+    @property
+    def refines_without_prompt(self) -> bool:
+        """Whether :meth:`refine` comes before the prompt enters (``phrase_similarity``, or no
+        language), so that one frame's refined points serve every prompt."""
+        return self.by_similarity or not self.cfg.use_language
+
+    def _check_tokens(self, text_tokens: torch.Tensor | None, text_mask: torch.Tensor | None) -> None:
+        if self.cfg.use_language and (text_tokens is None or text_mask is None):
+            raise ValueError("RgbdLacoNetwork.ground: this network reads the prompt; text tokens are missing")
 
     def refine(self, f: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
         """A second attention over the frame's points and a feed-forward layer: the points of one
         object agree (with ``phrase_similarity`` this is independent of the prompt)."""
-        attended, _ = self.self_attn(f, f, f, key_padding_mask=self._keys_padding(valid))
+        attended, _ = self.self_attn(f, f, f, key_padding_mask=self._keys_padding(valid), need_weights=False)
         f = self.self_norm(f + attended)
         return self.ff_norm(f + self.point_ff(f))
 
-    def ground_refined(self, refined: torch.Tensor, phrases: torch.Tensor, phrase_mask: torch.Tensor) -> PointLogits:
-        """``phrase_similarity``: the logits from :meth:`refine`'d points (which do not depend on the
-        prompt, so a frame's can serve all of its prompts)."""
+    def ground_refined(self, refined: torch.Tensor, phrases: torch.Tensor | None,
+                       phrase_mask: torch.Tensor | None) -> PointLogits:
+        """The logits from :meth:`refine`'d points, when they do not depend on the prompt
+        (:attr:`refines_without_prompt`), so a frame's can serve all of its prompts."""
+        if not self.by_similarity:  # no language: nothing is ever allowed
+            out = self.point_out(refined)
+            return PointLogits(obstacle=out[..., 0], allowed=out[..., 1])
         return PointLogits(obstacle=self.point_out(refined)[..., 0],
                            allowed=self.phrase_match(self.point_text_embedding(refined), self.snap(phrases),
                                                      phrase_mask))
@@ -326,23 +338,11 @@ class RgbdLacoNetwork(nn.Module):
         k = links.shape[2]
         flat_links = links.reshape(b, s * k, 3)
         weights = torch.stack([ctx.w_y_l, ctx.w_y], dim=-1)  # (B, N, 2)
-        near = self.cfg.near_points
-        if near is not None and near < ctx.xyz.shape[1]:
-            # choose each link point's nearest real points without autograd (padding, weight 0, never
-            # displaces one), then differentiate only their distances: the (B, S*K, N) tensors carry no graph
-            with torch.no_grad():
-                index = torch.cdist(flat_links, ctx.xyz).masked_fill_(ctx.w_y[:, None, :] <= 0, float("inf")) \
-                    .topk(near, dim=-1, largest=False, sorted=False).indices.reshape(b, s * k * near)
-            near_xyz = torch.gather(ctx.xyz, 1, index[..., None].expand(-1, -1, 3)).reshape(b, s * k, near, 3)
-            near_weights = torch.gather(weights, 1, index[..., None].expand(-1, -1, 2)).reshape(b, s * k, near, 2)
-            dist = torch.linalg.vector_norm(near_xyz - flat_links[:, :, None], dim=-1)  # (B, S*K, near)
-            counts = torch.cat([torch.einsum("bpn,bpnc->bpc", torch.sigmoid((r - dist) / self.cfg.softness),
-                                             near_weights) for r in self.cfg.radii], dim=-1).reshape(b, s, k, -1)
-        else:
-            dist = torch.cdist(flat_links, ctx.xyz)  # (B, S*K, N)
-            # one radius at a time: the (B, S*K, N) proximity is the largest tensor, kept R times for autograd
-            counts = torch.cat([torch.sigmoid((r - dist) / self.cfg.softness) @ weights for r in self.cfg.radii],
-                               dim=-1).reshape(b, s, k, -1)  # (B, S, K, 2R)
+        # the proximities are a function of the states and the points only, so unless a gradient
+        # w.r.t. either is asked for (planning's prob_and_grad), they are constants of the weights'
+        # graph: computed without autograd, the step skips their backward and keeps one tensor
+        geometry_grad = torch.is_grad_enabled() and (q.requires_grad or ctx.xyz.requires_grad)
+        counts = self._counts(flat_links, ctx, weights, geometry_grad).reshape(b, s, k, -1)  # (B, S, K, 2R)
         height = links[..., 2:] - ctx.table_height[:, None, None, None]
         feats = torch.cat([torch.log1p(counts), height / 0.1,
                            self.link_embed[None, None].expand(b, s, -1, -1)], dim=-1)
@@ -350,20 +350,88 @@ class RgbdLacoNetwork(nn.Module):
         logit = torch.logsumexp(per_link, dim=2) - math.log(k)
         return LacoLogits(y_l=logit[..., 0], y=logit[..., 1])
 
-    def condition(self, xyz: torch.Tensor, rgb: torch.Tensor, valid: torch.Tensor, table_height: torch.Tensor,
+    def _counts(self, flat_links: torch.Tensor, ctx: SceneContext, weights: torch.Tensor,
+                geometry_grad: bool) -> torch.Tensor:
+        """(B, S*K, 2R) soft counts of weighted points within each radius of each link point,
+        radius-major (``[r0: y_l, y; r1: y_l, y; ...]``)."""
+        b, p = flat_links.shape[:2]
+        radii = torch.tensor(self.cfg.radii, dtype=flat_links.dtype, device=flat_links.device)
+        near = self.cfg.near_points
+        if near is not None and near < ctx.xyz.shape[1]:
+            # choose each link point's nearest real points without autograd (padding, weight 0, never
+            # displaces one), then differentiate only their distances: the (B, S*K, N) tensors carry no graph
+            with torch.no_grad():
+                index = torch.cdist(flat_links, ctx.xyz).masked_fill_(ctx.w_y[:, None, :] <= 0, float("inf")) \
+                    .topk(near, dim=-1, largest=False, sorted=False).indices.reshape(b, p * near)
+            near_weights = torch.gather(weights, 1, index[..., None].expand(-1, -1, 2)).reshape(b, p, near, 2)
+            with torch.set_grad_enabled(geometry_grad):
+                near_xyz = torch.gather(ctx.xyz, 1, index[..., None].expand(-1, -1, 3)).reshape(b, p, near, 3)
+                dist = torch.linalg.vector_norm(near_xyz - flat_links[:, :, None], dim=-1)  # (B, S*K, near)
+                # sigmoid((r - d) / s) as r / s - d / s: the division is paid on d, not R times
+                proximity = (radii / self.cfg.softness)[:, None, None, None] - (dist / self.cfg.softness)[None]
+                proximity = proximity.sigmoid() if geometry_grad else proximity.sigmoid_()
+            counts = torch.einsum("rbpn,bpnc->bprc", proximity, near_weights)
+        elif geometry_grad:
+            dist = torch.cdist(flat_links, ctx.xyz)  # (B, S*K, N)
+            # one radius at a time: the (B, S*K, N) proximity is the largest tensor, kept R times for autograd
+            return torch.cat([torch.sigmoid((r - dist) / self.cfg.softness) @ weights for r in self.cfg.radii],
+                             dim=-1)
+        else:
+            with torch.no_grad():
+                dist = torch.cdist(flat_links, ctx.xyz).div_(self.cfg.softness)[:, None]  # (B, 1, S*K, N)
+                proximity = ((radii / self.cfg.softness)[None, :, None, None] - dist).sigmoid_()  # (B, R, S*K, N)
+            counts = (proximity.reshape(b, -1, proximity.shape[-1]) @ weights).reshape(b, len(radii), p, 2) \
+                .transpose(1, 2)
+        return counts.reshape(b, p, -1)
+
+    @torch.no_grad()
+    def encode_frame(self, xyz: torch.Tensor, rgb: torch.Tensor, valid: torch.Tensor,
+                     table_height: float) -> "FrameEncoding":
+        """What conditioning computes from one frame's points (N, ...) alone: evaluate and planners
+        that ask several prompts of one frame pay for it once (:meth:`condition_encoded`)."""
+        xyz, rgb, valid = xyz[None].to(self._dtype), rgb[None].to(self._dtype), valid[None]
+        height = torch.as_tensor([table_height], dtype=self._dtype)
+        features = self.object_features(self.encode_points(xyz, rgb, valid, height), valid)
+        if self.refines_without_prompt:
+            features = self.refine(features, valid)
+        return FrameEncoding(xyz=xyz, valid=valid, table_height=height, features=features)
+
+    @torch.no_grad()
+    def condition_encoded(self, frame: "FrameEncoding", text_tokens: torch.Tensor | None,
+                          text_mask: torch.Tensor | None, chunk_size: int | None = None) -> "RgbdPredictor":
+        """A predictor for an :meth:`encode_frame`'d frame and one prompt's tokens (T, D)."""
+        tokens = None if text_tokens is None else text_tokens[None]
+        mask = None if text_mask is None else text_mask[None]
+        if self.refines_without_prompt:
+            self._check_tokens(tokens, mask)
+            logits = self.ground_refined(frame.features, tokens, mask)
+        else:
+            logits = self.ground(frame.features, frame.valid, tokens, mask)
+        ctx = self.context(frame.xyz, frame.valid, frame.table_height, logits)
+        keep = frame.valid[0] & (ctx.w_y[0] > 1e-3)  # points that count for nothing cost nothing
+        ctx = SceneContext(ctx.xyz[:, keep], ctx.w_y_l[:, keep], ctx.w_y[:, keep], ctx.table_height)
+        return RgbdPredictor(self, ctx, chunk_size)
+
+    def condition(self, xyz: torch.Tensor, rgb: torch.Tensor, valid: torch.Tensor, table_height: float,
                   text_tokens: torch.Tensor | None, text_mask: torch.Tensor | None,
                   chunk_size: int | None = None) -> "RgbdPredictor":
         """A predictor for one frame's points (N, ...) and one prompt's tokens (T, D)."""
-        with torch.no_grad():
-            xyz, rgb, valid = xyz[None].to(self._dtype), rgb[None].to(self._dtype), valid[None]
-            height = torch.as_tensor([table_height], dtype=self._dtype)
-            features = self.object_features(self.encode_points(xyz, rgb, valid, height), valid)
-            logits = self.ground(features, valid, None if text_tokens is None else text_tokens[None],
-                                 None if text_mask is None else text_mask[None])
-            ctx = self.context(xyz, valid, height, logits)
-            keep = valid[0] & (ctx.w_y[0] > 1e-3)  # points that count for nothing cost nothing
-            ctx = SceneContext(ctx.xyz[:, keep], ctx.w_y_l[:, keep], ctx.w_y[:, keep], ctx.table_height)
-        return RgbdPredictor(self, ctx, chunk_size)
+        return self.condition_encoded(self.encode_frame(xyz, rgb, valid, table_height), text_tokens, text_mask,
+                                      chunk_size)
+
+
+@dataclass
+class FrameEncoding:
+    """One frame's points through the prompt-independent layers (:meth:`RgbdLacoNetwork.encode_frame`)."""
+
+    xyz: torch.Tensor
+    """(1, N, 3)"""
+    valid: torch.Tensor
+    """(1, N)"""
+    table_height: torch.Tensor
+    """(1,)"""
+    features: torch.Tensor
+    """(1, N, d): refined when :attr:`RgbdLacoNetwork.refines_without_prompt`, else object features."""
 
 
 class RgbdPredictor(ConditionedPredictor):

@@ -12,6 +12,7 @@ import argparse
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 
@@ -170,6 +171,40 @@ def test_rgb_and_rgbd_models_and_the_checker_in_one_evaluation(tmp_path):
             metrics["point_checker"]["by_n_conditioned"][n]["accuracy"], abs=1e-4)
     for name in ("LACO", evaluate.RGB_ONLY_ROW):
         assert set(metrics["models"][name]) == set(metrics["point_checker"])
+    _evaluate_predicts_what_one_condition_at_a_time_does(shards, rgbd)
+
+
+def _evaluate_predicts_what_one_condition_at_a_time_does(shards: Path, cross_attention: Path) -> None:
+    """evaluate encodes each frame once for all of its prompts (``FrameEncoding``): its predictions
+    must be those of ``model.condition(frame, prompt)`` called afresh for every pair, for each way
+    the prompt enters (cross attention, phrase similarity, none)."""
+    from lapp_model.backbones import TextEncoderSpec
+    from lapp_model.export import load
+    from lapp_model.point_bank import index_frame
+    from lapp_model.rgbd_laco import RgbdLacoConfig, RgbdLacoModel
+    from lapp_model.rgbd_network import RgbdNetworkConfig
+    from lapp_model.shard_index import load_shard_index
+
+    index = load_shard_index(shards, splits=["test", "test_unseen_class"])
+    torch.manual_seed(2)
+    small = dict(d_point=16, n_heads=2, head_hidden=(16,))
+    models = {"cross attention": load(cross_attention),
+              "phrase similarity": RgbdLacoModel(RgbdLacoConfig(
+                  text_encoder=TextEncoderSpec(kind="sentence_transformers", granularity="phrases"),
+                  network=RgbdNetworkConfig(**small))),
+              "no language": RgbdLacoModel(RgbdLacoConfig(text_encoder=TextEncoderSpec(**TINY_TEXT),
+                                                          network=RgbdNetworkConfig(**small, use_language=False)))}
+    rows = np.arange(len(index))
+    pairs = {(int(index.sample_image[r]), int(index.sample_prompt[r])) for r in rows}
+    assert len({image for image, _ in pairs}) < len(pairs)  # some frame has several prompts
+    for name, model in models.items():
+        batched = evaluate.predict(model, index, rows)
+        alone = np.empty(len(rows), dtype=np.float32)
+        for image, prompt in pairs:
+            mine = rows[(index.sample_image[rows] == image) & (index.sample_prompt[rows] == prompt)]
+            predictor = model.condition(index_frame(index, image), index.prompts[prompt])
+            alone[mine] = predictor.prob(index.joints[index.sample_state[mine]]).numpy()
+        np.testing.assert_allclose(batched, alone, atol=2e-5, err_msg=name)
 
 
 def _twin_test_start(seed: int) -> int:

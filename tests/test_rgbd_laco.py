@@ -201,3 +201,34 @@ def test_near_points_keep_the_counts_of_the_points_that_matter():
         outs.append((logits.y_l.detach(), logits.y.detach(), qq.grad))
     for full, truncated in zip(outs[0], outs[1], strict=True):
         torch.testing.assert_close(truncated, full, atol=1e-5, rtol=1e-4)
+
+
+def test_a_step_that_needs_no_state_gradient_gives_the_same_logits_and_weight_gradients():
+    """Training asks for no gradient w.r.t. the states or the points, so the state head computes its
+    proximities without autograd; the logits and every gradient of the weights (the point weights from
+    grounding, the head's parameters) must be those of the full graph, with near points or all."""
+    import torch
+
+    from lapp_model.rgbd_network import RgbdLacoNetwork, RgbdNetworkConfig, SceneContext
+
+    torch.manual_seed(0)
+    b, n = 2, 150
+    xyz = torch.rand(b, n, 3) * torch.tensor([0.6, 0.8, 0.3]) + torch.tensor([0.2, -0.4, 0.0])
+    q = (torch.rand(b, 6, 7) - 0.5) * 2
+    for near in (None, 40):
+        torch.manual_seed(1)
+        net = RgbdLacoNetwork(RgbdNetworkConfig(near_points=near))
+        results = []
+        for states_need_grad in (True, False):
+            w = torch.rand(b, n, generator=torch.Generator().manual_seed(2)).requires_grad_(True)
+            ctx = SceneContext(xyz=xyz, w_y_l=w * 0.5, w_y=w, table_height=torch.zeros(b))
+            qq = q.clone().requires_grad_(states_need_grad)
+            net.zero_grad(set_to_none=True)
+            logits = net.state_logits(ctx, qq)
+            (logits.y_l.sum() + 2 * logits.y.sum()).backward()
+            results.append((logits.y_l.detach(), logits.y.detach(), w.grad,
+                            *(p.grad for p in net.head.parameters()), net.link_embed.grad))
+            assert (qq.grad is not None) == states_need_grad
+        for full, cheap in zip(*results, strict=True):
+            torch.testing.assert_close(cheap, full, atol=1e-6, rtol=1e-5)
+        assert results[1][2].abs().sum() > 0  # the point weights do learn through the counts
