@@ -23,8 +23,9 @@ sim2real:                    # issue 14: one real rig, its twin scenes and proxy
   proxy_test_scenes: 10
   proxy_frames_per_scene: 8  # the paper: 20-30 images per real scene
   proxy_states_per_scene: 80
-  twin_steps: 400            # the twin model: from the general sim model's export, twin splits only
-  finetune_steps: 300        # then fine-tuned on the recordings, half of every batch twin scenes
+  twin_steps: 200            # the twin model: from the general sim model's export, twin splits only
+                             # (its twin val accuracy: 94.7 % after 400 steps, 94.4 % after 100)
+  finetune_steps: 200        # then fine-tuned on the recordings, half of every batch twin scenes
 
 preview:
   seed: 0

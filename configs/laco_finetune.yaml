@@ -7,13 +7,13 @@
 # safetensors + config.json, no checkpoint needed). The model section must describe the export's
 # network and text encoder field for field (a difference is refused, naming the export's config.json
 # and the field); the export's anchor phrases are kept and the fine-tuning data's added.
-# What differs from laco_rgbd_quick.yaml: a fifth of its learning rate, 300 steps instead of 1200,
+# What differs from laco_rgbd_quick.yaml: a fifth of its learning rate, 200 steps instead of 1200,
 # the point encoder frozen (its geometry is what sim teaches well; grounding and the collision head
 # adapt to the real sensor), and every batch half real, half twin scenes so that it does not forget
 # sim. The dataset holds both: build_shards --episodes datasets/real datasets/sim_twin.
 seed_everything: 0
 trainer:
-  max_steps: 300
+  max_steps: 200
   val_check_interval: 100
   check_val_every_n_epoch: null
   log_every_n_steps: 25

@@ -7,13 +7,13 @@
 #       --model.init_from models/laco_rgbd_quick
 #
 # It starts from the general sim model (configs/laco_rgbd_quick.yaml's export) rather than from
-# scratch: the point encoder's geometry carries over, and 400 steps on 2 cores learn the rig's
+# scratch: the point encoder's geometry carries over, and 200 steps on 2 cores learn the rig's
 # objects, where a from-scratch twin model would cost the general model's 1,200 steps again
 # (make run's budget). Nothing is frozen (new objects, table and camera), at half the general
 # model's learning rate; only twin splits are read. configs/laco_finetune.yaml then starts from
 # this model's export.
 trainer:
-  max_steps: 400
+  max_steps: 200
   default_root_dir: outputs/train/laco_twin
   logger:
     class_path: dvclive.lightning.DVCLiveLogger

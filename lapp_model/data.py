@@ -385,7 +385,8 @@ class LacoDataModule(L.LightningDataModule):
                                      "data.contexts_per_batch (and states_per_context)")
                 net = model.config.network
                 points = PointBank.build(self.index, net.kinematics, net.points, root / "points",
-                                         workers=max(hp.num_workers, 1))
+                                         workers=max(hp.num_workers, min(2, os.cpu_count() or 1)))
+                # (the bank is built once, before any loader runs: its processes take no core from training)
             self.trainer.lightning_module.attach_data(self.index, self.bank, hp.collision_weight, points,
                                                       tuple(hp.train_splits))
         log.info("dataset %s: %d samples in %s", hp.shards, len(self.index), sorted(splits))

@@ -90,6 +90,9 @@ BASELINES = (BASELINE_ROW, BLIND_ROW)
 RGB_ONLY_ROW = "RGB-only LACO (today's quick profile)"
 POINT_CHECKER_ROW = "point-cloud checker (oracle masks)"
 
+PROMPT_BATCH = 64
+"""Prompts per text-encoder call in :meth:`SharedInputs.encode_prompts`."""
+
 FrameSource = Callable[[int], tuple[RgbdFrame, np.ndarray]]
 """Image row -> (the frame, its segmentation mask): what the point-cloud checker reads."""
 
@@ -105,8 +108,9 @@ class SharedInputs:
       of the test images, built in ``workers`` processes and kept in the data cache as training
       keeps its own (``LAPP_CACHE_DIR``), so a rerun reads it back.
 
-    Each prompt is still encoded alone and each frame's points are the front end's own, so the
-    predictions are the ones that conditioning one (image, prompt) at a time gives.
+    Prompts are encoded in batches (``encode_prompts``) and each frame's points are the front
+    end's own, so the predictions are the ones that conditioning one (image, prompt) at a time
+    gives, to float rounding (a test checks it).
     """
 
     def __init__(self, index: ShardIndex, cache: Path | None = None, workers: int = 2) -> None:
@@ -115,12 +119,28 @@ class SharedInputs:
         self._banks: dict[str, object] = {}
 
     def prompt_tokens(self, model, prompt: int) -> tuple[torch.Tensor, torch.Tensor]:
-        encoder = model.text_encoder
-        key = (encoder.fingerprint if not encoder.trainable else id(model), prompt)
+        key = (self._encoder_key(model), prompt)
         if key not in self._tokens:
-            tokens, mask = encoder([self.index.prompts[prompt]])
-            self._tokens[key] = (tokens[0], mask[0])
+            self.encode_prompts(model, [prompt])
         return self._tokens[key]
+
+    def encode_prompts(self, model, prompts, batch: int = PROMPT_BATCH) -> None:
+        """Encode the ``prompts`` (ids) not known yet, ``batch`` at a time: MiniLM costs ~12 ms a
+        call for one prompt on 2 cores, barely more for 64 (padding is masked, so a prompt's
+        tokens are the ones it gets alone, to float rounding)."""
+        encoder, key = model.text_encoder, self._encoder_key(model)
+        todo = sorted(p for p in {int(p) for p in prompts} if (key, p) not in self._tokens)
+        for start in range(0, len(todo), batch):
+            chunk = todo[start:start + batch]
+            tokens, mask = encoder([self.index.prompts[p] for p in chunk])
+            for row, p in enumerate(chunk):
+                self._tokens[(key, p)] = (tokens[row], mask[row])
+
+    @staticmethod
+    def _encoder_key(model):
+        """A frozen encoder's tokens serve every model with that encoder; a trainable one's are its model's."""
+        encoder = model.text_encoder
+        return encoder.fingerprint if not encoder.trainable else id(model)
 
     def points(self, model):
         """The test images' points through an RGB-D ``model``'s front end."""
@@ -183,13 +203,21 @@ def predict(model, index: ShardIndex, rows: np.ndarray, batch_states: int = 4096
     keys = np.stack([index.sample_image[rows], index.sample_prompt[rows]], axis=1)
     order = np.lexsort((keys[:, 1], keys[:, 0]))
     groups = np.split(order, np.flatnonzero(np.any(np.diff(keys[order], axis=0) != 0, axis=1)) + 1)
-    condition = _Conditioner(model, shared if shared is not None else SharedInputs(index))
+    shared = shared if shared is not None else SharedInputs(index)
+    if _reads_prompts(model):
+        shared.encode_prompts(model, np.unique(keys[:, 1]))
+    condition = _Conditioner(model, shared)
     for group in tqdm(groups, desc="evaluate", unit="group", leave=False):
         predictor = condition(*(int(v) for v in keys[group[0]]))
         q = index.joints[index.sample_state[rows[group]]]
         for start in range(0, len(group), batch_states):
             probs[group[start:start + batch_states]] = predictor.prob(q[start:start + batch_states]).cpu().numpy()
     return probs
+
+
+def _reads_prompts(model) -> bool:
+    """Whether conditioning reads the prompt's tokens (an RGB-D no-language model's does not)."""
+    return model.network.cfg.use_language if getattr(model, "kind", "rgb") == "rgbd" else True
 
 
 def _pct(m: dict, key: str = "accuracy") -> str:

@@ -83,7 +83,9 @@ class RgbdNetworkConfig:
     radii: tuple[float, ...] = (0.02, 0.035, 0.05, 0.07, 0.09, 0.12, 0.16)
     softness: float = 0.008
     near_points: int | None = None
-    """Each link point counts only its ``near_points`` nearest scene points (None: all of them).
+    """Each link point counts only its ``near_points`` nearest scene points (None: all of them), in
+    a frame of over twice as many points (training's padded 384; a conditioned frame keeps only the
+    points that count, ~100, where choosing them costs more than it saves).
     A point past ``radii[-1] + 6 * softness`` (21 cm) adds under 0.002 to any count, and a link point
     has a few dozen points that near; so the nearest ones keep the counts, and the proximities,
     the largest tensor of a state (``radii`` x states x link points x points), shrink by
@@ -357,7 +359,8 @@ class RgbdLacoNetwork(nn.Module):
         b, p = flat_links.shape[:2]
         radii = torch.tensor(self.cfg.radii, dtype=flat_links.dtype, device=flat_links.device)
         near = self.cfg.near_points
-        if near is not None and near < ctx.xyz.shape[1]:
+        if near is not None and 2 * near < ctx.xyz.shape[1]:
+            # (with fewer points, choosing costs more than it saves: a conditioned frame keeps ~100)
             # choose each link point's nearest real points without autograd (padding, weight 0, never
             # displaces one), then differentiate only their distances: the (B, S*K, N) tensors carry no graph
             with torch.no_grad():
