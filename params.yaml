@@ -36,13 +36,14 @@ train:
   rgbd_steps: 1200          # configs/laco_rgbd_quick.yaml, the CPU profile's default LACO (RGB-D)
   rgbd_baseline_steps: 500  # its unconditioned (no-language) baseline, Table 1
   blind_steps: 400          # configs/laco_blind.yaml, the blind network (no scene), Table 1
-  quick_steps: 500          # configs/laco_quick.yaml, the RGB-only LACO (Table 4's row)
+  quick_steps: 300          # configs/laco_quick.yaml, the RGB-only LACO (Table 4's row)
   accelerator: cpu          # every training stage's --trainer.accelerator (cpu, gpu, auto)
   devices: 1                # processes or GPUs per training stage; more than 1 with strategy ddp
   strategy: auto            # auto, or ddp (gloo on CPU, NCCL on GPU): the batch size is per process
   # A baseline trained too briefly flatters LACO, so the no-language baseline keeps 500 steps;
   # the RGB-only LACO scores on the val split what the blind network scores, at 500 steps as at
-  # 1000 (within 0.6 points at every n).
+  # 1000 (within 0.6 points at every n), so it trains 300 (78.8 % val accuracy at 500, the blind
+  # network 79.2 % at 400).
 
 plan_eval:
   seed: 0
