@@ -4,7 +4,8 @@ Targets (issue 13): conditioned ``prob_and_grad`` >= 2,000 states/s at batch 256
 conditioning <= 50 ms per (image, prompt). Conditioning is timed two ways: the whole call on a
 new frame (front end: depth median, back-projection, arm removal, voxels; then the point
 encoder, the prompt and grounding), and a further prompt on a frame whose points are known
-(what plan_eval and evaluate pay for a scene's second prompt).
+(what plan_eval and evaluate pay for a scene's second prompt); each the fastest of ``--repeats``
+passes over the frames.
 
     python -m benchmarks.rgbd_throughput --model models/laco_rgbd_quick [--rgb models/laco_quick] \\
         [--shards datasets/shards] [--frames 5] [--batch 256] [--repeats 5]
@@ -28,14 +29,20 @@ from lapp_model.shard_index import decode_image, load_shard_index
 PROMPT = "you may touch the red mug"
 
 
-def _best_rate(fn, states: int, repeats: int) -> float:
+def _best_pass(fn, repeats: int) -> float:
+    """The fastest of ``repeats`` timed calls (s), after one untimed: this machine's other load
+    only ever slows a pass down, so the minimum is the figure that repeats."""
     fn()
     best = float("inf")
     for _ in range(repeats):
         start = time.perf_counter()
         fn()
         best = min(best, time.perf_counter() - start)
-    return states / best
+    return best
+
+
+def _best_rate(fn, states: int, repeats: int) -> float:
+    return states / _best_pass(fn, repeats)
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -54,15 +61,10 @@ def main(argv: list[str] | None = None) -> None:
     q = rng.uniform(-2.0, 2.0, (args.batch, 7))
 
     model.condition(frames[0], PROMPT)  # warm-up
-    start = time.perf_counter()
-    for frame in frames:
-        model.condition(frame, PROMPT)
-    whole = (time.perf_counter() - start) / len(frames)
+    whole = _best_pass(lambda: [model.condition(frame, PROMPT) for frame in frames], args.repeats) / len(frames)
     points = [model.frame_points(f) for f in frames]
-    start = time.perf_counter()
-    for frame, p in zip(frames, points):
-        model.condition(frame, "you may touch the bottle", points=p)
-    cached = (time.perf_counter() - start) / len(frames)
+    cached = _best_pass(lambda: [model.condition(frame, "you may touch the bottle", points=p)
+                                 for frame, p in zip(frames, points)], args.repeats) / len(frames)
     print(f"conditioning, new frame: {1000 * whole:.1f} ms per (image, prompt)")
     print(f"conditioning, frame's points known: {1000 * cached:.1f} ms per prompt")
 
