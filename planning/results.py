@@ -56,6 +56,11 @@ def summarise(rows: list[dict], task: str, planner: str, collision: str) -> dict
     """One combination's numbers. Success is over every problem (a problem that raised failed);
     ``violation_rate`` and ``accepted_through_target_rate`` are over the plans (rows with a path).
 
+    ``accepted_violation_rate``: the share of the accepted plans (``planner_solved``) that violate.
+    TrajOpt hands back its last iterate when it stops at the penalty limit, and that path is judged
+    and counted in ``violation_rate``; a robot runs only what the planner accepts, so this is the
+    rate that reaches it. ``violation_rate`` stays the headline (the stricter of the two).
+
     ``accepted_through_target_rate``: the share of plans that the planner accepted (``planner_solved``)
     although their dense path penetrates the target; going around or reporting failure does not count.
     In ``reach_1lang_wrong`` the target is the forbidden blocking object: the wrong-prompt control.
@@ -70,6 +75,8 @@ def summarise(rows: list[dict], task: str, planner: str, collision: str) -> dict
     plans = [r for r in rows if r["n_waypoints"] > 0]
     violations = sum(r["violation"] for r in plans)
     accepted_through = sum(r["planner_solved"] and r["through_target"] for r in plans)
+    accepted = [r for r in plans if r["planner_solved"]]
+    accepted_violations = sum(r["violation"] for r in accepted)
     times = _finite_times([r["plan_time"] for r in rows])  # a failed row (an exception) has no plan time
     conditioning = _finite_times([r["condition_time"] for r in rows])
     reasons: dict[str, int] = {}
@@ -80,6 +87,8 @@ def summarise(rows: list[dict], task: str, planner: str, collision: str) -> dict
                 success_rate=float(ok / n) if n else float("nan"),
                 plans=len(plans), violations=int(violations),
                 violation_rate=float(violations / len(plans)) if plans else float("nan"),
+                accepted_plans=len(accepted), accepted_violations=int(accepted_violations),
+                accepted_violation_rate=float(accepted_violations / len(accepted)) if accepted else float("nan"),
                 accepted_through_target=int(accepted_through),
                 accepted_through_target_rate=float(accepted_through / len(plans)) if plans else float("nan"),
                 planner_solved_rate=float(np.mean([r["planner_solved"] for r in rows])) if n else float("nan"),
@@ -109,16 +118,18 @@ def _finite_times(values: list) -> np.ndarray:
 
 
 def success_table(summaries: list[dict]) -> str:
-    """Success beside the two controls: plans that violate the prompt, and (the wrong-prompt control's
-    number) plans accepted through the target."""
+    """Success beside the two controls: plans that violate the prompt (of all plans, and of those the
+    planner accepted), and (the wrong-prompt control's number) plans accepted through the target."""
     lines = [("| task | planner | collision | success | rate | by render split | violations | "
-              "accepted through target | median plan time (s) | p90 (s) | paper (LACO, TrajOpt) |"),
-             "|---|---|---|---|---|---|---|---|---|---|---|"]
+              "accepted plans violating | accepted through target | median plan time (s) | p90 (s) | "
+              "paper (LACO, TrajOpt) |"),
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for s in summaries:
         by_split = ", ".join(f"{split} {c['successes']}/{c['problems']}" for split, c in
                              s["success_by_render_split"].items()) or "-"
         lines.append(f"| {s['task']} | {s['planner']} | {s['collision']} | {s['successes']}/{s['problems']} | "
                      f"{s['success_rate']:.0%} | {by_split} | {s['violations']}/{s['plans']} ({s['violation_rate']:.0%}) | "
+                     f"{s['accepted_violations']}/{s['accepted_plans']} ({s['accepted_violation_rate']:.0%}) | "
                      f"{s['accepted_through_target']}/{s['plans']} ({s['accepted_through_target_rate']:.0%}) | "
                      f"{s['median_plan_time']:.3f} | {s['p90_plan_time']:.3f} | {s['paper_laco_trajopt'] or '-'} |")
     return "\n".join(lines) + "\n"

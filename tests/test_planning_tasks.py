@@ -95,8 +95,11 @@ def test_summary_reports_violations_and_plans_accepted_through_the_target():
     assert (s["problems"], s["successes"], s["plans"], s["violations"]) == (4, 1, 3, 2)
     assert s["violation_rate"] == pytest.approx(2 / 3)
     assert s["accepted_through_target"] == 1 and s["accepted_through_target_rate"] == pytest.approx(1 / 3)
+    # of the two plans the planner accepted, one violates; the reported failure is not among them
+    assert (s["accepted_plans"], s["accepted_violations"]) == (2, 1)
+    assert s["accepted_violation_rate"] == pytest.approx(1 / 2)
     table = success_table([s])
-    assert "| 2/3 (67%) | 1/3 (33%) |" in table and table.rstrip().endswith("| - |")
+    assert "| 2/3 (67%) | 1/2 (50%) | 1/3 (33%) |" in table and table.rstrip().endswith("| - |")
 
 
 def test_summary_splits_success_by_the_render_split_of_the_scenes():
