@@ -172,6 +172,24 @@ def test_rgb_and_rgbd_models_and_the_checker_in_one_evaluation(tmp_path):
     for name in ("LACO", evaluate.RGB_ONLY_ROW):
         assert set(metrics["models"][name]) == set(metrics["point_checker"])
     _evaluate_predicts_what_one_condition_at_a_time_does(shards, rgbd)
+    _laco_errors_count_what_the_tables_count(shards, rgbd, metrics["models"]["LACO"]["by_split"]["test_unseen_class"])
+
+
+def _laco_errors_count_what_the_tables_count(shards: Path, model: Path, table: dict) -> None:
+    """``benchmarks/laco_errors.py`` splits a test split's errors by n and by contact: its counts add
+    up to the split's samples, collisions and accuracy in evaluate's metrics (this dataset's test
+    scenes are all held-out classes)."""
+    from benchmarks.laco_errors import error_rows
+
+    rows = error_rows(str(model), str(shards), "test_unseen_class")
+    assert len(rows) > 1
+    counts = {k: sum(r[k] for r in rows) for k in ("tp", "fn", "tn", "fp", "collisions")}
+    assert counts["tp"] + counts["fn"] + counts["tn"] + counts["fp"] == table["n"]
+    assert counts["collisions"] == counts["tp"] + counts["fn"] == round(table["n"] * table["positive_rate"])
+    assert (counts["tp"] + counts["tn"]) / table["n"] == pytest.approx(table["accuracy"], abs=1e-9)
+    for r in rows:
+        if r["fn"]:  # a missed collision touches a forbidden object: its deepest contact is a penetration
+            assert r["fn_median_forbidden_distance"] <= 0.0
 
 
 def _evaluate_predicts_what_one_condition_at_a_time_does(shards: Path, cross_attention: Path) -> None:
