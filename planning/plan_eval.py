@@ -65,8 +65,8 @@ def main(argv: list[str] | None = None) -> int:
                  for t in tasks for p, k in combos]
     metrics = {t: {f"{s['planner']}-{s['collision']}": {key: s[key] for key in
                    ("problems", "successes", "success_rate", "plans", "violations", "violation_rate",
-                    "accepted_violation_rate", "accepted_through_target_rate", "planner_solved_rate", "median_plan_time",
-                    "mean_plan_time", "p90_plan_time", "max_plan_time")}
+                    "accepted_violation_rate", "accepted_through_target_rate", "planner_solved_rate",
+                    "median_plan_time", "mean_plan_time", "p90_plan_time", "max_plan_time")}
                    for s in summaries if s["task"] == t} for t in tasks}
     metrics["wall_time_s"] = wall
     metrics["problems_per_task"] = cfg.problems
