@@ -375,9 +375,9 @@ class RgbdLacoNetwork(nn.Module):
                 proximity = proximity.sigmoid() if geometry_grad else proximity.sigmoid_()
             counts = torch.einsum("rbpn,bpnc->bprc", proximity, near_weights)
         elif geometry_grad:
-            dist = torch.cdist(flat_links, ctx.xyz)  # (B, S*K, N)
+            dist = torch.cdist(flat_links, ctx.xyz) / self.cfg.softness  # (B, S*K, N), r / s - d / s as above
             # one radius at a time: the (B, S*K, N) proximity is the largest tensor, kept R times for autograd
-            return torch.cat([torch.sigmoid((r - dist) / self.cfg.softness) @ weights for r in self.cfg.radii],
+            return torch.cat([torch.sigmoid(r - dist) @ weights for r in (radii / self.cfg.softness).tolist()],
                              dim=-1)
         else:
             with torch.no_grad():
