@@ -58,6 +58,10 @@ model:
     grounding: phrase_similarity
   point_weight: 2.0        # the grounding loss (sim masks, training only) counts twice
   category_weight: 0.5     # and each object point's alignment with its category's name (training only)
+  colour_weight: 0.3       # plus its colour against its name's other colours, at 0.3 of that (lapp_model.module)
+  augmentation:            # training steps only: each frame turned about the base z axis with the first
+    yaw_deg: 45.0          # joint (labels unchanged), and re-lit (lapp_model.point_augmentation)
+    brightness: 0.15
   lr: 1.0e-3
   lr_min: 1.0e-5
   weight_decay: 1.0e-4

@@ -25,6 +25,7 @@ from lapp_model.export import (CONFIG_FILE, ModelLoadError, config_from_export, 
 from lapp_model.laco import LacoConfig, LacoModel
 from lapp_model.metrics import confusion_counts, metrics_from_counts
 from lapp_model.network import LacoLogits, LacoNetworkConfig, bce_loss
+from lapp_model.point_augmentation import PointAugmentation
 from lapp_model.rgbd_laco import RgbdLacoConfig, RgbdLacoModel
 from lapp_model.rgbd_network import RgbdNetworkConfig, point_loss
 
@@ -158,7 +159,8 @@ class LacoTrainingModule(L.LightningModule):
                  weight_decay: float = 0.1, aux_weight: float = 1.0, warmup_steps: int = 0,
                  image_objectness_weight: float = 0.0, rgbd_network: RgbdNetworkConfig | None = None,
                  point_weight: float = 1.0, category_weight: float = 0.0, init_from: str | None = None,
-                 freeze: Sequence[str] = ()):
+                 freeze: Sequence[str] = (), augmentation: PointAugmentation = PointAugmentation(),
+                 colour_weight: float = 0.0):
         """``image_objectness_weight`` > 0 adds a training-only per-patch "object centre here"
         loss on a trainable ViT image tower (:mod:`lapp_model.image_targets` says why).
 
@@ -179,9 +181,24 @@ class LacoTrainingModule(L.LightningModule):
         resumes at the optimum of its own weighted loss and validation reports the export's
         probabilities before the first step. Its anchor phrases stay and the fine-tuning data's are
         added (:func:`anchor_union`). ``freeze``: parts of the network kept at their weights
-        (:func:`freeze_parts`), e.g. ``[point_in, edges]``, the RGB-D point encoder."""
+        (:func:`freeze_parts`), e.g. ``[point_in, edges]``, the RGB-D point encoder.
+
+        ``colour_weight`` > 0 (``phrase_similarity``): the alignment also contrasts each object point's
+        own colour with its name (``"red chair"``) against the name's other colours, at that weight
+        relative to the name term (the training vocabulary's phrases, each name with each colour of
+        its palette, are the candidates). Why: aligned
+        with the bare name only, a red chair's point sits as near "blue chair" as "red chair" (MiniLM
+        puts the two 0.76 apart, the name 0.77-0.81 from each), so a colour that no object has still
+        matches it; contrasted with its category's other colours, it sits nearer its own.
+
+        ``augmentation`` (RGB-D, training steps only): each batch frame's points turned about the
+        base z axis with the states' first joint, and re-lit (:mod:`lapp_model.point_augmentation`
+        says why the labels stay exact)."""
         super().__init__()
         self.save_hyperparameters()
+        # a checkpoint's hyper-parameters give the dataclass back as a dict
+        self.augmentation = augmentation if isinstance(augmentation, PointAugmentation) else \
+            PointAugmentation(**augmentation)
         if rgbd_network is not None:
             self.model = RgbdLacoModel(RgbdLacoConfig(text_encoder=text_encoder, network=rgbd_network))
         else:
@@ -200,6 +217,13 @@ class LacoTrainingModule(L.LightningModule):
             if not self.model.network.by_similarity:
                 self.category_head = torch.nn.Linear(rgbd_network.d_point, MAX_CATEGORIES)
         self.category_names = None
+        self.object_phrases = None
+        if colour_weight < 0:
+            raise ValueError(f"LacoTrainingModule.colour_weight must be >= 0; got {colour_weight}")
+        if colour_weight > 0 and not (category_weight > 0 and rgbd_network is not None
+                                      and self.model.network.by_similarity):
+            raise ValueError("LacoTrainingModule.colour_weight > 0 needs category_weight > 0 and phrase_similarity "
+                             "grounding")
         self.objectness = None
         if image_objectness_weight > 0:
             encoder = self.model.image_encoder
@@ -229,7 +253,9 @@ class LacoTrainingModule(L.LightningModule):
         self.index, self.bank, self.points = index, bank, points
         if self.hparams.category_weight > 0:
             self.image_categories = image_object_categories(index)
-            if self.category_head is None:
+            if self.hparams.colour_weight > 0:
+                self.category_names, self.object_phrases = self._phrase_embeddings(index, train_splits)
+            elif self.category_head is None:
                 self.category_names = self._category_name_embeddings(index, train_splits)
         if self.is_rgbd and self.model.network.by_similarity:
             self.model.set_anchor_phrases(anchor_union(self.inherited_anchor_phrases,
@@ -268,20 +294,25 @@ class LacoTrainingModule(L.LightningModule):
             return bank.text_tokens[idx].to(self.device, torch.float32), bank.text_mask[idx].to(self.device)
         return self.model.text_encoder([self.index.prompts[i] for i in batch["prompt"].tolist()])
 
-    def _rgbd_forward(self, batch: dict):
+    def _rgbd_forward(self, batch: dict, augment: bool = False):
         """RGB-D: ``(G, K)`` logits of a batch of contexts and the grounding loss of its points.
 
-        Each distinct image of the batch is encoded once (its points do not depend on the prompt)."""
+        Each distinct image of the batch is encoded once (its points do not depend on the prompt);
+        ``augment``: with its frames and states transformed by ``augmentation``."""
         net, bank = self.model.network, self.points
         image = batch["image"].cpu()
         unique, inverse = torch.unique(image, return_inverse=True)
         dev = self.device  # the bank stays in host memory; a batch's rows go to the device
         frame_valid = bank.valid[unique].to(dev)
-        frame_features = net.object_features(net.encode_points(bank.xyz[unique].to(dev), bank.rgb[unique].to(dev),
-                                                               frame_valid, bank.table_height[unique].to(dev)),
-                                             frame_valid)
+        frame_xyz, frame_rgb, q = bank.xyz[unique].to(dev), bank.rgb[unique].to(dev), batch["q"].float()
+        if augment and self.augmentation.active:
+            drawn = self.augmentation.draw(len(unique), dev)
+            frame_xyz, frame_rgb = drawn.points(frame_xyz, frame_rgb)
+            q = drawn.states(q, inverse.to(dev))
+        frame_features = net.object_features(net.encode_points(frame_xyz, frame_rgb, frame_valid,
+                                                               bank.table_height[unique].to(dev)), frame_valid)
         features = frame_features[inverse.to(dev)]
-        xyz, valid, height = bank.xyz[image].to(dev), bank.valid[image].to(dev), bank.table_height[image].to(dev)
+        xyz, valid, height = frame_xyz[inverse.to(dev)], bank.valid[image].to(dev), bank.table_height[image].to(dev)
         text_tokens, text_mask = self._text(batch) if net.cfg.use_language else (None, None)
         if net.refines_without_prompt:  # the refined points do not depend on the prompt: once per image
             refined = net.refine(frame_features, frame_valid)
@@ -290,7 +321,7 @@ class LacoTrainingModule(L.LightningModule):
                 frame_features = refined
         else:
             point_logits = net.ground(features, valid, text_tokens, text_mask)
-        logits = net.state_logits(net.context(xyz, valid, height, point_logits), batch["q"].float())
+        logits = net.state_logits(net.context(xyz, valid, height, point_logits), q)
         labelled, is_object, allowed = (t.to(dev) for t in bank.targets(image, batch["allowed"].cpu()))
         grounding = point_loss(point_logits, valid & labelled, is_object, allowed, net.cfg.use_language)
         if self.image_categories is not None:
@@ -307,9 +338,59 @@ class LacoTrainingModule(L.LightningModule):
         table[[vocabulary.index(name) for name in names]] = tokens[:, 0].float().cpu()
         return table
 
+    def _phrase_embeddings(self, index, train_splits) -> tuple[torch.Tensor, torch.Tensor]:
+        """``colour_weight``'s phrases and targets: (P, D) the training vocabulary's phrase embeddings,
+        and (images, MAX_OBJECT_SLOTS, 2) each object's name and colour-with-name as rows of them
+        (-1: none, a held-out category or a colour outside the palette). Keeps each row's category
+        (``phrase_category``) and whether it is a bare name (``phrase_is_name``)."""
+        phrases = training_vocabulary(index, train_splits)
+        row = {phrase: i for i, phrase in enumerate(phrases)}
+        vocabulary = index.manifest.vocabulary
+        category_of = {name: name for name in vocabulary}
+        category_of.update({f"{colour} {name}": name for name in vocabulary for colour in vocabulary[name].palette})
+        names = sorted({category_of[p] for p in phrases})
+        self.phrase_category = torch.tensor([names.index(category_of[p]) for p in phrases])
+        self.phrase_is_name = torch.tensor([p in vocabulary for p in phrases])
+        tokens, _ = self.model.text_encoder(list(phrases))
+        table = torch.full((len(index.image_scene), MAX_OBJECT_SLOTS, 2), -1, dtype=torch.long)
+        for i, scene in enumerate(index.image_scene):
+            for slot, o in enumerate(json.loads(index.scene_json[scene])["objects"][:MAX_OBJECT_SLOTS]):
+                name = row.get(o["category"], -1)
+                table[i, slot, 0] = name
+                table[i, slot, 1] = row.get(f"{o.get('colour')} {o['category']}", -1) if name >= 0 else -1
+        return tokens[:, 0].float().cpu(), table
+
+    def _phrase_alignment_loss(self, features: torch.Tensor, rows: torch.Tensor) -> torch.Tensor:
+        """``colour_weight`` > 0: each object point's name among the names (the plain alignment), plus
+        ``colour_weight`` times its colour among its name's colours ("red chair" against "blue chair",
+        ...). The second term moves a point along its own category's colour directions only; weighted
+        too high, it also pulls the point away from the bare name, which then matches less."""
+        seg = self.points.segment[rows]
+        on_object = (seg >= 1) & (seg < 65535)
+        targets = self.object_phrases[rows[:, None], (seg - 1).clamp(min=0, max=MAX_OBJECT_SLOTS - 1)]  # (F, N, 2)
+        on_object &= targets[..., 0] >= 0
+        if not bool(on_object.any()):
+            return features.sum() * 0.0
+        z = self.model.network.point_text_embedding(features)[on_object.to(features.device)]
+        dev = z.device
+        phrases = self.category_names.to(dev, z.dtype)
+        logits = ALIGNMENT_SCALE * z @ phrases.T  # (M, P)
+        pair = targets[on_object].to(dev)
+        is_name, category = self.phrase_is_name.to(dev), self.phrase_category.to(dev)
+        name_loss = torch.nn.functional.cross_entropy(logits.masked_fill(~is_name, float("-inf")), pair[:, 0])
+        coloured = pair[:, 1] >= 0
+        if not bool(coloured.any()):
+            return name_loss
+        own = (category[None, :] == category[pair[coloured, 0]][:, None]) & ~is_name[None, :]
+        colour_loss = torch.nn.functional.cross_entropy(logits[coloured].masked_fill(~own, float("-inf")),
+                                                        pair[coloured, 1])
+        return name_loss + self.hparams.colour_weight * colour_loss
+
     def _category_loss(self, features: torch.Tensor, rows: torch.Tensor) -> torch.Tensor:
         """Cross-entropy of each object point's category; ``features`` are images ``rows``'s points'
         (with ``phrase_similarity``: refined, see ``_rgbd_forward``)."""
+        if self.object_phrases is not None:
+            return self._phrase_alignment_loss(features, rows)
         seg = self.points.segment[rows]
         categories = self.image_categories[rows[:, None], (seg - 1).clamp(min=0, max=MAX_OBJECT_SLOTS - 1)]
         on_object = (seg >= 1) & (seg < 65535) & (categories >= 0)
@@ -337,7 +418,7 @@ class LacoTrainingModule(L.LightningModule):
     # -- steps -------------------------------------------------------------------------
     def training_step(self, batch: dict, batch_idx: int):
         if self.is_rgbd:
-            logits, grounding = self._rgbd_forward(batch)
+            logits, grounding = self._rgbd_forward(batch, augment=True)
             weight = batch["valid"] * torch.where(batch["y_l"] > 0.5, self.collision_weight, 1.0)
             loss = bce_loss(logits, batch["y_l"], batch["y"], self.hparams.aux_weight, weight=weight)
             self.log("train/grounding_loss", grounding, batch_size=len(batch["image"]), sync_dist=True)

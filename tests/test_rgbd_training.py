@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -24,13 +25,17 @@ def rendered_shards(tmp_path_factory):
     return root / "shards"
 
 
-def _fit(shards: Path, out: Path, category_weight: float = 0.0, text_encoder: dict | None = None, **model) -> Path:
+def _fit(shards: Path, out: Path, category_weight: float = 0.0, text_encoder: dict | None = None,
+         augmentation: dict | None = None, colour_weight: float = 0.0, **model) -> Path:
     from lapp_model.__main__ import main
 
     out.mkdir(parents=True, exist_ok=True)
     config = yaml.safe_load(Path("configs/laco_rgbd_quick.yaml").read_text())
     if text_encoder is not None:
         config["model"]["text_encoder"] = text_encoder
+    if augmentation is not None:
+        config["model"]["augmentation"] = augmentation
+    config["model"]["colour_weight"] = colour_weight
     config["model"]["rgbd_network"] = {**TINY_RGBD, **model}
     config["model"]["category_weight"] = category_weight
     (out / "tiny.yaml").write_text(yaml.safe_dump(config))
@@ -96,6 +101,41 @@ def test_the_point_bank_holds_mask_targets_and_the_no_language_baseline_trains(r
     assert not allowed[0].any(), "nothing allowed, no allowed point"
     assert torch.equal(allowed[1], is_object[1] & (bank.segment[0] == 1))
     assert (_fit(rendered_shards, tmp_path / "nolang", use_language=False)).exists()
+
+
+def test_augmented_training_runs_and_stays_out_of_evaluation_and_the_export(rendered_shards, tmp_path):
+    """Training steps turn and re-light the frames (lapp_model.point_augmentation); validation reads
+    the recorded frames, and the export carries no trace of the augmentation."""
+    from lapp_model.export import export_checkpoint, read_config
+    from lapp_model.module import LacoTrainingModule
+    from lapp_model.point_augmentation import PointAugmentation
+
+    ckpt = _fit(rendered_shards, tmp_path, augmentation={"yaw_deg": 45.0, "brightness": 0.2})
+    module = LacoTrainingModule.load_from_checkpoint(str(ckpt), map_location="cpu", weights_only=False)
+    assert module.augmentation == PointAugmentation(yaw_deg=45.0, brightness=0.2)
+    export_checkpoint(ckpt, tmp_path / "model", rendered_shards)
+    assert "augmentation" not in json.dumps(read_config(tmp_path / "model"))
+
+    # one batch of two contexts through the module: the training path moves with the draw, evaluation's does not
+    from lapp_model.point_bank import PointBank
+    from lapp_model.shard_index import load_shard_index
+
+    index = load_shard_index(rendered_shards)
+    net = module.model.config.network
+    module.attach_data(index, None, points=PointBank.build(index, net.kinematics, net.points, tmp_path / "points",
+                                                           workers=1))
+    rows = np.array([0, len(index) - 1])
+    batch = {"image": torch.from_numpy(index.sample_image[rows]), "prompt": torch.from_numpy(index.sample_prompt[rows]),
+             "allowed": torch.from_numpy(index.sample_allowed[rows]),
+             "q": torch.from_numpy(random_configs(8, seed=5)).float().reshape(2, 4, 7)}
+    module.eval()
+    with torch.no_grad():
+        plain = module._rgbd_forward(batch)[0].y_l
+        again = module._rgbd_forward(batch)[0].y_l
+        torch.manual_seed(0)
+        turned = module._rgbd_forward(batch, augment=True)[0].y_l
+    assert torch.equal(plain, again)
+    assert not torch.allclose(turned, plain)
 
 
 @pytest.mark.parametrize("grounding", ["phrase_similarity", "cross_attention"])
@@ -187,3 +227,45 @@ def test_the_profiles_compose_to_the_networks_they_claim(configs, field, expecte
     assert stop.value.code in (0, None)
     model = yaml.safe_load(capsys.readouterr().out)["model"]
     assert model[field[0]][field[1]] == expected
+
+
+def test_the_colour_alignment_targets_each_objects_name_and_colour(rendered_shards, tmp_path):
+    """``colour_weight`` > 0: every training vocabulary phrase is a candidate (never a held-out name), an
+    object's targets are the rows of its own name and of its colour with its name, and a colour is
+    contrasted with its own name's other colours only."""
+    import json
+
+    from lapp_model.backbones import TextEncoderSpec
+    from lapp_model.module import LacoTrainingModule, training_vocabulary
+    from lapp_model.rgbd_network import RgbdNetworkConfig
+    from lapp_model.shard_index import load_shard_index
+
+    index = load_shard_index(rendered_shards)
+    text = TextEncoderSpec(kind="sentence_transformers", granularity="phrases")
+    module = LacoTrainingModule(text_encoder=text, rgbd_network=RgbdNetworkConfig(**TINY_RGBD), category_weight=0.5,
+                                colour_weight=0.5)
+    module.attach_data(index, None, train_splits=("train",))
+    phrases = training_vocabulary(index, ["train"])
+    tokens, _ = module.model.text_encoder(list(phrases))
+    assert torch.allclose(module.category_names, tokens[:, 0], atol=1e-6)
+    checked = 0
+    for image in range(len(index.image_scene)):
+        for slot, o in enumerate(json.loads(index.scene_json[index.image_scene[image]])["objects"]):
+            name, coloured = module.object_phrases[image, slot].tolist()
+            if o["category"] not in phrases:
+                assert name == coloured == -1
+                continue
+            assert phrases[name] == o["category"]
+            if f"{o['colour']} {o['category']}" in phrases:
+                assert phrases[coloured] == f"{o['colour']} {o['category']}"
+                checked += 1
+    assert checked > 0
+    assert (_fit(rendered_shards, tmp_path, category_weight=0.5, colour_weight=0.5)).exists()
+    names = [p for p in phrases if " " not in p or p in index.manifest.vocabulary]
+    assert module.phrase_is_name.tolist() == [p in index.manifest.vocabulary for p in phrases]
+    assert int(module.phrase_is_name.sum()) == len(names)
+    for row, phrase in enumerate(phrases):  # a coloured phrase shares its category with its bare name
+        name = phrase if phrase in index.manifest.vocabulary else phrase.split(" ", 1)[1]
+        assert module.phrase_category[row] == module.phrase_category[phrases.index(name)]
+    with pytest.raises(ValueError, match="colour_weight"):
+        LacoTrainingModule(text_encoder=text, rgbd_network=RgbdNetworkConfig(**TINY_RGBD), colour_weight=0.5)
