@@ -29,7 +29,8 @@ query them with the robot's geometry; point transformers aggregate neighbourhood
      the name (what CLIP-style zero-shot classifiers and OpenScene's distilled point features
      rely on): a phrase never seen in training still grounds if its meaning is near a seen
      one, and a prompt naming nothing in the scene allows nothing. Training aligns the point
-     vectors with their category names' embeddings (``LacoTrainingModule.category_weight``).
+     vectors with their category names' embeddings (``LacoTrainingModule.category_weight``) and
+     their colour with the name against the name's other colours (``colour_weight``).
    - ``cross_attention``: the points attend to the prompt's word tokens and a learned "no
      word matches" token, then to each other again.
  The simulator's mask supervises both during training
