@@ -52,6 +52,7 @@ model:
     n_heads: 4
     use_language: true
     grounding: phrase_similarity
+    phrase_thresholds: true  # each phrase's own match threshold, learned from its embedding (rgbd_network)
     near_points: 96        # each link point counts its 96 nearest of the 384 points (rgbd_network.RgbdNetworkConfig)
   point_weight: 2.0
   category_weight: 0.5

@@ -56,6 +56,7 @@ model:
     head_hidden: [256, 128]
     use_language: true
     grounding: phrase_similarity
+    phrase_thresholds: true  # each phrase's own match threshold, learned from its embedding (rgbd_network)
   point_weight: 2.0        # the grounding loss (sim masks, training only) counts twice
   category_weight: 0.5     # and each object point's alignment with its category's name (training only)
   colour_weight: 0.3       # plus its colour against its name's other colours, at 0.3 of that (lapp_model.module)

@@ -3,6 +3,7 @@
 model:
   rgbd_network:
     use_language: false
+    phrase_thresholds: false  # no phrases to match
   colour_weight: 0.0       # no sentence space to align colours in (its category loss is a linear head)
 trainer:
   default_root_dir: outputs/train/laco_rgbd_nolang

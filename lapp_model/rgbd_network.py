@@ -100,6 +100,11 @@ class RgbdNetworkConfig:
     """Initial slope of ``allowed`` in the best cosine similarity (``phrase_similarity``)."""
     match_threshold: float = 0.7
     """Initial cosine similarity at which ``allowed`` is 0.5 (learned from there)."""
+    phrase_thresholds: bool = False
+    """``phrase_similarity``: each phrase's own threshold, ``match_threshold`` plus a learned linear
+    function of its (snapped) embedding, zero at the start. Why: a point must match "chair" and
+    "red chair" but not "blue chair", and MiniLM puts the coloured phrases nearer each other (0.76)
+    than one global threshold can separate while the bare name still matches."""
     anchor_phrases: tuple[str, ...] = ()
     """``phrase_similarity``: the training vocabulary (each training category's name, alone and
     with each colour of its palette), set by training and exported. A prompt's phrase is re-expressed
@@ -198,6 +203,11 @@ class RgbdLacoNetwork(nn.Module):
             self.register_buffer("anchors", torch.zeros(0, cfg.text_token_dim), persistent=False)
             self.match_scale = nn.Parameter(torch.tensor(float(cfg.match_scale)))
             self.match_bias = nn.Parameter(torch.tensor(-cfg.match_scale * cfg.match_threshold))
+            self.phrase_offset = None
+            if cfg.phrase_thresholds:
+                self.phrase_offset = nn.Linear(cfg.text_token_dim, 1)
+                nn.init.zeros_(self.phrase_offset.weight)
+                nn.init.zeros_(self.phrase_offset.bias)
         elif cfg.use_language:
             self.text_proj = nn.Linear(cfg.text_token_dim, d)
             self.no_match = nn.Parameter(torch.zeros(1, 1, d))
@@ -324,7 +334,10 @@ class RgbdLacoNetwork(nn.Module):
     def phrase_match(self, z: torch.Tensor, phrases: torch.Tensor, phrase_mask: torch.Tensor) -> torch.Tensor:
         """``allowed`` logits (B, N): an affine map of each point's best cosine similarity to a
         phrase; a prompt without phrases counts as similarity -1 (it allows nothing)."""
-        sim = z @ phrases.to(z.dtype).transpose(1, 2)  # (B, N, P); the phrases are unit vectors
+        phrases = phrases.to(z.dtype)
+        sim = z @ phrases.transpose(1, 2)  # (B, N, P); the phrases are unit vectors
+        if self.phrase_offset is not None:  # each phrase's threshold: sim - offset is compared with the global one
+            sim = sim - self.phrase_offset(phrases).transpose(1, 2)
         best = sim.masked_fill(~phrase_mask.bool()[:, None, :], -1.0).max(dim=-1).values
         return self.match_scale * best + self.match_bias
 

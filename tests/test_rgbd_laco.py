@@ -147,6 +147,32 @@ def test_phrase_similarity_grounds_by_meaning_in_the_text_models_space():
     assert torch.allclose(net.phrase_match(z, padded, hidden), net.phrase_match(z, tokens[1:2], mask[1:2]))
 
 
+def test_phrase_thresholds_start_at_the_global_one_and_follow_the_phrase():
+    """``phrase_thresholds``: each phrase's threshold is a learned linear function of its embedding,
+    zero at the start (the network grounds as without it); raised along one name's embedding, it
+    rises for that name by the full amount and for another name by their similarity's share."""
+    from lapp_model.backbones import build_text_encoder
+    from lapp_model.rgbd_network import RgbdLacoNetwork
+
+    encoder = build_text_encoder(PHRASES)
+    torch.manual_seed(0)
+    plain = RgbdLacoNetwork(RgbdNetworkConfig(d_point=16, n_heads=2, head_hidden=(16,)))
+    torch.manual_seed(0)
+    net = RgbdLacoNetwork(RgbdNetworkConfig(d_point=16, n_heads=2, head_hidden=(16,), phrase_thresholds=True))
+    tokens, mask = encoder(["airplane, laptop"])
+    z = tokens[:, :2]  # two points: each on one phrase's own embedding
+    with torch.no_grad():
+        torch.testing.assert_close(net.phrase_match(z, tokens, mask), plain.phrase_match(z, tokens, mask))
+        airplane, laptop = tokens[0, 0], tokens[0, 1]
+        net.phrase_offset.weight.copy_(0.5 * airplane[None])
+        moved = (net.phrase_match(z, tokens, mask) - plain.phrase_match(z, tokens, mask))[0]
+    scale, cos = float(net.match_scale), float(airplane @ laptop)
+    assert 0.0 < cos < 0.9
+    # the airplane point: max(1 - 0.5, cos - 0.5 cos) = 0.5; the laptop point: max(cos - 0.5, 1 - 0.5 cos)
+    assert float(moved[0]) == pytest.approx(-0.5 * scale, abs=1e-4)
+    assert float(moved[1]) == pytest.approx(-0.5 * cos * scale, abs=1e-4)
+
+
 def test_phrase_similarity_needs_phrase_tokens():
     with pytest.raises(ValueError, match="granularity: phrases"):
         RgbdLacoConfig(text_encoder=TextEncoderSpec(kind="sentence_transformers"), network=RgbdNetworkConfig())
