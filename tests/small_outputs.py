@@ -48,6 +48,7 @@ def make_small_outputs(root: Path) -> Path:
     config["model"]["text_encoder"] = {"kind": "scratch", "width": 32, "layers": 1, "heads": 2, "context_length": 16}
     config["model"]["rgbd_network"] = {**TINY_RGBD, "grounding": "cross_attention"}
     config["model"]["category_weight"] = 0.0
+    config["model"]["colour_weight"] = 0.0  # cross-attention grounding has no sentence space to align colours in
     (run / "tiny.yaml").write_text(yaml.safe_dump(config))
     lapp_model_cli(["fit", "-c", str(run / "tiny.yaml"), "--data.shards", str(datasets / "shards"),
                     "--data.feature_cache_dir", str(root / "cache"), "--data.contexts_per_batch", "4",
