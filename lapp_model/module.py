@@ -57,13 +57,18 @@ def training_categories(index, train_splits) -> list[str]:
                    for o in json.loads(index.scene_json[scene])["objects"]})
 
 
+def vocabulary_phrases(index, train_splits) -> list[tuple[str, str]]:
+    """Each phrase of :func:`training_vocabulary` with the category it names, in its order."""
+    vocabulary = index.manifest.vocabulary
+    return [(phrase, name) for name in training_categories(index, train_splits)
+            for phrase in (name, *(f"{colour} {name}" for colour in vocabulary[name].palette))]
+
+
 def training_vocabulary(index, train_splits) -> tuple[str, ...]:
     """The phrases a training run's prompts are made of: each training category by name, alone and
     with each colour of its palette (``lapp_data.prompts``'s default and augmented prompts), in a
     fixed order. These are the RGB-D network's anchor phrases."""
-    vocabulary = index.manifest.vocabulary
-    return tuple(phrase for name in training_categories(index, train_splits)
-                 for phrase in (name, *(f"{colour} {name}" for colour in vocabulary[name].palette)))
+    return tuple(phrase for phrase, _ in vocabulary_phrases(index, train_splits))
 
 
 class FreezeError(UserInputError, ValueError):
@@ -254,7 +259,7 @@ class LacoTrainingModule(L.LightningModule):
         if self.hparams.category_weight > 0:
             self.image_categories = image_object_categories(index)
             if self.hparams.colour_weight > 0:
-                self.category_names, self.object_phrases = self._phrase_embeddings(index, train_splits)
+                self._attach_phrase_targets(index, train_splits)
             elif self.category_head is None:
                 self.category_names = self._category_name_embeddings(index, train_splits)
         if self.is_rgbd and self.model.network.by_similarity:
@@ -338,27 +343,25 @@ class LacoTrainingModule(L.LightningModule):
         table[[vocabulary.index(name) for name in names]] = tokens[:, 0].float().cpu()
         return table
 
-    def _phrase_embeddings(self, index, train_splits) -> tuple[torch.Tensor, torch.Tensor]:
-        """``colour_weight``'s phrases and targets: (P, D) the training vocabulary's phrase embeddings,
-        and (images, MAX_OBJECT_SLOTS, 2) each object's name and colour-with-name as rows of them
-        (-1: none, a held-out category or a colour outside the palette). Keeps each row's category
-        (``phrase_category``) and whether it is a bare name (``phrase_is_name``)."""
-        phrases = training_vocabulary(index, train_splits)
-        row = {phrase: i for i, phrase in enumerate(phrases)}
-        vocabulary = index.manifest.vocabulary
-        category_of = {name: name for name in vocabulary}
-        category_of.update({f"{colour} {name}": name for name in vocabulary for colour in vocabulary[name].palette})
-        names = sorted({category_of[p] for p in phrases})
-        self.phrase_category = torch.tensor([names.index(category_of[p]) for p in phrases])
-        self.phrase_is_name = torch.tensor([p in vocabulary for p in phrases])
-        tokens, _ = self.model.text_encoder(list(phrases))
+    def _attach_phrase_targets(self, index, train_splits) -> None:
+        """``colour_weight``'s candidates and targets: ``phrase_embeddings`` (P, D), the training
+        vocabulary's; each row's category (``phrase_category``) and whether it is a bare name
+        (``phrase_is_name``); ``object_phrases`` (images, MAX_OBJECT_SLOTS, 2), each object's name and
+        colour-with-name as rows (-1: none, a held-out category or a colour outside the palette)."""
+        pairs = vocabulary_phrases(index, train_splits)
+        row = {phrase: i for i, (phrase, _) in enumerate(pairs)}
+        names = sorted({name for _, name in pairs})
+        self.phrase_category = torch.tensor([names.index(name) for _, name in pairs])
+        self.phrase_is_name = torch.tensor([phrase == name for phrase, name in pairs])
+        tokens, _ = self.model.text_encoder([phrase for phrase, _ in pairs])
+        self.phrase_embeddings = tokens[:, 0].float().cpu()
         table = torch.full((len(index.image_scene), MAX_OBJECT_SLOTS, 2), -1, dtype=torch.long)
         for i, scene in enumerate(index.image_scene):
             for slot, o in enumerate(json.loads(index.scene_json[scene])["objects"][:MAX_OBJECT_SLOTS]):
                 name = row.get(o["category"], -1)
                 table[i, slot, 0] = name
                 table[i, slot, 1] = row.get(f"{o.get('colour')} {o['category']}", -1) if name >= 0 else -1
-        return tokens[:, 0].float().cpu(), table
+        self.object_phrases = table
 
     def _phrase_alignment_loss(self, features: torch.Tensor, rows: torch.Tensor) -> torch.Tensor:
         """``colour_weight`` > 0: each object point's name among the names (the plain alignment), plus
@@ -373,7 +376,7 @@ class LacoTrainingModule(L.LightningModule):
             return features.sum() * 0.0
         z = self.model.network.point_text_embedding(features)[on_object.to(features.device)]
         dev = z.device
-        phrases = self.category_names.to(dev, z.dtype)
+        phrases = self.phrase_embeddings.to(dev, z.dtype)
         logits = ALIGNMENT_SCALE * z @ phrases.T  # (M, P)
         pair = targets[on_object].to(dev)
         is_name, category = self.phrase_is_name.to(dev), self.phrase_category.to(dev)

@@ -247,7 +247,7 @@ def test_the_colour_alignment_targets_each_objects_name_and_colour(rendered_shar
     module.attach_data(index, None, train_splits=("train",))
     phrases = training_vocabulary(index, ["train"])
     tokens, _ = module.model.text_encoder(list(phrases))
-    assert torch.allclose(module.category_names, tokens[:, 0], atol=1e-6)
+    assert torch.allclose(module.phrase_embeddings, tokens[:, 0], atol=1e-6)
     checked = 0
     for image in range(len(index.image_scene)):
         for slot, o in enumerate(json.loads(index.scene_json[index.image_scene[image]])["objects"]):
