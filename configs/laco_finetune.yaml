@@ -45,6 +45,7 @@ model:
     kind: sentence_transformers
     trainable: false
     granularity: phrases
+    phrase_template: "a photo of a {}."  # how a phrase is worded to find the anchors it means (rgbd_network.snap)
   rgbd_network:            # as configs/laco_rgbd_quick.yaml: must equal the export's network
     d_point: 64
     neighbours: 10

@@ -48,6 +48,7 @@ model:
     kind: sentence_transformers
     trainable: false
     granularity: phrases
+    phrase_template: "a photo of a {}."  # how a phrase is worded to find the anchors it means (rgbd_network.snap)
   rgbd_network:
     d_point: 128
     neighbours: 16

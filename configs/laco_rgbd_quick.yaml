@@ -34,6 +34,7 @@ model:
     kind: sentence_transformers
     trainable: false
     granularity: phrases   # one sentence embedding per phrase: what phrase_similarity grounds with
+    phrase_template: "a photo of a {}."  # how a phrase is worded to find the anchors it means (rgbd_network.snap)
   rgbd_network:
     d_point: 64
     neighbours: 10

@@ -170,6 +170,8 @@ class _Conditioner:
         self.model, self.shared, self.index = model, shared, shared.index
         self.rgbd = getattr(model, "kind", "rgb") == "rgbd"
         self.points = shared.points(model) if self.rgbd else None
+        if self.rgbd:
+            model.check_wording()
         self._image: int | None = None
         self._encoded = None
 

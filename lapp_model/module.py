@@ -338,10 +338,18 @@ class LacoTrainingModule(L.LightningModule):
         categories no training scene holds (they are never a candidate)."""
         vocabulary = sorted(index.manifest.vocabulary)
         names = training_categories(index, train_splits)
-        tokens, _ = self.model.text_encoder(names)
-        table = torch.zeros(MAX_CATEGORIES, tokens.shape[-1])
-        table[[vocabulary.index(name) for name in names]] = tokens[:, 0].float().cpu()
+        vectors = self._phrase_vectors(names)
+        table = torch.zeros(MAX_CATEGORIES, vectors.shape[-1])
+        table[[vocabulary.index(name) for name in names]] = vectors
         return table
+
+    def _phrase_vectors(self, phrases) -> torch.Tensor:
+        """(P, D) the alignment's targets for ``phrases``: a phrase-similarity model's point-space
+        embeddings (bare, whatever the encoder's phrase_template), else the text encoder's first token."""
+        if self.is_rgbd and self.model.network.by_similarity:
+            return self.model.point_space_embeddings(phrases).float().cpu()
+        tokens, _ = self.model.text_encoder(list(phrases))
+        return tokens[:, 0].float().cpu()
 
     def _attach_phrase_targets(self, index, train_splits) -> None:
         """``colour_weight``'s candidates and targets: ``phrase_embeddings`` (P, D), the training
@@ -353,8 +361,7 @@ class LacoTrainingModule(L.LightningModule):
         names = sorted({name for _, name in pairs})
         self.phrase_category = torch.tensor([names.index(name) for _, name in pairs])
         self.phrase_is_name = torch.tensor([phrase == name for phrase, name in pairs])
-        tokens, _ = self.model.text_encoder([phrase for phrase, _ in pairs])
-        self.phrase_embeddings = tokens[:, 0].float().cpu()
+        self.phrase_embeddings = self._phrase_vectors([phrase for phrase, _ in pairs])
         table = torch.full((len(index.image_scene), MAX_OBJECT_SLOTS, 2), -1, dtype=torch.long)
         for i, scene in enumerate(index.image_scene):
             for slot, o in enumerate(json.loads(index.scene_json[scene])["objects"][:MAX_OBJECT_SLOTS]):

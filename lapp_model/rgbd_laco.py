@@ -70,10 +70,29 @@ class RgbdLacoModel(nn.Module):
         self.config = replace(self.config, network=replace(self.config.network, anchor_phrases=phrases))
         self.network.cfg = self.config.network
         if self.network.by_similarity:
-            tokens, mask = self.text_encoder(list(phrases)) if phrases else (torch.zeros(0, 1, 1), None)
-            if mask is not None and not bool(mask[:, 0].all()):
-                raise ValueError("RgbdLacoModel.set_anchor_phrases: an anchor phrase is empty")
-            self.network.set_anchors(tokens[:, 0] if phrases else self.network.anchors[:0])
+            if not phrases:
+                self.network.set_anchors(self.network.anchors[:0])
+                return
+            tokens, mask = self.text_encoder(list(phrases))
+            if not bool(mask[:, 0].all()) or not bool((mask.sum(dim=1) == 1).all()):
+                raise ValueError("RgbdLacoModel.set_anchor_phrases: each anchor must be one phrase (non-empty, no "
+                                 "comma)")
+            templated = self.text_encoder.phrase_template != "{}"
+            self.network.set_anchors(self.point_space_embeddings(phrases), tokens[:, 0] if templated else None)
+
+    def point_space_embeddings(self, phrases) -> torch.Tensor:
+        """(P, D) the bare phrases' unit embeddings: the space the points are aligned to and a
+        prompt's phrase is snapped into (the encoder's ``phrase_template`` words only the
+        comparison with the anchors, :meth:`RgbdLacoNetwork.snap`)."""
+        return self.text_encoder.embed_phrases(list(phrases))
+
+    def check_wording(self) -> None:
+        """A template needs the anchors: without them a worded phrase is compared with the points as is."""
+        if self.network.by_similarity and self.text_encoder.phrase_template != "{}" \
+                and self.network.anchors.shape[0] == 0:
+            raise ValueError(f"RgbdLacoModel: the text encoder words phrases as "
+                             f"{self.text_encoder.phrase_template!r}, which only the anchor phrases (set by "
+                             f"training, kept by export) translate into the points' space; this model has none")
 
     def prompt_tokens(self, prompt: str) -> tuple[torch.Tensor, torch.Tensor]:
         """The prompt's text tokens and mask; a frozen encoder's are kept (a planner asks for the
@@ -101,6 +120,7 @@ class RgbdLacoModel(nn.Module):
                   points: ScenePoints | None = None) -> RgbdPredictor:
         """A predictor for one frame and one prompt (``points``: the frame's, when already computed)."""
         self.eval()
+        self.check_wording()
         points = self.frame_points(frame) if points is None else points
         tokens, mask = self.prompt_tokens(prompt) if self.config.network.use_language else (None, None)
         return self.network.condition(torch.from_numpy(points.xyz), torch.from_numpy(points.rgb),

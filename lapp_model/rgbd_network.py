@@ -201,6 +201,9 @@ class RgbdLacoNetwork(nn.Module):
             # the anchor phrases' embeddings: a function of the config and the frozen text encoder,
             # so not part of the weights (RgbdLacoModel.set_anchor_phrases computes them)
             self.register_buffer("anchors", torch.zeros(0, cfg.text_token_dim), persistent=False)
+            # the same phrases in the text encoder's wording of a prompt (its phrase_template): what a
+            # prompt's phrase is compared with; ``anchors`` (the bare phrases) are what it becomes
+            self.register_buffer("anchor_keys", torch.zeros(0, cfg.text_token_dim), persistent=False)
             self.match_scale = nn.Parameter(torch.tensor(float(cfg.match_scale)))
             self.match_bias = nn.Parameter(torch.tensor(-cfg.match_scale * cfg.match_threshold))
             self.phrase_offset = None
@@ -316,16 +319,27 @@ class RgbdLacoNetwork(nn.Module):
         forces. The text model already knows which known phrases a new one is near (MiniLM puts
         31 of 33 training-class synonyms nearest their own name); the mixture carries that over, so
         "aircraft" is grounded as "airplane" is, and a name far from every anchor stays a blend
-        that matches little. Padding rows give padding (the mask drops them)."""
+        that matches little. Padding rows give padding (the mask drops them).
+
+        The weights compare the phrase with :attr:`anchor_keys`, the anchors worded as the prompt's
+        phrases are (the text encoder's ``phrase_template``); the mixture is of the bare anchors, the
+        space the points are aligned to, so a template moves which anchors a phrase means, never where
+        a colour name lies."""
         if not self.by_similarity or self.anchors.shape[0] == 0:
             return phrases
         anchors = self.anchors.to(phrases.dtype)
-        weights = torch.softmax(self.cfg.anchor_temperature * phrases @ anchors.T, dim=-1)
+        keys = self.anchor_keys.to(phrases.dtype) if self.anchor_keys.shape[0] else anchors
+        weights = torch.softmax(self.cfg.anchor_temperature * phrases @ keys.T, dim=-1)
         return F.normalize(weights @ anchors, dim=-1)
 
-    def set_anchors(self, embeddings: torch.Tensor) -> None:
-        """The anchor phrases' unit embeddings (A, text_token_dim), from the text encoder."""
+    def set_anchors(self, embeddings: torch.Tensor, keys: torch.Tensor | None = None) -> None:
+        """The anchor phrases' bare unit embeddings (A, text_token_dim) and, when the text encoder
+        words phrases in a template, the same phrases so worded (``keys``; None: the bare ones)."""
         self.anchors = embeddings.detach().to(self.anchors.device, self.anchors.dtype)
+        keys = embeddings[:0] if keys is None else keys
+        if keys.shape[0] not in (0, embeddings.shape[0]):
+            raise ValueError(f"RgbdLacoNetwork.set_anchors: {keys.shape[0]} keys for {embeddings.shape[0]} anchors")
+        self.anchor_keys = keys.detach().to(self.anchors.device, self.anchors.dtype)
 
     def point_text_embedding(self, refined: torch.Tensor) -> torch.Tensor:
         """(B, N, text_token_dim) unit vectors of :meth:`refine`'d points in the sentence space."""

@@ -81,8 +81,9 @@ def _module(**kwargs):
     from lapp_model.rgbd_network import RgbdNetworkConfig
 
     network = {**TINY_RGBD, **kwargs.pop("network", {})}
-    return LacoTrainingModule(text_encoder=TextEncoderSpec(kind="sentence_transformers", granularity="phrases"),
-                              rgbd_network=RgbdNetworkConfig(**network), **kwargs)
+    text = yaml.safe_load(Path("configs/laco_rgbd_quick.yaml").read_text())["model"]["text_encoder"]  # as _fit's
+    return LacoTrainingModule(text_encoder=TextEncoderSpec(**text), rgbd_network=RgbdNetworkConfig(**network),
+                              **kwargs)
 
 
 def _network_tensors(model) -> dict[str, torch.Tensor]:
@@ -133,8 +134,10 @@ def test_the_anchors_are_the_exports_then_the_new_datas(exported, mixed_shards):
     anchors = module.model.config.network.anchor_phrases
     assert anchors[:len(inherited)] == inherited
     assert anchors[len(inherited):] == tuple(p for p in new if p not in inherited)
-    tokens, _ = module.model.text_encoder(list(anchors))
-    assert torch.allclose(module.model.network.anchors, tokens[:, 0], atol=1e-6)
+    tokens, _ = module.model.text_encoder(list(anchors))  # worded as prompts are: the keys
+    assert torch.allclose(module.model.network.anchor_keys, tokens[:, 0], atol=1e-6)
+    bare = module.model.point_space_embeddings(anchors)
+    assert torch.allclose(module.model.network.anchors, bare, atol=1e-6)
     # without an export the anchors are the training data's vocabulary, as before
     fresh = _module()
     fresh.attach_data(index, None, collision_weight=3.0, train_splits=tuple(FINE_TUNE_SPLITS))

@@ -201,6 +201,58 @@ def test_snap_carries_an_unseen_phrase_to_the_anchor_it_means():
                                                                grounding="cross_attention"))).set_anchor_phrases(("x",))
 
 
+def test_phrase_template_words_each_phrase_and_names_itself_in_the_fingerprint():
+    """``phrase_template``: each phrase of a prompt is embedded as the template filled with it (the
+    bare encoder's embedding of that sentence); the template is part of the encoder's identity (a
+    bare encoder's fingerprint is unchanged), and a template that could not word a phrase is refused."""
+    from dataclasses import replace
+
+    from lapp_model.backbones import BackboneConfigError, build_text_encoder
+
+    bare = build_text_encoder(PHRASES)
+    photo = build_text_encoder(replace(PHRASES, phrase_template="a photo of a {}."))
+    tokens, mask = photo(["travel-sized water container, red chair"])
+    filled, _ = bare(["a photo of a travel-sized water container.", "a photo of a red chair."])
+    assert mask[0].tolist()[:3] == [True, True, False]
+    torch.testing.assert_close(tokens[0, :2], filled[:, 0], atol=1e-5, rtol=0)
+    torch.testing.assert_close(photo.embed_phrases(["red chair"]), bare(["red chair"])[0][:, 0], atol=1e-5, rtol=0)
+    assert photo.fingerprint != bare.fingerprint and "phrase_template" not in bare.identity
+    for template, why in (("a photo", "one '{}'"), ("{} and {}", "one '{}'"), ("{0}", "one '{}'"),
+                          ("a {}, on a table", "comma")):
+        with pytest.raises(BackboneConfigError, match=why):
+            replace(PHRASES, phrase_template=template)
+    with pytest.raises(BackboneConfigError, match="granularity='phrases'"):
+        TextEncoderSpec(kind="sentence_transformers", phrase_template="a photo of a {}.")
+
+
+def test_templated_snap_compares_worded_phrases_and_mixes_the_bare_anchors(rendered):
+    """With a template, a prompt's phrase is compared with the anchors worded alike and becomes a
+    mixture of the bare anchors (the points' space): MiniLM puts the bare words "travel-sized water
+    container" nearest "boat", the worded ones nearest "bottle", and the snapped phrase is the bare
+    "bottle" however the anchors are worded. A worded model without anchors cannot be conditioned."""
+    from dataclasses import replace
+
+    def snapped(template):
+        torch.manual_seed(0)
+        spec = replace(PHRASES, phrase_template=template)
+        m = RgbdLacoModel(RgbdLacoConfig(text_encoder=spec, network=RgbdNetworkConfig(d_point=16, n_heads=2,
+                                                                                       head_hidden=(16,))))
+        if template != "{}":
+            with pytest.raises(ValueError, match="anchor phrases"):
+                m.condition(_frame(*rendered[0]), "bottle")
+        m.set_anchor_phrases(("boat", "bottle"))
+        tokens, _ = m.prompt_tokens("travel-sized water container")
+        return m.network.snap(tokens[None, :1])[0, 0], m
+    bare_snap, bare_model = snapped("{}")
+    worded_snap, worded_model = snapped("a photo of a {}.")
+    boat, bottle = bare_model.point_space_embeddings(["boat", "bottle"])
+    torch.testing.assert_close(worded_model.network.anchors, bare_model.network.anchors)
+    assert float(bare_snap @ boat) > 0.95 > float(bare_snap @ bottle)
+    assert float(worded_snap @ bottle) > 0.95 > float(worded_snap @ boat)
+    with pytest.raises(ValueError, match="2 keys for 3 anchors"):
+        worded_model.network.set_anchors(torch.zeros(3, 384), torch.zeros(2, 384))
+
+
 def test_near_points_keep_the_counts_of_the_points_that_matter():
     """Counting each link point's nearest points gives the all-points logits and gradients when the rest
     are far, and padding (weight 0) never displaces a real point however near it lies."""

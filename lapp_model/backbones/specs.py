@@ -173,6 +173,15 @@ class TextEncoderSpec:
             comma-separated parts), pooled as the sentence model was trained to pool, so that
             phrases of like meaning ("aircraft", "airplane") land near each other; T =
             ``context_length`` phrases (default 8), and ``""`` has none.
+        phrase_template: ``"phrases"`` only: the sentence each phrase of a prompt is embedded in,
+            ``{}`` standing for the phrase; ``"{}"``: the phrase alone. An RGB-D model compares
+            the worded phrase with its anchors worded alike and grounds it as a mixture of the
+            bare anchors (:meth:`lapp_model.rgbd_network.RgbdLacoNetwork.snap`). Why: in
+            ``"a photo of a {}."`` (CLIP's zero-shot prompt) MiniLM puts a description nearer its
+            object's name than the bare words do ("travel-sized water container": "boat" bare,
+            "bottle" worded); the training classes' descriptions put 0.97 of their anchor mixture
+            on their own name against 0.85 bare, the held-out classes' (checked apart) 0.83
+            against 0.77.
     """
 
     kind: Literal["open_clip", "sentence_transformers", "scratch"]
@@ -188,9 +197,21 @@ class TextEncoderSpec:
     heads: int = _SCRATCH_TEXT_DEFAULTS["heads"]
     mlp_ratio: float = 4.0
     granularity: Literal["tokens", "phrases"] = "tokens"
+    phrase_template: str = "{}"
 
     def __post_init__(self) -> None:
         _validate_types(self)
+        if self.phrase_template != "{}":
+            if self.granularity != "phrases":
+                raise BackboneConfigError("TextEncoderSpec.phrase_template needs granularity='phrases' (it words each "
+                                          "phrase of a prompt).")
+            if self.phrase_template.count("{}") != 1 or self.phrase_template.replace("{}", "").count("{") \
+                    or self.phrase_template.replace("{}", "").count("}"):
+                raise BackboneConfigError(f"TextEncoderSpec.phrase_template {self.phrase_template!r} must hold one "
+                                          f"'{{}}' (where the phrase goes) and no other braces.")
+            if "," in self.phrase_template:
+                raise BackboneConfigError(f"TextEncoderSpec.phrase_template {self.phrase_template!r}: a comma "
+                                          f"separates phrases, so the template may not hold one.")
         _check_positive(self, ("context_length", "width", "layers", "heads", "mlp_ratio"))
         if self.granularity == "phrases" and self.kind != "sentence_transformers":
             raise BackboneConfigError(f"TextEncoderSpec.granularity='phrases' needs kind='sentence_transformers' "

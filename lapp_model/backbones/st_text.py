@@ -63,7 +63,7 @@ class SentenceTransformerTextEncoder(TextEncoder):
     """Token outputs of a local sentence-transformers model's transformer module."""
 
     def __init__(self, directory: Path, *, context_length: int | None, trainable: bool,
-                 display_name: str | None = None, granularity: str = "tokens"):
+                 display_name: str | None = None, granularity: str = "tokens", phrase_template: str = "{}"):
         super().__init__()
         os.environ.setdefault("HF_HUB_OFFLINE", "1")
         os.environ.setdefault("TRANSFORMERS_OFFLINE", "1")
@@ -85,6 +85,7 @@ class SentenceTransformerTextEncoder(TextEncoder):
         self.tokenizer = tokenizer
         limit = int(getattr(first, "max_seq_length", None) or getattr(st, "max_seq_length", None) or 512)
         self.granularity = granularity
+        self.phrase_template = phrase_template
         self.phrase_tokens = min(DEFAULT_TEXT_TOKENS, limit)
         """Word tokens per phrase (``"phrases"``)."""
         self.max_tokens = int(context_length or (DEFAULT_PHRASES if granularity == "phrases"
@@ -108,6 +109,8 @@ class SentenceTransformerTextEncoder(TextEncoder):
             self.identity["tokens"] = "one per comma-separated phrase: mean of last_hidden_state over the " \
                                       "attention mask, L2-normalised"
             self.identity["phrase_tokens"] = self.phrase_tokens
+            if phrase_template != "{}":  # absent when bare, so encoders from before it keep their fingerprint
+                self.identity["phrase_template"] = phrase_template
         del st
         self._finish_build(trainable)
 
@@ -124,6 +127,18 @@ class SentenceTransformerTextEncoder(TextEncoder):
         out = self.tower(**inputs, return_dict=True)
         return out.last_hidden_state, mask.to(device)
 
+    def embed_phrases(self, phrases: list[str], template: str = "{}") -> torch.Tensor:
+        """(P, D) unit sentence embeddings of ``phrases``, each worded as ``template`` (the bare
+        phrase by default, whatever ``phrase_template`` is: an RGB-D model keeps its anchors in both
+        wordings, see :meth:`lapp_model.rgbd_laco.RgbdLacoModel.set_anchor_phrases`)."""
+        device = self._device()
+        enc = self.tokenizer([template.format(p) for p in phrases], padding=True, truncation=True,
+                             max_length=self.phrase_tokens, return_tensors="pt")
+        inputs = {k: v.to(device) for k, v in enc.items() if k in ("input_ids", "attention_mask", "token_type_ids")}
+        hidden = self.tower(**inputs, return_dict=True).last_hidden_state
+        weight = inputs["attention_mask"].to(hidden.dtype)[..., None]
+        return F.normalize((hidden * weight).sum(dim=1) / weight.sum(dim=1).clamp(min=1e-9), dim=-1)
+
     def _phrase_embeddings(self, prompts: list[str]) -> tuple[torch.Tensor, torch.Tensor]:
         """(B, P, D) unit sentence embeddings of each prompt's phrases and the (B, P) mask."""
         per_prompt = [prompt_phrases(p) for p in prompts]
@@ -137,11 +152,7 @@ class SentenceTransformerTextEncoder(TextEncoder):
         flat = [phrase for phrases in per_prompt for phrase in phrases]
         if not flat:
             return tokens, mask
-        enc = self.tokenizer(flat, padding=True, truncation=True, max_length=self.phrase_tokens, return_tensors="pt")
-        inputs = {k: v.to(device) for k, v in enc.items() if k in ("input_ids", "attention_mask", "token_type_ids")}
-        hidden = self.tower(**inputs, return_dict=True).last_hidden_state
-        weight = inputs["attention_mask"].to(hidden.dtype)[..., None]
-        pooled = F.normalize((hidden * weight).sum(dim=1) / weight.sum(dim=1).clamp(min=1e-9), dim=-1)
+        pooled = self.embed_phrases(flat, self.phrase_template)
         row = torch.tensor([b for b, phrases in enumerate(per_prompt) for _ in phrases], device=device)
         slot = torch.tensor([k for phrases in per_prompt for k in range(len(phrases))], device=device)
         tokens = tokens.to(pooled.dtype).index_put((row, slot), pooled)
@@ -161,4 +172,5 @@ def build_sentence_transformers_text(spec: TextEncoderSpec) -> SentenceTransform
         raise BackboneWeightsMissing(f"{directory} is not a sentence-transformers model directory (no modules.json "
                                      f"or config.json).")
     return SentenceTransformerTextEncoder(directory, context_length=spec.context_length, trainable=spec.trainable,
-                                          display_name=display, granularity=spec.granularity)
+                                          display_name=display, granularity=spec.granularity,
+                                          phrase_template=spec.phrase_template)
