@@ -50,12 +50,22 @@ CLI_FIELDS = (
     ("laco_substeps", "laco_trajopt.substeps", "--laco-substeps"),
     ("laco_constraint", "laco_constraint", "--laco-constraint"),
     ("depth_noise", "depth_noise", "--depth-noise"),
+    ("support_plane_margin", "support_plane_margin", "--support-plane-margin"),
 )
 CONFIG_LABEL = "RunConfig"
 """The root of the field paths in a settings error (``RunConfig.ground_truth.d_safe: ...``)."""
 INHERITS = {"laco_trajopt": "trajopt"}
 """``RunConfig`` fields whose None means "another field's settings": a mapping given for one (in
 the file or by a flag) changes that field's settings, as merged so far, instead of the defaults."""
+
+
+NO_SUPPORT_PLANE = "none"
+
+
+def _margin_or_none(text: str):
+    """``--support-plane-margin``'s value: metres, or ``none`` (kept as the string until the flags
+    are read, since an absent flag is None too)."""
+    return NO_SUPPORT_PLANE if text.strip().lower() == NO_SUPPORT_PLANE else float(text)
 
 
 def add_common_arguments(parser: argparse.ArgumentParser) -> None:
@@ -83,6 +93,10 @@ def add_common_arguments(parser: argparse.ArgumentParser) -> None:
                         help="TrajOpt with LACO: constrained states per segment (default: --substeps)")
     parser.add_argument("--laco-constraint", choices=LACO_CONSTRAINTS, default=None,
                         help=f"LACO's TrajOpt row: C - 0.5 (paper) or logit(C) (default {defaults.laco_constraint})")
+    parser.add_argument("--support-plane-margin", type=_margin_or_none, default=None, metavar="M|none",
+                        help="LACO with an RGB-D model: keep the arm M metres above the table plane the model "
+                             f"measured (planning.support_plane; default {defaults.support_plane_margin}); "
+                             "none = LACO alone")
     parser.add_argument("--depth-noise", choices=DEPTH_NOISE_PRESETS, default=None,
                         help="an RGB-D model on sampled scenes: depth noise of the rendered frame "
                              f"(default {defaults.depth_noise})")
@@ -159,6 +173,8 @@ def _cli_overrides(args) -> dict:
             value = not value
         elif dest == "threads":
             value = None if value == 0 else value  # 0 = torch's default
+        elif dest == "support_plane_margin" and value == NO_SUPPORT_PLANE:
+            value = None
         elif isinstance(value, Path):
             value = str(value)
         given[dotted] = value

@@ -65,6 +65,10 @@ class RunConfig:
     (30 problems per task) passed reach_nolang 50 %, push_1lang 67 % and the wrong-prompt
     control 30 %; at 0.1 / 0.03 (12 problems) 100 / 100 %, 83 / 92 % and 50 / 92 %;
     reach_1lang 100 % at each. The ground truth's 3 cm ``d_safe`` plays the same part."""
+    support_plane_margin: float | None = 0.01
+    """LACO with an RGB-D model: TrajOpt and the sampling planners also keep the arm this far (m)
+    above the table plane the model's front end measured (``planning.support_plane``, which says
+    why); None = LACO alone. An RGB model measures no plane and always plans with LACO alone."""
     depth_noise: str = "d435"
     """An RGB-D model on sampled scenes: the depth noise of the rendered frame
     (``lapp_sim.depth_noise`` preset, as ``sim_render --depth-noise``). Dataset scenes carry theirs."""
@@ -89,6 +93,8 @@ class RunConfig:
         check_field(self.depth_noise in DEPTH_NOISE_PRESETS, "depth_noise",
                     f"must be one of {', '.join(DEPTH_NOISE_PRESETS)}", self.depth_noise)
         check_field(self.sampling_margin >= 0, "sampling_margin", "must be >= 0 (m)", self.sampling_margin)
+        check_field(self.support_plane_margin is None or self.support_plane_margin >= 0, "support_plane_margin",
+                    "must be >= 0 (m), or null for LACO alone", self.support_plane_margin)
         check_field(self.truth is None or self.scenes is not None, "truth",
                     "needs scenes (the shards holding the recordings' frames)", self.truth)
 

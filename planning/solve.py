@@ -40,6 +40,7 @@ from planning.problems import (
 from planning.results import nan_to_null
 from planning.robot import RobotModel
 from planning.run_config import PLANNERS, RunConfig
+from planning.support_plane import SupportPlaneConfig, WithSupportPlane
 from planning.trajopt import TrajOpt
 
 if TYPE_CHECKING:
@@ -187,6 +188,15 @@ def _condition_laco(problem: Problem, frame: RgbdFrame | None, cfg: RunConfig):
     return laco, time.perf_counter() - t0
 
 
+def with_support_plane(laco, spec, cfg: RunConfig):
+    """``laco`` with the measured table plane as a constraint (``RunConfig.support_plane_margin``),
+    when the model measured one (an RGB-D model); ``laco`` itself otherwise."""
+    if cfg.support_plane_margin is None or getattr(getattr(laco.predictor, "ctx", None), "table_height", None) is None:
+        return laco
+    return WithSupportPlane.for_laco(laco, spec.robot.base_pose.matrix(),
+                                     SupportPlaneConfig(margin=cfg.support_plane_margin))
+
+
 def _plan_one(problem: Problem, planner_name: str, kind: str, cfg: RunConfig, robot: RobotModel,
               gt: GroundTruthCollision, laco, condition_time: float, frame: RgbdFrame | None,
               recording_path: Path) -> dict:
@@ -196,7 +206,7 @@ def _plan_one(problem: Problem, planner_name: str, kind: str, cfg: RunConfig, ro
     if kind == "laco":
         if laco is None:
             raise ValueError("collision function 'laco' needs --model DIR (an exported LACO model)")
-        fn = laco
+        fn = with_support_plane(laco, spec, cfg)
     elif planner_name == "trajopt":
         fn = gt
     else:

@@ -228,3 +228,68 @@ def test_planning_on_proxy_real_recordings_is_judged_by_their_true_scenes(tiny_r
                    tmp_path / "out2")
     with pytest.raises(SpecError, match="truth: needs scenes"):
         RunConfig(truth=str(proxy))
+
+
+# -- the measured table plane --------------------------------------------------------------------
+
+def test_support_plane_adds_one_row_the_arm_keeps_above_the_measured_plane(tiny_rgbd_laco, problem):
+    """``WithSupportPlane``: LACO's probability unchanged, one more row ``margin - clearance`` whose
+    gradient is the clearance's (checked against the clearance at a joint step), ``collides`` also
+    below the margin; the plane is the one the RGB-D front end measured, in the world frame."""
+    from lapp_sim.fast_collision import ArmCollisionModel
+    from planning.support_plane import SupportPlaneConfig, WithSupportPlane
+
+    _, rgbd = tiny_rgbd_laco
+    spec = _shifted_base_scene()
+    frame = scene_frame(spec, depth_noise=DepthNoiseConfig())
+    laco = LacoCollision.from_model(rgbd, frame, "mug")
+    base = spec.robot.base_pose.matrix()
+    plane = WithSupportPlane.for_laco(laco, base, SupportPlaneConfig(margin=0.02))
+    measured = float(laco.predictor.ctx.table_height.reshape(-1)[0])
+    table_top = float(spec.table.pose.position[2])  # the world's table top; base z is 0 here
+    assert abs(plane.plane_z - table_top) < 0.01 and plane.plane_z == pytest.approx(base[2, 3] + measured)
+    assert plane.n_constraints == laco.n_constraints + 1 and plane.name == "laco"
+
+    q = np.linspace(spec.robot.home, np.array([0.0, 1.2, 0.0, 1.6, 0.0, 0.6, 0.0]), 9)  # reaching down
+    np.testing.assert_allclose(plane.prob(q), laco.prob(q))
+    cv, inner = plane.constraints(q), laco.constraints(q)
+    np.testing.assert_allclose(cv.value[:, :1], inner.value, atol=1e-6)
+    clearance = ArmCollisionModel(base_pose=base, table_top_z=plane.plane_z).table_clearance(q)
+    np.testing.assert_allclose(cv.value[:, 1], 0.02 - clearance, atol=1e-12)
+    assert (clearance < 0.02).any() and (clearance > 0.02).any(), "the path crosses the margin"
+    step = np.zeros(7)
+    step[1] = 1e-3
+    moved = ArmCollisionModel(base_pose=base, table_top_z=plane.plane_z).table_clearance(q + step)
+    np.testing.assert_allclose(-cv.grad[:, 1, 1] * 1e-3, moved - clearance, atol=2e-6)
+    np.testing.assert_array_equal(plane.collides(q), laco.collides(q) | (clearance < 0.02))
+    with pytest.raises(ValueError, match="level"):
+        tilted = base.copy()
+        tilted[:3, :3] = [[1, 0, 0], [0, 0, -1], [0, 1, 0]]
+        WithSupportPlane.for_laco(laco, tilted)
+
+
+def test_planning_keeps_the_support_plane_for_rgbd_models_only(tiny_rgbd_laco, tiny_rgb_laco, problem):
+    from planning.run import add_common_arguments, config_from_args
+    from planning.solve import with_support_plane
+    from planning.support_plane import WithSupportPlane
+
+    _, rgbd = tiny_rgbd_laco
+    frame = scene_frame(problem.scene, depth_noise=DepthNoiseConfig())
+    laco = LacoCollision.from_model(rgbd, frame, problem.prompt)
+    wrapped = with_support_plane(laco, problem.scene, RunConfig())
+    assert isinstance(wrapped, WithSupportPlane) and wrapped.config.margin == RunConfig().support_plane_margin
+    assert with_support_plane(laco, problem.scene, RunConfig(support_plane_margin=None)) is laco
+    rgb = LacoCollision.from_model(tiny_rgb_laco, frame, problem.prompt)
+    assert with_support_plane(rgb, problem.scene, RunConfig()) is rgb, "an RGB model measures no plane"
+
+    import argparse
+
+    def parsed(*flags):
+        parser = argparse.ArgumentParser()
+        add_common_arguments(parser)
+        return config_from_args(parser.parse_args(["--out", "x", *flags]))
+    assert parsed().support_plane_margin == RunConfig().support_plane_margin
+    assert parsed("--support-plane-margin", "none").support_plane_margin is None
+    assert parsed("--support-plane-margin", "0.02").support_plane_margin == 0.02
+    with pytest.raises(Exception, match="support_plane_margin"):
+        parsed("--support-plane-margin", "-0.01")
