@@ -74,13 +74,9 @@ def main(argv: list[str] | None = None) -> int:
         raise SystemExit(f"{args.model}: not a phrase-similarity RGB-D model with anchors")
     anchors = list(model.config.network.anchor_phrases)
     names = training_categories(load_shard_index(args.shards, splits=["train"]), ["train"])
-    with torch.no_grad():
-        keys = model.network.anchor_keys if model.network.anchor_keys.shape[0] else model.network.anchors
-
     def snaps(phrase: str) -> tuple[str, list[tuple[str, float]]]:
         with torch.no_grad():
-            e = model.prompt_tokens(phrase)[0][0]
-            w = torch.softmax(model.network.cfg.anchor_temperature * keys @ e, dim=0)
+            w = model.network.anchor_weights(model.prompt_tokens(phrase)[0][0])
         by_name = collections.Counter()
         for a, weight in zip(anchors, w.tolist()):
             by_name[next(n for n in sorted(names, key=len, reverse=True) if a.endswith(n))] += weight

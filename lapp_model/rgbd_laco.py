@@ -16,6 +16,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from lapp_data.language import prompt_phrases
 from lapp_model.backbones import TextEncoderSpec, build_text_encoder
 from lapp_model.rgbd_network import RgbdLacoNetwork, RgbdNetworkConfig, RgbdPredictor
 from lapp_model.scene_points import RgbdFrame, ScenePoints, ScenePointsError, scene_points
@@ -73,12 +74,14 @@ class RgbdLacoModel(nn.Module):
             if not phrases:
                 self.network.set_anchors(self.network.anchors[:0])
                 return
-            tokens, mask = self.text_encoder(list(phrases))
-            if not bool(mask[:, 0].all()) or not bool((mask.sum(dim=1) == 1).all()):
+            parts = [prompt_phrases(p) for p in phrases]
+            if any(len(part) != 1 for part in parts):
                 raise ValueError("RgbdLacoModel.set_anchor_phrases: each anchor must be one phrase (non-empty, no "
                                  "comma)")
-            templated = self.text_encoder.phrase_template != "{}"
-            self.network.set_anchors(self.point_space_embeddings(phrases), tokens[:, 0] if templated else None)
+            words = [part[0] for part in parts]  # normalised as a prompt's phrases are
+            template = self.text_encoder.phrase_template
+            self.network.set_anchors(self.point_space_embeddings(words),
+                                     self.text_encoder.embed_phrases(words, template) if template != "{}" else None)
 
     def point_space_embeddings(self, phrases) -> torch.Tensor:
         """(P, D) the bare phrases' unit embeddings: the space the points are aligned to and a

@@ -327,10 +327,12 @@ class RgbdLacoNetwork(nn.Module):
         a colour name lies."""
         if not self.by_similarity or self.anchors.shape[0] == 0:
             return phrases
-        anchors = self.anchors.to(phrases.dtype)
-        keys = self.anchor_keys.to(phrases.dtype) if self.anchor_keys.shape[0] else anchors
-        weights = torch.softmax(self.cfg.anchor_temperature * phrases @ keys.T, dim=-1)
-        return F.normalize(weights @ anchors, dim=-1)
+        return F.normalize(self.anchor_weights(phrases) @ self.anchors.to(phrases.dtype), dim=-1)
+
+    def anchor_weights(self, phrases: torch.Tensor) -> torch.Tensor:
+        """(..., A) each phrase's softmax weights over the anchors (:meth:`snap`'s mixture)."""
+        keys = (self.anchor_keys if self.anchor_keys.shape[0] else self.anchors).to(phrases.dtype)
+        return torch.softmax(self.cfg.anchor_temperature * phrases @ keys.T, dim=-1)
 
     def set_anchors(self, embeddings: torch.Tensor, keys: torch.Tensor | None = None) -> None:
         """The anchor phrases' bare unit embeddings (A, text_token_dim) and, when the text encoder

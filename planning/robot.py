@@ -17,6 +17,16 @@ from lapp_sim.fast_collision import ArmCollisionModel, arm_segments
 from lapp_sim.xarm7 import JOINT_LOWER, JOINT_UPPER, N_JOINTS, PLAN_LOWER, PLAN_UPPER, TOOL_LENGTH
 
 
+def value_and_central_gradient(fn, q: np.ndarray, step: float) -> tuple[np.ndarray, np.ndarray]:
+    """``fn(q)`` (B) and its joint gradient (B x 7) by central differences, in one batched call of
+    ``fn`` on the 1 + 2 x 7 configurations around each row."""
+    q = np.atleast_2d(np.asarray(q, dtype=np.float64))
+    eye = np.eye(N_JOINTS) * step
+    batch = np.concatenate([q[:, None, :], q[:, None, :] + eye, q[:, None, :] - eye], axis=1)
+    d = fn(batch.reshape(-1, N_JOINTS)).reshape(len(q), 1 + 2 * N_JOINTS)
+    return d[:, 0], (d[:, 1:1 + N_JOINTS] - d[:, 1 + N_JOINTS:]) / (2 * step)
+
+
 @dataclass(frozen=True)
 class RobotConfig:
     self_margin: float = 0.01
@@ -42,13 +52,8 @@ class RobotModel:
 
     def self_constraint(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``self_margin - clearance`` (B) and its gradient (B x 7) by central differences."""
-        q = np.atleast_2d(np.asarray(q, dtype=np.float64))
-        h = self.config.fd_step
-        eye = np.eye(N_JOINTS) * h
-        batch = np.concatenate([q[:, None, :], q[:, None, :] + eye, q[:, None, :] - eye], axis=1)
-        d = self.self_clearance(batch.reshape(-1, N_JOINTS)).reshape(len(q), 1 + 2 * N_JOINTS)
-        grad = (d[:, 1:1 + N_JOINTS] - d[:, 1 + N_JOINTS:]) / (2 * h)
-        return self.config.self_margin - d[:, 0], -grad
+        d, grad = value_and_central_gradient(self.self_clearance, q, self.config.fd_step)
+        return self.config.self_margin - d, -grad
 
     def self_collides(self, q: np.ndarray) -> np.ndarray:
         return self.self_clearance(q) < self.config.self_margin

@@ -40,7 +40,7 @@ from planning.problems import (
 from planning.results import nan_to_null
 from planning.robot import RobotModel
 from planning.run_config import PLANNERS, RunConfig
-from planning.support_plane import SupportPlaneConfig, WithSupportPlane
+from planning.support_plane import SupportPlaneConfig, WithSupportPlane, measured_table_height
 from planning.trajopt import TrajOpt
 
 if TYPE_CHECKING:
@@ -191,7 +191,7 @@ def _condition_laco(problem: Problem, frame: RgbdFrame | None, cfg: RunConfig):
 def with_support_plane(laco, spec, cfg: RunConfig):
     """``laco`` with the measured table plane as a constraint (``RunConfig.support_plane_margin``),
     when the model measured one (an RGB-D model); ``laco`` itself otherwise."""
-    if cfg.support_plane_margin is None or getattr(getattr(laco.predictor, "ctx", None), "table_height", None) is None:
+    if cfg.support_plane_margin is None or measured_table_height(laco) is None:
         return laco
     return WithSupportPlane.for_laco(laco, spec.robot.base_pose.matrix(),
                                      SupportPlaneConfig(margin=cfg.support_plane_margin))

@@ -23,8 +23,8 @@ import numpy as np
 
 from lapp_sim.fast_collision import ArmCollisionModel
 from lapp_sim.kinematics import check_joints
-from lapp_sim.xarm7 import N_JOINTS
 from planning.collision import ConstraintValues
+from planning.robot import value_and_central_gradient
 from planning.types import check_field
 
 
@@ -38,6 +38,14 @@ class SupportPlaneConfig:
     def __post_init__(self) -> None:
         check_field(self.margin >= 0, "margin", "must be >= 0 (m)", self.margin)
         check_field(self.fd_step > 0, "fd_step", "must be > 0 (rad)", self.fd_step)
+
+
+def measured_table_height(laco) -> float | None:
+    """The table plane's height in the robot base frame (m) that a ``LacoCollision``'s RGB-D model
+    measured in its frame; None for a model that reads no depth."""
+    ctx = getattr(laco.predictor, "ctx", None)
+    height = getattr(ctx, "table_height", None)
+    return None if height is None else float(height.reshape(-1)[0])
 
 
 class WithSupportPlane:
@@ -57,14 +65,14 @@ class WithSupportPlane:
     def for_laco(cls, laco, base_pose: np.ndarray, config: SupportPlaneConfig | None = None) -> WithSupportPlane:
         """The plane an RGB-D LACO's front end measured in its frame (its context's table height,
         in the robot base frame), for a ``planning.collision.LacoCollision``."""
-        ctx = getattr(laco.predictor, "ctx", None)
-        if ctx is None or getattr(ctx, "table_height", None) is None:
+        height = measured_table_height(laco)
+        if height is None:
             raise ValueError("WithSupportPlane.for_laco: the model measured no table plane (an RGB model reads "
                              "no depth); plan without the support plane")
         base_pose = np.asarray(base_pose, dtype=np.float64)
         if abs(base_pose[2, 2] - 1.0) > 1e-6:
             raise ValueError("WithSupportPlane.for_laco: the robot base must be level (its z axis up)")
-        return cls(laco, base_pose, float(base_pose[2, 3] + float(ctx.table_height.reshape(-1)[0])), config)
+        return cls(laco, base_pose, float(base_pose[2, 3] + height), config)
 
     @property
     def calls(self) -> int:
@@ -86,12 +94,8 @@ class WithSupportPlane:
     def constraints(self, q) -> ConstraintValues:
         q = check_joints(q)
         inner = self.inner.constraints(q)
-        h = self.config.fd_step
-        eye = np.eye(N_JOINTS) * h
-        batch = np.concatenate([q[:, None, :], q[:, None, :] + eye, q[:, None, :] - eye], axis=1)
-        d = self.arm.table_clearance(batch.reshape(-1, N_JOINTS)).reshape(len(q), 1 + 2 * N_JOINTS)
-        grad = (d[:, 1:1 + N_JOINTS] - d[:, 1 + N_JOINTS:]) / (2 * h)
-        value = np.concatenate([inner.value, (self.config.margin - d[:, 0])[:, None]], axis=1)
+        d, grad = value_and_central_gradient(self.arm.table_clearance, q, self.config.fd_step)
+        value = np.concatenate([inner.value, (self.config.margin - d)[:, None]], axis=1)
         return ConstraintValues(value=value, grad=np.concatenate([inner.grad, -grad[:, None, :]], axis=1))
 
     def close(self) -> None:
