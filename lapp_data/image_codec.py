@@ -103,4 +103,20 @@ def decode_depth_png(data: bytes, where: str = "PNG") -> np.ndarray:
     return pixels.astype(np.uint16, copy=False)
 
 
-__all__ = ["ImageCodecError", "decode_depth_png", "encode_depth_png", "png_header"]
+def decode_colour(data: bytes, where: str = "colour image") -> np.ndarray:
+    """A colour frame (PNG or JPEG, as episodes and shards store it) as ``H x W x 3`` uint8 RGB.
+
+    The one colour decoder of the project: the shards' readers, the planners' scene sources
+    and the benchmarks all decode through it, so a grey or RGBA image becomes RGB the same
+    way everywhere and a broken one is an ``ImageCodecError`` naming ``where``.
+    """
+    from PIL import Image, UnidentifiedImageError
+
+    try:
+        with Image.open(io.BytesIO(data)) as image:
+            return np.array(image.convert("RGB"), dtype=np.uint8)
+    except (UnidentifiedImageError, OSError, SyntaxError, ValueError, zlib.error) as exc:
+        raise ImageCodecError(f"{where}: image does not decode ({exc})") from exc
+
+
+__all__ = ["ImageCodecError", "decode_colour", "decode_depth_png", "encode_depth_png", "png_header"]

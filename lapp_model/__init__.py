@@ -1,15 +1,47 @@
-"""LACO: the language-conditioned collision function (token encoders, network, predictors).
+"""LACO: the language-conditioned collision function, its two models, training and evaluation.
 
-``lapp_model.load(dir)`` rebuilds an exported model without Lightning; heavy modules are
-imported on first use so ``import lapp_model`` stays cheap.
+This module is the package's public face: what users and ``planning`` need, and nothing else
+of ``lapp_model`` is imported from outside it.
+
+- ``load(dir)`` rebuilds an exported model (either kind) without Lightning;
+- ``RgbdFrame`` / ``frame_from_arrays``: one camera frame (colour, depth, intrinsics, the
+  camera's pose, the arm's joints at capture), what a model is conditioned on;
+- ``LacoPredictor``: what ``model.condition(frame, prompt)`` returns, ``prob`` and
+  ``prob_and_grad`` over joint configurations; ``LacoLogits`` its raw outputs;
+- ``LacoModel`` (kind ``"rgb"``) and ``RgbdLacoModel`` (kind ``"rgbd"``), and ``MODEL_KINDS``.
+
+Names resolve on first use, so ``import lapp_model`` stays cheap (no torch until needed).
 """
 
+from __future__ import annotations
 
-def load(path, device="cpu"):
-    """Load an exported LACO model directory (see ``lapp_model.export``)."""
-    from lapp_model.export import load as _load
+import importlib
 
-    return _load(path, device)
+_FACE = {
+    "load": "lapp_model.export",
+    "ModelLoadError": "lapp_model.export",
+    "MODEL_KINDS": "lapp_model.core.predictor",
+    "LacoPredictor": "lapp_model.core.predictor",
+    "LacoLogits": "lapp_model.core.predictor",
+    "RgbdFrame": "lapp_model.core.frame",
+    "frame_from_arrays": "lapp_model.core.frame",
+    "LacoModel": "lapp_model.rgb.model",
+    "RgbdLacoModel": "lapp_model.rgbd.model",
+    "ScenePointsError": "lapp_model.rgbd.scene_points",
+}
 
 
-__all__ = ["load"]
+def __getattr__(name: str):
+    module = _FACE.get(name)
+    if module is None:
+        raise AttributeError(f"module 'lapp_model' has no attribute {name!r}")
+    value = getattr(importlib.import_module(module), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_FACE))
+
+
+__all__ = sorted(_FACE)
