@@ -41,7 +41,7 @@ import numpy as np
 
 from lapp_data.colours import COLOUR_NAMES
 from lapp_data.episode.schema import JOINT_NAMES
-from lapp_data.rosbag_source import BagError, joint_order
+from lapp_data.rosbag import BagError, joint_order
 from lapp_data.specs import SpecError, document_from_dict
 
 LABEL_SUFFIX = ".labels.yaml"

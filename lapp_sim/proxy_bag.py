@@ -1,7 +1,7 @@
 """A proxy-real capture written as the RealSense Viewer records a D435: one ROS 1 ``.bag``.
 
 The proxy-real domain must reach the model through exactly the path a real recording takes, so
-its frames (``lapp_sim.proxy_real``) are written in the layout ``lapp_data.rosbag_source`` reads
+its frames (``lapp_sim.proxy_real``) are written in the layout ``lapp_data.rosbag`` reads
 as a Viewer recording, and ``pipelines.ingest_real`` turns them into episodes like any other:
 
 - ``/device_0/sensor_1/Color_0/image/data``: ``rgb8`` ``sensor_msgs/Image``, with its

@@ -31,7 +31,7 @@ from lapp_data.depth_alignment import (
     depth_image_mm,
 )
 from lapp_data.point_map import DepthError
-from lapp_data.rosbag_source import BagError, DepthFrame, DepthStream, RosbagSource
+from lapp_data.rosbag import BagError, DepthFrame, DepthStream, RosbagSource
 
 DepthSource = Literal["aligned_depth_to_color", "viewer_aligned", "none"]
 """The producer's ``depth`` record: how the episode's depth was made."""

@@ -32,7 +32,7 @@ from lapp_data.depth_alignment import PinholeIntrinsics, camera_spec
 from lapp_data.episode import ContactTable, EpisodeWriter
 from lapp_data.episode.schema import JOINT_NAMES
 from lapp_data.real_labels import RealLabels, joint_csv_path, load_labels, read_joint_csv
-from lapp_data.rosbag_source import RosbagSource
+from lapp_data.rosbag import RosbagSource
 from lapp_data.scene import CameraSpec, ObjectSpec, Pose, RobotSpec, SceneSpec, TableSpec
 from lapp_data.specs import SpecError
 from lapp_sim.catalog import get_category

@@ -44,7 +44,7 @@ from lapp_data.cli import UserInputError, user_errors
 from lapp_data.episode import is_complete_episode, read_producer
 from lapp_data.files import remove_dead_leftovers, sha256_file
 from lapp_data.real_labels import LABEL_SUFFIX, joint_csv_path, parse_labels
-from lapp_data.rosbag_source import is_ros2_bag
+from lapp_data.rosbag import is_ros2_bag
 from lapp_data.specs import SpecError
 from lapp_sim.real_episodes import (
     DEFAULT_DEPTH_TOLERANCE_MS,

@@ -21,7 +21,7 @@ pytest.importorskip("rosbags")
 from lapp_data.episode import read_episode
 from lapp_data.point_map import metres_to_depth_image
 from lapp_data.real_labels import load_labels, parse_labels, read_joint_csv
-from lapp_data.rosbag_source import BagError, RosbagSource, encode_raw_image, joint_order
+from lapp_data.rosbag import BagError, RosbagSource, encode_raw_image, joint_order
 from lapp_data.specs import SpecError
 from lapp_sim.real_episodes import episode_seed
 from pipelines import ingest_real
@@ -269,11 +269,11 @@ def test_make_real_episode_without_the_command_line(tmp_path):
 
 
 def test_joint_names_are_defined_once():
-    from lapp_data import rosbag_source
     from lapp_data.episode import schema
+    from lapp_data.rosbag import codecs
     from lapp_sim import xarm7
 
-    assert xarm7.JOINT_NAMES is schema.JOINT_NAMES and rosbag_source.JOINT_NAMES is schema.JOINT_NAMES
+    assert xarm7.JOINT_NAMES is schema.JOINT_NAMES and codecs.JOINT_NAMES is schema.JOINT_NAMES
 
 
 # --- --color-topic, resume --------------------------------------------------------------------

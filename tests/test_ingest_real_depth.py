@@ -14,7 +14,7 @@ from scipy.spatial.transform import Rotation
 pytest.importorskip("rosbags")
 
 from lapp_data.episode import read_episode
-from lapp_data.rosbag_source import RosbagSource
+from lapp_data.rosbag import RosbagSource
 from pipelines import ingest_real
 from tests.rosbag_fixtures import (
     ROS_COLOR,
