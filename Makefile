@@ -17,7 +17,7 @@ venv: $(BIN)/python
 
 ## Set up and run the main job: the DVC pipeline on its default profile (params.yaml).
 run: venv
-	PATH="$(abspath $(BIN)):$$PATH" $(BIN)/dvc repro
+	PATH="$(abspath $(BIN)):$$PATH" $(BIN)/dvc repro && $(BIN)/python -m pipelines.summary
 
 ## Set up and run the test suite.
 test: venv

@@ -278,7 +278,7 @@ stages:
 
   evaluate:
     cmd: >-
-      python -m lapp_model.evaluate --model models/laco_rgbd_quick --baseline models/laco_rgbd_nolang
+      python -m lapp_model.evaluation.cli --model models/laco_rgbd_quick --baseline models/laco_rgbd_nolang
       --blind models/laco_blind --rgb-only models/laco_quick --point-checker
       --shards datasets/shards --out outputs/eval
       --sim2real-shards datasets/shards_s2r --twin-model models/laco_twin --finetuned-model models/laco_finetune

@@ -4,17 +4,15 @@ Each figure is printed beside a baseline measured in the same process: the reade
 project had before ``lapp_data.dataset`` (kept below, verbatim in what they do):
 
 - the training index joined row by row through Python lists (``to_pydict``) and a sha256 of
-  every image on every load, against ``lapp_model.shard_index.load_shard_index`` (with each
+  every image on every load, against ``lapp_model.inputs.shard_index.load_shard_index`` (with each
   image's depth, mask and camera, read row by row too);
 - planning's scenes found by globbing ``scenes-*.parquet`` (no manifest read) and each scene's
-  image looked up in every images file in turn, against ``planning.problems.scenes_from_shards``
-  and ``ProblemScenes.image``.
+  image looked up in every images file in turn, against ``planning.scenes.scenes_from_shards``
+  and ``ProblemScenes.frame``.
 
 Both pairs must give the same arrays, scenes and images; the script checks that first.
 
     python -m benchmarks.dataset_load [--shards datasets/shards] [--repeats 3]
-
-(``-m``: run as a file, ``benchmarks/planning.py`` would shadow the ``planning`` package.)
 
 Prints the best of ``--repeats`` seconds for each, then ``ratio: X`` = baseline / new for the
 training index over all splits.
@@ -33,8 +31,8 @@ import numpy as np
 import pyarrow.parquet as pq
 
 from lapp_data.scene import SceneSpec
-from lapp_model.shard_index import load_shard_index
-from planning.problems import ProblemScenes, scenes_from_shards
+from lapp_model.inputs.shard_index import load_shard_index
+from planning.scenes import ProblemScenes, scenes_from_shards
 
 INDEX_FIELDS = ("image_scene", "image_bytes", "image_depth", "image_segmentation", "image_intrinsics",
                 "image_camera_to_base", "image_capture_joints", "image_size", "joints", "prompts", "sample_state",

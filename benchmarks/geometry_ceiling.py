@@ -4,7 +4,7 @@
 or from ground-truth object tokens (``oracle``). This asks the question under both: are
 the collision labels of a dataset a learnable function of where the objects are and how
 big they are? A per-object MLP sees the arm's link points (the DH chain of
-``lapp_model.kinematic_features``, tool tip and in-between points) in each object's own
+``lapp_model.core.kinematics``, tool tip and in-between points) in each object's own
 frame (full pose, orientation included), the object's axis-aligned bounds (from the
 catalog, scaled) and its category, and is trained on the per-object contact labels the
 states carry. A sample's ``y_l`` is then "touches an object the prompt does not allow".
@@ -30,8 +30,8 @@ from scipy.spatial.transform import Rotation
 
 from lapp_data.columns import KeyIndex, as_numpy, combined, fixed_size_rows, list_column, offsets, positions_in
 from lapp_data.dataset import LappDataset
-from lapp_model.kinematic_features import KinematicChain, LinkPoints
-from lapp_model.metrics import grouped_metrics
+from lapp_model.core.kinematics import KinematicChain, LinkPoints
+from lapp_model.core.metrics import grouped_metrics
 from lapp_sim.catalog import get_category
 from lapp_sim.xarm7 import DH_A, DH_ALPHA, DH_D, TOOL_LENGTH
 

@@ -27,9 +27,9 @@ import torch
 import torch.nn.functional as F
 
 from lapp_model import load
-from lapp_model.evaluate import SharedInputs
-from lapp_model.module import training_categories
-from lapp_model.shard_index import load_shard_index
+from lapp_model.evaluation.cli import SharedInputs
+from lapp_model.inputs.shard_index import load_shard_index
+from lapp_model.rgbd.vocabulary import training_categories
 
 
 def _object_vectors(model, index, shared: SharedInputs, images: int):

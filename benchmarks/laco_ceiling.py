@@ -28,10 +28,11 @@ import yaml
 
 from lapp_data.scene import SceneSpec
 from lapp_model.backbones import TextEncoderSpec, build_text_encoder
-from lapp_model.data import ContextDataset, collate_contexts
-from lapp_model.metrics import grouped_metrics
-from lapp_model.network import LacoNetwork, LacoNetworkConfig, bce_loss
-from lapp_model.shard_index import load_shard_index
+from lapp_model.core.losses import bce_loss
+from lapp_model.core.metrics import grouped_metrics
+from lapp_model.inputs.shard_index import load_shard_index
+from lapp_model.rgb.network import LacoNetwork, LacoNetworkConfig
+from lapp_model.training.datamodule import ContextDataset, collate_contexts
 
 MAX_OBJECTS = 5
 COLLISION_WEIGHT = 3.0

@@ -19,8 +19,8 @@ import numpy as np
 
 from lapp_data.dataset import LappDataset
 from lapp_model import load
-from lapp_model.evaluate import predict
-from lapp_model.shard_index import load_shard_index
+from lapp_model.evaluation.cli import predict
+from lapp_model.inputs.shard_index import load_shard_index
 
 
 def _contact_summary(rows: np.ndarray, states: np.ndarray, allowed: np.ndarray, collision: list, distance: list

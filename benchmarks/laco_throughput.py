@@ -25,10 +25,10 @@ from pathlib import Path
 import torch
 
 try:
-    from lapp_model.network import LacoNetwork, LacoNetworkConfig
+    from lapp_model.rgb.network import LacoNetwork, LacoNetworkConfig
 except ModuleNotFoundError:  # run as a script from a checkout without an install
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-    from lapp_model.network import LacoNetwork, LacoNetworkConfig
+    from lapp_model.rgb.network import LacoNetwork, LacoNetworkConfig
 
 IMAGE_TOKENS, IMAGE_DIM = 197, 768  # CLIP ViT-B/16
 TEXT_TOKENS, TEXT_DIM, TEXT_VALID = 77, 512, 8  # CLIP text, a short prompt

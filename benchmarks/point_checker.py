@@ -1,9 +1,9 @@
 """What one depth image is worth: the point-cloud checker alone on a dataset's test splits.
 
-``lapp_model.evaluate`` puts the point-cloud checker (``lapp_model.point_checker``: the arm's
+``lapp_model.evaluation.cli`` puts the point-cloud checker (``lapp_model.checker.point_checker``: the arm's
 primitives against each frame's depth points, the simulator's mask deciding which points the
 prompt allows) in its tables beside the models. This scores the checker alone, with its
-depth extrusion as options, through ``lapp_model.evaluate``'s own code, so the numbers are
+depth extrusion as options, through ``lapp_model.evaluation.cli``'s own code, so the numbers are
 the ones its tables show and a setting can be compared without evaluating any model.
 
     python benchmarks/point_checker.py [--shards datasets/shards] [--extrusion 0.05] [--extrusion-steps 5]
@@ -22,7 +22,8 @@ from dataclasses import replace
 import numpy as np
 
 from lapp_data.splits import SIM_TEST_SPLITS
-from lapp_model.evaluate import (
+from lapp_model.checker.point_checker import PointChecker, PointCheckerConfig
+from lapp_model.evaluation.cli import (
     POINT_CHECKER_ROW,
     evaluate_point_checker,
     missing_geometry,
@@ -31,8 +32,7 @@ from lapp_model.evaluate import (
     shard_frames,
     simple_table,
 )
-from lapp_model.point_checker import PointChecker, PointCheckerConfig
-from lapp_model.shard_index import load_shard_index
+from lapp_model.inputs.shard_index import load_shard_index
 
 
 def main(argv=None) -> None:

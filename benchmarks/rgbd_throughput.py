@@ -23,8 +23,9 @@ import numpy as np
 import torch
 
 from lapp_model import load
-from lapp_model.point_bank import index_frame
-from lapp_model.shard_index import decode_image, load_shard_index
+from lapp_model.inputs.point_bank import index_frame
+from lapp_data.image_codec import decode_colour
+from lapp_model.inputs.shard_index import load_shard_index
 
 PROMPT = "you may touch the red mug"
 
@@ -78,7 +79,7 @@ def main(argv: list[str] | None = None) -> None:
     baseline = rate_prob
     if args.rgb:
         rgb = load(args.rgb)
-        rgb_predictor = rgb.condition(decode_image(index.image_bytes[0]), PROMPT)
+        rgb_predictor = rgb.condition(decode_colour(index.image_bytes[0]), PROMPT)
         baseline = _best_rate(lambda: rgb_predictor.prob_and_grad(q), args.batch, args.repeats)
         print(f"RGB prob_and_grad: {baseline:,.0f} states/s at batch {args.batch}")
     print(f"ratio: {rate_grad / baseline:.3f}")

@@ -23,8 +23,8 @@ import torch
 def _build(config: str, overrides: list[str]):
     from lightning.pytorch.cli import LightningCLI
 
-    from lapp_model.data import LacoDataModule
-    from lapp_model.module import LacoTrainingModule
+    from lapp_model.training.datamodule import LacoDataModule
+    from lapp_model.training.module import LacoTrainingModule
 
     cli = LightningCLI(LacoTrainingModule, LacoDataModule, run=False,
                        args=["-c", config, *overrides, "--trainer.logger", "false", "--trainer.callbacks", "[]",

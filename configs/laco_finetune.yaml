@@ -40,7 +40,7 @@ trainer:
         save_last: true
 model:
   init_from: null          # the export to start from: --model.init_from models/NAME (required in practice)
-  freeze: [point_in, edges]  # the point encoder (lapp_model.rgbd_network: input MLP and EdgeConv layers)
+  freeze: [point_in, edges]  # the point encoder (lapp_model.rgbd.network: input MLP and EdgeConv layers)
   text_encoder:
     kind: sentence_transformers
     trainable: false

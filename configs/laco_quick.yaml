@@ -47,9 +47,9 @@ model:
     state_hidden: [256, 256]
     head_hidden: [256, 128]
     attention: context_cached
-    readout: state         # heads read the state token (lapp_model.network explains why)
+    readout: state         # heads read the state token (lapp_model.rgb.network explains why)
     # Link positions from the xArm7's DH table beside [q, sin q, cos q] (not in the paper;
-    # lapp_model.kinematic_features explains why; tests check the numbers against lapp_sim).
+    # lapp_model.core.kinematics explains why; tests check the numbers against lapp_sim).
     state_features: kinematic
     kinematics:
       d: [0.267, 0.0, 0.293, 0.0, 0.3425, 0.0, 0.097]

@@ -10,7 +10,7 @@
 # The data: numbers are per rank: each of the N processes draws its own batch of contexts_per_batch
 # contexts x states_per_context states (the effective batch is N times that), starts num_workers
 # loader processes and holds its own copy of the shard index and point bank in host memory. An epoch
-# is split between the ranks (lapp_model.data.RankShard), validation too (its metrics are of the
+# is split between the ranks (lapp_model.training.datamodule.RankShard), validation too (its metrics are of the
 # whole set). max_steps, val_check_interval and warmup_steps count optimiser steps, each of which
 # now sees N batches: the same max_steps trains on N times the data (divide the three by N to keep
 # this profile's data budget). lr is not scaled: it was chosen for one GPU's batch; a larger batch
@@ -60,9 +60,9 @@ model:
     phrase_thresholds: true  # each phrase's own match threshold, learned from its embedding (rgbd_network)
   point_weight: 2.0        # the grounding loss (sim masks, training only) counts twice
   category_weight: 0.5     # and each object point's alignment with its category's name (training only)
-  colour_weight: 0.3       # plus its colour against its name's other colours, at 0.3 of that (lapp_model.module)
+  colour_weight: 0.3       # plus its colour against its name's other colours, at 0.3 of that (lapp_model.training.module)
   augmentation:            # training steps only: each frame turned about the base z axis with the first
-    yaw_deg: 45.0          # joint (labels unchanged), and re-lit (lapp_model.point_augmentation)
+    yaw_deg: 45.0          # joint (labels unchanged), and re-lit (lapp_model.rgbd.augmentation)
     brightness: 0.15
   lr: 1.0e-3
   lr_min: 1.0e-5

@@ -1,7 +1,7 @@
-# The CPU profile's default LACO: RGB-D (lapp_model.rgbd_network). Trains on the default
+# The CPU profile's default LACO: RGB-D (lapp_model.rgbd.network). Trains on the default
 # dataset (`dvc repro`) inside `make run` on 2 cores. The frozen MiniLM text encoder (pip) reads
 # the prompt; the scene enters as the depth image's points in the robot base frame with their
-# colour (lapp_model.scene_points), so no image tower is trained or needed.
+# colour (lapp_model.rgbd.scene_points), so no image tower is trained or needed.
 seed_everything: 0
 trainer:
   max_steps: 1200
@@ -46,9 +46,9 @@ model:
     near_points: 96        # each link point counts its 96 nearest of the 384 points (rgbd_network.RgbdNetworkConfig)
   point_weight: 2.0        # the grounding loss (sim masks, training only) counts twice
   category_weight: 0.5     # and each object point's alignment with its category's name (training only)
-  colour_weight: 0.3       # plus its colour against its name's other colours, at 0.3 of that (lapp_model.module)
+  colour_weight: 0.3       # plus its colour against its name's other colours, at 0.3 of that (lapp_model.training.module)
   augmentation:            # training steps only: each frame turned about the base z axis with the first
-    yaw_deg: 45.0          # joint (labels unchanged), and re-lit (lapp_model.point_augmentation)
+    yaw_deg: 45.0          # joint (labels unchanged), and re-lit (lapp_model.rgbd.augmentation)
     brightness: 0.15
   lr: 2.0e-3
   lr_min: 1.0e-5

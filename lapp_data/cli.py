@@ -10,6 +10,7 @@ bug and keeps its traceback.
 from __future__ import annotations
 
 import functools
+import logging
 import sys
 import traceback
 from collections.abc import Callable, Sequence
@@ -21,6 +22,18 @@ class UserInputError(Exception):
     The project's error types for input (``SpecError``, ``DatasetError``, ``ModelLoadError``,
     ...) derive from it, so the CLI wrapper needs no list of them.
     """
+
+
+def setup_logging(verbose: bool = False, *, level: int = logging.INFO, verbose_level: int = logging.DEBUG,
+                  timestamps: bool = True) -> None:
+    """Send log records to stderr as ``<time> LEVEL logger: message`` (``timestamps=False``: without
+    the time): ``level`` and above, or ``verbose_level`` and above with ``verbose`` (``-v``).
+
+    Every stage's ``main`` calls it once, first; like ``logging.basicConfig``, which it calls, it
+    does nothing when the root logger already has a handler.
+    """
+    fmt = ("%(asctime)s " if timestamps else "") + "%(levelname)s %(name)s: %(message)s"
+    logging.basicConfig(level=verbose_level if verbose else level, format=fmt)
 
 
 def one_line(exc: BaseException) -> str:

@@ -42,7 +42,7 @@ import numpy as np
 from lapp_data.colours import COLOUR_NAMES
 from lapp_data.episode.schema import JOINT_NAMES
 from lapp_data.rosbag import BagError, joint_order
-from lapp_data.specs import SpecError, document_from_dict
+from lapp_data.specs import SpecError, document_from_dict, read_yaml
 
 LABEL_SUFFIX = ".labels.yaml"
 _QUAT_TOLERANCE = 1e-3
@@ -182,18 +182,8 @@ def parse_labels(data: Any, name: str) -> RealLabels:
 
 def load_labels(path: Path) -> RealLabels:
     """Read and validate one label file; raises SpecError naming the file and the field."""
-    import yaml
-
     path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as exc:
-        raise SpecError(f"{path.name}: cannot read label file ({exc})") from exc
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        raise SpecError(f"{path.name}: not valid YAML ({exc})") from exc
-    return parse_labels(data, path.name)
+    return parse_labels(read_yaml(path, "label file", name=path.name), path.name)
 
 
 def joint_csv_path(label_file: Path, labels: RealLabels) -> Path | None:

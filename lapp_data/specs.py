@@ -13,9 +13,12 @@ import dataclasses
 import functools
 import math
 import types
+from pathlib import Path
 from typing import Any, Literal, Union, get_args, get_origin, get_type_hints
 
-from lapp_data.cli import UserInputError
+import yaml
+
+from lapp_data.cli import UserInputError, one_line
 
 
 class SpecError(UserInputError, ValueError):
@@ -51,6 +54,24 @@ def document_from_dict(cls: type, data: Any, name: str, error: type[SpecError] =
     except SpecError as exc:
         message = str(exc).replace(f"{_DOCUMENT_ROOT}.", "").replace(_DOCUMENT_ROOT, "(top level)")
         raise error(f"{name}: {message}") from None
+
+
+def read_yaml(path: Path, what: str, *, name: str | None = None, error: type[SpecError] = SpecError) -> Any:
+    """The parsed content of a YAML file (``None`` for an empty one).
+
+    A file that cannot be read (missing, unreadable, not UTF-8) raises ``error`` with
+    ``<name>: cannot read <what> (<why>)``, invalid YAML ``<name>: not valid YAML (<why>)`` on one
+    line; ``name`` is how the message names the file (default: ``path`` as given).
+    """
+    name = str(path) if name is None else name
+    try:
+        text = Path(path).read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise error(f"{name}: cannot read {what} ({exc})") from exc
+    try:
+        return yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        raise error(f"{name}: not valid YAML ({one_line(exc)})") from exc
 
 
 def _convert(tp: Any, value: Any, path: str) -> Any:

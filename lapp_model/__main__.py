@@ -20,7 +20,7 @@ from lapp_data.cli import user_errors
 @user_errors
 def export_main(argv: list[str] | None = None) -> int:
     """``export``: a bad checkpoint or path is one line on stderr and exit 1 (``-v``: the traceback)."""
-    from lapp_model.export import CheckpointError, export_checkpoint
+    from lapp_model.training.checkpoint import CheckpointError, export_checkpoint
 
     parser = argparse.ArgumentParser(
         prog="python -m lapp_model export", description="Export a trained checkpoint.",
@@ -42,8 +42,8 @@ def cli_main(argv: list[str] | None = None):
     from lightning.pytorch.callbacks import ModelCheckpoint
     from lightning.pytorch.cli import LightningCLI, SaveConfigCallback
 
-    from lapp_model.data import LacoDataModule
-    from lapp_model.module import LacoTrainingModule
+    from lapp_model.training.datamodule import LacoDataModule
+    from lapp_model.training.module import LacoTrainingModule
 
     class SaveConfigBesideOutputs(SaveConfigCallback):
         """The full resolved config goes beside the run and beside its checkpoints.
@@ -61,7 +61,7 @@ def cli_main(argv: list[str] | None = None):
                 self.parser.save(self.config, str(directory / self.config_filename), skip_none=False,
                                  overwrite=True, multifile=self.multifile)
 
-    # LacoDataModule shards its loaders by rank itself (lapp_model.data.RankShard): Lightning's
+    # LacoDataModule shards its loaders by rank itself (lapp_model.training.samplers.RankShard): Lightning's
     # DistributedSampler injection cannot handle its batch sampler and would shard the others twice
     return LightningCLI(LacoTrainingModule, LacoDataModule, args=argv,
                         trainer_defaults={"use_distributed_sampler": False},

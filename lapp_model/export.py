@@ -2,9 +2,10 @@
 
 An exported model is a directory:
 
-- ``config.json``: format version, the encoder specs and their fingerprints, the network
-  config, the sha256 of the dataset manifest it was trained on, the weights' sha256, and
-  evaluation metrics (added by ``lapp_model.evaluate``);
+- ``config.json``: format version, the model ``kind``, the encoder specs and their
+  fingerprints, the network config under the key a training YAML gives it (``network`` for an
+  RGB model, ``rgbd_network`` for an RGB-D one), the sha256 of the dataset manifest it was trained on, the weights' sha256, and
+  evaluation metrics (added by ``lapp_model.evaluation.cli``);
 - ``model.safetensors``: the network and any trainable encoder's weights. Frozen
   pretrained encoders are referenced by spec and checked by fingerprint on load, not
   copied (CLIP ViT-B/16 alone is 600 MB).
@@ -14,17 +15,15 @@ model from someone else can be loaded safely. ``load`` takes no weight on trust 
 every tensor the config's model has must be in the file, with its shape and dtype, finite,
 and nothing else may be there; a part left out would otherwise keep its random init.
 
-Exporting reads a Lightning checkpoint, which is a pickle: it is opened with
-``torch.load(weights_only=True)``, allowing only tensors, plain containers and this
-project's config dataclasses, so a crafted ``.ckpt`` is refused before it can run code.
+Writing an export from a Lightning checkpoint is training's job
+(:mod:`lapp_model.training.checkpoint`); this module knows only the format.
 """
 
 from __future__ import annotations
 
 import hashlib
 import json
-import pickle
-import re
+import typing
 from dataclasses import asdict
 from pathlib import Path
 
@@ -32,40 +31,30 @@ import torch
 
 from lapp_data.cli import UserInputError
 from lapp_data.files import sha256_file, write_bytes_atomic, write_json_atomic
+from lapp_data.specs import SpecError, from_dict
 from lapp_model.backbones import ImageEncoderSpec, TextEncoderSpec, spec_from_dict, spec_to_dict
-from lapp_model.kinematic_features import KinematicChain
-from lapp_model.laco import LacoConfig, LacoModel
-from lapp_model.link_pixels import LinkPixelConfig
-from lapp_model.network import LacoNetworkConfig
-from lapp_model.rgbd_laco import RgbdLacoConfig, RgbdLacoModel
-from lapp_model.rgbd_network import RgbdNetworkConfig
-from lapp_model.scene_points import ScenePointsConfig
+from lapp_model.core.predictor import MODEL_KINDS
+from lapp_model.rgb.model import LacoConfig, LacoModel
+from lapp_model.rgbd.model import RgbdLacoConfig, RgbdLacoModel
 
 EXPORT_FORMAT = "lapp-laco"
-EXPORT_VERSION = 1
+EXPORT_VERSION = 2
+"""2: ``kind`` and the network under its training key. 1 (exports written before lapp_model was
+split by model): ``network_kind`` (absent: ``"rgb"``) and ``network`` for both; still read."""
+READABLE_VERSIONS = (1, 2)
 WEIGHTS_FILE = "model.safetensors"
 CONFIG_FILE = "config.json"
-ENCODER_PARTS = ("image_encoder", "text_encoder")
-REQUIRED_CONFIG_FIELDS = {"format": str, "version": int, "text_encoder": dict, "network": dict,
-                          "weights_sha256": str}
-"""config.json fields ``load`` cannot do without, and the JSON type each must have (an RGB
-model's ``image_encoder`` too; ``network_kind`` says which, ``"rgb"`` when absent)."""
-NETWORK_KINDS = ("rgb", "rgbd")
+MODEL_CLASSES = {"rgb": (LacoModel, LacoConfig), "rgbd": (RgbdLacoModel, RgbdLacoConfig)}
+"""Model kind -> (the model, its config); one entry per ``MODEL_KINDS``."""
+REQUIRED_CONFIG_FIELDS = {"format": str, "version": int, "kind": str, "weights_sha256": str}
+"""config.json fields ``load`` cannot do without, and the JSON type each must have; the kind's
+encoders and network (``MODEL_CLASSES``) are objects too."""
 NAMES_SHOWN = 3
 """How many tensor names an error lists before it gives only the count of the rest."""
-CHECKPOINT_TYPES = (ImageEncoderSpec, TextEncoderSpec, LacoNetworkConfig, KinematicChain, LinkPixelConfig,
-                    RgbdNetworkConfig, ScenePointsConfig)
-"""The only classes a checkpoint may ask to build: LacoTrainingModule's hyper-parameters when it was
-made in Python (LightningCLI saves plain dicts). Everything else in our checkpoints is
-tensors, numbers, strings and containers, which ``weights_only`` allows anyway."""
 
 
 class ModelLoadError(UserInputError, ValueError):
     """An exported model directory is incomplete, corrupt or does not match this code."""
-
-
-class CheckpointError(UserInputError, ValueError):
-    """A checkpoint given to ``export`` is unreadable, not ours, or asks to run code."""
 
 
 def _few(names: list[str]) -> str:
@@ -78,11 +67,6 @@ def _few(names: list[str]) -> str:
 AnyLacoModel = LacoModel | RgbdLacoModel
 
 
-def _encoder_parts(model: AnyLacoModel) -> tuple[str, ...]:
-    """The encoders a model has: an RGB-D model reads colour through its points, with no image tower."""
-    return ("text_encoder",) if isinstance(model, RgbdLacoModel) else ENCODER_PARTS
-
-
 # -- which tensors an export holds ---------------------------------------------------------
 def _exported_parts(model: AnyLacoModel) -> dict[str, torch.nn.Module]:
     """Key prefix -> module for every part whose weights the file carries.
@@ -92,7 +76,7 @@ def _exported_parts(model: AnyLacoModel) -> dict[str, torch.nn.Module]:
     encoder is rebuilt from its spec and checked by fingerprint instead.
     """
     parts: dict[str, torch.nn.Module] = {"network": model.network}
-    for name in _encoder_parts(model):
+    for name in model.encoder_names:
         encoder = getattr(model, name)
         if encoder.trainable or getattr(model.config, name).kind == "scratch":
             parts[name] = encoder
@@ -133,13 +117,10 @@ def export_model(model: LacoModel, out: Path, dataset_manifest_sha256: str | Non
     weights = save(state)
     write_bytes_atomic(out / WEIGHTS_FILE, weights)
     cfg = model.config
-    config = {"format": EXPORT_FORMAT, "version": EXPORT_VERSION,
-              "network_kind": "rgbd" if isinstance(model, RgbdLacoModel) else "rgb"}
-    if not isinstance(model, RgbdLacoModel):
-        config |= {"image_encoder": spec_to_dict(cfg.image_encoder),
-                   "image_encoder_fingerprint": model.image_encoder.fingerprint}
-    config |= {"text_encoder": spec_to_dict(cfg.text_encoder), "text_encoder_fingerprint": model.text_encoder.fingerprint,
-               "network": asdict(cfg.network), "weights_sha256": hashlib.sha256(weights).hexdigest(),
+    config = {"format": EXPORT_FORMAT, "version": EXPORT_VERSION, "kind": model.kind}
+    for name in model.encoder_names:
+        config |= {name: spec_to_dict(getattr(cfg, name)), f"{name}_fingerprint": getattr(model, name).fingerprint}
+    config |= {cfg.network_key: asdict(cfg.network), "weights_sha256": hashlib.sha256(weights).hexdigest(),
                "dataset_manifest_sha256": dataset_manifest_sha256, "metrics": metrics or {}, **(extra or {})}
     write_config(out, config)
     return out
@@ -164,13 +145,17 @@ def read_config(path: Path) -> dict:
         raise ModelLoadError(f"{where}: not valid JSON ({exc})") from exc
     if not isinstance(config, dict):
         raise ModelLoadError(f"{where}: expected a JSON object, got {type(config).__name__}")
-    if config.get("format") != EXPORT_FORMAT or config.get("version") != EXPORT_VERSION:
+    if config.get("format") != EXPORT_FORMAT or config.get("version") not in READABLE_VERSIONS:
         raise ModelLoadError(f"{where}: format {config.get('format')!r} v{config.get('version')!r}, "
-                             f"this code reads {EXPORT_FORMAT!r} v{EXPORT_VERSION}")
-    network_kind = config.get("network_kind", "rgb")
-    if network_kind not in NETWORK_KINDS:
-        raise ModelLoadError(f"{where}: network_kind {network_kind!r} is not one of {', '.join(NETWORK_KINDS)}")
-    required = dict(REQUIRED_CONFIG_FIELDS, **({"image_encoder": dict} if network_kind == "rgb" else {}))
+                             f"this code reads {EXPORT_FORMAT!r} v{' and v'.join(map(str, READABLE_VERSIONS))}")
+    if config["version"] == 1:
+        config = _from_version_1(config, where)
+    kind = config.get("kind")
+    if kind not in MODEL_KINDS:
+        raise ModelLoadError(f"{where}: kind {kind!r} is not one of {', '.join(MODEL_KINDS)}")
+    model_class, config_class = MODEL_CLASSES[kind]
+    required = dict(REQUIRED_CONFIG_FIELDS, **{name: dict for name in (*model_class.encoder_names,
+                                                                      config_class.network_key)})
     for field, kind in required.items():
         if field not in config:
             raise ModelLoadError(f"{where}: missing field {field!r}")
@@ -180,29 +165,40 @@ def read_config(path: Path) -> dict:
     return config
 
 
+def _from_version_1(config: dict, where: Path) -> dict:
+    """A v1 config.json in today's keys: ``network_kind`` becomes ``kind``, and an RGB-D model's
+    ``network`` its ``rgbd_network`` (the weights are the same)."""
+    config = dict(config)
+    kind = config.pop("network_kind", "rgb")
+    if kind not in MODEL_CLASSES:
+        raise ModelLoadError(f"{where}: network_kind {kind!r} is not one of {', '.join(MODEL_KINDS)}")
+    key = MODEL_CLASSES[kind][1].network_key
+    if key != "network" and "network" in config:
+        config[key] = config.pop("network")
+    return {**config, "kind": kind}
+
+
 def _json_type(kind: type) -> str:
     return {dict: "object", str: "string", int: "integer"}[kind]
 
 
 def config_from_export(path: Path, config: dict) -> LacoConfig | RgbdLacoConfig:
     """The model config that ``path``'s ``config.json`` (as :func:`read_config` returned it) describes."""
-    from lapp_data.specs import SpecError, from_dict
-
     where = path / CONFIG_FILE
-    rgbd = config.get("network_kind", "rgb") == "rgbd"
+    config_class = MODEL_CLASSES[config["kind"]][1]
+    key = config_class.network_key
+    network_class = typing.get_type_hints(config_class)["network"]
     try:
-        network = from_dict(RgbdNetworkConfig if rgbd else LacoNetworkConfig, config["network"], f"{where}:network")
+        network = from_dict(network_class, config[key], f"{where}:{key}")
     except (SpecError, ValueError) as exc:
-        raise ModelLoadError(f"{where}: network: {exc}") from exc
+        raise ModelLoadError(f"{where}: {key}: {exc}") from exc
     specs = {}
-    encoders = (("text_encoder", TextEncoderSpec),) if rgbd else (("image_encoder", ImageEncoderSpec),
-                                                                  ("text_encoder", TextEncoderSpec))
-    for name, cls in encoders:
+    for name in MODEL_CLASSES[config["kind"]][0].encoder_names:
         try:
-            specs[name] = spec_from_dict(config[name], cls)
+            specs[name] = spec_from_dict(config[name], ImageEncoderSpec if name == "image_encoder" else TextEncoderSpec)
         except (SpecError, ValueError) as exc:
             raise ModelLoadError(f"{where}: {name}: {exc}") from exc
-    return RgbdLacoConfig(network=network, **specs) if rgbd else LacoConfig(network=network, **specs)
+    return config_class(network=network, **specs)
 
 
 def _read_weights(weights: Path, config: dict) -> dict[str, torch.Tensor]:
@@ -251,8 +247,7 @@ def load(path: Path | str, device: str | torch.device = "cpu") -> AnyLacoModel:
     """Rebuild an exported LACO model (no Lightning, no unpickling)."""
     path = Path(path)
     config = read_config(path)
-    model_config = config_from_export(path, config)
-    model = RgbdLacoModel(model_config) if isinstance(model_config, RgbdLacoConfig) else LacoModel(model_config)
+    model = MODEL_CLASSES[config["kind"]][0](config_from_export(path, config))
     load_weights(model, path, config)
     return model.to(device).eval()
 
@@ -272,7 +267,7 @@ def load_weights(model: AnyLacoModel, path: Path, config: dict) -> None:
         module.load_state_dict(part, strict=True)
         if hasattr(module, "refresh_fingerprint"):
             module.refresh_fingerprint()
-    for name in _encoder_parts(model):
+    for name in model.encoder_names:
         expected = config.get(f"{name}_fingerprint")
         if expected and getattr(model, name).fingerprint != expected:
             raise ModelLoadError(f"{path}: the {name} built from config.json has fingerprint "
@@ -280,90 +275,3 @@ def load_weights(model: AnyLacoModel, path: Path, config: dict) -> None:
                                  "(different backbone weights on this machine)")
 
 
-def fold_logit_offset(model: AnyLacoModel, offset: float) -> None:
-    """Add a constant to the y_l logit by shifting the head's last bias (see LacoTrainingModule).
-
-    The RGB-D head's ``y_l`` is a log-sum-exp over link points of its first output, so adding
-    the constant to that output's bias adds it to the logit."""
-    if isinstance(model, RgbdLacoModel):
-        last = [m for m in model.network.head.modules() if isinstance(m, torch.nn.Linear)][-1]
-        with torch.no_grad():
-            last.bias[0] += offset
-        return
-    last = [m for m in model.network.head_l.modules() if isinstance(m, torch.nn.Linear)][-1]
-    with torch.no_grad():
-        last.bias += offset
-
-
-# -- checkpoints ---------------------------------------------------------------------------
-UNREADABLE_CHECKPOINT = (RuntimeError, EOFError, ValueError, KeyError, IndexError, TypeError, pickle.UnpicklingError)
-"""What ``torch.load`` raises for a truncated, empty or non-torch file (a zip without its
-directory, a pickle cut short, a text file read as opcodes)."""
-
-
-def _first_sentence(exc: BaseException) -> str:
-    """The gist of a library's message, which is often a paragraph of advice."""
-    text = str(exc).strip()
-    if " " not in text:  # EOFError(), KeyError(101): the type is the message
-        text = f"{type(exc).__name__} {text}".strip()
-    return re.split(r"\.\s|\n", text, maxsplit=1)[0]
-
-
-def _refused_global(exc: pickle.UnpicklingError) -> str | None:
-    """What the safe unpickler refused to build: the class or function named, or None when
-    the file was not refused but unreadable. torch words it as ``Unsupported global: GLOBAL
-    x.Y ...`` or ``unsupported GLOBAL x.Y whose module x is blocked``."""
-    text = str(exc)
-    if not text.startswith("Weights only load failed"):
-        return None
-    match = re.search(r"GLOBAL (\S+)", text)
-    return match.group(1) if match else "an operation outside tensors and containers"
-
-
-def read_checkpoint(ckpt: Path) -> dict:
-    """A Lightning checkpoint's dict, unpickled with only tensors and our config types allowed.
-
-    A crafted checkpoint (a ``__reduce__`` that runs code) is refused by the restricted
-    unpickler before anything runs; a truncated or foreign file is reported in one line.
-    """
-    ckpt = Path(ckpt)
-    try:
-        with torch.serialization.safe_globals(list(CHECKPOINT_TYPES)):
-            checkpoint = torch.load(str(ckpt), map_location="cpu", weights_only=True)
-    except UNREADABLE_CHECKPOINT as exc:
-        asked = _refused_global(exc) if isinstance(exc, pickle.UnpicklingError) else None
-        if asked is not None:
-            raise CheckpointError(f"{ckpt}: refused: unpickling it would run {asked}, which no LAPP checkpoint "
-                                  "holds (only checkpoints written by `python -m lapp_model fit` are exported; "
-                                  "nothing in it was run)") from exc
-        raise CheckpointError(f"{ckpt}: not a readable checkpoint, truncated or not a torch file "
-                              f"({_first_sentence(exc)})") from exc
-    if not isinstance(checkpoint, dict) or not isinstance(checkpoint.get("state_dict"), dict):
-        raise CheckpointError(f"{ckpt}: not a Lightning checkpoint (no 'state_dict')")
-    return checkpoint
-
-
-def _module_from_checkpoint(ckpt: Path):
-    from lapp_model.module import LacoTrainingModule
-
-    try:
-        with torch.serialization.safe_globals(list(CHECKPOINT_TYPES)):
-            # init_from=None: the checkpoint holds the weights; the export a run started from is not read again
-            return LacoTrainingModule.load_from_checkpoint(str(ckpt), map_location="cpu", weights_only=True,
-                                                           init_from=None)
-    except (RuntimeError, ValueError, TypeError, KeyError) as exc:  # weights or hyper-parameters unlike ours
-        raise CheckpointError(f"{ckpt}: not a LACO checkpoint of this code ({_first_sentence(exc)})") from exc
-
-
-def export_checkpoint(ckpt: Path, out: Path, shards: Path | None = None) -> Path:
-    """Lightning checkpoint -> exported model directory, without ever unpickling code."""
-    checkpoint = read_checkpoint(ckpt)
-    module = _module_from_checkpoint(ckpt)
-    fold_logit_offset(module.model, float(module.y_l_logit_offset))
-    dm = checkpoint.get("datamodule_hyper_parameters") or {}
-    shards = Path(shards or dm.get("shards", "datasets/shards"))
-    manifest = shards / "manifest.json"
-    manifest_sha = sha256_file(manifest) if manifest.exists() else None
-    metrics = {key: float(value) for key, value in (checkpoint.get("lapp_val_metrics") or {}).items()}
-    return export_model(module.model, out, manifest_sha, {"validation": metrics},
-                        extra={"checkpoint": str(ckpt), "trained_steps": int(checkpoint.get("global_step", 0))})

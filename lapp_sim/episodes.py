@@ -20,6 +20,7 @@ from lapp_data.scene import SceneSpec
 from lapp_data.specs import to_dict
 from lapp_data.splits import SimRenderSplit
 from lapp_sim.depth_noise import DepthNoiseConfig, apply_depth_noise
+from lapp_sim.geometry import pose_matrix
 from lapp_sim.joint_states import ConfigurationSamplerConfig, sample_configurations
 from lapp_sim.render import episode_segmentation, render
 from lapp_sim.rig import CameraPerturbationConfig, RigConfig
@@ -127,7 +128,7 @@ def stored_depth(depth_m: np.ndarray, far: float, config: DepthNoiseConfig, rng:
 
 
 def _encode(rgb: np.ndarray, fmt: str) -> bytes:
-    from PIL import Image
+    from PIL import Image  # heavy: imported when a frame is encoded
 
     buffer = io.BytesIO()
     Image.fromarray(rgb).save(buffer, format="PNG" if fmt == "png" else "JPEG", quality=92)
@@ -135,8 +136,6 @@ def _encode(rgb: np.ndarray, fmt: str) -> bytes:
 
 
 def _entities(world: World, spec: SceneSpec):
-    from lapp_sim.geometry import pose_matrix
-
     out = []
     for index, (obj, geometry) in enumerate(zip(spec.objects, world.geometries)):
         mesh = geometry.to_trimesh()

@@ -47,6 +47,7 @@ import numpy as np
 from lapp_sim.fast_collision import ArmCollisionModel
 from lapp_sim.geometry import quat_to_matrix
 from lapp_sim.ompl_space import OMPL_PLANNERS, OMPL_SEED_RANGE, OmplJointSpace, OmplPlannerName, plan_path
+from lapp_sim.world import object_geometry
 from lapp_sim.xarm7 import N_JOINTS, PLAN_LOWER, PLAN_UPPER, TOOL_LENGTH
 
 if TYPE_CHECKING:
@@ -214,8 +215,6 @@ def _local_bounds(geometry: "ObjectGeometry") -> np.ndarray:
 
 def object_centre(obj: "ObjectSpec", geometry: "ObjectGeometry | None" = None) -> np.ndarray:
     """World centre of an object's bounding box (objects stand upright: above their footprint)."""
-    from lapp_sim.world import object_geometry
-
     lo, hi = _local_bounds(geometry or object_geometry(obj))
     corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
     world = corners @ quat_to_matrix(obj.pose.orientation).T + np.asarray(obj.pose.position)
@@ -230,8 +229,6 @@ class _ObjectBoxes:
     """
 
     def __init__(self, objects, geometries):
-        from lapp_sim.world import object_geometry
-
         self.rot = np.array([quat_to_matrix(o.pose.orientation) for o in objects]).reshape(-1, 3, 3)
         self.pos = np.array([o.pose.position for o in objects], dtype=np.float64).reshape(-1, 3)
         bounds = np.array([_local_bounds(g or object_geometry(o)) for o, g in zip(objects, geometries)])

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from lapp_data.dh import modified_dh_frames
 from lapp_sim.xarm7 import DH_A, DH_ALPHA, DH_D, N_JOINTS
 
 
@@ -32,22 +33,7 @@ def dh_transforms(q) -> np.ndarray:
     Frame ``i`` follows ``RotX(alpha_i) TransX(a_i) RotZ(q_i) TransZ(d_i)`` of frame
     ``i-1``; frame 0 is the robot base frame.
     """
-    q = check_joints(q)
-    batch = q.shape[0]
-    out = np.empty((batch, N_JOINTS, 4, 4))
-    t = np.broadcast_to(np.eye(4), (batch, 4, 4)).copy()
-    for i in range(N_JOINTS):
-        ca, sa = np.cos(DH_ALPHA[i]), np.sin(DH_ALPHA[i])
-        ct, st = np.cos(q[:, i]), np.sin(q[:, i])
-        a, d = DH_A[i], DH_D[i]
-        step = np.zeros((batch, 4, 4))
-        step[:, 0, 0], step[:, 0, 1], step[:, 0, 3] = ct, -st, a
-        step[:, 1, 0], step[:, 1, 1], step[:, 1, 2], step[:, 1, 3] = st * ca, ct * ca, -sa, -sa * d
-        step[:, 2, 0], step[:, 2, 1], step[:, 2, 2], step[:, 2, 3] = st * sa, ct * sa, ca, ca * d
-        step[:, 3, 3] = 1.0
-        t = t @ step
-        out[:, i] = t
-    return out
+    return modified_dh_frames(DH_D, DH_A, DH_ALPHA, check_joints(q))[:, 1:]
 
 
 def flange_pose(q) -> np.ndarray:

@@ -47,10 +47,12 @@ from pathlib import Path
 import numpy as np
 import pybullet as pb
 
+from lapp_data.cache import cache_dir
 from lapp_data.episode import SEGMENTATION_ROBOT
 from lapp_data.files import write_bytes_atomic
 from lapp_data.point_map import CAMERA_SPEC_PIXEL_CENTRE
 from lapp_data.scene import DEFAULT_FLOOR, DEFAULT_LIGHTING, CameraSpec, LightingSpec
+from lapp_sim.world import World
 
 log = logging.getLogger(__name__)
 
@@ -199,7 +201,7 @@ def texture_image(rgb, texture: str, seed: int, extent_m: float, size: int = TEX
 
 def save_png(rgb: np.ndarray, path) -> Path:
     """Write an H x W x 3 (or x 4) uint8 image atomically (``lapp_data.files``)."""
-    from PIL import Image
+    from PIL import Image  # heavy: imported when a texture is first written
 
     buffer = io.BytesIO()
     Image.fromarray(np.asarray(rgb, dtype=np.uint8)).save(buffer, format="PNG")
@@ -214,8 +216,6 @@ def texture_path(rgb, texture: str, seed: int, extent_m: float) -> Path | None:
     version, kind, colour, seed, extent and size), so a cached texture costs nothing to
     find; bump ``TEXTURE_VERSION`` whenever ``texture_image`` changes.
     """
-    from lapp_data.cache import cache_dir
-
     if texture == "plain":
         return None
     key = repr((TEXTURE_VERSION, str(texture), tuple(float(c) for c in rgb), int(seed), float(extent_m),
@@ -356,53 +356,11 @@ def render(world, camera: CameraSpec | None = None, lighting: LightingSpec | Non
 
 def render_spec(spec, camera: CameraSpec | None = None, lighting: LightingSpec | None = None) -> Rendering:
     """Build the scene's ``World``, render it and close it again."""
-    from lapp_sim.world import World
-
     with World(spec) as world:
         return render(world, camera, lighting)
 
 
-# -- previews --------------------------------------------------------------------------------
-def object_labels(spec) -> list[str]:
-    """``"<index> <colour> <category>"`` per object, in scene order (e.g. ``"0 red mug"``)."""
-    return [f"{i} {o.colour} {o.category}" for i, o in enumerate(spec.objects)]
-
-
-def labelled_tile(rgb: np.ndarray, lines: list[str], line_height: int = 12, pad: int = 3):
-    """The image with a white caption strip below it holding ``lines`` (PIL default font)."""
-    from PIL import Image, ImageDraw, ImageFont
-
-    h, w = rgb.shape[:2]
-    strip = pad * 2 + line_height * len(lines)
-    tile = Image.new("RGB", (w, h + strip), "white")
-    tile.paste(Image.fromarray(np.asarray(rgb, dtype=np.uint8)), (0, 0))
-    draw = ImageDraw.Draw(tile)
-    font = ImageFont.load_default()
-    for k, line in enumerate(lines):
-        draw.text((pad, h + pad + k * line_height), line, fill=(0, 0, 0), font=font)
-    return tile
-
-
-def contact_sheet(tiles: list, columns: int = 3, gap: int = 4):
-    """Tiles (PIL images, possibly of different heights) in a grid, row-major."""
-    from PIL import Image
-
-    if not tiles:
-        raise ValueError("contact_sheet: no tiles")
-    columns = max(1, min(columns, len(tiles)))
-    rows = [tiles[i:i + columns] for i in range(0, len(tiles), columns)]
-    cell_w = max(t.width for t in tiles)
-    row_h = [max(t.height for t in row) for row in rows]
-    sheet = Image.new("RGB", (columns * cell_w + (columns + 1) * gap, sum(row_h) + (len(rows) + 1) * gap),
-                      (128, 128, 128))
-    y = gap
-    for row, height in zip(rows, row_h):
-        for col, tile in enumerate(row):
-            sheet.paste(tile, (gap + col * (cell_w + gap), y))
-        y += height + gap
-    return sheet
-
-
+# -- false-colour views of an episode's depth and segmentation ------------------------------
 DEPTH_PREVIEW_RANGE_MM = (1400, 3000)
 """Depths mapped onto the preview's colour ramp: the default camera sees the table at 1.5-3 m
 (and the D435 model reads nothing past 3 m)."""
@@ -435,28 +393,8 @@ def segmentation_preview(mask: np.ndarray) -> np.ndarray:
     return rgb
 
 
-def preview_tile(spec, rendering: Rendering, max_objects: int | None = None, depth_mm: np.ndarray | None = None,
-                 mask: np.ndarray | None = None):
-    """A rendering captioned with the scene seed and its objects (with visible pixel counts);
-    the stored depth and mask, when given, stand beside the colour image."""
-    counts = rendering.object_pixel_counts()
-    lines = [f"seed {spec.seed}"] + [f"{label} ({n} px)" for label, n in zip(object_labels(spec), counts)]
-    if max_objects is not None:
-        # Pad so every tile in a sheet has the same caption height.
-        lines += [""] * max(0, max_objects + 1 - len(lines))
-    panels = [rendering.rgb]
-    if depth_mm is not None:
-        panels.append(depth_preview(depth_mm))
-        lines[0] += f"   depth: yellow {DEPTH_PREVIEW_RANGE_MM[0]} mm .. purple {DEPTH_PREVIEW_RANGE_MM[1]} mm, black none"
-    if mask is not None:
-        panels.append(segmentation_preview(mask))
-    return labelled_tile(np.hstack(panels), lines)
-
-
 __all__ = [
-    "DEPTH_PREVIEW_RANGE_MM", "Rendering", "apply_appearance", "camera_matrices", "contact_sheet", "depth_preview",
-    "episode_segmentation", "labelled_tile", "segmentation_preview",
-    "lighting_kwargs",
-    "object_labels", "preview_tile", "project_points", "projection_matrix", "render", "render_spec", "save_png",
-    "texture_image", "texture_path", "view_matrix",
+    "DEPTH_PREVIEW_RANGE_MM", "Rendering", "apply_appearance", "camera_matrices", "depth_preview",
+    "episode_segmentation", "lighting_kwargs", "project_points", "projection_matrix", "render", "render_spec",
+    "save_png", "segmentation_preview", "texture_image", "texture_path", "view_matrix",
 ]

@@ -47,7 +47,8 @@ import numpy as np
 from lapp_data.depth_alignment import PinholeIntrinsics, camera_spec
 from lapp_data.point_map import DepthError
 from lapp_data.scene import CameraSpec, Pose
-from lapp_data.specs import SpecError, document_from_dict
+from lapp_data.specs import SpecError, document_from_dict, read_yaml
+from lapp_sim.catalog import get_category
 
 QUATERNION_TOLERANCE = 1e-3
 """A hand-copied quaternion ([0.7071, 0, 0, 0.7071]) is renormalised when within this of unit norm;
@@ -160,8 +161,6 @@ class RigConfig:
     robot: Literal["xarm7"] = "xarm7"
 
     def __post_init__(self) -> None:
-        from lapp_sim.catalog import get_category
-
         if not self.objects:
             raise RigError("objects: expected at least one catalog category")
         for index, name in enumerate(self.objects):
@@ -213,7 +212,7 @@ def _unit_vector(rng: np.random.Generator) -> np.ndarray:
 def perturb_pose(pose: Pose, rng: np.random.Generator, config: CameraPerturbationConfig) -> Pose:
     """``pose`` moved by a random rigid motion within ``config``'s bounds, expressed in the camera's
     own frame (so the bounds are the optical centre's displacement and the rotation's angle)."""
-    from scipy.spatial.transform import Rotation
+    from scipy.spatial.transform import Rotation  # heavy: imported when a pose is perturbed
 
     offset = _unit_vector(rng) * rng.uniform(0.0, config.max_translation)
     rotvec = _unit_vector(rng) * math.radians(rng.uniform(0.0, config.max_rotation_deg))
@@ -230,17 +229,7 @@ def parse_rig(data: Any, name: str) -> RigConfig:
 
 def load_rig(path: Path) -> RigConfig:
     """Read and check a rig file; raises ``RigError`` naming the file (as given) and the field."""
-    import yaml
-
-    try:
-        text = Path(path).read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as exc:
-        raise RigError(f"{path}: cannot read rig file ({exc})") from exc
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        raise RigError(f"{path}: not valid YAML ({' '.join(str(exc).split())})") from exc
-    return parse_rig(data, str(path))
+    return parse_rig(read_yaml(path, "rig file", error=RigError), str(path))
 
 
 __all__ = ["QUATERNION_TOLERANCE", "CameraPerturbationConfig", "RigCamera", "RigCameraPose", "RigConfig", "RigError",

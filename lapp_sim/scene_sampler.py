@@ -27,9 +27,11 @@ from lapp_data.scene import (
     TableSpec,
 )
 from lapp_data.splits import CategorySplit, RenderSplit
+from lapp_sim.catalog import categories_in_split, get_category
 from lapp_sim.geometry import yaw_quat
 from lapp_sim.rig import CameraPerturbationConfig, RigConfig, RigTable, perturb_pose
 from lapp_sim.urdf import urdf_sha256
+from lapp_sim.world import World, object_geometry
 from lapp_sim.xarm7 import HOME
 
 log = logging.getLogger(__name__)
@@ -142,8 +144,6 @@ class SceneSampler:
         """``rig`` (a real set-up, ``lapp_sim.rig``) replaces the config's table, camera and object pool:
         scenes stand on the rig's table, draw a subset of its objects (each at most once: they are
         physical objects) and are seen by its calibrated camera moved within ``perturbation``."""
-        from lapp_sim.catalog import categories_in_split, get_category
-
         self.config = config or SamplerConfig()
         self.rig = rig
         self.perturbation = perturbation or CameraPerturbationConfig()
@@ -204,8 +204,6 @@ class SceneSampler:
 
     def _place(self, spec: SceneSpec, rng: np.random.Generator) -> SceneSpec:
         """Poses for every object: no footprint overlap, and clear of the arm at home."""
-        from lapp_sim.world import World, object_geometry
-
         ws = self.config.workspace
         radii = [object_geometry(o).footprint_radius() for o in spec.objects]
         placed: list[tuple[float, float]] = [None] * len(radii)  # type: ignore[list-item]

@@ -18,9 +18,11 @@ from dataclasses import dataclass
 import numpy as np
 import pybullet as pb
 
+from lapp_data.cache import cache_dir
 from lapp_data.files import write_text_atomic
 from lapp_data.scene import DEFAULT_FLOOR, ObjectSpec, SceneSpec
 from lapp_data.specs import SpecError
+from lapp_sim.catalog import get_category
 from lapp_sim.geometry import ObjectGeometry, Primitive
 from lapp_sim.kinematics import check_joints
 from lapp_sim.urdf import URDF_PATH, urdf_sha256
@@ -63,8 +65,6 @@ class DistanceGradients:
 
 def _convex_obj_path(part: Primitive) -> str:
     """pybullet builds compound shapes from files only, so convex parts go to a cached OBJ."""
-    from lapp_data.cache import cache_dir
-
     digest = hashlib.sha256(part.vertices.tobytes()).hexdigest()[:24]
     path = cache_dir("convex_v2") / f"{digest}.obj"
     if not path.exists():
@@ -101,8 +101,6 @@ def _shape_arrays(geometry: ObjectGeometry) -> dict:
 
 def object_geometry(obj: ObjectSpec) -> ObjectGeometry:
     """The exact geometry of a scene object, rebuilt from the catalog."""
-    from lapp_sim.catalog import get_category
-
     return get_category(obj.category).build(obj.instance).scaled(obj.scale)
 
 

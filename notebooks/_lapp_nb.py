@@ -1,7 +1,7 @@
 """What the notebooks of this folder share: where they run, a plot check, and the figures they draw.
 
 Notebook-only code. The numbers come from the project's own readers and definitions
-(``lapp_model.evaluate`` for the tables' rows and the paper's numbers, ``planning.journal`` and
+(``lapp_model.evaluation.cli`` for the tables' rows and the paper's numbers, ``planning.journal`` and
 ``planning.problems`` for the plans, ``lapp_sim`` for geometry and ground truth); this module
 only lays them out. The notebooks import it as ``_lapp_nb``: Jupyter starts a notebook's kernel
 in this folder, and ``pipelines.notebooks`` puts the folder on the kernel's ``PYTHONPATH``.
@@ -140,8 +140,8 @@ def dvclive_curves(folder: Path) -> dict[str, tuple[np.ndarray, np.ndarray]]:
 
 
 def per_n(by_n: dict, key: str = "accuracy") -> np.ndarray:
-    """Percent per number of conditioned objects (``lapp_model.evaluate.N_CONDITIONED``), NaN where absent."""
-    from lapp_model.evaluate import N_CONDITIONED
+    """Percent per number of conditioned objects (``lapp_model.evaluation.cli.N_CONDITIONED``), NaN where absent."""
+    from lapp_model.evaluation.cli import N_CONDITIONED
 
     return np.array([PERCENT * by_n[n][key] if n in by_n and by_n[n].get(key) is not None else np.nan
                      for n in N_CONDITIONED])

@@ -34,12 +34,13 @@ import sys
 from contextlib import closing
 from pathlib import Path
 
-from lapp_data.cli import UserInputError, user_errors
+from lapp_data.cli import UserInputError, setup_logging, user_errors
 from lapp_data.episode import EpisodeError, read_episode
 from lapp_data.files import folder_lock, pid_alive, remove_dead_leftovers, sha256_file, writer_pid
 from lapp_data.shard_schema import TABLES
 from lapp_data.shards import DatasetStats, ShardConfig, episode_rows, manifest, shard_tables, write_table
 from lapp_data.specs import SpecError, from_dict
+from lapp_sim.catalog import CATALOG, vocabulary
 from pipelines.common import load_yaml_config, producer_info, write_json_atomic
 from pipelines.executor import ExecutorConfig, TaskFailure, add_executor_arguments, executor_config, map_jobs
 
@@ -103,8 +104,6 @@ def find_episodes(dirs: list[Path]) -> list[tuple[str, str, str]]:
 
 
 def vocabulary_card() -> dict:
-    from lapp_sim.catalog import CATALOG
-
     return {name: {"split": c.split, "synonyms": list(c.synonyms), "descriptions": list(c.descriptions),
                    "palette": list(c.palette)} for name, c in CATALOG.items()}
 
@@ -243,8 +242,6 @@ def build(episode_dirs: list[Path], out: Path, config: ShardConfig,
         buffer.clear()
 
     try:
-        from lapp_sim.catalog import vocabulary
-
         vocab = vocabulary()
         _set_context(config, vocab)
         if executor.kind == "pool" and executor.workers > 1:
@@ -298,8 +295,7 @@ def main(argv: list[str] | None = None) -> int:
     add_executor_arguments(parser)
     parser.add_argument("-v", "--verbose", action="store_true")
     args = parser.parse_args(argv)
-    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
-                        format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    setup_logging(args.verbose)
     data = load_yaml_config(args.config) if args.config else {}
     if args.seed is not None:
         data["seed"] = args.seed

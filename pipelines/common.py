@@ -5,12 +5,13 @@ from __future__ import annotations
 import argparse
 import hashlib
 import json
+import logging
+from collections.abc import Iterable
 from pathlib import Path
 
-import yaml
-
+from lapp_data.files import remove_dead_leftovers
 from lapp_data.files import write_json_atomic  # noqa: F401  (re-exported: the stages import it from here)
-from lapp_data.specs import SpecError
+from lapp_data.specs import SpecError, read_yaml
 
 
 def package_version() -> str:
@@ -33,13 +34,19 @@ def producer_info(stage: str, config_sha: str, **extra: str) -> dict[str, str]:
 
 
 def load_yaml_config(path: Path) -> dict:
-    try:
-        data = yaml.safe_load(Path(path).read_text()) or {}
-    except (OSError, yaml.YAMLError) as exc:
-        raise SpecError(f"--config {path}: cannot read YAML ({exc})") from exc
+    data = read_yaml(path, "YAML", name=f"--config {path}") or {}
     if not isinstance(data, dict):
         raise SpecError(f"--config {path}: expected a mapping at the top level")
     return data
+
+
+def remove_leftovers(out: Path, patterns: Iterable[str], log: logging.Logger) -> None:
+    """Delete what killed runs of a stage left in ``out``: the names matching ``patterns`` whose
+    writer process is gone (``lapp_data.files.remove_dead_leftovers``; a live run's files, this
+    one's included, are never touched), each logged to ``log``."""
+    for pattern in patterns:
+        for leftover in remove_dead_leftovers(out, pattern):
+            log.info("removed %s, left by a killed run", leftover.name)
 
 
 def int_at_least(minimum: int):

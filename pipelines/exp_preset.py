@@ -20,6 +20,7 @@ from pathlib import Path
 import yaml
 
 from lapp_data.cli import UserInputError, user_errors
+from lapp_data.specs import read_yaml
 
 
 def _leaves(tree: dict, prefix: str = "") -> dict[str, object]:
@@ -34,10 +35,7 @@ def _leaves(tree: dict, prefix: str = "") -> dict[str, object]:
 
 
 def _load(path: Path) -> dict:
-    try:
-        data = yaml.safe_load(path.read_text())
-    except (OSError, yaml.YAMLError) as exc:
-        raise UserInputError(f"{path}: {exc}") from exc
+    data = read_yaml(path, "parameters file")
     if not isinstance(data, dict):
         raise UserInputError(f"{path}: expected a mapping of parameters")
     return data

@@ -38,11 +38,13 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
+import yaml
 from tqdm import tqdm
+from tqdm.contrib.logging import logging_redirect_tqdm
 
-from lapp_data.cli import UserInputError, user_errors
+from lapp_data.cli import UserInputError, setup_logging, user_errors
 from lapp_data.episode import is_complete_episode, read_producer
-from lapp_data.files import remove_dead_leftovers, sha256_file
+from lapp_data.files import sha256_file
 from lapp_data.real_labels import LABEL_SUFFIX, joint_csv_path, parse_labels
 from lapp_data.rosbag import is_ros2_bag
 from lapp_data.specs import SpecError
@@ -54,7 +56,7 @@ from lapp_sim.real_episodes import (
     make_real_episode,
     real_scene_id,
 )
-from pipelines.common import config_hash, producer_info
+from pipelines.common import config_hash, producer_info, remove_leftovers
 
 log = logging.getLogger("pipelines.ingest_real")
 
@@ -120,8 +122,6 @@ def episode_config_hash(recording: Recording, config: RealEpisodeConfig) -> str:
     The bag itself is not hashed (recordings are large and never edited in place); paths and
     ``--force`` do not enter it, so moving the folders keeps episodes done.
     """
-    import yaml
-
     label_bytes = recording.labels.read_bytes()
     csv_digest = None
     try:
@@ -155,13 +155,6 @@ def prepare_out(out: Path) -> None:
         raise UserInputError(f"--out {out}: cannot create the folder ({exc.strerror or exc})") from None
     if not os.access(out, os.W_OK | os.X_OK):
         raise UserInputError(f"--out {out}: the folder is not writable")
-
-
-def remove_dead_partials(out: Path) -> None:
-    """Delete the ``.partial-<pid>`` episodes of killed runs; a live run's (a concurrent
-    ingest into the same ``--out``) is never touched."""
-    for path in remove_dead_leftovers(out, PARTIAL_PATTERN):
-        log.info("removed %s, left by a killed run", path.name)
 
 
 def retire_stale_output(out_path: Path, digest: str | None, name: str) -> str:
@@ -221,12 +214,9 @@ def parse_args(argv=None) -> argparse.Namespace:
 @user_errors
 def main(argv=None) -> int:
     args = parse_args(argv)
-    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
-                        format="%(asctime)s %(levelname)s %(name)s: %(message)s")
-    from tqdm.contrib.logging import logging_redirect_tqdm
-
+    setup_logging(args.verbose)
     prepare_out(args.out)
-    remove_dead_partials(args.out)
+    remove_leftovers(args.out, (PARTIAL_PATTERN,), log)  # never a concurrent ingest's partial episode
     config = RealEpisodeConfig(color_topic=args.color_topic, camera_info_topic=args.camera_info_topic,
                                depth_tolerance_ms=args.depth_tolerance_ms)
     recordings, problems = discover(args.input)

@@ -51,15 +51,15 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from lapp_data.cli import UserInputError, user_errors
-from lapp_data.files import remove_dead_leftovers, tmp_path, write_json_atomic, write_text_atomic
+from lapp_data.cli import UserInputError, setup_logging, user_errors
+from lapp_data.files import tmp_path, write_json_atomic, write_text_atomic
 from lapp_data.specs import to_dict
 from lapp_sim.episodes import EpisodeConfig
 from lapp_sim.joint_states import ConfigurationSamplerConfig, sample_configurations
 from lapp_sim.proxy_bag import JOINTS_TOPIC, write_viewer_bag
 from lapp_sim.proxy_real import TRUTH_SUFFIX, ProxyRealConfig, capture_scene, scene_labels
 from lapp_sim.rig import load_rig
-from pipelines.common import config_hash, int_at_least, producer_info
+from pipelines.common import config_hash, int_at_least, producer_info, remove_leftovers
 from pipelines.executor import TaskFailure, add_executor_arguments, executor_config, log_failures, map_jobs
 
 log = logging.getLogger("pipelines.make_proxy_real")
@@ -158,13 +158,7 @@ def prepare_output(out: Path) -> None:
     if out.exists() and not out.is_dir():
         raise UserInputError(f"--out {out}: exists and is not a folder")
     out.mkdir(parents=True, exist_ok=True)
-    remove_leftovers(out)
-
-
-def remove_leftovers(out: Path) -> None:
-    for pattern in LEFTOVER_PATTERNS:
-        for leftover in remove_dead_leftovers(out, pattern):
-            log.info("removed %s, left by a killed run", leftover.name)
+    remove_leftovers(out, LEFTOVER_PATTERNS, log)
 
 
 def complete_recordings(out: Path, sha: str) -> set[str]:
@@ -183,8 +177,7 @@ def complete_recordings(out: Path, sha: str) -> set[str]:
 @user_errors
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
-    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
-                        format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    setup_logging(args.verbose)
     executor = executor_config(args)
     rig = load_rig(args.rig)
     episode = EpisodeConfig(split="twin", rig=rig)
@@ -223,7 +216,7 @@ def main(argv: list[str] | None = None) -> int:
     elapsed = time.perf_counter() - start
     failures.sort(key=lambda f: f["index"])
     write_summary(complete=not failures, recordings_written=len(todo) - len(failures), seconds=round(elapsed, 1))
-    remove_leftovers(args.out)
+    remove_leftovers(args.out, LEFTOVER_PATTERNS, log)
     log.info("wrote %d proxy recordings to %s in %.1f s (%d kept)", len(todo) - len(failures), args.out, elapsed,
              args.scenes - len(todo))
     if failures:

@@ -35,7 +35,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from lapp_data.cli import UserInputError, one_line, user_errors
+from lapp_data.cli import UserInputError, one_line, setup_logging, user_errors
 from lapp_data.files import write_text_atomic
 
 log = logging.getLogger("pipelines.notebooks")
@@ -264,7 +264,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--timeout", type=int, default=600, help="seconds one cell may run (default 600)")
     parser.add_argument("-v", "--verbose", action="store_true", help="show the traceback of an error")
     args = parser.parse_args(argv)
-    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    setup_logging(timestamps=False)
     logging.getLogger("traitlets").setLevel(logging.WARNING)  # nbclient's per-notebook chatter
     for path in args.notebooks:
         if not path.is_file():

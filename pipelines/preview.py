@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from lapp_data.cli import user_errors
+from lapp_data.cli import setup_logging, user_errors
 from lapp_data.files import write_bytes_atomic, write_json_atomic
 from lapp_data.splits import CATEGORY_RENDER_SPLIT, CATEGORY_SPLITS
 from lapp_sim.depth_noise import DEPTH_NOISE_PRESETS
@@ -55,11 +55,11 @@ def parse_args(argv=None) -> argparse.Namespace:
 @user_errors
 def main(argv=None) -> int:
     args = parse_args(argv)
-    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
-                        format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    setup_logging(args.verbose)
     from lapp_sim.depth_noise import DepthNoiseConfig
     from lapp_sim.episodes import stored_depth
-    from lapp_sim.render import contact_sheet, episode_segmentation, object_labels, preview_tile, render
+    from lapp_sim.preview_images import contact_sheet, object_labels, preview_tile
+    from lapp_sim.render import episode_segmentation, render
     from lapp_sim.scene_sampler import SamplerConfig, SceneSampler
     from lapp_sim.world import World
 

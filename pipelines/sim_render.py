@@ -46,13 +46,20 @@ from contextlib import closing
 from dataclasses import replace
 from pathlib import Path
 
-from lapp_data.cli import UserInputError, user_errors
+from lapp_data.cli import UserInputError, setup_logging, user_errors
 from lapp_data.episode import EpisodeError, read_episode
-from lapp_data.files import remove_dead_leftovers, tmp_path
+from lapp_data.files import tmp_path
 from lapp_data.specs import from_dict, to_dict
 from lapp_data.splits import SIM_RENDER_SPLITS
 from lapp_sim.depth_noise import DEPTH_NOISE_PRESETS
-from pipelines.common import config_hash, int_at_least, load_yaml_config, producer_info, write_json_atomic
+from pipelines.common import (
+    config_hash,
+    int_at_least,
+    load_yaml_config,
+    producer_info,
+    remove_leftovers,
+    write_json_atomic,
+)
 from pipelines.executor import (
     ExecutorConfig,
     TaskFailure,
@@ -176,18 +183,7 @@ def prepare_output(out: Path) -> None:
         probe.unlink()
     except OSError as exc:
         raise UserInputError(f"--out {out}: cannot write there ({exc.strerror or exc})") from exc
-    remove_leftovers(out)
-
-
-def remove_leftovers(out: Path) -> None:
-    """Delete the partial episodes and summaries of runs whose process is gone.
-
-    Called at the start and again at the end of a run: a killed writer that was still dying
-    (in a system call, or not yet reaped) when this run began is gone by the time it ends.
-    """
-    for pattern in LEFTOVER_PATTERNS:
-        for leftover in remove_dead_leftovers(out, pattern):
-            log.info("removed %s, left by a killed run", leftover.name)
+    remove_leftovers(out, LEFTOVER_PATTERNS, log)
 
 
 def _existing_episode(path: Path, index: int, sha: str):
@@ -259,8 +255,7 @@ def summarise(config_dict: dict, sha: str, producer: dict, requested: int, episo
 @user_errors
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
-    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
-                        format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    setup_logging(args.verbose)
     config = episode_config(args)
     executor = executor_config(args)
     config_dict = {"seed": args.seed, "episode": config.record()}
@@ -293,7 +288,9 @@ def main(argv: list[str] | None = None) -> int:
     summary = summarise(config_dict, sha, producer, len(requested), [episodes[i] for i in sorted(episodes)],
                         not_counted, failures, results, kept, replaced, elapsed)
     write_json_atomic(args.out / SUMMARY_NAME, summary)
-    remove_leftovers(args.out)
+    # again at the end: a killed writer still dying (in a system call, or not yet reaped) when this
+    # run began is gone by now
+    remove_leftovers(args.out, LEFTOVER_PATTERNS, log)
     if results:
         rendered_states = sum(r.n_states for r in results)
         log.info("rendered %d scenes (%d states) in %.1f s (%.2f scenes/s)", len(results), rendered_states,

@@ -16,23 +16,22 @@ import logging
 import sys
 from pathlib import Path
 
-from lapp_data.cli import user_errors
+from lapp_data.cli import setup_logging, user_errors
+from lapp_data.files import write_json_atomic
+from lapp_data.validation import validate_dataset
+from lapp_sim.catalog import vocabulary
 
 log = logging.getLogger("pipelines.validate")
 
 
 @user_errors
 def main(argv: list[str] | None = None) -> int:
-    from lapp_data.validation import validate_dataset
-    from lapp_sim.catalog import vocabulary
-
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("dataset", type=Path)
     parser.add_argument("--report", type=Path, help="also write the counts and violations as JSON (a DVC metric)")
     parser.add_argument("-v", "--verbose", action="store_true", help="show the traceback of an error")
     args = parser.parse_args(argv)
-    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
-                        format="%(levelname)s %(name)s: %(message)s")
+    setup_logging(args.verbose, timestamps=False)
     report = validate_dataset(args.dataset, vocabulary())
     for split, n in sorted(report.counts.get("scenes", {}).items()):
         by_n = report.counts["samples_by_n_conditioned"].get(split, {})
@@ -45,8 +44,6 @@ def main(argv: list[str] | None = None) -> int:
                      report.counts["images"].get(split, 0), report.counts["images_with_segmentation"].get(split, 0),
                      100 * depth["min"], 100 * depth["mean"])
     if args.report:
-        from pipelines.common import write_json_atomic
-
         write_json_atomic(args.report, {"valid": report.ok, "violations": report.n_errors, "errors": report.errors,
                                         "counts": report.counts, "depth_valid_fraction": report.depth_valid_fraction,
                                         "episodes_without_camera_pose": report.episodes_without_camera_pose})

@@ -40,16 +40,14 @@ import numpy as np
 import pybullet as pb
 
 from lapp_data.language import allowed_objects, parse_prompt
+from lapp_model import RgbdFrame
 from lapp_sim.kinematics import check_joints
 from lapp_sim.xarm7 import N_JOINTS
 from planning.types import check_field
 
 if TYPE_CHECKING:
     from lapp_data.scene import CameraSpec, SceneSpec
-    from lapp_model.laco import LacoModel
-    from lapp_model.network import ConditionedPredictor
-    from lapp_model.rgbd_laco import RgbdLacoModel
-    from lapp_model.scene_points import RgbdFrame
+    from lapp_model import LacoModel, LacoPredictor, RgbdLacoModel
     from lapp_sim.depth_noise import DepthNoiseConfig
     from lapp_sim.world import World
 
@@ -303,7 +301,7 @@ class LacoCollision:
     name = "laco"
     n_constraints = 1
 
-    def __init__(self, predictor: ConditionedPredictor, prompt: str = "", threshold: float = 0.5,
+    def __init__(self, predictor: LacoPredictor, prompt: str = "", threshold: float = 0.5,
                  constraint: str = "prob"):
         if not 0.0 < threshold < 1.0:
             raise ValueError(f"LacoCollision.threshold must be in (0, 1); got {threshold}")
@@ -327,9 +325,7 @@ class LacoCollision:
         frame without depth, pose or capture joints, it raises ``ScenePointsError`` saying what is
         missing (never a silent zero).
         """
-        from lapp_model.scene_points import RgbdFrame
-
-        if model_kind(model) == "rgbd":
+        if model.kind == "rgbd":
             return cls(model.condition(frame, prompt, chunk_size=chunk_size), prompt=prompt, **kwargs)
         image = np.asarray(frame.colour if isinstance(frame, RgbdFrame) else frame)
         if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
@@ -365,11 +361,6 @@ class LacoCollision:
         return ConstraintValues(value=value[:, None], grad=(g / (pc * (1.0 - pc))[:, None])[:, None, :])
 
 
-def model_kind(model) -> str:
-    """``"rgb"`` or ``"rgbd"``: what an exported model is conditioned on (RGB models carry no ``kind``)."""
-    return getattr(model, "kind", "rgb")
-
-
 def scene_frame(spec: SceneSpec, world: World | None = None,
                 depth_noise: DepthNoiseConfig | None = None) -> RgbdFrame:
     """The scene's camera frame with the robot at its home configuration, rendered.
@@ -379,7 +370,6 @@ def scene_frame(spec: SceneSpec, world: World | None = None,
     scene's episode holds), the camera's pose in the robot base frame, and the capture joints (the
     home configuration the arm is rendered at). None: the colour image alone (an RGB model's input).
     """
-    from lapp_model.scene_points import RgbdFrame
     from lapp_sim.episodes import DEPTH_NOISE_STREAM, stored_depth
     from lapp_sim.render import render, render_spec
 

@@ -28,29 +28,34 @@ from pathlib import Path
 
 os.environ.setdefault("RERUN_ANALYTICS", "0")
 
-from lapp_data.cli import user_errors
+from lapp_data.cli import setup_logging, user_errors
 from lapp_data.files import write_text_atomic
 from planning.problems import TASKS
 from planning.results import success_table, summarise, versions, write_json_strict
-from planning.run import add_common_arguments, config_from_args
+from planning.run import add_common_arguments, config_from_args, tasks_help
 from planning.run_config import PLANNERS
 from planning.runner import run_matrix
+
+DESCRIPTION = ("The planning evaluation matrix (the DVC stage plan_eval): every task planned by every planner with "
+               "the ground truth, and with LACO given --model, on the same seeded problems; writes metrics, a "
+               "success table and, per combination, a folder as planning.run writes it to --out.")
+"""``plan_eval``'s description in ``--help`` (plain text: the module docstring is reStructuredText)."""
 
 
 @user_errors
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m planning.plan_eval", description=__doc__.split("\n\n")[0])
+    parser = argparse.ArgumentParser(prog="python -m planning.plan_eval", description=DESCRIPTION)
     parser.add_argument("--tasks", default=",".join(TASKS),
-                        help=f"comma-separated tasks (default: all of {', '.join(TASKS)})")
+                        help=f"comma-separated tasks (default: all): {tasks_help()}")
     parser.add_argument("--planners", default="trajopt,rrtconnect",
-                        help=f"comma-separated planners with the ground truth (from {', '.join(PLANNERS)})")
+                        help=f"comma-separated planners with the ground truth (from {', '.join(PLANNERS)}; "
+                             "default trajopt,rrtconnect)")
     parser.add_argument("--laco-planners", default="trajopt",
                         help="comma-separated planners with LACO (only with --model; default trajopt)")
     parser.add_argument("--metrics", type=Path, default=None, help="metrics JSON (default <out>/metrics.json)")
     add_common_arguments(parser)
     args = parser.parse_args(argv)
-    logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
-                        format="%(levelname)s %(name)s: %(message)s")
+    setup_logging(args.verbose, level=logging.WARNING, verbose_level=logging.INFO, timestamps=False)
     cfg = config_from_args(args)
     tasks = [t for t in args.tasks.split(",") if t]
     combos = [(p, "ground_truth") for p in args.planners.split(",") if p]

@@ -26,11 +26,11 @@ from pathlib import Path
 
 os.environ.setdefault("RERUN_ANALYTICS", "0")
 
-from lapp_data.cli import user_errors
+from lapp_data.cli import setup_logging, user_errors
 from lapp_data.specs import SpecError, from_dict, to_dict
 from lapp_sim.depth_noise import DEPTH_NOISE_PRESETS
 from planning.collision import LACO_CONSTRAINTS
-from planning.problems import TASKS
+from planning.problems import TASK_SUMMARIES, TASKS
 from planning.results import success_table, summarise
 from planning.run_config import COLLISIONS, PLANNERS, RunConfig
 from planning.runner import run_matrix
@@ -60,6 +60,14 @@ the file or by a flag) changes that field's settings, as merged so far, instead 
 
 
 NO_SUPPORT_PLANE = "none"
+DESCRIPTION = ("Plan the problems of one task with one planner and collision function; judge every plan by the "
+               "ground truth and write results, a success table and recordings to --out.")
+"""``planning.run``'s description in ``--help`` (plain text: the module docstring is reStructuredText)."""
+
+
+def tasks_help() -> str:
+    """What each task is, for a ``--task`` / ``--tasks`` help: ``reach_nolang = reach with no object allowed, ...``."""
+    return ", ".join(f"{task} = {TASK_SUMMARIES[task]}" for task in TASKS)
 
 
 def _margin_or_none(text: str):
@@ -232,14 +240,16 @@ def _names(field_path: str, dotted: str, message: str) -> bool:
 
 @user_errors
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m planning.run", description=__doc__.split("\n\n")[0])
-    parser.add_argument("--task", required=True, choices=TASKS)
-    parser.add_argument("--planner", default="trajopt", choices=PLANNERS)
-    parser.add_argument("--collision", default="ground_truth", choices=COLLISIONS)
+    parser = argparse.ArgumentParser(prog="python -m planning.run", description=DESCRIPTION)
+    parser.add_argument("--task", required=True, choices=TASKS, help=f"the task: {tasks_help()}")
+    parser.add_argument("--planner", default="trajopt", choices=PLANNERS,
+                        help="trajopt (LAPP-TrajOpt) or an OMPL sampling planner (default trajopt)")
+    parser.add_argument("--collision", default="ground_truth", choices=COLLISIONS,
+                        help="collision function: ground_truth (the simulator's) or laco (needs --model; "
+                             "default ground_truth)")
     add_common_arguments(parser)
     args = parser.parse_args(argv)
-    logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
-                        format="%(levelname)s %(name)s: %(message)s")
+    setup_logging(args.verbose, level=logging.WARNING, verbose_level=logging.INFO, timestamps=False)
     cfg = config_from_args(args)
     rows = run_matrix([args.task], [(args.planner, args.collision)], cfg, args.out, flat=True)
     summary = summarise(rows, args.task, args.planner, args.collision)

@@ -17,7 +17,7 @@ from lapp_data.files import sha256_file
 from lapp_sim.depth_noise import DEPTH_NOISE_PRESETS
 from lapp_sim.ompl_space import OMPL_PLANNERS
 from planning.collision import LACO_CONSTRAINTS, GroundTruthConfig
-from planning.evaluate import JudgeConfig
+from planning.judge import JudgeConfig
 from planning.ompl_planner import OmplPlannerConfig
 from planning.problems import ProblemConfig
 from planning.trajopt import TrajOptConfig

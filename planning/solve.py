@@ -24,27 +24,21 @@ import numpy as np
 
 from lapp_data.files import partial_path
 from lapp_sim.ompl_space import OMPL_PLANNERS
-from planning.collision import GroundTruthCollision, LacoCollision, model_kind, scene_frame
-from planning.evaluate import judge
+from planning.collision import GroundTruthCollision, LacoCollision, scene_frame
 from planning.journal import json_default
+from planning.judge import judge
 from planning.ompl_planner import OmplPlanner
 from planning.path import path_length
-from planning.problems import (
-    Problem,
-    ProblemGenerator,
-    ProblemScenes,
-    problem_id,
-    scenes_from_shards,
-    scenes_from_truth,
-)
+from planning.problems import Problem, ProblemGenerator, problem_id
 from planning.results import nan_to_null
 from planning.robot import RobotModel
 from planning.run_config import PLANNERS, RunConfig
+from planning.scenes import ProblemScenes, scenes_from_shards, scenes_from_truth
 from planning.support_plane import SupportPlaneConfig, WithSupportPlane, measured_table_height
 from planning.trajopt import TrajOpt
 
 if TYPE_CHECKING:
-    from lapp_model.scene_points import RgbdFrame
+    from lapp_model import RgbdFrame
 
 log = logging.getLogger(__name__)
 
@@ -66,10 +60,10 @@ def scene_source(cfg: RunConfig) -> ProblemScenes:
 
 
 def cached_model(path: str):
-    """The exported LACO model at ``path`` (``lapp_model.export.load``), loaded once per process."""
+    """The exported LACO model at ``path`` (``lapp_model.load``), loaded once per process."""
     key = ("model", path)
     if key not in _CACHE:
-        from lapp_model.export import load
+        from lapp_model import load  # torch
 
         _CACHE[key] = load(path)
     return _CACHE[key]
@@ -77,7 +71,7 @@ def cached_model(path: str):
 
 def needs_depth(cfg: RunConfig) -> bool:
     """Whether the run's model is conditioned on an RGB-D frame (depth, camera pose, capture joints)."""
-    return cfg.model is not None and model_kind(cached_model(cfg.model)) == "rgbd"
+    return cfg.model is not None and cached_model(cfg.model).kind == "rgbd"
 
 
 def rendered_depth_noise(cfg: RunConfig):

@@ -1,7 +1,7 @@
 """The perceived table plane as a planner constraint beside LACO.
 
 LACO's ``y_l`` counts the table as forbidden, but the RGB-D network knows the table only as the
-height of the plane its front end measured (``lapp_model.scene_points``: the densest height of
+height of the plane its front end measured (``lapp_model.rgbd.scene_points``: the densest height of
 the frame's cells), against which it learns where each link point touches from the training
 states that graze it. Those are few, and on the default dataset's test scenes most plans that
 LACO called free but the ground truth did not were 1-4 mm table contacts. The plane's height is

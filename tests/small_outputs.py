@@ -8,7 +8,7 @@
 - ``outputs/train/tiny/dvclive``: two steps of the RGB-D profile with its DVCLive logger, a tiny
   network (``lapp_model fit``), and its export ``models/tiny``; ``models/tiny_baseline``, its
   best-validation checkpoint exported as a second model (the tables' baseline row);
-- ``outputs/eval``: ``lapp_model.evaluate`` with the point-cloud checker;
+- ``outputs/eval``: ``lapp_model.evaluation.cli`` with the point-cloud checker;
 - ``outputs/plan_eval`` and ``outputs/plan_eval.json``: ``planning.plan_eval``, TrajOpt with the
   ground truth and with LACO, one problem per task, with recordings.
 
@@ -28,9 +28,9 @@ PLAN_TASKS = "reach_nolang,reach_1lang"
 
 
 def make_small_outputs(root: Path) -> Path:
-    from lapp_model import evaluate
     from lapp_model.__main__ import main as lapp_model_cli
-    from lapp_model.export import export_checkpoint
+    from lapp_model.evaluation import cli as evaluate
+    from lapp_model.training.checkpoint import export_checkpoint
     from pipelines import build_shards, sim_render
     from planning.plan_eval import main as plan_eval
 

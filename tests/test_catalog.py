@@ -10,8 +10,15 @@ import numpy as np
 import pytest
 
 from lapp_data.colours import COLOUR_NAMES
-from lapp_sim.catalog import CATALOG, HELD_OUT_INSTANCE_START, categories_in_split, get_category
-from lapp_sim.catalog import decompose, hull_cache, meshes
+from lapp_sim.catalog import (
+    CATALOG,
+    HELD_OUT_INSTANCE_START,
+    categories_in_split,
+    decompose,
+    get_category,
+    hull_cache,
+    meshes,
+)
 from lapp_sim.catalog.base import Category
 from lapp_sim.catalog.registry import check_categories
 from lapp_sim.catalog.shapes import exact_bounds

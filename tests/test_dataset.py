@@ -236,7 +236,7 @@ def _index_row_by_row(root: Path, splits: Sequence[str]) -> dict:
 
 @pytest.mark.parametrize("splits", [("train",), ("train", "val", "test", "test_unseen_class")])
 def test_training_index_equals_the_row_by_row_join(dataset, splits):
-    from lapp_model.shard_index import load_shard_index
+    from lapp_model.inputs.shard_index import load_shard_index
 
     index = load_shard_index(dataset, splits=list(splits))
     want = _index_row_by_row(dataset, splits)
@@ -250,8 +250,8 @@ def test_training_index_equals_the_row_by_row_join(dataset, splits):
 
 
 def test_training_index_errors_are_dataset_errors(copy_of):
-    from lapp_model.shard_index import DatasetError as ModelDatasetError
-    from lapp_model.shard_index import load_shard_index
+    from lapp_model.inputs.shard_index import DatasetError as ModelDatasetError
+    from lapp_model.inputs.shard_index import load_shard_index
 
     assert ModelDatasetError is DatasetError
     with pytest.raises(DatasetError, match="no samples in splits"):

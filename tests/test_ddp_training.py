@@ -44,7 +44,7 @@ def _config(shards: Path, out: Path, **trainer) -> Path:
 def _single_process_epoch(shards: Path) -> tuple[list[list[list[int]]], list[list[int]]]:
     """Epoch 0's training batches and the validation contexts as one process draws them, as
     (image, prompt) pairs."""
-    from lapp_model.data import LacoDataModule
+    from lapp_model.training.datamodule import LacoDataModule
 
     dm = LacoDataModule(str(shards), train_splits=TRAIN_SPLITS, contexts_per_batch=CONTEXTS_PER_BATCH,
                         contexts_per_image=2, max_val_samples=5000)
@@ -63,8 +63,8 @@ def _single_process_epoch(shards: Path) -> tuple[list[list[list[int]]], list[lis
 def test_ddp_on_two_cpu_processes_sees_each_sample_once_and_exports(rendered_shards, tmp_path):  # noqa: F811
     from lapp_model import load
     from lapp_model.__main__ import cli_main, main
-    from lapp_model.point_bank import index_frame
-    from lapp_model.shard_index import load_shard_index
+    from lapp_model.inputs.point_bank import index_frame
+    from lapp_model.inputs.shard_index import load_shard_index
 
     out = tmp_path / "run"
     config = _config(rendered_shards, out, strategy="ddp", devices=2)
@@ -124,7 +124,7 @@ def test_ddp_on_two_cpu_processes_sees_each_sample_once_and_exports(rendered_sha
 # -- the per-rank pieces --------------------------------------------------------------------------
 def _shards_of(make, world: int, even: bool) -> list[list]:
     """Each rank's items of one pass, every rank with its own sampler built from the same seed."""
-    from lapp_model.data import RankShard
+    from lapp_model.training.samplers import RankShard
 
     return [list(RankShard(make(), rank, world, even)) for rank in range(world)]
 
@@ -132,7 +132,7 @@ def _shards_of(make, world: int, even: bool) -> list[list]:
 def test_rank_shards_split_one_pass_of_each_sampler_between_the_ranks():
     from torch.utils.data import RandomSampler, SequentialSampler, WeightedRandomSampler
 
-    from lapp_model.data import ImageGroupedBatches, RankShard
+    from lapp_model.training.samplers import ImageGroupedBatches, RankShard
 
     image_of_context = np.repeat(np.arange(23), 3)
     split_of_context = np.where(image_of_context < 20, "a", "b")
@@ -186,7 +186,7 @@ def _ids(batch: dict) -> list[int]:
 
 
 def test_every_loader_of_the_data_module_is_sharded_by_rank(rendered_shards):  # noqa: F811
-    from lapp_model.data import DataConfigError, LacoDataModule
+    from lapp_model.training.datamodule import DataConfigError, LacoDataModule
 
     for data in ({}, {"contexts_per_batch": 3}, {"contexts_per_batch": 2, "contexts_per_image": 2}):
         seen = []
@@ -218,10 +218,10 @@ def _fill_cache(rank: int, shards: str, cache: str, init: str, calls: str) -> No
 
     import torch.distributed as dist
 
-    from lapp_model import point_bank
-    from lapp_model.rgbd_network import XARM7_CHAIN
-    from lapp_model.scene_points import ScenePointsConfig
-    from lapp_model.shard_index import load_shard_index
+    from lapp_model.inputs import point_bank
+    from lapp_model.inputs.shard_index import load_shard_index
+    from lapp_model.rgbd.network import XARM7_CHAIN
+    from lapp_model.rgbd.scene_points import ScenePointsConfig
 
     dist.init_process_group("gloo", init_method=init, rank=rank, world_size=2)
     compute = point_bank._compute
@@ -243,10 +243,10 @@ def _fill_cache(rank: int, shards: str, cache: str, init: str, calls: str) -> No
 def test_ranks_missing_one_cache_file_compute_it_once_with_the_pool(rendered_shards, tmp_path):  # noqa: F811
     """The ranks of a run share the point bank (and the frozen features: the same ``cached_tensors``):
     one computes it, in its forked pool inside a gloo rank, and the other waits and reads it."""
-    from lapp_model.point_bank import PointBank
-    from lapp_model.rgbd_network import XARM7_CHAIN
-    from lapp_model.scene_points import ScenePointsConfig
-    from lapp_model.shard_index import load_shard_index
+    from lapp_model.inputs.point_bank import PointBank
+    from lapp_model.inputs.shard_index import load_shard_index
+    from lapp_model.rgbd.network import XARM7_CHAIN
+    from lapp_model.rgbd.scene_points import ScenePointsConfig
 
     calls = tmp_path / "calls"
     calls.mkdir()
@@ -261,7 +261,7 @@ def test_ranks_missing_one_cache_file_compute_it_once_with_the_pool(rendered_sha
 
 
 def test_summed_confusion_counts_give_the_metrics_of_the_whole_set():
-    from lapp_model.metrics import binary_metrics, confusion_counts, grouped_metrics, metrics_from_counts
+    from lapp_model.core.metrics import binary_metrics, confusion_counts, grouped_metrics, metrics_from_counts
 
     rng = np.random.default_rng(0)
     pred, target, groups = rng.random(500) < 0.3, rng.random(500) < 0.2, rng.integers(0, 4, 500)

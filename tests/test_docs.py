@@ -33,7 +33,7 @@ NOT_PART_OF_THE_REPOSITORY = {".git", ".venv", ".pytest_cache", ".ruff_cache", "
 GENERATED = ("outputs/", "models/", "datasets/shards", "datasets/sim_", "datasets/real", "datasets/proxy_real")
 """Written by the pipeline (DVC outputs), so absent from a fresh clone."""
 GENERATED_NAMES = {"tables.md", "success_table.md"}
-"""Markdown files the pipeline writes (``lapp_model.evaluate``, ``planning.run``), named alone."""
+"""Markdown files the pipeline writes (``lapp_model.evaluation.cli``, ``planning.run``), named alone."""
 PLACEHOLDER = re.compile(r"[<>{}$…]|\.\.\.|\bNAME\b|\bPID\b|\bNNNNN\b")
 PATH_SUFFIXES = (".py", ".md", ".yaml", ".yml", ".json", ".toml")
 STRIP = "\"'()[],;:.!?"

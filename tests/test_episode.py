@@ -11,7 +11,13 @@ import pytest
 from PIL import Image
 
 from lapp_data.episode import (
-    EPISODE_SCHEMA_VERSION, Contacts, ContactTable, EpisodeError, EpisodeWriter, is_complete_episode, read_episode,
+    EPISODE_SCHEMA_VERSION,
+    Contacts,
+    ContactTable,
+    EpisodeError,
+    EpisodeWriter,
+    is_complete_episode,
+    read_episode,
 )
 from lapp_data.episode.schema import image_time_ns, state_time_ns
 from lapp_data.scene import CameraSpec, FloorSpec, LightingSpec, ObjectSpec, Pose, RobotSpec, SceneSpec, TableSpec

@@ -9,8 +9,8 @@ import re
 import pytest
 import torch
 
-from lapp_model import evaluate
-from lapp_model.network import LacoNetwork, LacoNetworkConfig
+from lapp_model.evaluation import cli as evaluate
+from lapp_model.rgb.network import LacoNetwork, LacoNetworkConfig
 from pipelines import build_shards
 from tests.test_shards import write_test_episodes
 
@@ -46,8 +46,8 @@ def test_a_blind_network_reads_the_prompt_and_the_state_but_no_image(attention):
 
 
 def test_link_pixels_need_an_image():
-    from lapp_model.link_pixels import LinkPixelConfig
-    from lapp_model.rgbd_network import XARM7_CHAIN
+    from lapp_model.rgb.link_pixels import LinkPixelConfig
+    from lapp_model.rgbd.network import XARM7_CHAIN
 
     with pytest.raises(ValueError, match="blind network"):
         LacoNetworkConfig(use_image=False, state_features="kinematic", kinematics=XARM7_CHAIN,
@@ -67,7 +67,7 @@ def colour_shards(tmp_path_factory):
 def _export(out, use_image: bool):
     from lapp_model.backbones import ImageEncoderSpec, TextEncoderSpec
     from lapp_model.export import export_model
-    from lapp_model.laco import LacoConfig, LacoModel
+    from lapp_model.rgb.model import LacoConfig, LacoModel
 
     torch.manual_seed(0 if use_image else 1)
     model = LacoModel(LacoConfig(
@@ -86,7 +86,7 @@ def _row(tables: str, name: str) -> list[str]:
 
 def test_the_blind_row_is_computed_and_in_table_1_only(colour_shards, tmp_path):
     from lapp_model.export import load
-    from lapp_model.shard_index import load_shard_index
+    from lapp_model.inputs.shard_index import load_shard_index
 
     laco, blind = _export(tmp_path / "laco", True), _export(tmp_path / "blind", False)
     assert load(blind).network.image_proj is None, "the export keeps the network blind"

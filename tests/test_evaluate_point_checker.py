@@ -9,7 +9,7 @@ import pytest
 from PIL import Image
 
 from lapp_data.episode import SEGMENTATION_ROBOT, read_episode
-from lapp_model.point_checker import (
+from lapp_model.checker.point_checker import (
     XARM7_PRIMITIVES,
     FrameCheck,
     PointChecker,
@@ -18,7 +18,7 @@ from lapp_model.point_checker import (
     dh_frames,
     forbidden_contact,
 )
-from lapp_model.scene_points import RgbdFrame
+from lapp_model.core.frame import RgbdFrame
 from pipelines import build_shards, sim_render
 from tests.conftest import random_configs
 
@@ -68,7 +68,7 @@ def test_frames_and_table_clearance_match_lapp_sim():
 
 def test_point_clearance_is_exact_for_capsules_and_cylinders():
     """Against segment distances (capsules) and an explicit inside test (the cylinders)."""
-    from lapp_model.point_checker import _primitive_clearance
+    from lapp_model.checker.point_checker import _primitive_clearance
     from lapp_sim.fast_collision import segment_distances
 
     checker = PointChecker()
@@ -135,8 +135,8 @@ def test_contacts_agree_with_the_simulator_and_ignore_the_arms_own_pixels(render
 
 
 def test_the_checker_scores_the_shards_samples_through_evaluate(rendered):
-    from lapp_model.evaluate import evaluate_point_checker, missing_geometry, shard_frames
-    from lapp_model.shard_index import load_shard_index
+    from lapp_model.evaluation.cli import evaluate_point_checker, missing_geometry, shard_frames
+    from lapp_model.inputs.shard_index import load_shard_index
 
     episodes, shards = rendered
     index = load_shard_index(shards)

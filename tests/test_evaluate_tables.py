@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 import torch
 
-from lapp_model import evaluate
+from lapp_model.evaluation import cli as evaluate
 from pipelines import build_shards
 from tests.test_shards import write_test_episodes
 
@@ -72,8 +72,8 @@ def test_a_model_directory_given_twice_is_one_row(tmp_path):
 def _export_rgb(out: Path) -> Path:
     from lapp_model.backbones import ImageEncoderSpec, TextEncoderSpec
     from lapp_model.export import export_model
-    from lapp_model.laco import LacoConfig, LacoModel
-    from lapp_model.network import LacoNetworkConfig
+    from lapp_model.rgb.model import LacoConfig, LacoModel
+    from lapp_model.rgb.network import LacoNetworkConfig
 
     torch.manual_seed(0)
     model = LacoModel(LacoConfig(
@@ -86,8 +86,8 @@ def _export_rgb(out: Path) -> Path:
 def _export_rgbd(out: Path) -> Path:
     from lapp_model.backbones import TextEncoderSpec
     from lapp_model.export import export_model
-    from lapp_model.rgbd_laco import RgbdLacoConfig, RgbdLacoModel
-    from lapp_model.rgbd_network import RgbdNetworkConfig
+    from lapp_model.rgbd.model import RgbdLacoConfig, RgbdLacoModel
+    from lapp_model.rgbd.network import RgbdNetworkConfig
 
     torch.manual_seed(0)
     model = RgbdLacoModel(RgbdLacoConfig(text_encoder=TextEncoderSpec(**TINY_TEXT),
@@ -198,10 +198,10 @@ def _evaluate_predicts_what_one_condition_at_a_time_does(shards: Path, cross_att
     the prompt enters (cross attention, phrase similarity, none)."""
     from lapp_model.backbones import TextEncoderSpec
     from lapp_model.export import load
-    from lapp_model.point_bank import index_frame
-    from lapp_model.rgbd_laco import RgbdLacoConfig, RgbdLacoModel
-    from lapp_model.rgbd_network import RgbdNetworkConfig
-    from lapp_model.shard_index import load_shard_index
+    from lapp_model.inputs.point_bank import index_frame
+    from lapp_model.inputs.shard_index import load_shard_index
+    from lapp_model.rgbd.model import RgbdLacoConfig, RgbdLacoModel
+    from lapp_model.rgbd.network import RgbdNetworkConfig
 
     index = load_shard_index(shards, splits=["test", "test_unseen_class"])
     torch.manual_seed(2)
@@ -236,7 +236,7 @@ def _twin_test_start(seed: int) -> int:
 def test_table_5_scores_the_three_models_on_twin_and_proxy_real_test(tmp_path):
     """``--sim2real-shards`` with ``--twin-model`` and ``--finetuned-model``: Table 5's rows, computed from
     each model's predictions on the twin test scenes and on the held-out proxy-real recordings."""
-    from lapp_model import sim2real_table
+    from lapp_model.evaluation import sim2real as sim2real_table
     from pipelines import ingest_real, make_proxy_real, sim_render
 
     rig = Path(__file__).resolve().parents[1] / "configs" / "rigs" / "xarm7_d435_table.yaml"
@@ -265,9 +265,9 @@ def test_table_5_scores_the_three_models_on_twin_and_proxy_real_test(tmp_path):
     metrics = json.loads((out / "metrics.json").read_text())["sim2real"]
     assert list(metrics["models"]) == list(sim2real_table.TABLE5_ROWS)
 
-    from lapp_model.evaluate import SharedInputs, predict
+    from lapp_model.evaluation.cli import SharedInputs, predict
     from lapp_model.export import load
-    from lapp_model.shard_index import load_shard_index
+    from lapp_model.inputs.shard_index import load_shard_index
 
     index = load_shard_index(s2r, splits=sim2real_table.SIM2REAL_SPLITS)
     shared = SharedInputs(index)
@@ -288,7 +288,7 @@ def test_table_5_scores_the_three_models_on_twin_and_proxy_real_test(tmp_path):
 
 
 def test_the_gap_and_what_fine_tuning_recovers():
-    from lapp_model.sim2real_table import gap
+    from lapp_model.evaluation.sim2real import gap
 
     def row(sim, real):
         return {"twin_test": {"overall": {"accuracy": sim}}, "real_test": {"overall": {"accuracy": real}}}
@@ -297,7 +297,7 @@ def test_the_gap_and_what_fine_tuning_recovers():
     assert g.twin_gap == pytest.approx(10.0) and g.recovered == pytest.approx(0.6)
     assert g.twin_test_cost == pytest.approx(1.0)
     assert gap({"twin model": row(0.9, 0.92)}).recovered is None
-    from lapp_model.sim2real_table import table5_markdown
+    from lapp_model.evaluation.sim2real import table5_markdown
 
     def full(sim, real):
         return {split: {"overall": {"accuracy": v, "balanced_accuracy": v}, "by_n_conditioned": {}}

@@ -31,7 +31,7 @@ def test_the_paper_preset_only_names_parameters_of_the_pipeline(capsys):
 
 
 def test_the_table_1_plots_name_columns_that_evaluate_writes():
-    from lapp_model import evaluate
+    from lapp_model.evaluation import cli as evaluate
 
     written = {f"{evaluate.plot_column(row)}_{key}" for row in
                ("LACO", evaluate.BASELINE_ROW, evaluate.BLIND_ROW, evaluate.POINT_CHECKER_ROW)

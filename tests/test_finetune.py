@@ -50,7 +50,7 @@ def mixed_shards(tmp_path_factory):
 @pytest.fixture(scope="module")
 def exported(mixed_shards, tmp_path_factory):
     """A tiny RGB-D model trained on the dataset's sim scenes only, exported."""
-    from lapp_model.export import export_checkpoint
+    from lapp_model.training.checkpoint import export_checkpoint
 
     out = tmp_path_factory.mktemp("export")
     ckpt = _fit(mixed_shards, out / "run", category_weight=0.5)
@@ -77,8 +77,8 @@ def _fine_tune(shards: Path, model: Path, out: Path, *extra: str) -> Path:
 
 def _module(**kwargs):
     from lapp_model.backbones import TextEncoderSpec
-    from lapp_model.module import LacoTrainingModule
-    from lapp_model.rgbd_network import RgbdNetworkConfig
+    from lapp_model.rgbd.network import RgbdNetworkConfig
+    from lapp_model.training.module import LacoTrainingModule
 
     network = {**TINY_RGBD, **kwargs.pop("network", {})}
     text = yaml.safe_load(Path("configs/laco_rgbd_quick.yaml").read_text())["model"]["text_encoder"]  # as _fit's
@@ -99,8 +99,8 @@ def test_the_dataset_holds_sim_twin_and_real_splits(mixed_shards):
 
 def test_fine_tuning_starts_from_exactly_the_exports_weights(exported, mixed_shards):
     from lapp_model import load
-    from lapp_model.module import training_vocabulary
-    from lapp_model.shard_index import load_shard_index
+    from lapp_model.inputs.shard_index import load_shard_index
+    from lapp_model.rgbd.vocabulary import training_vocabulary
 
     reference = load(exported)
     module = _module(init_from=str(exported))
@@ -122,8 +122,8 @@ def test_fine_tuning_starts_from_exactly_the_exports_weights(exported, mixed_sha
 
 def test_the_anchors_are_the_exports_then_the_new_datas(exported, mixed_shards):
     from lapp_model import load
-    from lapp_model.module import training_vocabulary
-    from lapp_model.shard_index import load_shard_index
+    from lapp_model.inputs.shard_index import load_shard_index
+    from lapp_model.rgbd.vocabulary import training_vocabulary
 
     inherited = load(exported).config.network.anchor_phrases
     index = load_shard_index(mixed_shards)
@@ -146,7 +146,7 @@ def test_the_anchors_are_the_exports_then_the_new_datas(exported, mixed_shards):
 
 def test_fine_tuning_keeps_frozen_parts_and_trains_the_rest(exported, mixed_shards, tmp_path):
     from lapp_model import load
-    from lapp_model.export import export_checkpoint
+    from lapp_model.training.checkpoint import export_checkpoint
 
     ckpt = _fine_tune(mixed_shards, exported, tmp_path)
     tuned = load(export_checkpoint(ckpt, tmp_path / "tuned", mixed_shards))
@@ -166,14 +166,14 @@ def test_a_config_unlike_the_export_is_refused_naming_file_and_field(exported):
         _module(init_from=str(exported), network={"d_point": 32})
     with pytest.raises(ModelLoadError, match=r"config.json: network.radii is \[.*\], the config asks \[0.05\]$"):
         _module(init_from=str(exported), network={"radii": (0.05,)})
-    with pytest.raises(ModelLoadError, match=r"config.json: network_kind is \"rgbd\", the config asks \"rgb\""):
-        from lapp_model.module import LacoTrainingModule
+    with pytest.raises(ModelLoadError, match=r"config.json: kind is \"rgbd\", the config asks \"rgb\""):
+        from lapp_model.training.module import LacoTrainingModule
 
         LacoTrainingModule(init_from=str(exported))
 
 
 def test_an_unknown_part_to_freeze_is_refused_with_the_parts_there_are():
-    from lapp_model.module import FreezeError
+    from lapp_model.training.warm_start import FreezeError
 
     with pytest.raises(FreezeError, match=r"model.freeze: 'point_encoder' is not a part of the network; "
                                           r"its parts are .*edges.*point_in"):
@@ -188,7 +188,7 @@ def _split_counts(batches, split_of_context) -> list[dict[str, int]]:
 
 
 def test_split_weights_give_each_batch_the_mix_asked_for():
-    from lapp_model.data import ImageGroupedBatches
+    from lapp_model.training.samplers import ImageGroupedBatches
 
     # 40 images of split a and 5 of b, two contexts each; 8 images a batch, b weighted 3:1
     image_of_context = np.repeat(np.arange(45), 2)
@@ -214,7 +214,7 @@ def test_split_weights_give_each_batch_the_mix_asked_for():
 
 
 def test_the_data_module_mixes_the_fine_tuning_splits(mixed_shards):
-    from lapp_model.data import DataConfigError, LacoDataModule
+    from lapp_model.training.datamodule import DataConfigError, LacoDataModule
 
     dm = LacoDataModule(str(mixed_shards), train_splits=FINE_TUNE_SPLITS, val_splits=["real_train"],
                         test_splits=["real_train"], contexts_per_batch=8, contexts_per_image=2,

@@ -12,7 +12,7 @@ def _private_cache(tmp_path, monkeypatch):
 
 
 def test_object_centre_patches_hold_the_rendered_objects():
-    from lapp_model.image_targets import object_patch_targets
+    from lapp_model.rgb.image_targets import object_patch_targets
     from lapp_sim.render import render
     from lapp_sim.scene_sampler import SceneSampler
     from lapp_sim.world import World
@@ -43,7 +43,7 @@ def test_object_centre_patches_hold_the_rendered_objects():
 def test_scenes_without_object_poses_have_no_target():
     import dataclasses
 
-    from lapp_model.image_targets import object_patch_targets
+    from lapp_model.rgb.image_targets import object_patch_targets
     from lapp_sim.scene_sampler import SceneSampler
 
     spec = SceneSampler().sample(0)

@@ -77,9 +77,11 @@ def test_fast_dev_run_offline(tiny_shards, tmp_path, monkeypatch):
 
 
 def test_export_load_round_trip_matches_the_trained_module(trained, tiny_shards, tmp_path):
-    from lapp_model.export import export_checkpoint, fold_logit_offset, load
-    from lapp_model.module import LacoTrainingModule
-    from lapp_model.shard_index import decode_image, load_shard_index
+    from lapp_data.image_codec import decode_colour
+    from lapp_model.export import load
+    from lapp_model.inputs.shard_index import load_shard_index
+    from lapp_model.training.checkpoint import export_checkpoint
+    from lapp_model.training.module import LacoTrainingModule
 
     out = export_checkpoint(trained, tmp_path / "model", tiny_shards)
     config = json.loads((out / "config.json").read_text())
@@ -91,9 +93,9 @@ def test_export_load_round_trip_matches_the_trained_module(trained, tiny_shards,
     offset = float(module.y_l_logit_offset)
     assert offset == pytest.approx(-np.log(3.0))  # the quick profile draws collisions 3x as often
     module = module.model.eval()
-    fold_logit_offset(module, offset)
+    module.shift_collision_logit(offset)
     index = load_shard_index(tiny_shards, splits=["train"])
-    image = decode_image(index.image_bytes[0])
+    image = decode_colour(index.image_bytes[0])
     q = index.joints[:16]
     a = loaded.condition(image, "airplane").prob(q)
     b = module.condition(image, "airplane").prob(q)
@@ -112,11 +114,12 @@ def test_checkpoints_name_no_class_so_renaming_the_training_module_keeps_them_ex
     assert "_class_path" not in checkpoint["hyper_parameters"]
     with zipfile.ZipFile(trained) as archive:
         pickled = b"".join(archive.read(name) for name in archive.namelist() if name.endswith(".pkl"))
-    assert b"TrainingModule" not in pickled and b"lapp_model.module" not in pickled
+    assert b"TrainingModule" not in pickled and b"lapp_model.training.module" not in pickled
 
 
 def test_corrupt_or_mismatched_exports_fail_clearly(trained, tiny_shards, tmp_path):
-    from lapp_model.export import ModelLoadError, export_checkpoint, load
+    from lapp_model.export import ModelLoadError, load
+    from lapp_model.training.checkpoint import export_checkpoint
 
     out = export_checkpoint(trained, tmp_path / "model", tiny_shards)
     weights = out / "model.safetensors"
@@ -136,8 +139,8 @@ def test_corrupt_or_mismatched_exports_fail_clearly(trained, tiny_shards, tmp_pa
 
 
 def test_evaluate_writes_the_paper_tables(trained, tiny_shards, tmp_path):
-    from lapp_model.evaluate import main as evaluate
-    from lapp_model.export import export_checkpoint
+    from lapp_model.evaluation.cli import main as evaluate
+    from lapp_model.training.checkpoint import export_checkpoint
 
     model = export_checkpoint(trained, tmp_path / "model", tiny_shards)
     assert evaluate(["--model", str(model), "--shards", str(tiny_shards), "--out", str(tmp_path / "eval"),
@@ -156,8 +159,8 @@ def test_evaluate_writes_the_paper_tables(trained, tiny_shards, tmp_path):
 
 def test_feature_cache_is_keyed_by_encoder_fingerprint(tiny_shards, tmp_path):
     from lapp_model.backbones import TextEncoderSpec, build_text_encoder
-    from lapp_model.data import FeatureBank
-    from lapp_model.shard_index import load_shard_index
+    from lapp_model.inputs.shard_index import load_shard_index
+    from lapp_model.training.feature_bank import FeatureBank
 
     index = load_shard_index(tiny_shards, splits=["train"])
 
@@ -181,8 +184,8 @@ def test_feature_cache_is_keyed_by_encoder_fingerprint(tiny_shards, tmp_path):
 
 def test_context_batches_hold_every_state_of_each_context(tiny_shards):
     """Grouped training sees exactly the per-sample dataset, regrouped by (image, prompt)."""
-    from lapp_model.data import ContextDataset, collate_contexts
-    from lapp_model.shard_index import load_shard_index
+    from lapp_model.inputs.shard_index import load_shard_index
+    from lapp_model.training.datamodule import ContextDataset, collate_contexts
 
     index = load_shard_index(tiny_shards, splits=["train"])
     rows = index.select(["train"])
@@ -204,8 +207,8 @@ def test_context_batches_hold_every_state_of_each_context(tiny_shards):
 
 
 def test_context_state_subsets_are_drawn_from_the_context(tiny_shards):
-    from lapp_model.data import ContextDataset
-    from lapp_model.shard_index import load_shard_index
+    from lapp_model.inputs.shard_index import load_shard_index
+    from lapp_model.training.datamodule import ContextDataset
 
     index = load_shard_index(tiny_shards, splits=["train"])
     rows = index.select(["train"])
@@ -220,7 +223,8 @@ def test_context_state_subsets_are_drawn_from_the_context(tiny_shards):
 def test_objectness_loss_trains_the_image_tower(tiny_shards, tmp_path):
     """The training-only objectness head: fit runs with it, logs it, and it is not exported."""
     from lapp_model.__main__ import main
-    from lapp_model.export import export_checkpoint, load
+    from lapp_model.export import load
+    from lapp_model.training.checkpoint import export_checkpoint
 
     main(["fit", "-c", str(tiny_config(tmp_path / "tiny.yaml")), "--data.shards", str(tiny_shards),
           "--data.val_splits", "[train]", "--data.num_workers", "0", "--trainer.max_steps", "2",
@@ -243,9 +247,9 @@ def test_grouped_validation_scores_the_same_samples_as_per_sample_validation(tin
 
     from lapp_data.specs import from_dict
     from lapp_model.backbones import ImageEncoderSpec, TextEncoderSpec
-    from lapp_model.data import LacoDataModule
-    from lapp_model.module import LacoTrainingModule
-    from lapp_model.network import LacoNetworkConfig
+    from lapp_model.rgb.network import LacoNetworkConfig
+    from lapp_model.training.datamodule import LacoDataModule
+    from lapp_model.training.module import LacoTrainingModule
 
     model_cfg = yaml.safe_load(tiny_config(tmp_path / "tiny.yaml").read_text())["model"]
     torch.manual_seed(0)
@@ -285,8 +289,9 @@ def test_grouped_validation_scores_the_same_samples_as_per_sample_validation(tin
 
 
 def test_image_grouped_batches_hold_several_prompts_of_each_image(tiny_shards):
-    from lapp_model.data import ContextDataset, ImageGroupedBatches
-    from lapp_model.shard_index import load_shard_index
+    from lapp_model.inputs.shard_index import load_shard_index
+    from lapp_model.training.datamodule import ContextDataset
+    from lapp_model.training.samplers import ImageGroupedBatches
 
     index = load_shard_index(tiny_shards)
     contexts = ContextDataset(index, index.select(["train"]), with_pixels=False)

@@ -24,7 +24,7 @@ def _private_cache(tmp_path, monkeypatch):
 def pixel_net(dtype=torch.float64, **overrides):
     from dataclasses import replace
 
-    from lapp_model.link_pixels import LinkPixelConfig
+    from lapp_model.rgb.link_pixels import LinkPixelConfig
 
     # the patch grid is the last grid * grid of the TI = 9 image tokens (here a 2 x 2 grid)
     cfg = {"state_features": "kinematic", "kinematics": replace(xarm7_chain(), subdivisions=2),
@@ -38,8 +38,8 @@ def test_link_points_project_onto_the_rendered_arm():
     renderer drew as the robot (the camera of a jitter-free scene is the config's)."""
     import dataclasses
 
-    from lapp_model.kinematic_features import LinkPoints
-    from lapp_model.link_pixels import LinkPixelConfig, LinkPixelFeatures
+    from lapp_model.core.kinematics import LinkPoints
+    from lapp_model.rgb.link_pixels import LinkPixelConfig, LinkPixelFeatures
     from lapp_sim.render import render
     from lapp_sim.scene_sampler import CameraConfig, SamplerConfig, SceneSampler
     from lapp_sim.world import World
@@ -88,7 +88,7 @@ def test_link_pixel_grouped_forward_equals_the_per_sample_forward():
 def test_points_read_the_patch_they_project_into():
     """A point seen at a patch centre reads exactly that patch's features; one outside the
     image reads zeros."""
-    from lapp_model.link_pixels import LinkPixelConfig, LinkPixelFeatures
+    from lapp_model.rgb.link_pixels import LinkPixelConfig, LinkPixelFeatures
 
     grid = 4
     pixels = LinkPixelFeatures(LinkPixelConfig(grid=grid, features=3), d_model=8).double()
@@ -108,7 +108,7 @@ def test_points_read_the_patch_they_project_into():
 
 
 def test_link_pixel_config_errors():
-    from lapp_model.link_pixels import LinkPixelConfig
+    from lapp_model.rgb.link_pixels import LinkPixelConfig
 
     with pytest.raises(ValueError, match="link_pixels needs"):
         make_net(link_pixels=LinkPixelConfig(grid=2))
@@ -126,7 +126,7 @@ def test_link_pixel_config_survives_the_export_json():
     from dataclasses import asdict
 
     from lapp_data.specs import from_dict
-    from lapp_model.network import LacoNetworkConfig
+    from lapp_model.rgb.network import LacoNetworkConfig
 
     cfg = pixel_net().cfg
     back = from_dict(LacoNetworkConfig, json.loads(json.dumps(asdict(cfg))), "config.json:network")

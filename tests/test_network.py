@@ -6,7 +6,9 @@ import numpy as np
 import pytest
 import torch
 
-from lapp_model.network import ConditionedPredictor, LacoNetwork, LacoNetworkConfig, bce_loss
+from lapp_model.core.losses import bce_loss
+from lapp_model.core.predictor import LacoPredictor
+from lapp_model.rgb.network import LacoNetwork, LacoNetworkConfig
 
 TI, TT, DI, DT = 9, 12, 24, 16  # small token shapes standing in for CLIP's 197 x 768 and 77 x 512
 
@@ -173,7 +175,7 @@ def test_training_reduces_bce_on_a_synthetic_problem(attention):
 
 
 def test_bce_loss_weights_the_auxiliary_term():
-    from lapp_model.network import LacoLogits
+    from lapp_model.core.predictor import LacoLogits
 
     logits = LacoLogits(y_l=torch.tensor([0.0, 2.0]), y=torch.tensor([1.0, -1.0]))
     y_l, y = torch.tensor([True, False]), torch.tensor([1.0, 0.0])
@@ -188,7 +190,7 @@ def test_predictor_accepts_numpy_and_float64_and_keeps_weights_gradient_free():
     net = make_net()
     image, text, mask = tokens(4)
     pred = net.condition(image[None], text[None], mask[None])
-    assert isinstance(pred, ConditionedPredictor)
+    assert isinstance(pred, LacoPredictor)
     q = states(6).double().numpy()
     p32 = pred.prob(q.astype(np.float32))
     p, g = pred.prob_and_grad(q)
@@ -280,7 +282,7 @@ def test_grouped_forward_equals_the_per_sample_forward(readout):
 
 
 def test_weighted_bce_loss_is_the_weighted_mean():
-    from lapp_model.network import LacoLogits
+    from lapp_model.core.predictor import LacoLogits
 
     logits = LacoLogits(y_l=torch.tensor([[0.5, -1.0], [2.0, 0.0]]), y=torch.tensor([[1.0, 0.0], [-1.0, 3.0]]))
     y_l, y = torch.tensor([[1.0, 0.0], [0.0, 1.0]]), torch.tensor([[1.0, 1.0], [0.0, 1.0]])
@@ -291,14 +293,14 @@ def test_weighted_bce_loss_is_the_weighted_mean():
 
 
 def xarm7_chain():
-    from lapp_model.kinematic_features import KinematicChain
+    from lapp_model.core.kinematics import KinematicChain
     from lapp_sim.xarm7 import DH_A, DH_ALPHA, DH_D, TOOL_LENGTH
 
     return KinematicChain(d=tuple(DH_D), a=tuple(DH_A), alpha=tuple(DH_ALPHA), tool_length=TOOL_LENGTH)
 
 
 def test_link_points_are_the_dh_forward_kinematics_of_lapp_sim():
-    from lapp_model.kinematic_features import LinkPoints
+    from lapp_model.core.kinematics import LinkPoints
     from lapp_sim.kinematics import dh_transforms
 
     q = np.random.default_rng(0).uniform(-np.pi, np.pi, (64, 7))
@@ -319,8 +321,9 @@ def test_link_points_are_the_dh_forward_kinematics_of_lapp_sim():
 def test_quick_profile_kinematics_are_the_xarm7s():
     """The CPU profile's DH numbers are typed in YAML (lapp_model knows no simulator): they
     must be the robot's own."""
-    import yaml
     from pathlib import Path
+
+    import yaml
 
     network = yaml.safe_load(Path("configs/laco_quick.yaml").read_text())["model"]["network"]
     assert network["state_features"] == "kinematic"

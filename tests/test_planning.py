@@ -13,7 +13,7 @@ from planning.collision import (
     LacoCollision,
     allowed_for_prompt,
 )
-from planning.evaluate import judge
+from planning.judge import judge
 from planning.ompl_planner import OmplPlanner, OmplPlannerConfig
 from planning.path import densify, straight_line
 from planning.problems import ProblemGenerator
@@ -112,8 +112,8 @@ def tiny_laco(tmp_path_factory):
     """A LACO model with random weights and small scratch encoders, exported and loaded back."""
     from lapp_model.backbones import ImageEncoderSpec, TextEncoderSpec
     from lapp_model.export import export_model, load
-    from lapp_model.laco import LacoConfig, LacoModel
-    from lapp_model.network import LacoNetworkConfig
+    from lapp_model.rgb.model import LacoConfig, LacoModel
+    from lapp_model.rgb.network import LacoNetworkConfig
 
     cfg = LacoConfig(
         image_encoder=ImageEncoderSpec(kind="scratch", image_size=32, patch_size=8, width=32, layers=1, heads=2),

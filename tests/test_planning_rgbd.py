@@ -11,12 +11,14 @@ import numpy as np
 import pytest
 
 from lapp_data.scene import ObjectSpec, Pose
-from lapp_model.scene_points import RgbdFrame, ScenePointsError
+from lapp_model.core.frame import RgbdFrame
+from lapp_model.rgbd.scene_points import ScenePointsError
 from lapp_sim.depth_noise import DepthNoiseConfig
 from planning.collision import CollisionFunction, LacoCollision, camera_in_base, scene_frame
-from planning.problems import ProblemGenerator, ProblemScenes
+from planning.problems import ProblemGenerator
 from planning.run_config import RunConfig
 from planning.runner import run_matrix
+from planning.scenes import ProblemScenes
 from planning.solve import solve_problem
 from tests.conftest import make_scene
 
@@ -26,8 +28,8 @@ def tiny_rgbd_laco(tmp_path_factory):
     """An RGB-D LACO with random weights and a small scratch text encoder, exported and loaded back."""
     from lapp_model.backbones import TextEncoderSpec
     from lapp_model.export import export_model, load
-    from lapp_model.rgbd_laco import RgbdLacoConfig, RgbdLacoModel
-    from lapp_model.rgbd_network import RgbdNetworkConfig
+    from lapp_model.rgbd.model import RgbdLacoConfig, RgbdLacoModel
+    from lapp_model.rgbd.network import RgbdNetworkConfig
 
     cfg = RgbdLacoConfig(text_encoder=TextEncoderSpec(kind="sentence_transformers", granularity="phrases"),
                          network=RgbdNetworkConfig(d_point=16, neighbours=4, point_layers=1, n_heads=2,
@@ -41,8 +43,8 @@ def tiny_rgbd_laco(tmp_path_factory):
 def tiny_rgb_laco(tmp_path_factory):
     from lapp_model.backbones import ImageEncoderSpec, TextEncoderSpec
     from lapp_model.export import export_model, load
-    from lapp_model.laco import LacoConfig, LacoModel
-    from lapp_model.network import LacoNetworkConfig
+    from lapp_model.rgb.model import LacoConfig, LacoModel
+    from lapp_model.rgb.network import LacoNetworkConfig
 
     cfg = LacoConfig(
         image_encoder=ImageEncoderSpec(kind="scratch", image_size=32, patch_size=8, width=32, layers=1, heads=2),

@@ -14,12 +14,13 @@ import pytest
 
 from lapp_data.dataset import DatasetError
 from planning.collision import GroundTruthCollision, allowed_for_prompt
-from planning.evaluate import judge
+from planning.judge import judge
 from planning.physics import execute_path
-from planning.problems import TASKS, ProblemGenerator, ProblemScenes, scenes_from_shards
+from planning.problems import TASKS, ProblemGenerator
 from planning.recording import ENTITY_PATHS
 from planning.results import PAPER_SUCCESS, success_table, summarise
 from planning.robot import RobotModel
+from planning.scenes import ProblemScenes, scenes_from_shards
 from tests.test_dataset import write_dataset
 
 RERUN = Path(sys.executable).with_name("rerun")
@@ -171,8 +172,8 @@ def test_run_cli_ground_truth_succeeds_and_writes_verified_recordings(task, tmp_
 def test_run_cli_with_laco_and_plan_eval_metrics(tmp_path):
     from lapp_model.backbones import ImageEncoderSpec, TextEncoderSpec
     from lapp_model.export import export_model
-    from lapp_model.laco import LacoConfig, LacoModel
-    from lapp_model.network import LacoNetworkConfig
+    from lapp_model.rgb.model import LacoConfig, LacoModel
+    from lapp_model.rgb.network import LacoNetworkConfig
     from planning.plan_eval import main as plan_eval
     from planning.run import main
 

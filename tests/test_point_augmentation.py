@@ -12,7 +12,7 @@ import torch
 from scipy.spatial.transform import Rotation
 
 from lapp_data.scene import Pose
-from lapp_model.point_augmentation import PointAugmentation
+from lapp_model.rgbd.augmentation import PointAugmentation
 from lapp_sim.scene_sampler import SamplerConfig, SceneSampler
 from lapp_sim.world import World
 from tests.conftest import random_configs
@@ -62,8 +62,8 @@ def test_turning_the_scene_and_the_first_joint_keeps_the_ground_truth(seed):
 
 
 def test_the_networks_link_points_turn_with_the_first_joint():
-    from lapp_model.kinematic_features import LinkPoints
-    from lapp_model.rgbd_network import XARM7_CHAIN
+    from lapp_model.core.kinematics import LinkPoints
+    from lapp_model.rgbd.network import XARM7_CHAIN
 
     links = LinkPoints(XARM7_CHAIN)
     q = torch.from_numpy(random_configs(6, seed=4)).float()

@@ -208,9 +208,8 @@ def test_make_proxy_real_writes_recordings_that_ingest_real_reads(tmp_path, caps
     import json
 
     from lapp_data.episode import read_episode
-    from pipelines import ingest_real, make_proxy_real
-
     from lapp_data.scene import SceneSpec
+    from pipelines import ingest_real, make_proxy_real
 
     out = tmp_path / "proxy"
     assert make_proxy_real.main(["--rig", str(DEFAULT_RIG), "--scenes", "2", "--frames-per-scene", "2",

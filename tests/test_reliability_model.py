@@ -26,8 +26,8 @@ def exported(tmp_path_factory) -> Path:
     """A small random-weight LACO with scratch encoders (so the file holds all three parts)."""
     from lapp_model.backbones import ImageEncoderSpec, TextEncoderSpec
     from lapp_model.export import export_model
-    from lapp_model.laco import LacoConfig, LacoModel
-    from lapp_model.network import LacoNetworkConfig
+    from lapp_model.rgb.model import LacoConfig, LacoModel
+    from lapp_model.rgb.network import LacoNetworkConfig
 
     cfg = LacoConfig(
         image_encoder=ImageEncoderSpec(kind="scratch", image_size=32, patch_size=8, width=32, layers=1, heads=2),
@@ -159,8 +159,8 @@ def test_an_export_with_a_frozen_pretrained_encoder_loads_without_its_weights(tm
 
     from lapp_model.backbones import ImageEncoderSpec, TextEncoderSpec
     from lapp_model.export import export_model, load
-    from lapp_model.laco import LacoConfig, LacoModel
-    from lapp_model.network import LacoNetworkConfig
+    from lapp_model.rgb.model import LacoConfig, LacoModel
+    from lapp_model.rgb.network import LacoNetworkConfig
 
     cfg = LacoConfig(
         image_encoder=ImageEncoderSpec(kind="scratch", image_size=32, patch_size=8, width=32, layers=1, heads=2),
@@ -275,8 +275,9 @@ def test_a_checkpoint_holding_config_dataclasses_exports(trained, tiny_shards, t
     allow-list lets exactly those through ``weights_only``."""
     from lapp_data.specs import from_dict
     from lapp_model.backbones import ImageEncoderSpec, TextEncoderSpec
-    from lapp_model.export import export_checkpoint, load
-    from lapp_model.network import LacoNetworkConfig
+    from lapp_model.export import load
+    from lapp_model.training.checkpoint import export_checkpoint
+    from lapp_model.rgb.network import LacoNetworkConfig
 
     checkpoint = torch.load(trained, map_location="cpu", weights_only=False)  # the test's own checkpoint
     hp = dict(checkpoint["hyper_parameters"])
@@ -292,7 +293,7 @@ def test_a_checkpoint_holding_config_dataclasses_exports(trained, tiny_shards, t
 
 
 def test_evaluate_of_a_missing_model_is_one_line(tiny_shards, tmp_path, capsys):  # noqa: F811
-    from lapp_model.evaluate import main as evaluate
+    from lapp_model.evaluation.cli import main as evaluate
 
     rc = evaluate(["--model", str(tmp_path / "no_model"), "--shards", str(tiny_shards), "--out", str(tmp_path / "e")])
     _one_line_error(rc, capsys.readouterr().err, "no_model", "no config.json")
@@ -300,7 +301,7 @@ def test_evaluate_of_a_missing_model_is_one_line(tiny_shards, tmp_path, capsys):
 
 
 def test_evaluate_of_a_model_with_missing_weights_is_one_line(model_dir, tiny_shards, tmp_path, capsys):  # noqa: F811
-    from lapp_model.evaluate import main as evaluate
+    from lapp_model.evaluation.cli import main as evaluate
 
     weights = rewrite_weights(model_dir, lambda state: {})
     rc = evaluate(["--model", str(model_dir), "--shards", str(tiny_shards), "--out", str(tmp_path / "e")])
@@ -309,7 +310,7 @@ def test_evaluate_of_a_model_with_missing_weights_is_one_line(model_dir, tiny_sh
 
 @pytest.mark.parametrize("dataset", ["missing", "manifest a list", "manifest without shards"])
 def test_evaluate_on_a_bad_dataset_is_one_line(exported, tmp_path, capsys, dataset):
-    from lapp_model.evaluate import main as evaluate
+    from lapp_model.evaluation.cli import main as evaluate
 
     shards = tmp_path / "shards"
     if dataset != "missing":
@@ -320,7 +321,7 @@ def test_evaluate_on_a_bad_dataset_is_one_line(exported, tmp_path, capsys, datas
 
 
 def test_evaluate_with_verbose_shows_the_traceback(tmp_path, capsys):
-    from lapp_model.evaluate import main as evaluate
+    from lapp_model.evaluation.cli import main as evaluate
 
     rc = evaluate(["--model", str(tmp_path / "no_model"), "--shards", str(tmp_path), "--out", str(tmp_path / "e"),
                    "--verbose"])
@@ -329,7 +330,7 @@ def test_evaluate_with_verbose_shows_the_traceback(tmp_path, capsys):
 
 
 def test_evaluate_of_a_bad_ablation_argument_is_one_line(exported, tmp_path, capsys):
-    from lapp_model.evaluate import main as evaluate
+    from lapp_model.evaluation.cli import main as evaluate
 
     rc = evaluate(["--model", str(exported), "--shards", str(tmp_path), "--out", str(tmp_path / "e"),
                    "--ablation", "no-equals-sign"])
@@ -337,7 +338,7 @@ def test_evaluate_of_a_bad_ablation_argument_is_one_line(exported, tmp_path, cap
 
 
 def test_evaluate_on_a_truncated_shard_is_one_line(exported, tiny_shards, tmp_path, capsys):  # noqa: F811
-    from lapp_model.evaluate import main as evaluate
+    from lapp_model.evaluation.cli import main as evaluate
 
     shards = Path(shutil.copytree(tiny_shards, tmp_path / "shards"))
     manifest = json.loads((shards / "manifest.json").read_text())

@@ -269,7 +269,7 @@ def _shards_with_one_bad_image(folder: Path) -> None:
     """Three test scenes; scene ``b``'s camera image is not an image (a damaged images shard)."""
     from PIL import Image
 
-    from planning.problems import ProblemScenes
+    from planning.scenes import ProblemScenes
     from tests.test_dataset import write_dataset
 
     sampled = [ProblemScenes().get(seed)[1] for seed in (11, 12, 13)]

@@ -11,9 +11,10 @@ from PIL import Image
 
 from lapp_data.episode import SEGMENTATION_ROBOT, read_episode
 from lapp_model.backbones import TextEncoderSpec
-from lapp_model.rgbd_laco import RgbdLacoConfig, RgbdLacoModel
-from lapp_model.rgbd_network import XARM7_CHAIN, RgbdNetworkConfig
-from lapp_model.scene_points import RgbdFrame, ScenePointsConfig, ScenePointsError, scene_points
+from lapp_model.core.frame import RgbdFrame
+from lapp_model.rgbd.model import RgbdLacoConfig, RgbdLacoModel
+from lapp_model.rgbd.network import XARM7_CHAIN, RgbdNetworkConfig
+from lapp_model.rgbd.scene_points import ScenePointsConfig, ScenePointsError, scene_points
 from pipelines import sim_render
 from tests.conftest import random_configs
 
@@ -115,7 +116,7 @@ def test_export_and_load_give_the_same_predictions(model, rendered, tmp_path):
     from lapp_model.export import export_model, read_config
 
     export_model(model, tmp_path / "m")
-    assert read_config(tmp_path / "m")["network_kind"] == "rgbd"
+    assert read_config(tmp_path / "m")["kind"] == "rgbd"
     loaded = load(tmp_path / "m")
     assert isinstance(loaded, RgbdLacoModel)
     frame, q = _frame(*rendered[1]), random_configs(5, seed=2)
@@ -127,7 +128,7 @@ def test_phrase_similarity_grounds_by_meaning_in_the_text_models_space():
     sentence-space vector is the name "airplane" is allowed by the unseen synonym "aircraft" more
     than by "laptop"; a masked (padding) phrase never counts, and no phrase allows nothing."""
     from lapp_model.backbones import build_text_encoder
-    from lapp_model.rgbd_network import RgbdLacoNetwork
+    from lapp_model.rgbd.network import RgbdLacoNetwork
 
     encoder = build_text_encoder(PHRASES)
     net = RgbdLacoNetwork(RgbdNetworkConfig(d_point=16, n_heads=2, head_hidden=(16,)))
@@ -152,7 +153,7 @@ def test_phrase_thresholds_start_at_the_global_one_and_follow_the_phrase():
     zero at the start (the network grounds as without it); raised along one name's embedding, it
     rises for that name by the full amount and for another name by their similarity's share."""
     from lapp_model.backbones import build_text_encoder
-    from lapp_model.rgbd_network import RgbdLacoNetwork
+    from lapp_model.rgbd.network import RgbdLacoNetwork
 
     encoder = build_text_encoder(PHRASES)
     torch.manual_seed(0)
@@ -258,7 +259,7 @@ def test_near_points_keep_the_counts_of_the_points_that_matter():
     are far, and padding (weight 0) never displaces a real point however near it lies."""
     import torch
 
-    from lapp_model.rgbd_network import RgbdLacoNetwork, RgbdNetworkConfig, SceneContext
+    from lapp_model.rgbd.network import RgbdLacoNetwork, RgbdNetworkConfig, SceneContext
 
     torch.manual_seed(0)
     b, n, near = 2, 200, 48
@@ -287,7 +288,7 @@ def test_a_step_that_needs_no_state_gradient_gives_the_same_logits_and_weight_gr
     grounding, the head's parameters) must be those of the full graph, with near points or all."""
     import torch
 
-    from lapp_model.rgbd_network import RgbdLacoNetwork, RgbdNetworkConfig, SceneContext
+    from lapp_model.rgbd.network import RgbdLacoNetwork, RgbdNetworkConfig, SceneContext
 
     torch.manual_seed(0)
     b, n = 2, 150

@@ -50,15 +50,15 @@ def _fit(shards: Path, out: Path, category_weight: float = 0.0, text_encoder: di
 
 def test_fit_export_load_and_condition_on_the_datasets_frame(rendered_shards, tmp_path):
     from lapp_model import load
-    from lapp_model.export import export_checkpoint
-    from lapp_model.module import LacoTrainingModule
-    from lapp_model.point_bank import index_frame
-    from lapp_model.rgbd_laco import RgbdLacoModel
-    from lapp_model.shard_index import load_shard_index
+    from lapp_model.training.checkpoint import export_checkpoint
+    from lapp_model.inputs.point_bank import index_frame
+    from lapp_model.inputs.shard_index import load_shard_index
+    from lapp_model.rgbd.model import RgbdLacoModel
+    from lapp_model.training.module import LacoTrainingModule
 
     ckpt = _fit(rendered_shards, tmp_path)
     trained = LacoTrainingModule.load_from_checkpoint(str(ckpt), map_location="cpu", weights_only=False)
-    assert trained.is_rgbd
+    assert trained.model.kind == "rgbd"
     export_checkpoint(ckpt, tmp_path / "model", rendered_shards)
     model = load(tmp_path / "model")
     assert isinstance(model, RgbdLacoModel)
@@ -75,7 +75,7 @@ def test_fit_export_load_and_condition_on_the_datasets_frame(rendered_shards, tm
     assert torch.allclose(exported, raw + trained.y_l_logit_offset, atol=1e-5)
     # the anchor vocabulary is the training scenes' names with their palettes' colours, and travels
     # from the run through the checkpoint into the export (computed again from the frozen encoder)
-    from lapp_model.module import training_vocabulary
+    from lapp_model.rgbd.vocabulary import training_vocabulary
 
     vocabulary = training_vocabulary(index, ["train"])
     assert vocabulary and all(len(p.split()) <= 3 for p in vocabulary)
@@ -86,10 +86,10 @@ def test_fit_export_load_and_condition_on_the_datasets_frame(rendered_shards, tm
 
 
 def test_the_point_bank_holds_mask_targets_and_the_no_language_baseline_trains(rendered_shards, tmp_path):
-    from lapp_model.point_bank import PointBank
-    from lapp_model.rgbd_network import XARM7_CHAIN
-    from lapp_model.scene_points import ScenePointsConfig
-    from lapp_model.shard_index import load_shard_index
+    from lapp_model.inputs.point_bank import PointBank
+    from lapp_model.inputs.shard_index import load_shard_index
+    from lapp_model.rgbd.network import XARM7_CHAIN
+    from lapp_model.rgbd.scene_points import ScenePointsConfig
 
     index = load_shard_index(rendered_shards)
     bank = PointBank.build(index, XARM7_CHAIN, ScenePointsConfig(), tmp_path / "points", workers=1)
@@ -104,21 +104,22 @@ def test_the_point_bank_holds_mask_targets_and_the_no_language_baseline_trains(r
 
 
 def test_augmented_training_runs_and_stays_out_of_evaluation_and_the_export(rendered_shards, tmp_path):
-    """Training steps turn and re-light the frames (lapp_model.point_augmentation); validation reads
+    """Training steps turn and re-light the frames (lapp_model.rgbd.augmentation); validation reads
     the recorded frames, and the export carries no trace of the augmentation."""
-    from lapp_model.export import export_checkpoint, read_config
-    from lapp_model.module import LacoTrainingModule
-    from lapp_model.point_augmentation import PointAugmentation
+    from lapp_model.export import read_config
+    from lapp_model.training.checkpoint import export_checkpoint
+    from lapp_model.rgbd.augmentation import PointAugmentation
+    from lapp_model.training.module import LacoTrainingModule
 
     ckpt = _fit(rendered_shards, tmp_path, augmentation={"yaw_deg": 45.0, "brightness": 0.2})
     module = LacoTrainingModule.load_from_checkpoint(str(ckpt), map_location="cpu", weights_only=False)
-    assert module.augmentation == PointAugmentation(yaw_deg=45.0, brightness=0.2)
+    assert module.objective.augmentation == PointAugmentation(yaw_deg=45.0, brightness=0.2)
     export_checkpoint(ckpt, tmp_path / "model", rendered_shards)
     assert "augmentation" not in json.dumps(read_config(tmp_path / "model"))
 
     # one batch of two contexts through the module: the training path moves with the draw, evaluation's does not
-    from lapp_model.point_bank import PointBank
-    from lapp_model.shard_index import load_shard_index
+    from lapp_model.inputs.point_bank import PointBank
+    from lapp_model.inputs.shard_index import load_shard_index
 
     index = load_shard_index(rendered_shards)
     net = module.model.config.network
@@ -130,30 +131,32 @@ def test_augmented_training_runs_and_stays_out_of_evaluation_and_the_export(rend
              "q": torch.from_numpy(random_configs(8, seed=5)).float().reshape(2, 4, 7)}
     module.eval()
     with torch.no_grad():
-        plain = module._rgbd_forward(batch)[0].y_l
-        again = module._rgbd_forward(batch)[0].y_l
+        plain = module(batch).y_l
+        again = module(batch).y_l
         torch.manual_seed(0)
-        turned = module._rgbd_forward(batch, augment=True)[0].y_l
+        turned = module.objective.step(module.model, batch, train=True).logits.y_l
     assert torch.equal(plain, again)
     assert not torch.allclose(turned, plain)
 
 
 @pytest.mark.parametrize("grounding", ["phrase_similarity", "cross_attention"])
 def test_the_category_loss_trains_and_stays_out_of_the_export(rendered_shards, tmp_path, grounding):
-    from lapp_model.export import export_checkpoint, read_config
-    from lapp_model.module import LacoTrainingModule, image_object_categories
-    from lapp_model.shard_index import load_shard_index
+    from lapp_model.export import read_config
+    from lapp_model.training.checkpoint import export_checkpoint
+    from lapp_model.inputs.shard_index import load_shard_index
+    from lapp_model.training.module import LacoTrainingModule
+    from lapp_model.rgbd.vocabulary import image_object_categories
 
     text = None if grounding == "phrase_similarity" else {"kind": "scratch", "width": 32, "layers": 1, "heads": 2,
                                                           "context_length": 16}
     ckpt = _fit(rendered_shards, tmp_path, category_weight=0.5, text_encoder=text, grounding=grounding)
     module = LacoTrainingModule.load_from_checkpoint(str(ckpt), map_location="cpu", weights_only=False)
-    assert (module.category_head is not None) == (grounding == "cross_attention")
+    assert (module.objective.category_head is not None) == (grounding == "cross_attention")
     export_checkpoint(ckpt, tmp_path / "model", rendered_shards)
     from safetensors.torch import load_file
 
     assert not any("category" in key for key in load_file(str(tmp_path / "model" / "model.safetensors")))
-    assert read_config(tmp_path / "model")["network_kind"] == "rgbd"
+    assert read_config(tmp_path / "model")["kind"] == "rgbd"
     index = load_shard_index(rendered_shards)
     table = image_object_categories(index)
     vocabulary = sorted(index.manifest.vocabulary)
@@ -171,9 +174,9 @@ def test_the_name_alignment_candidates_are_the_training_scenes_categories(render
     import json
 
     from lapp_model.backbones import TextEncoderSpec
-    from lapp_model.module import LacoTrainingModule
-    from lapp_model.rgbd_network import RgbdNetworkConfig
-    from lapp_model.shard_index import load_shard_index
+    from lapp_model.inputs.shard_index import load_shard_index
+    from lapp_model.rgbd.network import RgbdNetworkConfig
+    from lapp_model.training.module import LacoTrainingModule
 
     index = load_shard_index(rendered_shards)
     module = LacoTrainingModule(text_encoder=TextEncoderSpec(kind="sentence_transformers", granularity="phrases"),
@@ -183,15 +186,15 @@ def test_the_name_alignment_candidates_are_the_training_scenes_categories(render
     trained = {o["category"] for r in range(len(index.image_scene))
                if set(index.split[index.sample_image == r]) == {"train"}
                for o in json.loads(index.scene_json[index.image_scene[r]])["objects"]}
-    candidates = {vocabulary[i] for i in np.flatnonzero((module.category_names != 0).any(dim=1).numpy())}
+    candidates = {vocabulary[i] for i in np.flatnonzero((module.objective.category_names != 0).any(dim=1).numpy())}
     assert candidates == trained and not candidates & {"mug", "basket", "bag", "can", "train"}
     tokens, _ = module.model.text_encoder(sorted(trained))
-    rows = torch.stack([module.category_names[vocabulary.index(name)] for name in sorted(trained)])
+    rows = torch.stack([module.objective.category_names[vocabulary.index(name)] for name in sorted(trained)])
     assert torch.allclose(rows, tokens[:, 0], atol=1e-6)
 
 
 def test_an_rgbd_model_refuses_a_colour_only_dataset(tmp_path):
-    from lapp_model.scene_points import ScenePointsError
+    from lapp_model.rgbd.scene_points import ScenePointsError
     from tests.test_shards import write_test_episodes
 
     write_test_episodes(tmp_path / "rgb", 2)
@@ -202,7 +205,7 @@ def test_an_rgbd_model_refuses_a_colour_only_dataset(tmp_path):
 
 def test_sample_allowed_bits_match_the_allowed_lists(rendered_shards):
     from lapp_data.dataset import LappDataset
-    from lapp_model.shard_index import load_shard_index
+    from lapp_model.inputs.shard_index import load_shard_index
 
     index = load_shard_index(rendered_shards)
     allowed = LappDataset.open(rendered_shards).samples(columns=["allowed"]).column("allowed").to_pylist()
@@ -236,9 +239,10 @@ def test_the_colour_alignment_targets_each_objects_name_and_colour(rendered_shar
     import json
 
     from lapp_model.backbones import TextEncoderSpec
-    from lapp_model.module import LacoTrainingModule, training_vocabulary
-    from lapp_model.rgbd_network import RgbdNetworkConfig
-    from lapp_model.shard_index import load_shard_index
+    from lapp_model.inputs.shard_index import load_shard_index
+    from lapp_model.rgbd.network import RgbdNetworkConfig
+    from lapp_model.training.module import LacoTrainingModule
+    from lapp_model.rgbd.vocabulary import training_vocabulary
 
     index = load_shard_index(rendered_shards)
     text = TextEncoderSpec(kind="sentence_transformers", granularity="phrases")
@@ -247,11 +251,11 @@ def test_the_colour_alignment_targets_each_objects_name_and_colour(rendered_shar
     module.attach_data(index, None, train_splits=("train",))
     phrases = training_vocabulary(index, ["train"])
     tokens, _ = module.model.text_encoder(list(phrases))
-    assert torch.allclose(module.phrase_embeddings, tokens[:, 0], atol=1e-6)
+    assert torch.allclose(module.objective.phrase_embeddings, tokens[:, 0], atol=1e-6)
     checked = 0
     for image in range(len(index.image_scene)):
         for slot, o in enumerate(json.loads(index.scene_json[index.image_scene[image]])["objects"]):
-            name, coloured = module.object_phrases[image, slot].tolist()
+            name, coloured = module.objective.object_phrases[image, slot].tolist()
             if o["category"] not in phrases:
                 assert name == coloured == -1
                 continue

@@ -9,7 +9,7 @@ import pytest
 from lapp_sim.kinematics import check_joints, flange_pose
 from lapp_sim.urdf import URDF_PATH, xarm7_urdf_text
 from lapp_sim.world import World
-from lapp_sim.xarm7 import HOME, JOINT_LOWER, JOINT_UPPER, JOINT_NAMES
+from lapp_sim.xarm7 import HOME, JOINT_LOWER, JOINT_NAMES, JOINT_UPPER
 from tests.conftest import make_scene
 
 

@@ -15,6 +15,7 @@ from lapp_data.specs import SpecError
 from lapp_sim.rig import CameraPerturbationConfig
 from lapp_sim.sensor_artefacts import (
     SensorArtefactConfig,
+    StereoDepthConfig,
     add_sensor_noise,
     draw_frame_artefacts,
     expose,
@@ -22,7 +23,6 @@ from lapp_sim.sensor_artefacts import (
     motion_blur,
     motion_blur_kernel,
     sensor_colour,
-    StereoDepthConfig,
     sensor_depth,
 )
 

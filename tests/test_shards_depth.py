@@ -28,7 +28,7 @@ from lapp_data.shard_schema import DEPTH_UNITS_M, SCHEMAS
 from lapp_data.shards import CAMERA_POSE_SOURCE, NOMINAL_CAMERA_POSE
 from lapp_data.validation import validate_dataset
 from lapp_data.validation.image_channels import MIN_VALID_DEPTH_FRACTION
-from lapp_model.shard_index import load_shard_index
+from lapp_model.inputs.shard_index import load_shard_index
 from lapp_sim.scene_sampler import SamplerConfig, SceneSampler
 from pipelines import build_shards, validate
 from tests.test_shards import VOCAB

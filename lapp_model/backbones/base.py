@@ -22,7 +22,6 @@ import torch.nn.functional as F
 from torch import nn
 
 
-
 def hash_state_dict(module: nn.Module) -> str:
     """sha256 over every state tensor's name, dtype, shape and raw bytes, in key order.
 

@@ -176,7 +176,7 @@ class TextEncoderSpec:
         phrase_template: ``"phrases"`` only: the sentence each phrase of a prompt is embedded in,
             ``{}`` standing for the phrase; ``"{}"``: the phrase alone. An RGB-D model compares
             the worded phrase with its anchors worded alike and grounds it as a mixture of the
-            bare anchors (:meth:`lapp_model.rgbd_network.RgbdLacoNetwork.snap`). Why: in
+            bare anchors (:meth:`lapp_model.rgbd.network.RgbdLacoNetwork.snap`). Why: in
             ``"a photo of a {}."`` (CLIP's zero-shot prompt) MiniLM puts a description nearer its
             object's name than the bare words do ("travel-sized water container": "boat" bare,
             "bottle" worded); the training classes' descriptions put 0.97 of their anchor mixture

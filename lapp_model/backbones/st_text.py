@@ -130,7 +130,7 @@ class SentenceTransformerTextEncoder(TextEncoder):
     def embed_phrases(self, phrases: list[str], template: str = "{}") -> torch.Tensor:
         """(P, D) unit sentence embeddings of ``phrases``, each worded as ``template`` (the bare
         phrase by default, whatever ``phrase_template`` is: an RGB-D model keeps its anchors in both
-        wordings, see :meth:`lapp_model.rgbd_laco.RgbdLacoModel.set_anchor_phrases`)."""
+        wordings, see :meth:`lapp_model.rgbd.model.RgbdLacoModel.set_anchor_phrases`)."""
         device = self._device()
         enc = self.tokenizer([template.format(p) for p in phrases], padding=True, truncation=True,
                              max_length=self.phrase_tokens, return_tensors="pt")

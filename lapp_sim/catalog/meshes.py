@@ -29,9 +29,10 @@ from pathlib import Path
 
 import numpy as np
 
+# the module itself: `from lapp_sim.catalog import decompose` runs catalog/__init__, which imports this module
+import lapp_sim.catalog.decompose as decompose  # noqa: PLR0402
 from lapp_data.colours import COLOUR_NAMES
 from lapp_data.splits import CategorySplit
-from lapp_sim.catalog import decompose
 from lapp_sim.catalog.base import BuildFn, Category
 from lapp_sim.catalog.hull_cache import cached_parts
 from lapp_sim.catalog.obj_io import read_obj

@@ -12,6 +12,7 @@ import dataclasses
 from functools import partial
 from typing import Iterable
 
+from lapp_data.language import CategoryTerms, Vocabulary
 from lapp_data.splits import CATEGORY_SPLITS, CategorySplit
 from lapp_sim.catalog.base import Category
 from lapp_sim.catalog.meshes import mesh_categories, mug_variant
@@ -84,7 +85,5 @@ def categories_in_split(split: str) -> tuple[Category, ...]:
 
 def vocabulary():
     """The catalog's language as a ``lapp_data.language.Vocabulary`` (for labels and prompts)."""
-    from lapp_data.language import CategoryTerms, Vocabulary
-
     return Vocabulary.build(CategoryTerms(c.name, tuple(c.synonyms), tuple(c.descriptions), c.split)
                             for c in CATALOG.values())

@@ -3,7 +3,7 @@
 Training and evaluation both need, per sample, which state, which image and which prompt
 it pairs, and its labels. Reading those once into contiguous arrays (a few bytes a
 sample) makes every later step an index operation; the encoded image bytes stay encoded
-until a worker decodes them (colour with ``decode_image``, depth and segmentation PNGs with
+until a worker decodes them (colour with ``lapp_data.image_codec.decode_colour``, depth and segmentation PNGs with
 ``lapp_data.image_codec.decode_depth_png``).
 
 Per image, aligned with ``image_bytes``, come the frame's geometry (shard schema 2): its depth
@@ -158,12 +158,4 @@ def allowed_bits(samples) -> np.ndarray:
     return bits
 
 
-def decode_image(data: bytes) -> np.ndarray:
-    import io
-
-    from PIL import Image
-
-    return np.asarray(Image.open(io.BytesIO(data)).convert("RGB"))
-
-
-__all__ = ["DatasetError", "ShardIndex", "decode_image", "load_shard_index"]
+__all__ = ["DatasetError", "ShardIndex", "load_shard_index"]

@@ -20,8 +20,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from lapp_model.metrics import binary_metrics, grouped_metrics
-from lapp_model.shard_index import ShardIndex
+from lapp_model.core.metrics import binary_metrics, grouped_metrics
+from lapp_model.evaluation.predict import SharedInputs, predict
+from lapp_model.evaluation.tables import pct, per_n_table
+from lapp_model.inputs.shard_index import ShardIndex
 
 SIM2REAL_SPLITS = ("twin_test", "real_test")
 """The dataset splits Table 5 scores: twin test scenes and held-out recordings."""
@@ -43,9 +45,7 @@ def split_scores(index: ShardIndex, probs_of, split: str) -> dict:
 
 
 def evaluate_sim2real(models: dict, index: ShardIndex, shared=None) -> dict:
-    """``{row: {split: split_scores}}`` for each loaded model (``lapp_model.evaluate``'s predictor)."""
-    from lapp_model.evaluate import SharedInputs, predict
-
+    """``{row: {split: split_scores}}`` for each loaded model (``lapp_model.evaluation.cli``'s predictor)."""
     shared = shared or SharedInputs(index)
     return {name: {split: split_scores(index, lambda rows, m=model: predict(m, index, rows, shared=shared), split)
                    for split in SIM2REAL_SPLITS} for name, model in models.items()}
@@ -77,8 +77,6 @@ def gap(results: dict) -> Gap:
 
 
 def table5_markdown(results: dict, shards: str) -> str:
-    from lapp_model.evaluate import _pct, per_n_table
-
     rows = {f"{name}, {SPLIT_LABELS[split]}": (scores["by_n_conditioned"], ("accuracy", "balanced_accuracy"))
             for name, by_split in results.items() for split, scores in by_split.items()}
     lines = [per_n_table(rows, {}), "",
@@ -86,8 +84,8 @@ def table5_markdown(results: dict, shards: str) -> str:
     for name, by_split in results.items():
         sim, real = (by_split[s]["overall"].get("accuracy", np.nan) for s in SIM2REAL_SPLITS)
         drop = "–" if np.isnan(sim) or np.isnan(real) else f"{100 * (sim - real):.1f}"
-        lines.append(f"| {name} | {_pct(by_split['twin_test']['overall'])} | "
-                     f"{_pct(by_split['real_test']['overall'])} | {drop} |")
+        lines.append(f"| {name} | {pct(by_split['twin_test']['overall'])} | "
+                     f"{pct(by_split['real_test']['overall'])} | {drop} |")
     g = gap(results)
     if g.twin_gap is not None:
         said = f"The twin model loses {g.twin_gap:.1f} points of accuracy from twin test to proxy-real test"

@@ -22,8 +22,8 @@ Targets (issue "planning"):
    paper-size network on the same batch at every evaluation, paying LACO's full cost: the planning
    time a trained LACO would take. Both modes of a workload make the same iterations.
 
-    python benchmarks/planning.py [--problems 30] [--timing-problems 8] [--repeats 2] [--workers 2] [--model DIR]
-        [--out outputs/benchmarks/planning.json]
+    python -m benchmarks.plan_timing [--problems 30] [--timing-problems 8] [--repeats 2] [--workers 2] \\
+        [--model DIR] [--out outputs/benchmarks/planning.json]
 
 Prints the success table, the timing table and, last, ``ratio: X`` = median planning time with one
 state per call / median planning time batched (paced workload).
@@ -34,17 +34,11 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import sys
 import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
-
-try:
-    import planning  # noqa: F401
-except ModuleNotFoundError:  # run as a script from a checkout
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 os.environ.setdefault("RERUN_ANALYTICS", "0")
 
@@ -62,10 +56,10 @@ TEXT_TOKENS, TEXT_DIM, TEXT_VALID = 77, 512, 8
 
 def random_model(out: Path) -> Path:
     """A LACO model with random weights (scratch encoders, the quick profile's network sizes)."""
-    from lapp_model.backbones import ImageEncoderSpec, TextEncoderSpec
+    from lapp_model.backbones import ImageEncoderSpec, TextEncoderSpec  # torch
     from lapp_model.export import export_model
-    from lapp_model.laco import LacoConfig, LacoModel
-    from lapp_model.network import LacoNetworkConfig
+    from lapp_model.rgb.model import LacoConfig, LacoModel
+    from lapp_model.rgb.network import LacoNetworkConfig
 
     cfg = LacoConfig(
         image_encoder=ImageEncoderSpec(kind="scratch", image_size=112, patch_size=16, width=128, layers=2, heads=4),
@@ -110,7 +104,7 @@ class PacedLaco:
 def paper_predictors(threads: int):
     import torch
 
-    from lapp_model.network import LacoNetwork, LacoNetworkConfig
+    from lapp_model.rgb.network import LacoNetwork, LacoNetworkConfig
 
     torch.set_num_threads(threads)
     torch.manual_seed(0)
@@ -134,7 +128,7 @@ def full_one_state_rate(net, tokens, states: int = 2) -> float:
     import copy
     from dataclasses import replace
 
-    from lapp_model.network import LacoNetwork
+    from lapp_model.rgb.network import LacoNetwork
 
     full = LacoNetwork(replace(net.cfg, attention="full")).eval()
     full.load_state_dict(copy.deepcopy(net.state_dict()))
@@ -187,10 +181,11 @@ def timing(n_problems: int, threads: int, seed: int, repeats: int = 2) -> dict:
 
 
 def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(prog="python -m benchmarks.plan_timing", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--problems", type=int, default=30, help="problems per task for the success rates")
     parser.add_argument("--timing-problems", type=int, default=8, help="reach problems for the timing")
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--seed", type=int, default=0, help="problem seed (default 0)")
     parser.add_argument("--workers", type=int, default=2, help="processes for the success runs")
     parser.add_argument("--threads", type=int, default=1, help="torch threads for the timing")
     parser.add_argument("--repeats", type=int, default=2,
@@ -199,8 +194,8 @@ def main(argv: list[str] | None = None) -> None:
                         help="exported LACO model (default models/laco_quick if present, else random weights)")
     parser.add_argument("--scenes", type=Path, default=None, help="shard directory (test-split scenes)")
     parser.add_argument("--planners", default="trajopt,rrtconnect", help="planners with the ground truth")
-    parser.add_argument("--skip-success", action="store_true")
-    parser.add_argument("--skip-timing", action="store_true")
+    parser.add_argument("--skip-success", action="store_true", help="skip the success runs")
+    parser.add_argument("--skip-timing", action="store_true", help="skip the paper-size LACO timing")
     parser.add_argument("--out", type=Path, default=None, help="write every number here (JSON)")
     args = parser.parse_args(argv)
     report: dict = {"load_average": os.getloadavg(), "cpus": os.cpu_count()}

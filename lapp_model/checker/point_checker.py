@@ -13,7 +13,7 @@ the geometry) costs.
   as ``lapp_sim.fast_collision.arm_segments`` lists them) written down as numbers: each
   primitive a segment in one DH frame swept by a sphere (a capsule; a sphere is a segment of
   length 0) or a flat-ended cylinder (the base housing and the tool), tested exactly against
-  points. The DH link axes (``lapp_model.scene_points._arm_axes``) cannot stand in for them:
+  points. The DH link axes (``lapp_model.rgbd.scene_points._arm_axes``) cannot stand in for them:
   links 4 and 6 are L-shaped (an offset ``a`` along x, then ``d`` along the next joint axis),
   and the straight axis between their frame origins passes up to 7.5 cm from the bend. A
   test checks these numbers against ``lapp_sim`` (which ``lapp_model`` never imports).
@@ -44,10 +44,12 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from lapp_data.cli import UserInputError
+from lapp_data.dh import modified_dh_frames
 from lapp_data.point_map import point_map
-from lapp_model.kinematic_features import KinematicChain
-from lapp_model.rgbd_network import XARM7_CHAIN
-from lapp_model.scene_points import RgbdFrame, ScenePointsConfig, denoised_depth, scene_points
+from lapp_model.core.frame import RgbdFrame
+from lapp_model.core.kinematics import KinematicChain
+from lapp_model.rgbd.network import XARM7_CHAIN
+from lapp_model.rgbd.scene_points import ScenePointsConfig, denoised_depth, scene_points
 
 __all__ = [
     "XARM7_PRIMITIVES",
@@ -131,23 +133,11 @@ class PointCheckerConfig:
 def dh_frames(chain: KinematicChain, q: np.ndarray) -> np.ndarray:
     """Base-from-frame transforms ``B x (n_joints + 1) x 4 x 4`` (frame 0 is the base).
 
-    The same modified-DH product as :class:`lapp_model.kinematic_features.LinkPoints`, which
-    gives the origins only; a primitive off a link's axis needs the frame's rotation too.
+    The same modified-DH product as :class:`lapp_model.core.kinematics.LinkPoints`, which
+    gives the origins only; a primitive off a link's axis needs the frame's rotation too
+    (:func:`lapp_data.dh.modified_dh_frames`, which the simulator's kinematics use as well).
     """
-    q = np.asarray(q, dtype=np.float64)
-    out = np.empty((len(q), chain.n_joints + 1, 4, 4))
-    out[:, 0] = np.eye(4)
-    c, s = np.cos(q), np.sin(q)
-    for i, (d, a, alpha) in enumerate(zip(chain.d, chain.a, chain.alpha)):
-        ca, sa = np.cos(alpha), np.sin(alpha)
-        step = np.zeros((len(q), 4, 4))
-        # RotX(alpha) TransX(a) RotZ(q) TransZ(d)
-        step[:, 0, 0], step[:, 0, 1], step[:, 0, 3] = c[:, i], -s[:, i], a
-        step[:, 1, 0], step[:, 1, 1], step[:, 1, 2], step[:, 1, 3] = s[:, i] * ca, c[:, i] * ca, -sa, -sa * d
-        step[:, 2, 0], step[:, 2, 1], step[:, 2, 2], step[:, 2, 3] = s[:, i] * sa, c[:, i] * sa, ca, ca * d
-        step[:, 3, 3] = 1.0
-        out[:, i + 1] = out[:, i] @ step
-    return out
+    return modified_dh_frames(chain.d, chain.a, chain.alpha, q)
 
 
 @dataclass

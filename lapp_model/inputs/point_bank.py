@@ -1,6 +1,6 @@
 """Every image's scene points, computed once per dataset and front-end config, kept on disk.
 
-The RGB-D network's front end (:mod:`lapp_model.scene_points`) is not learned, so its output
+The RGB-D network's front end (:mod:`lapp_model.rgbd.scene_points`) is not learned, so its output
 for a frame never changes during training: decoding the depth, back-projecting it and
 voxelising it once per image (about 80 ms each) instead of once per batch removes most of
 the data cost of a step. The bank also holds, per point, the simulator mask's value at the
@@ -8,7 +8,7 @@ point (the grounding targets; -1 where a frame has no mask, e.g. real data), whi
 never reads as an input.
 
 Cached under the data cache (``lapp_data.cache``) keyed by the images' digests and the
-front-end config, like the frozen encoders' features (``lapp_model.data.FeatureBank``). The
+front-end config, like the frozen encoders' features (``lapp_model.training.feature_bank.FeatureBank``). The
 ranks of a DDP run share the cache: one computes the bank (with its forked pool, which runs
 inside a rank's process as in any other) while the others wait for it (``cached_tensors``).
 """
@@ -24,11 +24,12 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from lapp_model.data import cached_tensors
-from lapp_model.kinematic_features import KinematicChain
-from lapp_model.rgbd_laco import frame_from_arrays
-from lapp_model.scene_points import RgbdFrame, ScenePointsConfig, ScenePointsError, scene_points
-from lapp_model.shard_index import ShardIndex, decode_image
+from lapp_model.core.frame import RgbdFrame, frame_from_arrays
+from lapp_model.core.kinematics import KinematicChain
+from lapp_data.image_codec import decode_colour
+from lapp_model.inputs.shard_index import ShardIndex
+from lapp_model.rgbd.scene_points import ScenePointsConfig, ScenePointsError, scene_points
+from lapp_model.inputs.tensor_cache import cached_tensors
 
 __all__ = ["PointBank", "index_frame"]
 
@@ -45,7 +46,7 @@ def index_frame(index: ShardIndex, i: int) -> RgbdFrame:
     if depth is None:
         raise ScenePointsError(f"{index.root}: image {i} of scene {index.image_scene[i]} has no depth; an RGB-D "
                                "model needs RGB-D images")
-    return frame_from_arrays(decode_image(index.image_bytes[i]), decode_depth_png(depth), index.image_intrinsics[i],
+    return frame_from_arrays(decode_colour(index.image_bytes[i]), decode_depth_png(depth), index.image_intrinsics[i],
                              index.image_camera_to_base[i], index.image_capture_joints[i])
 
 

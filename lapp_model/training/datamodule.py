@@ -1,4 +1,4 @@
-"""The DataModule over LAPP shards, and the feature cache for frozen encoders.
+"""The DataModule over LAPP shards: datasets of samples or contexts, and their loaders.
 
 Batches carry indices (which image, which prompt) plus the state and labels; the module
 turns indices into tokens. With a frozen encoder the tokens of every image and prompt are
@@ -15,7 +15,6 @@ weighted 3x in the loss instead, which has the same optimum.
 
 from __future__ import annotations
 
-import hashlib
 import logging
 import math
 import os
@@ -29,8 +28,11 @@ from torch.utils.data import DataLoader, Dataset, RandomSampler, SequentialSampl
 
 from lapp_data.cache import cache_dir
 from lapp_data.cli import UserInputError
-from lapp_data.files import folder_lock, tmp_path
-from lapp_model.shard_index import ShardIndex, decode_image, load_shard_index
+from lapp_data.image_codec import decode_colour
+from lapp_model.inputs.point_bank import PointBank
+from lapp_model.inputs.shard_index import ShardIndex, load_shard_index
+from lapp_model.training.feature_bank import FeatureBank
+from lapp_model.training.samplers import ImageGroupedBatches, RankShard, rank_and_world
 
 log = logging.getLogger(__name__)
 
@@ -56,7 +58,7 @@ class DecodedImages:
         if image is None:
             if len(self._decoded) >= DECODED_IMAGE_CACHE:
                 self._decoded.pop(next(iter(self._decoded)))
-            image = self._decoded[i] = decode_image(self.index.image_bytes[i])
+            image = self._decoded[i] = decode_colour(self.index.image_bytes[i])
         return image
 
 
@@ -129,125 +131,6 @@ class ContextDataset(Dataset):
         return item
 
 
-class ImageGroupedBatches(torch.utils.data.Sampler):
-    """Batches of ``contexts_per_batch`` contexts, ``per_image`` of them (distinct prompts where
-    the image has enough) from each of ``contexts_per_batch / per_image`` images.
-
-    An epoch visits every image once in a seeded random order (so ``len`` is the number of
-    images / images per batch); each visit draws the image's contexts afresh, so over epochs
-    every context is seen. The order depends only on the seed and the epoch.
-
-    ``split_weights`` (with ``split_of_context``) mixes dataset splits instead: each split's share
-    of a batch's images is its weight over the weights' sum, whatever the splits' sizes, so a
-    fine-tuning run on a few real scenes keeps seeing twin scenes (and does not forget them). The
-    image slots go to the splits by smooth weighted round-robin (each slot to the split furthest
-    below its share so far): each split's count so far stays within one image of its share, so with
-    two splits every batch holds each split's share to within one image (exactly, when it divides
-    the batch); each split's images come in seeded random orders, a new one
-    each time that split runs out (a small split repeats within an epoch). An epoch is as long as
-    without weights.
-    """
-
-    def __init__(self, image_of_context: np.ndarray, contexts_per_batch: int, per_image: int, seed: int,
-                 split_of_context: np.ndarray | None = None, split_weights: dict[str, float] | None = None) -> None:
-        if contexts_per_batch % per_image:
-            raise ValueError(f"contexts_per_batch {contexts_per_batch} is not a multiple of contexts_per_image "
-                             f"{per_image}")
-        order = np.argsort(image_of_context, kind="stable")
-        images, starts = np.unique(image_of_context[order], return_index=True)
-        self.contexts_of = np.split(order, starts[1:])
-        self.images_per_batch = contexts_per_batch // per_image
-        self.per_image, self.seed, self.epoch = per_image, seed, 0
-        self.images_of_split: list[np.ndarray] = []
-        self.shares = np.zeros(0)
-        if split_weights is not None:
-            split_of_image = np.asarray(split_of_context)[order[starts]]
-            self.images_of_split = [np.flatnonzero(split_of_image == split) for split in split_weights]
-            weights = np.asarray(list(split_weights.values()), dtype=np.float64)
-            self.shares = weights / weights.sum()
-
-    def __len__(self) -> int:
-        return max(len(self.contexts_of) // self.images_per_batch, 1)
-
-    def __iter__(self):
-        rng = np.random.default_rng([self.seed, self.epoch])
-        self.epoch += 1
-        images = rng.permutation(len(self.contexts_of)) if not self.images_of_split else self._mixed_images(rng)
-        for b in range(len(self)):
-            batch = []
-            for image in images[b * self.images_per_batch:(b + 1) * self.images_per_batch]:
-                own = self.contexts_of[image]
-                batch.extend(rng.choice(own, self.per_image, replace=len(own) < self.per_image).tolist())
-            yield batch
-
-    def _mixed_images(self, rng: np.random.Generator) -> np.ndarray:
-        """An epoch's image slots, filled split by split as ``split_weights`` asks (class docstring)."""
-        slots = len(self) * self.images_per_batch
-        credit = np.zeros(len(self.shares))
-        taken = [0] * len(self.shares)
-        orders = [rng.permutation(own) for own in self.images_of_split]
-        out = np.empty(slots, dtype=np.int64)
-        for slot in range(slots):
-            credit += self.shares
-            split = int(np.argmax(credit))
-            credit[split] -= 1.0
-            if taken[split] == len(orders[split]):
-                orders[split], taken[split] = rng.permutation(self.images_of_split[split]), 0
-            out[slot] = orders[split][taken[split]]
-            taken[split] += 1
-        return out
-
-
-class RankShard(torch.utils.data.Sampler):
-    """One rank's share of a sampler's pass: the items at positions ``rank``, ``rank + world_size``, ...
-
-    Every rank of a distributed run builds the same sampler from the same seed and draws the same
-    passes in the same order (``ImageGroupedBatches``' seed and epoch, a seeded generator), so the
-    shares are disjoint and together they are one pass. Lightning cannot inject its
-    ``DistributedSampler`` into a custom batch sampler, so the DataModule shards every loader itself
-    (``trainer.use_distributed_sampler: false``, the CLI's default).
-
-    ``even`` (training): every rank yields ``len(sampler) // world_size`` items, so all ranks take the
-    same number of optimiser steps (a rank waiting for a gradient all-reduce the others never join
-    would hang the run); the pass's last ``len % world_size`` items are left out of this epoch (the
-    next pass draws anew). A pass shorter than ``world_size`` gives each rank one item, ranks then
-    sharing items. Not ``even`` (evaluation): every item once, the ranks' counts differing by one.
-    """
-
-    def __init__(self, sampler, rank: int, world_size: int, even: bool) -> None:
-        if not 0 <= rank < world_size:
-            raise ValueError(f"RankShard: rank {rank} outside 0..{world_size - 1}")
-        self.sampler, self.rank, self.world_size, self.even = sampler, rank, world_size, even
-
-    def __len__(self) -> int:
-        n = len(self.sampler)
-        if not self.even:
-            return len(range(self.rank, n, self.world_size))
-        return max(n // self.world_size, 1) if n else 0
-
-    def __iter__(self):
-        items = iter(self.sampler)  # the whole pass is drawn on every rank: the samplers stay in step
-        if self.even and len(self.sampler) < self.world_size:
-            drawn = list(items)
-            if drawn:
-                yield drawn[self.rank % len(drawn)]
-            return
-        take = len(self)
-        for position, item in enumerate(items):
-            if position % self.world_size == self.rank and position // self.world_size < take:
-                yield item
-
-
-def rank_and_world(trainer=None) -> tuple[int, int]:
-    """This process's rank and the number of ranks: the trainer's, else an initialised
-    ``torch.distributed`` group's, else (0, 1)."""
-    if trainer is not None:
-        return int(trainer.global_rank), int(trainer.world_size)
-    if torch.distributed.is_available() and torch.distributed.is_initialized():
-        return torch.distributed.get_rank(), torch.distributed.get_world_size()
-    return 0, 1
-
-
 def collate_contexts(items: list[dict]) -> dict:
     """Contexts -> a batch padded to the longest: ``q (G, K, 7)``, labels and ``n_conditioned``
     ``(G, K)`` and ``valid (G, K)`` marking real states (padding states are zeros and carry no loss)."""
@@ -269,76 +152,6 @@ def collate_contexts(items: list[dict]) -> dict:
     if "pixels" in items[0]:
         batch["pixels"] = torch.stack([it["pixels"] for it in items])
     return batch
-
-
-def cached_tensors(path: Path, compute):
-    """``path``'s tensors if it exists, else ``compute()``'s, saved there first.
-
-    Streamed to a temporary name (the values can be large), then renamed into place, so a
-    killed run never leaves a truncated cache that a later run would trust. Processes that miss
-    the same file at once (the ranks of a DDP run, two runs on one machine) take turns under a
-    lock on its folder (``lapp_data.files.folder_lock``): the first computes and writes it, the
-    others wait and then read it. A file lock rather than a barrier: it needs no process group,
-    and a long first computation (a paper-scale point bank) cannot run into a collective's timeout.
-    """
-    path = Path(path)
-    if path.exists():
-        return torch.load(path, weights_only=True)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with folder_lock(path.parent):
-        if path.exists():  # another process wrote it while this one waited
-            return torch.load(path, weights_only=True)
-        value = compute()
-        tmp = tmp_path(path)
-        try:
-            torch.save(value, tmp)
-            os.replace(tmp, path)
-        except BaseException:
-            tmp.unlink(missing_ok=True)
-            raise
-    return value
-
-
-class FeatureBank:
-    """Precomputed tokens for every image and prompt of a ShardIndex (frozen encoders only)."""
-
-    def __init__(self, image_tokens: torch.Tensor | None, text_tokens: torch.Tensor | None,
-                 text_mask: torch.Tensor | None):
-        self.image_tokens, self.text_tokens, self.text_mask = image_tokens, text_tokens, text_mask
-
-    @classmethod
-    def build(cls, index: ShardIndex, model, cache_dir: Path, batch_size: int = 64) -> "FeatureBank":
-        image_tokens = text_tokens = text_mask = None
-        image_encoder = getattr(model, "image_encoder", None)  # an RGB-D model has none
-        if image_encoder is not None and not image_encoder.trainable:
-            key = hashlib.sha256("".join(index.image_digest).encode()).hexdigest()[:20]
-            path = cache_dir / model.image_encoder.fingerprint[:20] / f"images-{key}.pt"
-
-            def images() -> torch.Tensor:
-                from tqdm import tqdm
-
-                out = []
-                for start in tqdm(range(0, len(index.image_bytes), batch_size), desc="image features", unit="batch"):
-                    pixels = np.stack([decode_image(b) for b in index.image_bytes[start:start + batch_size]])
-                    out.append(model.image_encoder(model.image_encoder.preprocess(pixels)).half().cpu())
-                return torch.cat(out)
-
-            image_tokens = cached_tensors(path, images)
-        if not model.text_encoder.trainable:
-            key = hashlib.sha256("\n".join(index.prompts).encode()).hexdigest()[:20]
-            path = cache_dir / model.text_encoder.fingerprint[:20] / f"prompts-{key}.pt"
-
-            def prompts() -> dict:
-                toks, masks = [], []
-                for start in range(0, len(index.prompts), batch_size):
-                    t, m = model.text_encoder(index.prompts[start:start + batch_size])
-                    toks.append(t.half().cpu())
-                    masks.append(m.cpu())
-                return {"tokens": torch.cat(toks), "mask": torch.cat(masks)}
-
-            cached = cached_tensors(path, prompts)
-            text_tokens, text_mask = cached["tokens"], cached["mask"]
-        return cls(image_tokens, text_tokens, text_mask)
 
 
 class LacoDataModule(L.LightningDataModule):
@@ -376,10 +189,8 @@ class LacoDataModule(L.LightningDataModule):
             root = Path(hp.feature_cache_dir) if hp.feature_cache_dir else cache_dir("features")
             self.bank = FeatureBank.build(self.index, model, root)
             points = None
-            self.rgbd = getattr(model, "kind", "rgb") == "rgbd"
+            self.rgbd = model.kind == "rgbd"
             if self.rgbd:
-                from lapp_model.point_bank import PointBank
-
                 if not hp.contexts_per_batch:
                     raise ValueError("LacoDataModule: an RGB-D model trains on whole contexts; set "
                                      "data.contexts_per_batch (and states_per_context)")

@@ -11,7 +11,7 @@ point-cloud collision networks do (SceneCollisionNet and CabiNet voxelise scene 
 query them with the robot's geometry; point transformers aggregate neighbourhoods):
 
 1. **Point encoder** (per frame, once): each obstacle point of
-   :mod:`lapp_model.scene_points` (position in the base frame, height above the table, mean
+   :mod:`lapp_model.rgbd.scene_points` (position in the base frame, height above the table, mean
    colour) is embedded, then ``point_layers`` EdgeConv layers aggregate its ``neighbours``
    nearest points (relative positions and features), so a point's feature describes the
    local shape and colour of the surface it lies on.
@@ -37,7 +37,7 @@ query them with the robot's geometry; point transformers aggregate neighbourhood
    (``point_targets``); it is never an input. A point's weights are then
    ``w_y = p(obstacle)`` and ``w_y_l = p(obstacle) * (1 - p(allowed))``.
 3. **Collision head** (per state): the configuration's link points (the DH chain of
-   :mod:`lapp_model.kinematic_features`, with points between the frames) are compared
+   :mod:`lapp_model.core.kinematics`, with points between the frames) are compared
    with every weighted point: for each link point and each radius ``r`` of ``radii``, a
    soft count ``sum_i w_i sigmoid((r - |l - p_i|) / softness)``. The counts (for ``w_y_l``
    and ``w_y``), the link point's height above the table and which link point it is go
@@ -59,9 +59,9 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from lapp_model.kinematic_features import KinematicChain, LinkPoints
-from lapp_model.network import ConditionedPredictor, LacoLogits
-from lapp_model.scene_points import ScenePointsConfig
+from lapp_model.core.kinematics import KinematicChain, LinkPoints
+from lapp_model.core.predictor import LacoLogits, LacoPredictor
+from lapp_model.rgbd.scene_points import ScenePointsConfig
 
 __all__ = ["FrameEncoding", "PointLogits", "RgbdLacoNetwork", "RgbdNetworkConfig", "SceneContext"]
 
@@ -467,7 +467,7 @@ class FrameEncoding:
     """(1, N, d): refined when :attr:`RgbdLacoNetwork.refines_without_prompt`, else object features."""
 
 
-class RgbdPredictor(ConditionedPredictor):
+class RgbdPredictor(LacoPredictor):
     """The RGB-D network conditioned on one (frame, prompt): the weighted points are fixed."""
 
     def __init__(self, network: RgbdLacoNetwork, ctx: SceneContext, chunk_size: int | None) -> None:

@@ -1,6 +1,6 @@
 """One RGB-D frame -> the scene's points that the arm could touch, in the robot base frame.
 
-The RGB-D LACO (:mod:`lapp_model.rgbd_network`) reasons about where the scene's surfaces are
+The RGB-D LACO (:mod:`lapp_model.rgbd.network`) reasons about where the scene's surfaces are
 relative to the arm's links. Most of a frame says nothing about that: at the default rig the
 floor and the table top cover nearly all pixels and the objects well under 1 %. This module
 is the non-learned front end that keeps what matters, the same for sim and real frames:
@@ -33,27 +33,13 @@ import torch
 from lapp_data.cli import UserInputError
 from lapp_data.point_map import point_map
 from lapp_data.scene import CameraSpec
-from lapp_model.kinematic_features import KinematicChain, LinkPoints
+from lapp_model.core.kinematics import KinematicChain, LinkPoints
 
-__all__ = ["RgbdFrame", "ScenePoints", "ScenePointsConfig", "ScenePointsError", "scene_points"]
+__all__ = ["ScenePoints", "ScenePointsConfig", "ScenePointsError", "scene_points"]
 
 
 class ScenePointsError(UserInputError, ValueError):
     """A frame that cannot give scene points (no depth, wrong size, non-finite pose or joints)."""
-
-
-@dataclass(frozen=True)
-class RgbdFrame:
-    """What an RGB-D model is conditioned on: one camera frame and where it was taken from."""
-
-    colour: np.ndarray
-    """H x W x 3 uint8."""
-    depth_mm: np.ndarray | None
-    """H x W uint16 millimetres aligned to ``colour`` (0 = no reading)."""
-    camera: CameraSpec | None
-    """Intrinsics and the optical frame's pose in the robot base frame (None: not calibrated)."""
-    capture_joints: np.ndarray | None
-    """The arm's 7 joint angles (rad) when the frame was taken."""
 
 
 @dataclass(frozen=True)

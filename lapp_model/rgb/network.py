@@ -31,27 +31,19 @@ padding tokens are exact no-ops and are trimmed before the transformer.
 
 from __future__ import annotations
 
-import abc
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Literal
 
-import numpy as np
 import torch
-import torch.nn.functional as F
 from torch import nn
 
-from lapp_model.attention import TransformerBlock
-from lapp_model.kinematic_features import KinematicChain, LinkPoints
-from lapp_model.link_pixels import LinkPixelConfig, LinkPixelFeatures
+from lapp_model.core.kinematics import KinematicChain, LinkPoints
+from lapp_model.core.predictor import LacoLogits, LacoPredictor
+from lapp_model.rgb.attention import TransformerBlock
+from lapp_model.rgb.link_pixels import LinkPixelConfig, LinkPixelFeatures
 
-__all__ = [
-    "ConditionedPredictor",
-    "LacoLogits",
-    "LacoNetwork",
-    "LacoNetworkConfig",
-    "bce_loss",
-]
+__all__ = ["LacoNetwork", "LacoNetworkConfig"]
 
 
 @dataclass(frozen=True)
@@ -63,10 +55,10 @@ class LacoNetworkConfig:
     ``state_features="sincos"`` feeds ``[q, sin q, cos q]``: joints are angles, so the
     network sees the wrap-around of continuous joints; ``"kinematic"`` adds the link
     positions that ``kinematics`` (the robot's DH chain) gives for ``q``
-    (:mod:`lapp_model.kinematic_features`; not in the paper, which feeds joints only).
+    (:mod:`lapp_model.core.kinematics`; not in the paper, which feeds joints only).
     ``link_pixels`` (needs ``kinematic`` features and ``context_cached`` attention) adds
     to the state token the context's image features read at the link points' pixels
-    through the known camera (:mod:`lapp_model.link_pixels`; not in the paper).
+    through the known camera (:mod:`lapp_model.rgb.link_pixels`; not in the paper).
     ``use_language=False`` is the unconditioned baseline: no text tokens at all.
     ``use_image=False`` is the blind baseline: the image tokens are never read, one learned
     token (the image type embedding) stands in for them, so the network sees the prompt and
@@ -136,39 +128,6 @@ class LacoNetworkConfig:
         object.__setattr__(self, "head_hidden", tuple(int(h) for h in self.head_hidden))
         if any(h < 1 for h in self.state_hidden + self.head_hidden):
             raise ValueError("LacoNetworkConfig.state_hidden/head_hidden entries must be >= 1")
-
-
-@dataclass(frozen=True)
-class LacoLogits:
-    """Per-row logits: ``y_l`` (collision the prompt does not allow) and auxiliary ``y``
-    (any collision), both shape ``(B,)``."""
-
-    y_l: torch.Tensor
-    y: torch.Tensor
-
-
-def bce_loss(logits: LacoLogits, y_l: torch.Tensor, y: torch.Tensor, aux_weight: float = 1.0,
-             weight: torch.Tensor | None = None) -> torch.Tensor:
-    """``BCE(y_l) + aux_weight * BCE(y)``, means over the batch (the paper: weight 1).
-
-    Labels may be bool or float in ``[0, 1]``, any shape matching the logits. ``weight``
-    (same shape, >= 0) makes both means weighted: zero for padding, ``w`` for a sample that
-    stands for ``w`` draws.
-    """
-    for name, target, pred in (("y_l", y_l, logits.y_l), ("y", y, logits.y)):
-        if target.shape != pred.shape:
-            raise ValueError(f"bce_loss: label {name} has shape {tuple(target.shape)}, logits have "
-                             f"{tuple(pred.shape)}")
-    if weight is None:
-        lang = F.binary_cross_entropy_with_logits(logits.y_l, y_l.to(logits.y_l.dtype))
-        aux = F.binary_cross_entropy_with_logits(logits.y, y.to(logits.y.dtype))
-        return lang + aux_weight * aux
-    if weight.shape != logits.y_l.shape:
-        raise ValueError(f"bce_loss: weight has shape {tuple(weight.shape)}, logits have {tuple(logits.y_l.shape)}")
-    w = weight.to(logits.y_l.dtype)
-    lang = F.binary_cross_entropy_with_logits(logits.y_l, y_l.to(logits.y_l.dtype), reduction="none")
-    aux = F.binary_cross_entropy_with_logits(logits.y, y.to(logits.y.dtype), reduction="none")
-    return ((lang + aux_weight * aux) * w).sum() / w.sum().clamp_min(1e-12)
 
 
 def _mlp(sizes: Sequence[int]) -> nn.Sequential:
@@ -405,7 +364,7 @@ class LacoNetwork(nn.Module):
         return self._grouped_logits(x, valid, q.to(self._dtype), image_tokens.shape[1])
 
     def condition(self, image_tokens: torch.Tensor, text_tokens: torch.Tensor | None = None,
-                  text_mask: torch.Tensor | None = None, *, chunk_size: int | None = None) -> ConditionedPredictor:
+                  text_mask: torch.Tensor | None = None, *, chunk_size: int | None = None) -> LacoPredictor:
         """A predictor for one (image, prompt) that many configurations are then queried against.
 
         Args:
@@ -460,85 +419,7 @@ def _unbatch(x: torch.Tensor, ndim: int, name: str) -> torch.Tensor:
                      f"{tuple(x.shape)} (condition once per (image, prompt))")
 
 
-class ConditionedPredictor(abc.ABC):
-    """LACO conditioned on one (image, prompt): query it with batches of configurations.
-
-    ``q`` may be a numpy array or a torch tensor (or a nested list) of float32/float64,
-    shape ``(B, state_dim)``; it is validated (shape, finiteness) with a ``ValueError``
-    that names the problem, and cast to the network's dtype and device. Rows are
-    independent: row ``i``'s outputs depend only on ``q[i]``.
-    """
-
-    def __init__(self, network: LacoNetwork, chunk_size: int | None) -> None:
-        self.network = network
-        self.chunk_size = chunk_size
-
-    @abc.abstractmethod
-    def _logits(self, q: torch.Tensor) -> LacoLogits:
-        """Logits for validated states (cached or full-sequence, per subclass)."""
-
-    def _chunks(self, q: torch.Tensor) -> list[torch.Tensor]:
-        n = self.chunk_size or max(len(q), 1)
-        return list(q.split(n)) if len(q) else [q]
-
-    def _as_states(self, q, where: str) -> torch.Tensor:
-        net = self.network
-        d = net.cfg.state_dim
-        if isinstance(q, torch.Tensor):
-            if not q.is_floating_point():
-                raise ValueError(f"{where}: q must be floating point (float32/float64); got {q.dtype}")
-            t = q.detach()
-        else:
-            a = np.asarray(q)
-            if a.dtype.kind != "f":
-                raise ValueError(f"{where}: q must be floating point (float32/float64); got {a.dtype}")
-            t = torch.from_numpy(np.ascontiguousarray(a))
-        if t.ndim != 2 or t.shape[1] != d:
-            hint = " (use q[None] for a single configuration)" if t.shape == (d,) else ""
-            raise ValueError(f"{where}: q must have shape (B, {d}); got {tuple(t.shape)}{hint}")
-        bad = ~torch.isfinite(t).all(dim=1)
-        if bool(bad.any()):
-            rows = torch.nonzero(bad).flatten()[:5].tolist()
-            raise ValueError(f"{where}: q has non-finite values (NaN or inf) in {int(bad.sum())} row(s), "
-                             f"first rows {rows}")
-        return t.to(device=net._device, dtype=net._dtype)
-
-    def logits(self, q) -> LacoLogits:
-        """Both logits for each row of ``q`` (no autograd)."""
-        q = self._as_states(q, f"{type(self).__name__}.logits")
-        with torch.inference_mode():
-            parts = [self._logits(c) for c in self._chunks(q)]
-        return LacoLogits(torch.cat([p.y_l for p in parts]), torch.cat([p.y for p in parts]))
-
-    def prob(self, q) -> torch.Tensor:
-        """``sigmoid(y_l)``: probability of a collision the prompt does not allow, ``(B,)``.
-
-        Runs under ``torch.inference_mode`` (the result cannot enter an autograd graph; use
-        :meth:`prob_and_grad` for gradients)."""
-        q = self._as_states(q, f"{type(self).__name__}.prob")
-        with torch.inference_mode():
-            return torch.cat([torch.sigmoid(self._logits(c).y_l) for c in self._chunks(q)])
-
-    def prob_and_grad(self, q) -> tuple[torch.Tensor, torch.Tensor]:
-        """``(prob (B,), d prob / d q (B, state_dim))``, batched.
-
-        Rows are independent, so the gradient of ``prob.sum()`` is each row's own
-        gradient. Autograd is asked for ``q`` only (``torch.autograd.grad(..., inputs=q)``),
-        so the engine skips every weight-gradient product and ``.grad`` is never touched.
-        """
-        q = self._as_states(q, f"{type(self).__name__}.prob_and_grad")
-        probs, grads = [], []
-        with torch.enable_grad():
-            for c in self._chunks(q):
-                c = c.clone().requires_grad_(True)
-                p = torch.sigmoid(self._logits(c).y_l)
-                (g,) = torch.autograd.grad(p.sum(), c)
-                probs.append(p.detach())
-                grads.append(g)
-        return torch.cat(probs), torch.cat(grads)
-
-
-class _CachedPredictor(ConditionedPredictor):
+class _CachedPredictor(LacoPredictor):
     """``context_cached``: per-layer context K/V and the context's output sum, computed once."""
 
     def __init__(self, network: LacoNetwork, image_tokens: torch.Tensor, text_tokens: torch.Tensor | None,
@@ -565,7 +446,7 @@ class _CachedPredictor(ConditionedPredictor):
         return net._readout(s, self._ctx_sum + s, self.n_tokens)
 
 
-class _FullPredictor(ConditionedPredictor):
+class _FullPredictor(LacoPredictor):
     """``full``: the whole sequence per state (``B`` copies of the context per call)."""
 
     def __init__(self, network: LacoNetwork, image_tokens: torch.Tensor, text_tokens: torch.Tensor | None,

@@ -1,7 +1,7 @@
 """The RGB-D LACO as one object: text encoder + RGB-D network, conditioned in one call.
 
 ``RgbdLacoModel.condition(frame, prompt)`` is the same contract as
-:meth:`lapp_model.laco.LacoModel.condition`: the frame and the prompt are encoded once and
+:meth:`lapp_model.rgb.model.LacoModel.condition`: the frame and the prompt are encoded once and
 the returned predictor answers ``prob(q)`` / ``prob_and_grad(q)`` for any batch. The frame
 is an :class:`RgbdFrame` (colour, aligned depth, the camera with its pose in the robot base
 frame, and the arm's configuration at capture); a bare colour image is refused with a
@@ -10,16 +10,17 @@ message, never read as a frame without depth.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
+from typing import ClassVar
 
-import numpy as np
 import torch
 from torch import nn
 
 from lapp_data.language import prompt_phrases
 from lapp_model.backbones import TextEncoderSpec, build_text_encoder
-from lapp_model.rgbd_network import RgbdLacoNetwork, RgbdNetworkConfig, RgbdPredictor
-from lapp_model.scene_points import RgbdFrame, ScenePoints, ScenePointsError, scene_points
+from lapp_model.core.frame import RgbdFrame
+from lapp_model.rgbd.network import RgbdLacoNetwork, RgbdNetworkConfig, RgbdPredictor
+from lapp_model.rgbd.scene_points import ScenePoints, ScenePointsError, scene_points
 
 __all__ = ["RgbdLacoConfig", "RgbdLacoModel"]
 
@@ -32,6 +33,10 @@ class RgbdLacoConfig:
         default_factory=lambda: TextEncoderSpec(kind="sentence_transformers", granularity="phrases"))
     network: RgbdNetworkConfig = field(default_factory=RgbdNetworkConfig)
 
+    network_key: ClassVar[str] = "rgbd_network"
+    """The network config's key, the same in a training YAML's ``model:`` section and an export's
+    ``config.json``."""
+
     def __post_init__(self) -> None:
         net, text = self.network, self.text_encoder
         if net.use_language and net.grounding == "phrase_similarity" and text.granularity != "phrases":
@@ -41,12 +46,12 @@ class RgbdLacoConfig:
 
 class RgbdLacoModel(nn.Module):
     kind = "rgbd"
-    """What an export's ``network_kind`` says for this model."""
+    """The model kind (``lapp_model.core.predictor.MODEL_KINDS``), written into an export."""
+    encoder_names = ("text_encoder",)
+    """The encoders the model has: colour reaches it through the points, with no image tower."""
 
     def __init__(self, config: RgbdLacoConfig):
         super().__init__()
-        from dataclasses import replace
-
         self.text_encoder = build_text_encoder(config.text_encoder)
         if config.network.text_token_dim != self.text_encoder.token_dim:
             # the token width is a fact of the encoder; the network follows it
@@ -59,8 +64,6 @@ class RgbdLacoModel(nn.Module):
 
     def set_anchor_phrases(self, phrases: tuple[str, ...]) -> None:
         """Fix the anchor vocabulary (``RgbdNetworkConfig.anchor_phrases``) and its embeddings."""
-        from dataclasses import replace
-
         if phrases and not self.network.by_similarity:
             raise ValueError("RgbdLacoModel.set_anchor_phrases: anchors need rgbd_network.grounding "
                              "phrase_similarity with language")
@@ -82,6 +85,14 @@ class RgbdLacoModel(nn.Module):
             template = self.text_encoder.phrase_template
             self.network.set_anchors(self.point_space_embeddings(words),
                                      self.text_encoder.embed_phrases(words, template) if template != "{}" else None)
+
+    def shift_collision_logit(self, offset: float) -> None:
+        """Add a constant to the ``y_l`` logit (the sampling prior, see the training module): the head's
+        ``y_l`` is a log-sum-exp over link points of its first output, so the constant goes to that
+        output's bias."""
+        last = [m for m in self.network.head.modules() if isinstance(m, nn.Linear)][-1]
+        with torch.no_grad():
+            last.bias[0] += offset
 
     def point_space_embeddings(self, phrases) -> torch.Tensor:
         """(P, D) the bare phrases' unit embeddings: the space the points are aligned to and a
@@ -111,7 +122,7 @@ class RgbdLacoModel(nn.Module):
         return cached
 
     def frame_points(self, frame: RgbdFrame) -> ScenePoints:
-        """The frame's obstacle points (the non-learned front end, :mod:`lapp_model.scene_points`)."""
+        """The frame's obstacle points (the non-learned front end, :mod:`lapp_model.rgbd.scene_points`)."""
         if not isinstance(frame, RgbdFrame):
             raise ScenePointsError(f"an RGB-D LACO model is conditioned on an RgbdFrame (colour, depth, camera pose, "
                                    f"capture joints); got {type(frame).__name__}. A colour image alone has no depth")
@@ -129,19 +140,3 @@ class RgbdLacoModel(nn.Module):
         return self.network.condition(torch.from_numpy(points.xyz), torch.from_numpy(points.rgb),
                                       torch.from_numpy(points.valid), float(points.table_height), tokens, mask,
                                       chunk_size=chunk_size)
-
-
-def frame_from_arrays(colour: np.ndarray, depth_mm: np.ndarray | None, intrinsics: np.ndarray,
-                      camera_to_base: np.ndarray | None, capture_joints: np.ndarray | None) -> RgbdFrame:
-    """An :class:`RgbdFrame` from a shard row's arrays (NaN pose or joints = unknown)."""
-    from lapp_data.scene import CameraSpec, Pose
-
-    camera = None
-    if camera_to_base is not None and np.isfinite(camera_to_base).all():
-        h, w = colour.shape[:2]
-        fx, fy, cx, cy = (float(v) for v in intrinsics)
-        camera = CameraSpec(width=w, height=h, fx=fx, fy=fy, cx=cx, cy=cy,
-                            pose=Pose.from_matrix(np.asarray(camera_to_base, dtype=np.float64).reshape(4, 4)))
-    if capture_joints is not None and not np.isfinite(capture_joints).all():
-        capture_joints = None
-    return RgbdFrame(colour=colour, depth_mm=depth_mm, camera=camera, capture_joints=capture_joints)

@@ -1,0 +1,139 @@
+"""Scene sources for problems: a dataset's test scenes, its held-out recordings, or fresh scenes.
+
+Scenes come from a dataset's simulated test splits (``scenes_from_shards``, read with
+``lapp_data.dataset.LappDataset``), from its held-out recordings posed in their true scenes
+(``scenes_from_truth``) or, without a dataset, are sampled fresh from the held-out (test)
+classes with the world's scene sampler (render split ``unseen_class``). ``ProblemScenes`` holds
+either and hands scenes to ``planning.problems.ProblemGenerator`` by key. A dataset scene's
+camera frame (``ProblemScenes.frame``) is its first ``images`` row: the colour image, and for an
+RGB-D model the aligned depth, the camera (intrinsics, ``camera_to_base``) and the capture
+joints; sampled scenes have none (they are rendered).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from functools import cached_property
+from pathlib import Path
+
+import numpy as np
+
+from lapp_data.dataset import LappDataset, read_shard
+from lapp_data.image_codec import decode_colour, decode_depth_png
+from lapp_data.scene import SceneSpec
+from lapp_data.shard_schema import DEPTH_UNITS_M
+from lapp_data.splits import SIM_TEST_SPLITS
+from lapp_model import RgbdFrame, frame_from_arrays
+
+RGBD_FRAME_COLUMNS = ("data", "depth", "depth_units", "intrinsics", "camera_to_base", "capture_joints")
+"""The ``images`` columns (shard schema 2) an RGB-D model's frame is read from."""
+
+
+def scenes_from_shards(directory: Path | str) -> list[tuple[str, SceneSpec]]:
+    """(scene_id, spec) of every simulated test-split scene of a dataset, in scene-id order."""
+    scenes = LappDataset.open(directory).scene_specs(SIM_TEST_SPLITS)
+    if not scenes:
+        raise ValueError(f"--scenes {directory}: no scene in the test splits ({', '.join(SIM_TEST_SPLITS)})")
+    return sorted(scenes, key=lambda x: x[0])
+
+
+def scenes_from_truth(directory: Path | str, truth: Path | str) -> list[tuple[str, SceneSpec]]:
+    """(scene_id, true spec) of every held-out recording (``real_test``) of a dataset, in scene-id order.
+
+    A recording's scene in the shards is what its label file says (no object poses); its true scene
+    (``make_proxy_real``'s ``NAME.truth.json`` in ``truth``) is what a problem needs to be posed and
+    judged in, so the two are joined by the recording's name (``lapp_sim.real_episodes.real_scene_id``).
+    """
+    from lapp_sim.proxy_real import TRUTH_SUFFIX
+    from lapp_sim.real_episodes import EPISODE_PREFIX
+
+    recorded = LappDataset.open(directory).scene_specs(["real_test"])
+    if not recorded:
+        raise ValueError(f"--scenes {directory}: no recording in the real_test split (label files' split: test)")
+    scenes = []
+    for scene_id, spec in sorted(recorded, key=lambda x: x[0]):
+        path = Path(truth) / f"{scene_id.removeprefix(EPISODE_PREFIX)}{TRUTH_SUFFIX}"
+        if not path.is_file():
+            raise ValueError(f"--truth {truth}: no {path.name} for recording {scene_id}")
+        true = SceneSpec.from_json(path.read_text(), str(path))
+        if true.categories != spec.categories:
+            raise ValueError(f"{path}: objects {list(true.categories)}, but recording {scene_id} is labelled "
+                             f"{list(spec.categories)}")
+        scenes.append((scene_id, true))
+    return scenes
+
+
+class ProblemScenes:
+    """Scenes for problems: a fixed list (from a dataset), or fresh held-out-class scenes by seed."""
+
+    def __init__(self, scenes: Sequence[tuple[str, SceneSpec]] | None = None, sampler_config=None,
+                 shard_dir: Path | str | None = None):
+        self.scenes = list(scenes) if scenes is not None else None
+        self._sampler = None
+        self._sampler_config = sampler_config
+        self.shard_dir = shard_dir
+        """Where the scenes came from: their recorded camera images are read from there."""
+
+    @cached_property
+    def _dataset(self) -> LappDataset:
+        return LappDataset.open(self.shard_dir)
+
+    def frame(self, scene_id: str, depth: bool = False) -> RgbdFrame | None:
+        """The dataset's first camera frame of a scene (None for sampled scenes: render them).
+
+        ``depth``: with the aligned depth, the camera and the capture joints (an RGB-D model's
+        input; a row without them gives a frame without them, which such a model refuses, naming
+        what is missing); otherwise the colour image alone.
+        """
+        if self.shard_dir is None:
+            return None
+        if not depth:
+            data = self._dataset.scene_image(scene_id)
+            if data is None:
+                return None
+            colour = decode_colour(data, f"{self.shard_dir}: scene {scene_id} image")
+            return RgbdFrame(colour=colour, depth_mm=None, camera=None, capture_joints=None)
+        row = self._first_image_row(scene_id, RGBD_FRAME_COLUMNS)
+        return None if row is None else _rgbd_frame(row, f"{self.shard_dir}: scene {scene_id} image {row['image_id']}")
+
+    def _first_image_row(self, scene_id: str, columns: Sequence[str]) -> dict | None:
+        index = self._dataset.shard_of_scene.get(scene_id)
+        if index is None:
+            return None
+        table = read_shard(self._dataset.shards["images"][index], ["image_id", *columns],
+                           filters=[("scene_id", "=", scene_id)])
+        if not table.num_rows:
+            return None
+        return table.sort_by([("image_id", "ascending")]).slice(0, 1).to_pylist()[0]
+
+    def get(self, key: int) -> tuple[str, SceneSpec]:
+        if self.scenes is not None:
+            return self.scenes[key % len(self.scenes)]
+        if self._sampler is None:
+            from lapp_sim.scene_sampler import SamplerConfig, SceneSampler  # the sampler pulls in pybullet
+
+            cfg = self._sampler_config or SamplerConfig(category_split="held_out", split_name="unseen_class")
+            self._sampler = SceneSampler(cfg)
+        seed = int(key)
+        return f"sampled-held_out-{seed}", self._sampler.sample(seed)
+
+    def __len__(self) -> int:
+        return len(self.scenes) if self.scenes is not None else 2**31 - 1
+
+
+def _rgbd_frame(row: dict, where: str) -> RgbdFrame:
+    """An ``images`` row (``RGBD_FRAME_COLUMNS``) as an RGB-D model's frame; null columns stay unknown."""
+    depth_mm = None
+    if row["depth"] is not None:
+        units = row["depth_units"]
+        if units is None or not math.isclose(units, DEPTH_UNITS_M, rel_tol=1e-6):
+            raise ValueError(f"{where}: depth_units is {units!r}, expected {DEPTH_UNITS_M} (millimetres)")
+        depth_mm = decode_depth_png(row["depth"], f"{where}: depth")
+    pose = None if row["camera_to_base"] is None else np.asarray(row["camera_to_base"], dtype=np.float64)
+    joints = None if row["capture_joints"] is None else np.asarray(row["capture_joints"], dtype=np.float64)
+    return frame_from_arrays(decode_colour(row["data"], f"{where}: colour"), depth_mm,
+                             np.asarray(row["intrinsics"], dtype=np.float64), pose, joints)
+
+
+__all__ = ["RGBD_FRAME_COLUMNS", "ProblemScenes", "scenes_from_shards", "scenes_from_truth"]

@@ -1,0 +1,184 @@
+"""The project's import graph: no cycles, and each package imports only the layers below it.
+
+The graph is read from the source (``ast``), every ``import`` counted, also those inside
+functions: a function-level import is a dependency all the same, only a later one.
+``from X import Y`` counts as an import of ``X`` (its ``__init__`` runs) and, when ``X.Y`` is
+a module, of ``X.Y``; importing ``a.b.c`` is not counted as importing ``a`` or ``a.b``.
+
+Layers (a package may import the ones listed for it, and itself):
+
+- ``lapp_data``: no other project package;
+- ``lapp_sim``: ``lapp_data``;
+- ``lapp_model``: ``lapp_data``;
+- ``pipelines``: ``lapp_data``, ``lapp_sim``;
+- ``planning``: ``lapp_data``, ``lapp_sim``, ``lapp_model``.
+
+Nothing imports ``pipelines`` but ``pipelines`` itself, ``benchmarks`` and ``tests``
+(``benchmarks`` and ``tests`` are not checked: they may use any layer).
+"""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+PACKAGES = ("lapp_data", "lapp_sim", "lapp_model", "pipelines", "planning")
+ALLOWED = {
+    "lapp_data": set(),
+    "lapp_sim": {"lapp_data"},
+    "lapp_model": {"lapp_data"},
+    "pipelines": {"lapp_data", "lapp_sim"},
+    "planning": {"lapp_data", "lapp_sim", "lapp_model"},
+}
+PENDING = ("lapp_model", "planning")
+"""Packages other engineers are cleaning up in issue 24: their failures are marked as theirs
+(``[lapp_model]``, ``[planning]``) so the lead can see whose they are. The test checks the
+whole tree all the same."""
+
+
+def _module_name(path: Path) -> str:
+    parts = list(path.relative_to(ROOT).with_suffix("").parts)
+    if parts[-1] == "__init__":
+        parts.pop()
+    return ".".join(parts)
+
+
+def project_modules() -> dict[str, Path]:
+    """Every module of the project packages: dotted name -> file."""
+    return {_module_name(p): p for package in PACKAGES for p in sorted((ROOT / package).rglob("*.py"))}
+
+
+def imports(name: str, path: Path, modules: dict[str, Path]) -> dict[str, int]:
+    """Project modules ``name`` imports (anywhere in the file) -> the line of the first such import."""
+    tree = ast.parse(path.read_text(encoding="utf-8"), filename=str(path))
+    found: dict[str, int] = {}
+    package = name if path.name == "__init__.py" else name.rpartition(".")[0]
+
+    def add(target: str, line: int) -> None:
+        if target in modules and target != name:
+            found.setdefault(target, line)
+
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            for alias in node.names:
+                add(alias.name, node.lineno)
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:
+                base = package.split(".")[: len(package.split(".")) - node.level + 1]
+                source = ".".join(base + ([node.module] if node.module else []))
+            else:
+                source = node.module or ""
+            add(source, node.lineno)
+            for alias in node.names:
+                add(f"{source}.{alias.name}", node.lineno)
+    return found
+
+
+def import_graph() -> dict[str, dict[str, int]]:
+    modules = project_modules()
+    return {name: imports(name, path, modules) for name, path in modules.items()}
+
+
+def find_cycles(graph: dict[str, dict[str, int]]) -> list[list[str]]:
+    """The strongly connected components with more than one module (Tarjan), each sorted."""
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    on_stack: set[str] = set()
+    components: list[list[str]] = []
+    counter = 0
+
+    def visit(root: str) -> None:  # iterative, so a deep graph cannot hit the recursion limit
+        nonlocal counter
+        work = [(root, iter(sorted(graph[root])))]
+        index[root] = low[root] = counter
+        counter += 1
+        stack.append(root)
+        on_stack.add(root)
+        while work:
+            node, children = work[-1]
+            for child in children:
+                if child not in index:
+                    index[child] = low[child] = counter
+                    counter += 1
+                    stack.append(child)
+                    on_stack.add(child)
+                    work.append((child, iter(sorted(graph[child]))))
+                    break
+                if child in on_stack:
+                    low[node] = min(low[node], index[child])
+            else:
+                work.pop()
+                if work:
+                    low[work[-1][0]] = min(low[work[-1][0]], low[node])
+                if low[node] == index[node]:
+                    component = []
+                    while True:
+                        member = stack.pop()
+                        on_stack.discard(member)
+                        component.append(member)
+                        if member == node:
+                            break
+                    if len(component) > 1:
+                        components.append(sorted(component))
+
+    for name in sorted(graph):
+        if name not in index:
+            visit(name)
+    return sorted(components)
+
+
+def _owner(module: str) -> str:
+    package = module.split(".")[0]
+    return f"[{package}] " if package in PENDING else ""
+
+
+def _describe_cycle(graph: dict[str, dict[str, int]], component: list[str]) -> str:
+    members = set(component)
+    edges = [f"{a} -> {b} (line {graph[a][b]})" for a in component for b in sorted(graph[a]) if b in members]
+    owners = sorted({_owner(m) for m in component} - {""})
+    return f"{''.join(owners)}cycle among {', '.join(component)}: " + "; ".join(edges)
+
+
+def layering_violations(graph: dict[str, dict[str, int]]) -> list[str]:
+    problems = []
+    for name, targets in sorted(graph.items()):
+        package = name.split(".")[0]
+        for target, line in sorted(targets.items()):
+            other = target.split(".")[0]
+            if other != package and other not in ALLOWED[package]:
+                problems.append(f"{_owner(name)}{name} (line {line}) imports {target}: {package} may import "
+                                f"{', '.join(sorted(ALLOWED[package])) or 'no other project package'}")
+    return problems
+
+
+def test_the_walker_reads_function_bodies_and_from_imports(tmp_path):
+    source = tmp_path / "probe.py"
+    source.write_text("def f():\n    from lapp_data.files import tmp_path\n"
+                      "    from lapp_sim import catalog\n")
+    modules = project_modules()
+    found = imports("probe", source, modules)
+    assert {"lapp_data.files", "lapp_sim", "lapp_sim.catalog"} <= set(found)
+
+
+def test_no_import_cycles():
+    graph = import_graph()
+    cycles = [_describe_cycle(graph, c) for c in find_cycles(graph)]
+    assert not cycles, "import cycles (function-level imports counted):\n" + "\n".join(cycles)
+
+
+def test_packages_import_only_lower_layers():
+    problems = layering_violations(import_graph())
+    assert not problems, "layering violations:\n" + "\n".join(problems)
+
+
+@pytest.mark.parametrize("package", ["lapp_data", "lapp_sim", "pipelines"])
+def test_layering_of_issue_24_packages(package):
+    """The packages already cleaned up in issue 24, on their own (passes while the others are in progress)."""
+    graph = import_graph()
+    problems = [p for p in layering_violations(graph) if p.startswith(f"{package}.") or p.startswith(f"{package} ")]
+    cycles = [_describe_cycle(graph, c) for c in find_cycles(graph) if any(m.split(".")[0] == package for m in c)]
+    assert not problems and not cycles, "\n".join(problems + cycles)
