@@ -1,4 +1,9 @@
-# `dvc plots show`: each training stage's DVCLive curves (the stages' own `plots`) and these.
+# `dvc plots show`: each training stage's DVCLive curves (the stages' own `plots`) and these. The page it
+# writes loads Vega from a CDN, so offline it stays blank: the notebooks' HTML pages
+# (outputs/notebooks/*.html, the `notebooks` stage) draw the same curves and Table 1 as static images.
+# `dvc metrics show`: the headline figures only (outputs/eval/summary.json, the planning successes,
+# each training run's DVCLive metrics); the full numbers are in outputs/eval/metrics.json,
+# outputs/plan_eval*/metrics.json and the validation reports.
 plots:
   - Table 1, accuracy per number of conditioned objects:
       template: linear
@@ -6,7 +11,7 @@ plots:
       x_label: objects the prompt names (n)
       y_label: accuracy on the test split (default prompts)
       y:
-        outputs/eval/accuracy_by_n.csv: [laco_accuracy, unconditioned_baseline_accuracy,
+        outputs/eval/accuracy_by_n.csv: [laco_accuracy, no_language_baseline_accuracy,
           blind_network_no_image_accuracy, point_cloud_checker_oracle_masks_accuracy]
   - Table 1, balanced accuracy per number of conditioned objects:
       template: linear
@@ -14,7 +19,7 @@ plots:
       x_label: objects the prompt names (n)
       y_label: balanced accuracy on the test split (default prompts)
       y:
-        outputs/eval/accuracy_by_n.csv: [laco_balanced_accuracy, unconditioned_baseline_balanced_accuracy,
+        outputs/eval/accuracy_by_n.csv: [laco_balanced_accuracy, no_language_baseline_balanced_accuracy,
           blind_network_no_image_balanced_accuracy, point_cloud_checker_oracle_masks_balanced_accuracy]
 
 stages:
@@ -83,7 +88,7 @@ stages:
     - lapp_data
     - lapp_sim
     - datasets/shards
-    metrics:
+    outs:
     - outputs/validation.json:
         cache: false
 
@@ -163,7 +168,7 @@ stages:
     - lapp_data
     - lapp_sim
     - datasets/shards_s2r
-    metrics:
+    outs:
     - outputs/validation_s2r.json:
         cache: false
 
@@ -180,11 +185,11 @@ stages:
         steps: ${train.rgbd_baseline_steps}
         loader_workers: 0
       laco_blind:
-        args: -c configs/laco_quick.yaml -c configs/laco_blind.yaml --trainer.val_check_interval ${train.blind_steps}
+        args: -c configs/laco_rgb_quick.yaml -c configs/laco_blind.yaml --trainer.val_check_interval ${train.blind_steps}
         steps: ${train.blind_steps}
         loader_workers: 0
-      laco_quick:
-        args: -c configs/laco_quick.yaml --trainer.val_check_interval ${train.quick_steps}
+      laco_rgb_quick:
+        args: -c configs/laco_rgb_quick.yaml --trainer.val_check_interval ${train.quick_steps}
         steps: ${train.quick_steps}
         loader_workers: ${workers}
     do:
@@ -213,13 +218,13 @@ stages:
           cache: false
 
   export:
-    foreach: [laco_rgbd_quick, laco_rgbd_nolang, laco_blind, laco_quick]
+    foreach: [laco_rgbd_quick, laco_rgbd_nolang, laco_blind, laco_rgb_quick]
     do:
       cmd: python -m lapp_model export --ckpt 
         outputs/train/${item}/checkpoints/best.ckpt --out models/${item} 
         --shards datasets/shards
       deps:
-      - lapp_model/export.py
+      - lapp_model
       - outputs/train/${item}/checkpoints
       outs:
       - models/${item}
@@ -271,15 +276,15 @@ stages:
       cmd: python -m lapp_model export --ckpt outputs/train/${item}/checkpoints/best.ckpt --out models/${item}
         --shards datasets/shards_s2r
       deps:
-      - lapp_model/export.py
+      - lapp_model
       - outputs/train/${item}/checkpoints
       outs:
       - models/${item}
 
   evaluate:
     cmd: >-
-      python -m lapp_model.evaluation.cli --model models/laco_rgbd_quick --baseline models/laco_rgbd_nolang
-      --blind models/laco_blind --rgb-only models/laco_quick --point-checker
+      python -m lapp_model.evaluation --model models/laco_rgbd_quick --baseline models/laco_rgbd_nolang
+      --blind models/laco_blind --rgb-only models/laco_rgb_quick --point-checker
       --shards datasets/shards --out outputs/eval
       --sim2real-shards datasets/shards_s2r --twin-model models/laco_twin --finetuned-model models/laco_finetune
     deps:
@@ -287,7 +292,7 @@ stages:
     - models/laco_rgbd_quick
     - models/laco_rgbd_nolang
     - models/laco_blind
-    - models/laco_quick
+    - models/laco_rgb_quick
     - models/laco_twin
     - models/laco_finetune
     - datasets/shards
@@ -327,12 +332,12 @@ stages:
   # LACO TrajOpt (the fine-tuned model) on the held-out proxy-real recordings, each problem posed in
   # and judged by its recording's true scene (make_proxy_real's NAME.truth.json); the ground-truth
   # TrajOpt beside it on the same problems.
-  plan_eval_real:
+  plan_eval_proxy:
     cmd: >-
-      python -m planning.plan_eval --tasks ${plan_eval_real.tasks} --problems ${plan_eval_real.problems}
-      --seed ${plan_eval.seed} --planners ${plan_eval_real.planners} --workers ${workers}
+      python -m planning.plan_eval --tasks ${plan_eval_proxy.tasks} --problems ${plan_eval_proxy.problems}
+      --seed ${plan_eval.seed} --planners ${plan_eval_proxy.planners} --workers ${workers}
       --model models/laco_finetune --scenes datasets/shards_s2r --truth datasets/proxy_real
-      --out outputs/plan_eval_real --metrics outputs/plan_eval_real.json
+      --out outputs/plan_eval_proxy --metrics outputs/plan_eval_proxy.json
     deps:
       - planning
       - lapp_sim
@@ -344,11 +349,11 @@ stages:
     params:
       - workers
       - plan_eval.seed
-      - plan_eval_real
+      - plan_eval_proxy
     outs:
-      - outputs/plan_eval_real
+      - outputs/plan_eval_proxy
     metrics:
-      - outputs/plan_eval_real.json:
+      - outputs/plan_eval_proxy.json:
           cache: false
 
   # The notebooks executed on the outputs above and rendered to HTML (pipelines/notebooks.py);
@@ -357,7 +362,7 @@ stages:
     cmd: >-
       python -m pipelines.notebooks notebooks/01_dataset.ipynb notebooks/02_training.ipynb
       notebooks/03_planning.ipynb --out outputs/notebooks
-      --param train_runs=laco_rgbd_quick,laco_rgbd_nolang,laco_blind,laco_quick,laco_twin,laco_finetune
+      --param train_runs=laco_rgbd_quick,laco_rgbd_nolang,laco_blind,laco_rgb_quick,laco_twin,laco_finetune
     deps:
       - pipelines/notebooks.py
       - notebooks
@@ -372,7 +377,7 @@ stages:
       - outputs/train/laco_rgbd_quick/dvclive
       - outputs/train/laco_rgbd_nolang/dvclive
       - outputs/train/laco_blind/dvclive
-      - outputs/train/laco_quick/dvclive
+      - outputs/train/laco_rgb_quick/dvclive
       - outputs/train/laco_twin/dvclive
       - outputs/train/laco_finetune/dvclive
       - outputs/eval/metrics.json

@@ -34,9 +34,9 @@ preview:
 
 train:
   rgbd_steps: 1200          # configs/laco_rgbd_quick.yaml, the CPU profile's default LACO (RGB-D)
-  rgbd_baseline_steps: 500  # its unconditioned (no-language) baseline, Table 1
+  rgbd_baseline_steps: 500  # its no-language baseline, Table 1
   blind_steps: 400          # configs/laco_blind.yaml, the blind network (no scene), Table 1
-  quick_steps: 300          # configs/laco_quick.yaml, the RGB-only LACO (Table 4's row)
+  quick_steps: 300          # configs/laco_rgb_quick.yaml, the RGB-only LACO (Table 4's row)
   accelerator: cpu          # every training stage's --trainer.accelerator (cpu, gpu, auto)
   devices: 1                # processes or GPUs per training stage; more than 1 with strategy ddp
   strategy: auto            # auto, or ddp (gloo on CPU, NCCL on GPU): the batch size is per process
@@ -50,7 +50,7 @@ plan_eval:
   problems: 30            # per task and planner; success judged by the ground truth
   planners: trajopt,rrtconnect
 
-plan_eval_real:           # LACO TrajOpt with the fine-tuned model on the held-out proxy-real recordings
+plan_eval_proxy:           # LACO TrajOpt with the fine-tuned model on the held-out proxy-real recordings
   problems: 30
   tasks: reach_nolang,reach_1lang
   planners: trajopt

@@ -27,7 +27,7 @@ import torch
 import torch.nn.functional as F
 
 from lapp_model import load
-from lapp_model.evaluation.cli import SharedInputs
+from lapp_model.evaluation.predict import SharedInputs
 from lapp_model.inputs.shard_index import load_shard_index
 from lapp_model.rgbd.vocabulary import training_categories
 

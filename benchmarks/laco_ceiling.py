@@ -1,6 +1,6 @@
 """How much of LACO's accuracy can come from the image at all, on a given dataset.
 
-Trains the quick profile's network (``configs/laco_quick.yaml``, grouped batches) twice on
+Trains the quick profile's network (``configs/laco_rgb_quick.yaml``, grouped batches) twice on
 the same shards, with the image tokens replaced by:
 
 - ``oracle``: one token per object from the scene spec -- position, scale, colour RGB and
@@ -56,7 +56,7 @@ def object_tokens(scene_json: dict[str, str], image_scene: list[str]) -> torch.T
 
 def train_and_score(index, image_tokens: torch.Tensor, text_tokens, text_mask, steps: int, seed: int) -> dict:
     torch.manual_seed(seed)
-    cfg = yaml.safe_load(open("configs/laco_quick.yaml"))["model"]["network"]
+    cfg = yaml.safe_load(open("configs/laco_rgb_quick.yaml"))["model"]["network"]
     cfg.update(image_token_dim=image_tokens.shape[-1], text_token_dim=text_tokens.shape[-1])
     net = LacoNetwork(LacoNetworkConfig(**cfg))
     opt = torch.optim.AdamW(net.parameters(), lr=5e-4, weight_decay=0.01)

@@ -19,7 +19,7 @@ import numpy as np
 
 from lapp_data.dataset import LappDataset
 from lapp_model import load
-from lapp_model.evaluation.cli import predict
+from lapp_model.evaluation.predict import predict
 from lapp_model.inputs.shard_index import load_shard_index
 
 

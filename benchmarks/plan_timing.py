@@ -6,7 +6,7 @@ Targets (issue "planning"):
    wrong-prompt control ``reach_1lang_wrong`` included) and >= 90% on push, over >= 30 problems each;
    RRTConnect beside it. The table gives each row's violation rate and, for the control, the share
    of plans accepted through the forbidden blocking object (issue 13: <= 10 % with LACO).
-2. LACO (``--model DIR``, default ``models/laco_quick`` if it exists, else a random-weights model with
+2. LACO (``--model DIR``, default ``models/laco_rgb_quick`` if it exists, else a random-weights model with
    small scratch encoders exported to a temporary directory): LAPP-TrajOpt success per task beside the
    paper's 7/10, 8/10, 9/10 and the ground-truth run, on the same problems.
 3. Time: median LAPP-TrajOpt planning time per reach problem <= 1 s with the paper-size network
@@ -191,7 +191,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--repeats", type=int, default=2,
                         help="paced timing: runs per problem and mode, the fastest kept (other jobs only slow down)")
     parser.add_argument("--model", type=Path, default=None,
-                        help="exported LACO model (default models/laco_quick if present, else random weights)")
+                        help="exported LACO model (default models/laco_rgb_quick if present, else random weights)")
     parser.add_argument("--scenes", type=Path, default=None, help="shard directory (test-split scenes)")
     parser.add_argument("--planners", default="trajopt,rrtconnect", help="planners with the ground truth")
     parser.add_argument("--skip-success", action="store_true", help="skip the success runs")
@@ -204,8 +204,8 @@ def main(argv: list[str] | None = None) -> None:
     if not args.skip_success:
         tmp = None
         model = args.model
-        if model is None and Path("models/laco_quick/config.json").exists():
-            model = Path("models/laco_quick")
+        if model is None and Path("models/laco_rgb_quick/config.json").exists():
+            model = Path("models/laco_rgb_quick")
         if model is None:
             tmp = tempfile.TemporaryDirectory(prefix="lapp-random-laco-")
             model = random_model(Path(tmp.name))

@@ -23,15 +23,8 @@ import numpy as np
 
 from lapp_data.splits import SIM_TEST_SPLITS
 from lapp_model.checker.point_checker import PointChecker, PointCheckerConfig
-from lapp_model.evaluation.cli import (
-    POINT_CHECKER_ROW,
-    evaluate_point_checker,
-    missing_geometry,
-    per_n_table,
-    scores,
-    shard_frames,
-    simple_table,
-)
+from lapp_model.evaluation.scores import evaluate_point_checker, missing_geometry, scores, shard_frames
+from lapp_model.evaluation.tables import POINT_CHECKER_ROW, per_n_table, simple_table
 from lapp_model.inputs.shard_index import load_shard_index
 
 

@@ -7,7 +7,7 @@ encoder, the prompt and grounding), and a further prompt on a frame whose points
 (what plan_eval and evaluate pay for a scene's second prompt); each the fastest of ``--repeats``
 passes over the frames.
 
-    python -m benchmarks.rgbd_throughput --model models/laco_rgbd_quick [--rgb models/laco_quick] \\
+    python -m benchmarks.rgbd_throughput --model models/laco_rgbd_quick [--rgb models/laco_rgb_quick] \\
         [--shards datasets/shards] [--frames 5] [--batch 256] [--repeats 5]
 
 Prints one line per measurement and, last, ``ratio: X`` = the RGB-D model's ``prob_and_grad``

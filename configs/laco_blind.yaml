@@ -1,4 +1,4 @@
-# The blind network of Table 1, on top of configs/laco_quick.yaml: the RGB LACO's network
+# The blind network of Table 1, on top of configs/laco_rgb_quick.yaml: the RGB LACO's network
 # trained on the same data with no scene at all. It reads the prompt and the state; in place of
 # the image one learned token (LacoNetworkConfig.use_image: false), so what it scores is what
 # the prompt and the arm's configuration alone predict. A LACO that scores like it has learned

@@ -1,4 +1,4 @@
-# The unconditioned baseline of Table 1: the RGB-D network trained without
+# The no-language baseline of Table 1: the RGB-D network trained without
 # language (no text tokens), so it can only say "collides or not".
 model:
   rgbd_network:

@@ -9,7 +9,9 @@ bug and keeps its traceback.
 
 from __future__ import annotations
 
+import argparse
 import functools
+import inspect
 import logging
 import sys
 import traceback
@@ -22,6 +24,19 @@ class UserInputError(Exception):
     The project's error types for input (``SpecError``, ``DatasetError``, ``ModelLoadError``,
     ...) derive from it, so the CLI wrapper needs no list of them.
     """
+
+
+def command_parser(module: str, doc: str | None, details: str | None = None) -> argparse.ArgumentParser:
+    """A command's parser: ``python -m MODULE`` as its name, the docstring's first paragraph and its
+    example command line (an indented paragraph right after it) as the description.
+
+    The rest of a stage's docstring (how it resumes, what it records) is for the reader of the code
+    and one ``python -m pydoc MODULE`` away, named in the epilog, instead of burying the options."""
+    paragraphs = inspect.cleandoc(doc or "").split("\n\n")
+    head = paragraphs[:1] + [p for p in paragraphs[1:2] if p.startswith("    ")]
+    return argparse.ArgumentParser(prog=f"python -m {module}", description="\n\n".join(head),
+                                   epilog=f"More on what it reads and writes: python -m pydoc {details or module}",
+                                   formatter_class=argparse.RawDescriptionHelpFormatter)
 
 
 def setup_logging(verbose: bool = False, *, level: int = logging.INFO, verbose_level: int = logging.DEBUG,

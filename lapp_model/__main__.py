@@ -1,6 +1,6 @@
 """LACO's command line.
 
-    python -m lapp_model fit -c configs/laco_quick.yaml          # LightningCLI: fit / validate / test
+    python -m lapp_model fit -c configs/laco_rgb_quick.yaml          # LightningCLI: fit / validate / test
     python -m lapp_model export --ckpt CKPT --out models/NAME    # safetensors + config.json
 
 ``fit`` and friends are LightningCLI's own (its argument errors, its exit codes); ``export``
@@ -69,11 +69,32 @@ def cli_main(argv: list[str] | None = None):
                         save_config_kwargs={"overwrite": True, "save_to_log_dir": False})
 
 
+USAGE = """usage: python -m lapp_model {fit,validate,test,predict,export} ...
+
+Train, check and export LACO models.
+
+commands:
+  fit, validate, test, predict
+                 LightningCLI over LacoTrainingModule and LacoDataModule, configured by YAML:
+                 python -m lapp_model fit -c configs/laco_rgbd_quick.yaml [--trainer.max_steps N ...]
+                 (python -m lapp_model fit --help lists every option)
+  export         a trained checkpoint -> models/NAME (safetensors + config.json), what
+                 lapp_model.load and the planners read:
+                 python -m lapp_model export --ckpt CKPT --out models/NAME [--shards DIR]
+
+Evaluation (the paper's tables) is python -m lapp_model.evaluation --help.
+"""
+"""The top-level help, printed without importing Lightning (which alone takes seconds)."""
+
+
 def main(argv: list[str] | None = None) -> int:
     os.environ.setdefault("HF_HUB_OFFLINE", "1")
     os.environ.setdefault("TRANSFORMERS_OFFLINE", "1")
     args = sys.argv[1:] if argv is None else argv
-    if args and args[0] == "export":
+    if not args or args[0] in ("-h", "--help"):
+        print(USAGE, end="")
+        return 0 if args else 2
+    if args[0] == "export":
         return export_main(args[1:])
     cli_main(argv)  # None: LightningCLI reads sys.argv itself
     return 0

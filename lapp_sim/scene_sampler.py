@@ -31,7 +31,6 @@ from lapp_sim.catalog import categories_in_split, get_category
 from lapp_sim.geometry import yaw_quat
 from lapp_sim.rig import CameraPerturbationConfig, RigConfig, RigTable, perturb_pose
 from lapp_sim.urdf import urdf_sha256
-from lapp_sim.world import World, object_geometry
 from lapp_sim.xarm7 import HOME
 
 log = logging.getLogger(__name__)
@@ -204,6 +203,10 @@ class SceneSampler:
 
     def _place(self, spec: SceneSpec, rng: np.random.Generator) -> SceneSpec:
         """Poses for every object: no footprint overlap, and clear of the arm at home."""
+        # pybullet only where scenes are placed: importing it prints its build time, which a command
+        # that only reads scenes (ingest_real's one-line errors) must not
+        from lapp_sim.world import World, object_geometry
+
         ws = self.config.workspace
         radii = [object_geometry(o).footprint_radius() for o in spec.objects]
         placed: list[tuple[float, float]] = [None] * len(radii)  # type: ignore[list-item]

@@ -141,7 +141,7 @@ def dvclive_curves(folder: Path) -> dict[str, tuple[np.ndarray, np.ndarray]]:
 
 def per_n(by_n: dict, key: str = "accuracy") -> np.ndarray:
     """Percent per number of conditioned objects (``lapp_model.evaluation.cli.N_CONDITIONED``), NaN where absent."""
-    from lapp_model.evaluation.cli import N_CONDITIONED
+    from lapp_model.evaluation.tables import N_CONDITIONED
 
     return np.array([PERCENT * by_n[n][key] if n in by_n and by_n[n].get(key) is not None else np.nan
                      for n in N_CONDITIONED])

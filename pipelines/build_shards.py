@@ -34,7 +34,7 @@ import sys
 from contextlib import closing
 from pathlib import Path
 
-from lapp_data.cli import UserInputError, setup_logging, user_errors
+from lapp_data.cli import UserInputError, command_parser, setup_logging, user_errors
 from lapp_data.episode import EpisodeError, read_episode
 from lapp_data.files import folder_lock, pid_alive, remove_dead_leftovers, sha256_file, writer_pid
 from lapp_data.shard_schema import TABLES
@@ -285,7 +285,7 @@ def build(episode_dirs: list[Path], out: Path, config: ShardConfig,
 
 @user_errors
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = command_parser("pipelines.build_shards", __doc__)
     parser.add_argument("--episodes", type=Path, nargs="+", action="extend", required=True,
                         help="directories of *.mcap episodes (repeat the flag or list several: all are read)")
     parser.add_argument("--out", type=Path, required=True,

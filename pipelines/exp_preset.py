@@ -19,7 +19,7 @@ from pathlib import Path
 
 import yaml
 
-from lapp_data.cli import UserInputError, user_errors
+from lapp_data.cli import UserInputError, command_parser, user_errors
 from lapp_data.specs import read_yaml
 
 
@@ -61,7 +61,7 @@ def preset_flags(preset: Path, base: Path = Path("params.yaml")) -> list[str]:
 
 @user_errors
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = command_parser("pipelines.exp_preset", __doc__)
     parser.add_argument("preset", type=Path, help="a YAML of params.yaml keys, e.g. params_paper.yaml")
     parser.add_argument("--params", type=Path, default=Path("params.yaml"), help="the pipeline's parameters")
     args = parser.parse_args(argv)

@@ -51,7 +51,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from lapp_data.cli import UserInputError, setup_logging, user_errors
+from lapp_data.cli import UserInputError, command_parser, setup_logging, user_errors
 from lapp_data.files import tmp_path, write_json_atomic, write_text_atomic
 from lapp_data.specs import to_dict
 from lapp_sim.episodes import EpisodeConfig
@@ -83,7 +83,7 @@ _STATE: dict = {}
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
     positive = int_at_least(1)
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = command_parser("pipelines.make_proxy_real", __doc__)
     parser.add_argument("--rig", type=Path, required=True)
     parser.add_argument("--scenes", type=positive, required=True)
     parser.add_argument("--out", type=Path, required=True)

@@ -46,7 +46,7 @@ from contextlib import closing
 from dataclasses import replace
 from pathlib import Path
 
-from lapp_data.cli import UserInputError, setup_logging, user_errors
+from lapp_data.cli import UserInputError, command_parser, setup_logging, user_errors
 from lapp_data.episode import EpisodeError, read_episode
 from lapp_data.files import tmp_path
 from lapp_data.specs import from_dict, to_dict
@@ -119,12 +119,15 @@ def _episode_index(path: Path, split: str, seed: int) -> int | None:
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
     positive, non_negative = int_at_least(1), int_at_least(0)
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--scenes", type=positive, required=True)
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--out", type=Path, required=True)
-    parser.add_argument("--split", choices=SIM_RENDER_SPLITS)
-    parser.add_argument("--frames-per-scene", type=positive)
+    parser = command_parser("pipelines.sim_render", __doc__)
+    parser.add_argument("--scenes", type=positive, required=True, help="how many scenes to render (one episode each)")
+    parser.add_argument("--seed", type=int, default=0,
+                        help="dataset seed; scene i's seeds derive from (seed, split, i) (default 0)")
+    parser.add_argument("--out", type=Path, required=True, help="folder of the episodes (created; a rerun resumes)")
+    parser.add_argument("--split", choices=SIM_RENDER_SPLITS,
+                        help="which objects the scenes draw: the training classes, unseen instances, unseen classes "
+                             "or a rig's twin (default train)")
+    parser.add_argument("--frames-per-scene", type=positive, help="camera views per scene")
     parser.add_argument("--states-per-scene", type=positive,
                         help="joint states per scene (configurations.n_states; the paper: about 40)")
     parser.add_argument("--depth-noise", choices=DEPTH_NOISE_PRESETS,
@@ -137,7 +140,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
                              "--config's camera_perturbation")
     parser.add_argument("--start", type=non_negative, default=0, help="first scene index (to extend a dataset)")
     add_executor_arguments(parser)
-    parser.add_argument("-v", "--verbose", action="store_true")
+    parser.add_argument("-v", "--verbose", action="store_true", help="debug logging, and the traceback of an error")
     return parser.parse_args(argv)
 
 

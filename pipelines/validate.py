@@ -16,7 +16,7 @@ import logging
 import sys
 from pathlib import Path
 
-from lapp_data.cli import setup_logging, user_errors
+from lapp_data.cli import command_parser, setup_logging, user_errors
 from lapp_data.files import write_json_atomic
 from lapp_data.validation import validate_dataset
 from lapp_sim.catalog import vocabulary
@@ -26,7 +26,7 @@ log = logging.getLogger("pipelines.validate")
 
 @user_errors
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = command_parser("pipelines.validate", __doc__)
     parser.add_argument("dataset", type=Path)
     parser.add_argument("--report", type=Path, help="also write the counts and violations as JSON (a DVC metric)")
     parser.add_argument("-v", "--verbose", action="store_true", help="show the traceback of an error")

@@ -1,15 +1,15 @@
 """``python -m planning.plan_eval``: the planning evaluation matrix, for the DVC stage ``plan_eval``.
 
     python -m planning.plan_eval --problems 10 --seed 0 --workers 2 --out outputs/plan_eval \
-        [--model models/laco_quick] [--scenes datasets/shards]
+        [--model models/laco_rgb_quick] [--scenes datasets/shards]
 
 Every task (``reach_nolang``, ``reach_1lang``, ``push_1lang`` and the wrong-prompt control
 ``reach_1lang_wrong``) is planned by every combination of ``--planners`` (default
 ``trajopt,rrtconnect``) with the ground truth, and with LAPP-TrajOpt on LACO when ``--model`` is
 given (an RGB or an RGB-D model), on the same seeded problems. Writes ``<out>/metrics.json`` (per
 task and combination: success rate, violation rate, the share of plans accepted through the
-target, which for ``reach_1lang_wrong`` is the wrong-prompt control, and plan times; the DVC
-metrics), ``<out>/success_table.md`` and one ``planning.run``-style directory per combination,
+target, which for ``reach_1lang_wrong`` is the wrong-prompt control, and plan times; with
+``--metrics FILE`` the headline ones also go to FILE, the DVC metrics), ``<out>/success_table.md`` and one ``planning.run``-style directory per combination,
 ``<out>/<task>-<planner>-<collision>/`` (results, summary, config and the Rerun recordings).
 
 Reruns resume like ``planning.run``: each combination keeps its finished rows of the same
@@ -42,6 +42,24 @@ DESCRIPTION = ("The planning evaluation matrix (the DVC stage plan_eval): every 
 """``plan_eval``'s description in ``--help`` (plain text: the module docstring is reStructuredText)."""
 
 
+HEADLINE_FIELDS = ("problems", "successes", "accepted_violation_rate")
+"""What ``--metrics`` keeps per task and combination (``dvc metrics show`` compares these across
+experiments; plan times and the other rates stay in ``<out>/metrics.json``)."""
+
+
+def headline_metrics(metrics: dict) -> dict:
+    """The figures worth comparing across runs: per task and combination the successes out of the
+    problems and the share of accepted plans that collide (a wrong-prompt task also the share that
+    went through its target), and the problem count and seed."""
+    out = {}
+    for task, combos in metrics.items():
+        if not isinstance(combos, dict):
+            continue
+        fields = HEADLINE_FIELDS + (("accepted_through_target_rate",) if task.endswith("_wrong") else ())
+        out[task] = {combo: {key: m[key] for key in fields} for combo, m in combos.items()}
+    return {**out, "problems_per_task": metrics["problems_per_task"], "seed": metrics["seed"]}
+
+
 @user_errors
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m planning.plan_eval", description=DESCRIPTION)
@@ -52,7 +70,7 @@ def main(argv: list[str] | None = None) -> int:
                              "default trajopt,rrtconnect)")
     parser.add_argument("--laco-planners", default="trajopt",
                         help="comma-separated planners with LACO (only with --model; default trajopt)")
-    parser.add_argument("--metrics", type=Path, default=None, help="metrics JSON (default <out>/metrics.json)")
+    parser.add_argument("--metrics", type=Path, default=None, help="also write the headline figures (per task and combination: successes, problems, accepted violation rate) to this JSON, the DVC metrics; <out>/metrics.json always holds every figure")
     add_common_arguments(parser)
     args = parser.parse_args(argv)
     setup_logging(args.verbose, level=logging.WARNING, verbose_level=logging.INFO, timestamps=False)
@@ -63,7 +81,7 @@ def main(argv: list[str] | None = None) -> int:
         combos += [(p, "laco") for p in args.laco_planners.split(",") if p]
     t0 = time.perf_counter()
     metrics_path = args.metrics or args.out / "metrics.json"
-    outputs = (metrics_path, args.out / "success_table.md", args.out / "run.json")
+    outputs = (metrics_path, args.out / "metrics.json", args.out / "success_table.md", args.out / "run.json")
     rows = run_matrix(tasks, combos, cfg, args.out, caller_outputs=outputs)
     wall = time.perf_counter() - t0
     summaries = [summarise([r for r in rows if r["task"] == t and r["planner"] == p and r["collision"] == k], t, p, k)
@@ -76,7 +94,9 @@ def main(argv: list[str] | None = None) -> int:
     metrics["wall_time_s"] = wall
     metrics["problems_per_task"] = cfg.problems
     metrics["seed"] = cfg.seed
-    write_json_strict(metrics_path, metrics)
+    write_json_strict(args.out / "metrics.json", metrics)
+    if metrics_path != args.out / "metrics.json":
+        write_json_strict(metrics_path, headline_metrics(metrics))
     write_text_atomic(args.out / "success_table.md", success_table(summaries))
     write_json_strict(args.out / "run.json", dict(argv=sys.argv[1:] if argv is None else argv, versions=versions(),
                                                   wall_time_s=wall))

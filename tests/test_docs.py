@@ -2,7 +2,7 @@
 
 The Markdown docs (``README.md``, ``docs/*.md``, ``datasets/README.md``,
 ``planning/README.md``) and the module docstrings name files (``lapp_data/files.py``,
-``configs/laco_quick.yaml``) and modules (``lapp_data.shards.assign_split``,
+``configs/laco_rgb_quick.yaml``) and modules (``lapp_data.shards.assign_split``,
 ``python -m pipelines.validate``). Files get renamed and split; this test finds the
 references that were left behind, so a reader never follows a name to nothing.
 
@@ -212,7 +212,7 @@ def test_a_dangling_path_or_module_is_reported_and_placeholders_are_not():
             "Modules: `lapp_data.files.write_json_atomic`, `lapp_data.files.no_such_function`, `lapp_data.gone`.\n"
             "Placeholders and outputs: `models/NAME/`, `outputs/eval/tables.md`, `<dir>/x.py`, `datasets/shards`.\n"
             "Patterns: `tests/test_docs*.py`, `tests/test_nothing_*.py`; a [site](https://example.org/a/b.md).\n"
-            "```bash\npython -m pipelines.validate DIR --config configs/laco_quick.yaml\n"
+            "```bash\npython -m pipelines.validate DIR --config configs/laco_rgb_quick.yaml\n"
             "python -m pipelines.no_such_stage --out=configs/gone.yaml\n```\n")
     problems = dangling(markdown_references(text, "probe.md", ROOT / "docs"))  # as if it were docs/probe.md
     report = "\n".join(problems)

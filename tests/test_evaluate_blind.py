@@ -10,6 +10,9 @@ import pytest
 import torch
 
 from lapp_model.evaluation import cli as evaluate
+from lapp_model.evaluation import tables as eval_tables
+from lapp_model.evaluation import scores
+from lapp_model.evaluation import predict as predict_module
 from lapp_model.rgb.network import LacoNetwork, LacoNetworkConfig
 from pipelines import build_shards
 from tests.test_shards import write_test_episodes
@@ -99,23 +102,23 @@ def test_the_blind_row_is_computed_and_in_table_1_only(colour_shards, tmp_path):
     # the row is the model's own predictions scored, not numbers carried in from elsewhere
     index = load_shard_index(colour_shards, splits=evaluate.SIM_TEST_SPLITS)
     rows = index.select(evaluate.SIM_TEST_SPLITS)
-    expected = evaluate.scores(index, rows, evaluate.predict(load(blind), index, rows))["by_n_conditioned"]
-    got = metrics["models"][evaluate.BLIND_ROW]["by_n_conditioned"]
+    expected = scores.scores(index, rows, predict_module.predict(load(blind), index, rows))["by_n_conditioned"]
+    got = metrics["models"][eval_tables.BLIND_ROW]["by_n_conditioned"]
     assert set(got) == set(expected)
     for n, m in expected.items():
         assert got[n] == pytest.approx(m, nan_ok=True), n
     for key, label in (("accuracy", "acc"), ("balanced_accuracy", "bal. acc")):
-        assert _row(table1, f"{evaluate.BLIND_ROW} ({label})") == [
-            evaluate._pct(expected.get(n, {}), key) for n in evaluate.N_CONDITIONED]
-    assert f"{evaluate.BLIND_ROW} (F1)" not in table1
-    assert evaluate.BLIND_ROW not in rest, "the blind network is a baseline of Table 1, not a backbone"
+        assert _row(table1, f"{eval_tables.BLIND_ROW} ({label})") == [
+            eval_tables.pct(expected.get(n, {}), key) for n in eval_tables.N_CONDITIONED]
+    assert f"{eval_tables.BLIND_ROW} (F1)" not in table1
+    assert eval_tables.BLIND_ROW not in rest, "the blind network is a baseline of Table 1, not a backbone"
 
 
 def test_the_blind_config_trains_a_network_without_the_image(colour_shards, tmp_path):
     """configs/laco_blind.yaml over the quick profile, as dvc.yaml's train stage gives them."""
     from lapp_model.__main__ import cli_main
 
-    cli = cli_main(["fit", "-c", "configs/laco_quick.yaml", "-c", "configs/laco_blind.yaml",
+    cli = cli_main(["fit", "-c", "configs/laco_rgb_quick.yaml", "-c", "configs/laco_blind.yaml",
                     "--data.shards", str(colour_shards), "--data.val_splits", "[train]", "--data.num_workers", "0",
                     "--trainer.fast_dev_run=true", "--trainer.logger", "false", "--trainer.callbacks", "null",
                     "--trainer.default_root_dir", str(tmp_path), "--data.feature_cache_dir", str(tmp_path / "f")])

@@ -135,7 +135,7 @@ def test_contacts_agree_with_the_simulator_and_ignore_the_arms_own_pixels(render
 
 
 def test_the_checker_scores_the_shards_samples_through_evaluate(rendered):
-    from lapp_model.evaluation.cli import evaluate_point_checker, missing_geometry, shard_frames
+    from lapp_model.evaluation.scores import evaluate_point_checker, missing_geometry, shard_frames
     from lapp_model.inputs.shard_index import load_shard_index
 
     episodes, shards = rendered

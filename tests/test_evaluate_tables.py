@@ -17,6 +17,8 @@ import pytest
 import torch
 
 from lapp_model.evaluation import cli as evaluate
+from lapp_model.evaluation import tables as eval_tables
+from lapp_model.evaluation import predict as predict_module
 from pipelines import build_shards
 from tests.test_shards import write_test_episodes
 
@@ -24,22 +26,22 @@ TINY_TEXT = {"kind": "scratch", "width": 32, "layers": 1, "heads": 2, "context_l
 
 
 def test_every_number_quoted_from_the_paper_is_the_papers():
-    assert evaluate.PAPER_TABLE1 == {"LACO": {"0": 82.9, "1": 78.9, "2": 77.18, "3": 82.6, "4": 72.2},
+    assert eval_tables.PAPER_TABLE1 == {"LACO": {"0": 82.9, "1": 78.9, "2": 77.18, "3": 82.6, "4": 72.2},
                                      "SceneCollisionNet": {"0": 67.0}}
-    assert evaluate.PAPER_TABLE2 == {"default": 78.9, "synonym": 63.9, "description": 71.4, "colour": 77.0}
-    assert evaluate.PAPER_TABLE3 == {"seen class, seen instance": 78.9, "seen class, unseen instance": 70.6,
+    assert eval_tables.PAPER_TABLE2 == {"default": 78.9, "synonym": 63.9, "description": 71.4, "colour": 77.0}
+    assert eval_tables.PAPER_TABLE3 == {"seen class, seen instance": 78.9, "seen class, unseen instance": 70.6,
                                      "unseen class": 54.7}
-    assert evaluate.PAPER_TABLE4 == {
+    assert eval_tables.PAPER_TABLE4 == {
         "frozen CLIP ViT-B/16 (LACO)": {"0": 82.9, "1": 78.9, "2": 77.2, "3": 82.6, "4": 72.2},
         "fine-tuned CLIP ViT-B/16": {"0": 71.5, "1": 64.9, "2": 65.14, "3": 72.9, "4": 68.9},
         "CLIP ViT-B/16 from scratch": {"0": 82.1, "1": 72.7, "2": 77.7, "3": 75.3, "4": 71.1}}
 
 
 def test_the_paper_rows_print_its_numbers_as_printed():
-    table = evaluate.per_n_table({}, evaluate.PAPER_TABLE1)
+    table = eval_tables.per_n_table({}, eval_tables.PAPER_TABLE1)
     assert "| paper LACO (acc, its data) | 82.9 | 78.9 | 77.18 | 82.6 | 72.2 |" in table
     assert "| paper SceneCollisionNet (acc, its data) | 67.0 | – | – | – | – |" in table
-    lang = evaluate.simple_table(["default", "synonym", "description", "colour"], {}, evaluate.PAPER_TABLE2)
+    lang = eval_tables.simple_table(["default", "synonym", "description", "colour"], {}, eval_tables.PAPER_TABLE2)
     assert lang.endswith("| paper LACO (acc only, its data) | 78.9 | 63.9 | 71.4 | 77.0 |")
 
 
@@ -115,13 +117,13 @@ def test_tables_show_each_model_once_and_the_rgb_only_row(colour_shards, tmp_pat
     tables = (out / "tables.md").read_text()
     backbones = tables[tables.index("## 4. Backbones"):]
     assert backbones.count("| LACO: image scratch, text scratch (acc) |") == 1
-    assert f"| {evaluate.RGB_ONLY_ROW}: image scratch, text scratch (acc) |" in backbones
+    assert f"| {eval_tables.RGB_ONLY_ROW}: image scratch, text scratch (acc) |" in backbones
     assert "pretrained text (MiniLM):" not in tables
     assert f"`pretrained text (MiniLM)` is the same model as `LACO` (`{quick}`)" in tables
     assert "| paper fine-tuned CLIP ViT-B/16 (acc, its data) | 71.5 | 64.9 | 65.14 | 72.9 | 68.9 |" in backbones
-    assert evaluate.POINT_CHECKER_ROW not in tables, "colour-only shards have no depth for the checker"
+    assert eval_tables.POINT_CHECKER_ROW not in tables, "colour-only shards have no depth for the checker"
     metrics = json.loads((out / "metrics.json").read_text())
-    assert set(metrics["models"]) == {"LACO", evaluate.RGB_ONLY_ROW}
+    assert set(metrics["models"]) == {"LACO", eval_tables.RGB_ONLY_ROW}
     assert metrics["same_model_as"] == {"pretrained text (MiniLM)": "LACO"}
     assert metrics["paper"]["table1"]["LACO"]["2"] == 77.18
     capsys.readouterr()
@@ -152,15 +154,15 @@ def test_rgb_and_rgbd_models_and_the_checker_in_one_evaluation(tmp_path):
     assert evaluate.main(["--model", str(rgbd), "--rgb-only", str(rgb), "--shards", str(shards), "--out", str(out),
                           "--point-checker"]) == 0
     tables = (out / "tables.md").read_text()
-    assert f"| {evaluate.POINT_CHECKER_ROW} (bal. acc) |" in tables
+    assert f"| {eval_tables.POINT_CHECKER_ROW} (bal. acc) |" in tables
     assert "| LACO: RGB-D points, text scratch (acc) |" in tables
-    assert f"| {evaluate.RGB_ONLY_ROW}: image scratch, text scratch (acc) |" in tables
+    assert f"| {eval_tables.RGB_ONLY_ROW}: image scratch, text scratch (acc) |" in tables
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["point_checker"]["by_split"]["test_unseen_class"]["accuracy"] > 0.9
     import csv
 
-    per_n = {row["n"]: row for row in csv.DictReader((out / evaluate.PER_N_CSV).open())}
-    assert list(per_n) == list(evaluate.N_CONDITIONED)
+    per_n = {row["n"]: row for row in csv.DictReader((out / eval_tables.PER_N_CSV).open())}
+    assert list(per_n) == list(eval_tables.N_CONDITIONED)
     for n, row in per_n.items():
         if n not in metrics["models"]["LACO"]["by_n_conditioned"]:  # no test sample names n objects
             assert row["laco_accuracy"] == "nan"
@@ -169,7 +171,7 @@ def test_rgb_and_rgbd_models_and_the_checker_in_one_evaluation(tmp_path):
             metrics["models"]["LACO"]["by_n_conditioned"][n]["balanced_accuracy"], abs=1e-4)
         assert float(row["point_cloud_checker_oracle_masks_accuracy"]) == pytest.approx(
             metrics["point_checker"]["by_n_conditioned"][n]["accuracy"], abs=1e-4)
-    for name in ("LACO", evaluate.RGB_ONLY_ROW):
+    for name in ("LACO", eval_tables.RGB_ONLY_ROW):
         assert set(metrics["models"][name]) == set(metrics["point_checker"])
     _evaluate_predicts_what_one_condition_at_a_time_does(shards, rgbd)
     _laco_errors_count_what_the_tables_count(shards, rgbd, metrics["models"]["LACO"]["by_split"]["test_unseen_class"])
@@ -216,7 +218,7 @@ def _evaluate_predicts_what_one_condition_at_a_time_does(shards: Path, cross_att
     pairs = {(int(index.sample_image[r]), int(index.sample_prompt[r])) for r in rows}
     assert len({image for image, _ in pairs}) < len(pairs)  # some frame has several prompts
     for name, model in models.items():
-        batched = evaluate.predict(model, index, rows)
+        batched = predict_module.predict(model, index, rows)
         alone = np.empty(len(rows), dtype=np.float32)
         for image, prompt in pairs:
             mine = rows[(index.sample_image[rows] == image) & (index.sample_prompt[rows] == prompt)]
@@ -265,7 +267,7 @@ def test_table_5_scores_the_three_models_on_twin_and_proxy_real_test(tmp_path):
     metrics = json.loads((out / "metrics.json").read_text())["sim2real"]
     assert list(metrics["models"]) == list(sim2real_table.TABLE5_ROWS)
 
-    from lapp_model.evaluation.cli import SharedInputs, predict
+    from lapp_model.evaluation.predict import SharedInputs, predict
     from lapp_model.export import load
     from lapp_model.inputs.shard_index import load_shard_index
 

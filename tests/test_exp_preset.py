@@ -32,12 +32,13 @@ def test_the_paper_preset_only_names_parameters_of_the_pipeline(capsys):
 
 def test_the_table_1_plots_name_columns_that_evaluate_writes():
     from lapp_model.evaluation import cli as evaluate
+    from lapp_model.evaluation import tables as eval_tables
 
-    written = {f"{evaluate.plot_column(row)}_{key}" for row in
-               ("LACO", evaluate.BASELINE_ROW, evaluate.BLIND_ROW, evaluate.POINT_CHECKER_ROW)
+    written = {f"{eval_tables.plot_column(row)}_{key}" for row in
+               ("LACO", eval_tables.BASELINE_ROW, eval_tables.BLIND_ROW, eval_tables.POINT_CHECKER_ROW)
                for key in ("accuracy", "balanced_accuracy")}
     plots = yaml.safe_load((ROOT / "dvc.yaml").read_text())["plots"]
     named = [c for plot in plots for definition in plot.values()
              for columns in definition["y"].values() for c in columns]
     assert named and set(named) <= written
-    assert all(f"outputs/eval/{evaluate.PER_N_CSV}" in definition["y"] for plot in plots for definition in plot.values())
+    assert all(f"outputs/eval/{eval_tables.PER_N_CSV}" in definition["y"] for plot in plots for definition in plot.values())

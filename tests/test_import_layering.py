@@ -33,10 +33,13 @@ ALLOWED = {
     "pipelines": {"lapp_data", "lapp_sim"},
     "planning": {"lapp_data", "lapp_sim", "lapp_model"},
 }
-PENDING = ("lapp_model", "planning")
-"""Packages other engineers are cleaning up in issue 24: their failures are marked as theirs
-(``[lapp_model]``, ``[planning]``) so the lead can see whose they are. The test checks the
-whole tree all the same."""
+MODEL_LEVELS = {"core": 0, "backbones": 0, "rgb": 1, "rgbd": 1, "export": 2, "checker": 2, "inputs": 2,
+                "training": 3, "evaluation": 3}
+"""Inside ``lapp_model``: what both models share (``core``, ``backbones``), the two models, what reads
+a model or a dataset (the export format, the point checker, the model inputs), then the jobs
+(training, evaluation). A part imports only lower levels: the two models never each other, nothing
+imports ``training`` or ``evaluation`` but the package's command line (``__main__``) and face
+(``__init__``, whose names load lazily)."""
 
 
 def _module_name(path: Path) -> str:
@@ -131,16 +134,10 @@ def find_cycles(graph: dict[str, dict[str, int]]) -> list[list[str]]:
     return sorted(components)
 
 
-def _owner(module: str) -> str:
-    package = module.split(".")[0]
-    return f"[{package}] " if package in PENDING else ""
-
-
 def _describe_cycle(graph: dict[str, dict[str, int]], component: list[str]) -> str:
     members = set(component)
     edges = [f"{a} -> {b} (line {graph[a][b]})" for a in component for b in sorted(graph[a]) if b in members]
-    owners = sorted({_owner(m) for m in component} - {""})
-    return f"{''.join(owners)}cycle among {', '.join(component)}: " + "; ".join(edges)
+    return f"cycle among {', '.join(component)}: " + "; ".join(edges)
 
 
 def layering_violations(graph: dict[str, dict[str, int]]) -> list[str]:
@@ -150,7 +147,7 @@ def layering_violations(graph: dict[str, dict[str, int]]) -> list[str]:
         for target, line in sorted(targets.items()):
             other = target.split(".")[0]
             if other != package and other not in ALLOWED[package]:
-                problems.append(f"{_owner(name)}{name} (line {line}) imports {target}: {package} may import "
+                problems.append(f"{name} (line {line}) imports {target}: {package} may import "
                                 f"{', '.join(sorted(ALLOWED[package])) or 'no other project package'}")
     return problems
 
@@ -175,10 +172,52 @@ def test_packages_import_only_lower_layers():
     assert not problems, "layering violations:\n" + "\n".join(problems)
 
 
-@pytest.mark.parametrize("package", ["lapp_data", "lapp_sim", "pipelines"])
-def test_layering_of_issue_24_packages(package):
-    """The packages already cleaned up in issue 24, on their own (passes while the others are in progress)."""
+def _model_part(module: str) -> str | None:
+    parts = module.split(".")
+    return parts[1] if parts[0] == "lapp_model" and len(parts) > 1 and parts[1] in MODEL_LEVELS else None
+
+
+def model_layering_violations(graph: dict[str, dict[str, int]]) -> list[str]:
+    problems = []
+    for name, targets in sorted(graph.items()):
+        part = _model_part(name)
+        if part is None:
+            continue
+        for target, line in sorted(targets.items()):
+            other = _model_part(target)
+            if other is not None and other != part and MODEL_LEVELS[other] >= MODEL_LEVELS[part]:
+                problems.append(f"{name} (line {line}) imports {target}: lapp_model.{part} (level "
+                                f"{MODEL_LEVELS[part]}) may import only lower levels, not lapp_model.{other} "
+                                f"(level {MODEL_LEVELS[other]})")
+            if target.split(".")[:2] == ["lapp_model", "__init__"] or target == "lapp_model":
+                problems.append(f"{name} (line {line}) imports the package face {target}: a part imports "
+                                f"the module that holds a name, not the face")
+    return problems
+
+
+def test_lapp_model_parts_import_only_lower_levels():
+    problems = model_layering_violations(import_graph())
+    assert not problems, "lapp_model layering violations:\n" + "\n".join(problems)
+
+
+def test_the_model_layering_check_sees_a_model_importing_training(tmp_path):
+    graph = {"lapp_model.rgb.model": {"lapp_model.training.module": 3, "lapp_model.core.frame": 4}}
+    problems = model_layering_violations(graph)
+    assert len(problems) == 1 and "lapp_model.training.module" in problems[0]
+
+
+def test_planning_uses_only_the_public_face_of_lapp_model():
     graph = import_graph()
-    problems = [p for p in layering_violations(graph) if p.startswith(f"{package}.") or p.startswith(f"{package} ")]
-    cycles = [_describe_cycle(graph, c) for c in find_cycles(graph) if any(m.split(".")[0] == package for m in c)]
-    assert not problems and not cycles, "\n".join(problems + cycles)
+    inside = [f"{name} (line {line}) imports {target}" for name, targets in sorted(graph.items())
+              if name.split(".")[0] == "planning" for target, line in sorted(targets.items())
+              if target.startswith("lapp_model.")]
+    assert not inside, "planning reaches past lapp_model's face (lapp_model/__init__.py):\n" + "\n".join(inside)
+
+
+def test_every_name_of_the_face_resolves():
+    import lapp_model
+
+    for name in lapp_model.__all__:
+        assert getattr(lapp_model, name) is not None, name
+    with pytest.raises(AttributeError, match="no attribute 'nope'"):
+        lapp_model.nope  # noqa: B018

@@ -25,7 +25,7 @@ def tiny_config(path: Path) -> Path:
     """The quick profile with a tiny network: the same code path, seconds to train."""
     import yaml
 
-    config = yaml.safe_load(Path("configs/laco_quick.yaml").read_text())
+    config = yaml.safe_load(Path("configs/laco_rgb_quick.yaml").read_text())
     quick_network = config["model"]["network"]
     config["model"] = copy.deepcopy(TINY_MODEL)
     for key in ("attention", "readout", "state_features", "kinematics"):  # the quick profile's choices
@@ -69,7 +69,7 @@ def test_fast_dev_run_offline(tiny_shards, tmp_path, monkeypatch):
 
     monkeypatch.setattr(socket.socket, "connect", no_network)
     # The quick profile as shipped (pretrained MiniLM text, scratch image tower), one batch.
-    main(["fit", "-c", "configs/laco_quick.yaml", "--data.shards", str(tiny_shards), "--data.val_splits", "[train]",
+    main(["fit", "-c", "configs/laco_rgb_quick.yaml", "--data.shards", str(tiny_shards), "--data.val_splits", "[train]",
           "--data.num_workers", "0", "--trainer.fast_dev_run=true", "--trainer.logger", "false",
           "--trainer.callbacks", "null", "--trainer.default_root_dir", str(tmp_path),
           "--data.feature_cache_dir", str(tmp_path / "features")])
@@ -234,7 +234,7 @@ def test_objectness_loss_trains_the_image_tower(tiny_shards, tmp_path):
           f"--trainer.callbacks.dirpath={tmp_path / 'ck'}", "--trainer.callbacks.save_last=true",
           "--model.image_objectness_weight", "1.0", "--model.image_encoder.trainable", "true"])
     ckpt = torch.load(tmp_path / "ck" / "last.ckpt", weights_only=False)
-    assert any(k.startswith("objectness.") for k in ckpt["state_dict"])
+    assert any(k.startswith("objective.objectness.") for k in ckpt["state_dict"])
     out = export_checkpoint(tmp_path / "ck" / "last.ckpt", tmp_path / "model", shards=tiny_shards)
     model = load(out)
     assert not any("objectness" in k for k in model.state_dict())

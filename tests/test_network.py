@@ -325,7 +325,7 @@ def test_quick_profile_kinematics_are_the_xarm7s():
 
     import yaml
 
-    network = yaml.safe_load(Path("configs/laco_quick.yaml").read_text())["model"]["network"]
+    network = yaml.safe_load(Path("configs/laco_rgb_quick.yaml").read_text())["model"]["network"]
     assert network["state_features"] == "kinematic"
     cfg = small_config(state_features="kinematic", kinematics=network["kinematics"])
     from dataclasses import replace

@@ -289,7 +289,7 @@ def test_one_bad_problem_is_a_failed_row_not_a_crash(tmp_path):
     bad = [r for r in rows if r["scene_id"] == "b"]
     good = [r for r in rows if r["scene_id"] != "b"]
     assert bad and good, "seed 0's two problems use scene b and another one"
-    assert all(not r["success"] and r["status"] == "error" and r["reason"].startswith("UnidentifiedImageError: ")
+    assert all(not r["success"] and r["status"] == "error" and r["reason"].startswith("ImageCodecError: ") and "scene b image" in r["reason"]
                for r in bad), bad
     assert all(r["success"] for r in good)
     summary = json.loads((out / "summary.json").read_text())

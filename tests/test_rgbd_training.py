@@ -266,10 +266,10 @@ def test_the_colour_alignment_targets_each_objects_name_and_colour(rendered_shar
     assert checked > 0
     assert (_fit(rendered_shards, tmp_path, category_weight=0.5, colour_weight=0.5)).exists()
     names = [p for p in phrases if " " not in p or p in index.manifest.vocabulary]
-    assert module.phrase_is_name.tolist() == [p in index.manifest.vocabulary for p in phrases]
-    assert int(module.phrase_is_name.sum()) == len(names)
+    assert module.objective.phrase_is_name.tolist() == [p in index.manifest.vocabulary for p in phrases]
+    assert int(module.objective.phrase_is_name.sum()) == len(names)
     for row, phrase in enumerate(phrases):  # a coloured phrase shares its category with its bare name
         name = phrase if phrase in index.manifest.vocabulary else phrase.split(" ", 1)[1]
-        assert module.phrase_category[row] == module.phrase_category[phrases.index(name)]
+        assert module.objective.phrase_category[row] == module.objective.phrase_category[phrases.index(name)]
     with pytest.raises(ValueError, match="colour_weight"):
         LacoTrainingModule(text_encoder=text, rgbd_network=RgbdNetworkConfig(**TINY_RGBD), colour_weight=0.5)

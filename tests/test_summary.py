@@ -63,9 +63,9 @@ def make_outputs(root: Path) -> Path:
     ev = out / "eval"
     ev.mkdir(parents=True)
     models = {"LACO": _scores(LACO_ACC, LACO_BAL),
-              "unconditioned baseline": _scores((0.9,) * 5, BASELINE_BAL),
+              "no-language baseline": _scores((0.9,) * 5, BASELINE_BAL),
               "blind network (no image)": _scores((0.8,) * 5, (0.821, 0.745, 0.582, 0.529, 0.522))}
-    models["unconditioned baseline"]["by_n_conditioned"]["0"]["balanced_accuracy"] = float("nan")  # an empty class
+    models["no-language baseline"]["by_n_conditioned"]["0"]["balanced_accuracy"] = float("nan")  # an empty class
     sim2real = {"general sim model": {"twin_test": {"overall": _m(0.708, 0.7)}, "real_test": {"overall": _m(0.726, 0.7)}},
                 "twin model": {"twin_test": {"overall": _m(0.957, 0.9)}, "real_test": {"overall": _m(0.870, 0.8)}},
                 "twin + fine-tuned": {"twin_test": {"overall": _m(0.953, 0.9)}, "real_test": {"overall": _m(0.932, 0.9)}}}
@@ -124,7 +124,7 @@ def test_the_summary_of_a_whole_run_gives_table_1_planning_and_the_files(tmp_pat
     text = run(make_outputs(tmp_path), capsys)
     assert _row(text, "LACO accuracy") == ["94.5", "94.5", "95.2", "95.8", "97.1"]
     assert _row(text, "LACO balanced accuracy") == ["94.3", "93.4", "92.4", "91.1", "92.1"]
-    assert _row(text, "unconditioned baseline, bal. acc.") == ["–", "82.9", "79.0", "76.2", "77.6"]
+    assert _row(text, "no-language baseline, bal. acc.") == ["–", "82.9", "79.0", "76.2", "77.6"]
     assert _row(text, "point-cloud checker (oracle masks), bal. acc.")[0] == "96.4"
     assert "twin model 95.7 / 87.0" in text and "twin + fine-tuned 95.3 / 93.2" in text
     assert re.search(r"reach_nolang\s+trajopt-ground_truth 30/30, rrtconnect-ground_truth 29/30, trajopt-laco 30/30",

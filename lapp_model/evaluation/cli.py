@@ -1,14 +1,16 @@
 """Evaluate exported LACO models on a dataset's test splits, in the paper's table form.
 
-    python -m lapp_model.evaluation.cli --model models/laco_quick --shards datasets/shards --out outputs/eval \\
-        [--baseline models/laco_nolang] [--blind models/laco_blind] [--rgb-only models/laco_quick_rgb] \\
-        [--ablation "from-scratch text=models/laco_scratch"] [--point-checker] \
-        [--sim2real-shards datasets/shards_s2r --twin-model models/laco_twin --finetuned-model models/laco_finetune]
+    python -m lapp_model.evaluation --model models/laco_rgbd_quick --shards datasets/shards --out outputs/eval
+
+Optional rows: ``--baseline models/laco_rgbd_nolang``, ``--blind models/laco_blind``,
+``--rgb-only models/laco_rgb_quick``, ``--ablation NAME=DIR`` (more backbones), ``--point-checker``;
+Table 5: ``--sim2real-shards datasets/shards_s2r --twin-model models/laco_twin
+--finetuned-model models/laco_finetune`` (the DVC stage ``evaluate`` passes all but ``--ablation``).
 
 Writes ``metrics.json``, ``summary.json`` (the ``--model``'s headline numbers) and ``tables.md``:
 
 1. accuracy per number of conditioned objects (paper Table 1), with a ground-truth row
-   (the labels scored against themselves, computed), the unconditioned baseline (the same
+   (the labels scored against themselves, computed), the no-language baseline (the same
    network trained without language: it can only say "collides or not"), the blind network
    (``--blind``: a network trained on the same data that reads the prompt and the state but
    no scene, ``configs/laco_blind.yaml``: what the prompt and the arm alone predict) and the point-cloud
@@ -18,7 +20,7 @@ Writes ``metrics.json``, ``summary.json`` (the ``--model``'s headline numbers) a
 2. language generalisation: default / synonym / description / colour (Table 2);
 3. unseen objects: seen class & instance / unseen instance / unseen class (Table 3);
 4. backbones, accuracy per number of conditioned objects (Table 4): every model given but
-   the two baselines, ``--rgb-only`` as "RGB-only LACO (today's quick profile)"; rows that need
+   the two baselines, ``--rgb-only`` as ``RGB_ONLY_ROW``; rows that need
    pretrained CLIP weights, which cannot be downloaded here, are listed as not run, with the
    reason;
 5. sim to real (``--sim2real-shards DIR`` with ``--twin-model`` and ``--finetuned-model``): the
@@ -37,9 +39,8 @@ queries LACO. An RGB-D model needs test images with depth, camera pose and captu
 test image carries those and its mask; ``--point-checker`` makes that a requirement (an
 error otherwise).
 
-A model directory given twice (``dvc.yaml`` gives ``models/laco_quick`` as ``--model`` and
-again as the "pretrained text (MiniLM)" ablation) is evaluated once and shown once, under its
-first name (``--model``, ``--baseline``, ``--blind``, ``--rgb-only``, then the ablations in order), with a
+A model directory given twice (say as ``--model`` and again as an ``--ablation``) is evaluated
+once and shown once, under its first name (``--model``, ``--baseline``, ``--blind``, ``--rgb-only``, then the ablations in order), with a
 note naming the other.
 
 Every model is loaded before the dataset is read, so a wrong ``--model`` is reported at once;
@@ -57,7 +58,7 @@ from pathlib import Path
 
 import torch
 
-from lapp_data.cli import UserInputError, setup_logging, user_errors
+from lapp_data.cli import UserInputError, command_parser, setup_logging, user_errors
 from lapp_data.files import write_json_atomic, write_text_atomic
 from lapp_data.splits import SIM_TEST_SPLITS
 from lapp_model.evaluation.predict import SharedInputs
@@ -136,16 +137,18 @@ def _backbone(config: dict) -> str:
 @user_errors
 def main(argv: list[str] | None = None) -> int:
     os.environ.setdefault("HF_HUB_OFFLINE", "1")
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--model", type=Path, required=True)
-    parser.add_argument("--shards", type=Path, required=True)
-    parser.add_argument("--out", type=Path, required=True)
-    parser.add_argument("--baseline", type=Path, help="the same network trained without language")
+    parser = command_parser("lapp_model.evaluation", __doc__, details="lapp_model.evaluation.cli")
+    parser.add_argument("--model", type=Path, required=True, metavar="DIR", help="the exported model, the LACO row")
+    parser.add_argument("--shards", type=Path, required=True, metavar="DIR", help="the dataset (its test splits)")
+    parser.add_argument("--out", type=Path, required=True, metavar="DIR",
+                        help="where tables.md, metrics.json, summary.json and accuracy_by_n.csv go")
+    parser.add_argument("--baseline", type=Path, metavar="DIR",
+                        help=f"the same network trained without the prompt, Table 1's {BASELINE_ROW!r} row")
     parser.add_argument("--blind", type=Path, metavar="DIR",
                         help=f"a network trained on the same data without the scene (configs/laco_blind.yaml), "
                              f"Table 1's {BLIND_ROW!r} row")
     parser.add_argument("--rgb-only", type=Path, metavar="DIR",
-                        help=f"an RGB-only LACO (the quick profile before RGB-D), Table 4's {RGB_ONLY_ROW!r} row")
+                        help=f"an RGB-only LACO (configs/laco_rgb_quick.yaml), Table 4's {RGB_ONLY_ROW!r} row")
     parser.add_argument("--ablation", action="append", default=[], metavar="NAME=DIR",
                         help="more exported models for the backbone table")
     parser.add_argument("--point-checker", action="store_true",

@@ -37,7 +37,8 @@ counterpart here). Its LACO row prints 77.2 where Table 1 prints 77.18."""
 CLIP_ROWS = ("CLIP ViT-B/16 image + CLIP text, frozen (paper)", "CLIP ViT-B/16 image + CLIP text, fine-tuned")
 
 
-BASELINE_ROW = "unconditioned baseline"
+BASELINE_ROW = "no-language baseline"
+"""The same network trained without the prompt; one name in code, configs, tables and docs."""
 
 
 BLIND_ROW = "blind network (no image)"
@@ -47,7 +48,7 @@ BASELINES = (BASELINE_ROW, BLIND_ROW)
 """Table 1's learned baselines: scored like a model, shown in Table 1 only (not a backbone of Table 4)."""
 
 
-RGB_ONLY_ROW = "RGB-only LACO (today's quick profile)"
+RGB_ONLY_ROW = "RGB-only LACO (colour image)"
 
 
 POINT_CHECKER_ROW = "point-cloud checker (oracle masks)"

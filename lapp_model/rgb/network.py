@@ -59,7 +59,7 @@ class LacoNetworkConfig:
     ``link_pixels`` (needs ``kinematic`` features and ``context_cached`` attention) adds
     to the state token the context's image features read at the link points' pixels
     through the known camera (:mod:`lapp_model.rgb.link_pixels`; not in the paper).
-    ``use_language=False`` is the unconditioned baseline: no text tokens at all.
+    ``use_language=False`` is the no-language baseline: no text tokens at all.
     ``use_image=False`` is the blind baseline: the image tokens are never read, one learned
     token (the image type embedding) stands in for them, so the network sees the prompt and
     the state only (Table 1's "blind network"; ``benchmarks/laco_ceiling.py`` zeroes the
@@ -207,7 +207,7 @@ class LacoNetwork(nn.Module):
             raise ValueError(f"{where}: image_tokens must have shape (B, Ti>=1, {cfg.image_token_dim}); got "
                              f"{tuple(image_tokens.shape)}")
         if not cfg.use_language:
-            return None, None  # the unconditioned baseline ignores any text it is given
+            return None, None  # the no-language baseline ignores any text it is given
         if text_tokens is None or text_mask is None:
             raise ValueError(f"{where}: this network uses language (use_language=True): pass text_tokens and "
                              f"text_mask")

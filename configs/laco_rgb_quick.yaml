@@ -10,11 +10,11 @@ trainer:
   accelerator: cpu
   devices: 1
   enable_model_summary: false
-  default_root_dir: outputs/train/laco_quick
+  default_root_dir: outputs/train/laco_rgb_quick
   logger:
     class_path: dvclive.lightning.DVCLiveLogger
     init_args:
-      dir: outputs/train/laco_quick/dvclive
+      dir: outputs/train/laco_rgb_quick/dvclive
       save_dvc_exp: false
       dvcyaml: null
   callbacks:
@@ -23,7 +23,7 @@ trainer:
         refresh_rate: 25
     - class_path: lightning.pytorch.callbacks.ModelCheckpoint
       init_args:
-        dirpath: outputs/train/laco_quick/checkpoints
+        dirpath: outputs/train/laco_rgb_quick/checkpoints
         filename: best
         monitor: val/loss
         mode: min
