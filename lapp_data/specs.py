@@ -41,6 +41,13 @@ def from_dict(cls: type, data: Any, path: str) -> Any:
     return _convert(cls, data, path)
 
 
+def check_value(tp: Any, value: Any, path: str) -> Any:
+    """``value`` checked against the type ``tp`` (as a dataclass field's hint), converted as
+    :func:`from_dict` converts it; a mismatch raises :class:`SpecError` naming ``path``. For specs
+    that validate their own fields when built directly (``lapp_model.backbones.specs``)."""
+    return _convert(tp, value, path)
+
+
 _DOCUMENT_ROOT = "\x00document"
 
 

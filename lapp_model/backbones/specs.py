@@ -3,7 +3,9 @@
 A spec is the one source of truth for *which* encoder a model uses: an exported model's
 JSON config stores ``spec_to_dict(spec)`` and :func:`spec_from_dict` rebuilds the exact
 spec, refusing unknown or mistyped fields by name (a silently ignored typo would rebuild
-a different encoder and poison any feature cache keyed by its fingerprint).
+a different encoder and poison any feature cache keyed by its fingerprint). The field and type
+checks are the project's one strict reader's (``lapp_data.specs.from_dict``); what is added here
+is the spec's own consistency (which fields each ``kind`` uses).
 
 Three families, mirroring the paper's ablation (pretrained CLIP frozen / finetuned /
 from scratch) plus a pretrained non-CLIP text encoder:
@@ -19,12 +21,12 @@ from scratch) plus a pretrained non-CLIP text encoder:
 from __future__ import annotations
 
 import dataclasses
-import types
 import typing
 from dataclasses import dataclass
-from typing import Any, Literal, Union, get_args, get_origin
+from typing import Any, Literal, Union
 
 from lapp_data.cli import UserInputError
+from lapp_data.specs import SpecError, check_value, from_dict
 
 
 class BackboneError(Exception):
@@ -235,42 +237,15 @@ Spec = Union[ImageEncoderSpec, TextEncoderSpec]
 _SPEC_CLASSES: dict[str, type] = {"ImageEncoderSpec": ImageEncoderSpec, "TextEncoderSpec": TextEncoderSpec}
 
 
-def _type_ok(value: Any, annotation: Any) -> bool:
-    origin = get_origin(annotation)
-    if origin is Literal:
-        return value in get_args(annotation)
-    if origin in (Union, types.UnionType):
-        return any(_type_ok(value, arg) for arg in get_args(annotation))
-    if annotation is type(None):
-        return value is None
-    if annotation is bool:
-        return isinstance(value, bool)
-    if annotation is int:
-        return isinstance(value, int) and not isinstance(value, bool)
-    if annotation is float:
-        return isinstance(value, (int, float)) and not isinstance(value, bool)
-    if annotation is str:
-        return isinstance(value, str)
-    raise TypeError(f"unsupported annotation {annotation!r}")  # a programming error in this module
-
-
 def _validate_types(spec) -> None:
+    """Each field against its type hint, with the project's one checker (``lapp_data.specs``): a spec
+    built directly (LightningCLI, Python) is held to what a config file is."""
     hints = typing.get_type_hints(type(spec))
     for field in dataclasses.fields(spec):
-        value = getattr(spec, field.name)
-        if not _type_ok(value, hints[field.name]):
-            raise BackboneConfigError(
-                f"{type(spec).__name__}.{field.name}={value!r} has the wrong type or value; expected "
-                f"{_describe(hints[field.name])}.")
-
-
-def _describe(annotation: Any) -> str:
-    origin = get_origin(annotation)
-    if origin is Literal:
-        return "one of " + ", ".join(repr(a) for a in get_args(annotation))
-    if origin in (Union, types.UnionType):
-        return " or ".join(_describe(a) for a in get_args(annotation))
-    return "None" if annotation is type(None) else annotation.__name__
+        try:
+            check_value(hints[field.name], getattr(spec, field.name), f"{type(spec).__name__}.{field.name}")
+        except SpecError as exc:
+            raise BackboneConfigError(str(exc)) from None
 
 
 def spec_to_dict(spec: Spec) -> dict[str, Any]:
@@ -305,10 +280,9 @@ def spec_from_dict(data: dict[str, Any], expected: type | None = None) -> Spec:
         cls = _SPEC_CLASSES[name]
     if expected is not None and cls is not expected:
         raise BackboneConfigError(f"expected a {expected.__name__} dict, got 'spec'={name!r}.")
-    known = {f.name for f in dataclasses.fields(cls)}
-    unknown = sorted(set(data) - known)
-    if unknown:
-        raise BackboneConfigError(f"unknown {cls.__name__} field(s) {unknown}; valid fields: {sorted(known)}.")
     if "kind" not in data:
         raise BackboneConfigError(f"{cls.__name__} dict is missing the required field 'kind'.")
-    return cls(**data)
+    try:
+        return from_dict(cls, data, cls.__name__)
+    except SpecError as exc:
+        raise BackboneConfigError(str(exc)) from None
