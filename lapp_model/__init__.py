@@ -4,7 +4,7 @@ This module is the package's public face: what users and ``planning`` need, and 
 of ``lapp_model`` is imported from outside it.
 
 - ``load(dir)`` rebuilds an exported model (either kind) without Lightning;
-- ``RgbdFrame`` / ``frame_from_arrays``: one camera frame (colour, depth, intrinsics, the
+- ``RgbdFrame`` / ``frame_from_arrays`` / ``frame_from_encoded``: one camera frame (colour, depth, intrinsics, the
   camera's pose, the arm's joints at capture), what a model is conditioned on;
 - ``LacoPredictor``: what ``model.condition(frame, prompt)`` returns, ``prob`` and
   ``prob_and_grad`` over joint configurations; ``LacoLogits`` its raw outputs;
@@ -25,6 +25,7 @@ _FACE = {
     "LacoLogits": "lapp_model.core.predictor",
     "RgbdFrame": "lapp_model.core.frame",
     "frame_from_arrays": "lapp_model.core.frame",
+    "frame_from_encoded": "lapp_model.core.frame",
     "LacoModel": "lapp_model.rgb.model",
     "RgbdLacoModel": "lapp_model.rgbd.model",
     "ScenePointsError": "lapp_model.rgbd.scene_points",

@@ -20,11 +20,11 @@ from pathlib import Path
 import numpy as np
 
 from lapp_data.dataset import LappDataset, read_shard
-from lapp_data.image_codec import decode_colour, decode_depth_png
+from lapp_data.image_codec import decode_colour
 from lapp_data.scene import SceneSpec
 from lapp_data.shard_schema import DEPTH_UNITS_M
 from lapp_data.splits import SIM_TEST_SPLITS
-from lapp_model import RgbdFrame, frame_from_arrays
+from lapp_model import RgbdFrame, frame_from_encoded
 
 RGBD_FRAME_COLUMNS = ("data", "depth", "depth_units", "intrinsics", "camera_to_base", "capture_joints")
 """The ``images`` columns (shard schema 2) an RGB-D model's frame is read from."""
@@ -124,16 +124,14 @@ class ProblemScenes:
 
 def _rgbd_frame(row: dict, where: str) -> RgbdFrame:
     """An ``images`` row (``RGBD_FRAME_COLUMNS``) as an RGB-D model's frame; null columns stay unknown."""
-    depth_mm = None
     if row["depth"] is not None:
         units = row["depth_units"]
         if units is None or not math.isclose(units, DEPTH_UNITS_M, rel_tol=1e-6):
             raise ValueError(f"{where}: depth_units is {units!r}, expected {DEPTH_UNITS_M} (millimetres)")
-        depth_mm = decode_depth_png(row["depth"], f"{where}: depth")
     pose = None if row["camera_to_base"] is None else np.asarray(row["camera_to_base"], dtype=np.float64)
     joints = None if row["capture_joints"] is None else np.asarray(row["capture_joints"], dtype=np.float64)
-    return frame_from_arrays(decode_colour(row["data"], f"{where}: colour"), depth_mm,
-                             np.asarray(row["intrinsics"], dtype=np.float64), pose, joints)
+    return frame_from_encoded(row["data"], row["depth"], np.asarray(row["intrinsics"], dtype=np.float64), pose,
+                              joints, where)
 
 
 __all__ = ["RGBD_FRAME_COLUMNS", "ProblemScenes", "scenes_from_shards", "scenes_from_truth"]

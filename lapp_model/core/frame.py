@@ -1,7 +1,8 @@
 """One camera frame as both models take it: colour, aligned depth, the camera and the arm.
 
 The RGB-D model reads all of it (:mod:`lapp_model.rgbd.scene_points`); the RGB model reads the
-colour. A frame comes from an episode, a shard row (:func:`frame_from_arrays`), a RealSense
+colour. A frame comes from an episode, a shard row (:func:`frame_from_encoded`, the one decoder of
+its images), decoded arrays (:func:`frame_from_arrays`), a RealSense
 recording or a live camera; nothing here knows which.
 """
 
@@ -11,9 +12,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from lapp_data.image_codec import decode_colour, decode_depth_png
 from lapp_data.scene import CameraSpec, Pose
 
-__all__ = ["RgbdFrame", "frame_from_arrays"]
+__all__ = ["RgbdFrame", "frame_from_arrays", "frame_from_encoded"]
 
 
 @dataclass(frozen=True)
@@ -42,3 +44,13 @@ def frame_from_arrays(colour: np.ndarray, depth_mm: np.ndarray | None, intrinsic
     if capture_joints is not None and not np.isfinite(capture_joints).all():
         capture_joints = None
     return RgbdFrame(colour=colour, depth_mm=depth_mm, camera=camera, capture_joints=capture_joints)
+
+
+def frame_from_encoded(colour: bytes, depth_png: bytes | None, intrinsics: np.ndarray,
+                       camera_to_base: np.ndarray | None, capture_joints: np.ndarray | None,
+                       where: str = "frame") -> RgbdFrame:
+    """An :class:`RgbdFrame` from a shard's encoded images (colour PNG/JPEG, 16-bit depth PNG in mm;
+    ``None``: no depth) and its arrays; a file that does not decode raises naming ``where``."""
+    depth_mm = None if depth_png is None else decode_depth_png(depth_png, f"{where}: depth")
+    return frame_from_arrays(decode_colour(colour, f"{where}: colour"), depth_mm, intrinsics, camera_to_base,
+                             capture_joints)

@@ -24,12 +24,12 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from lapp_model.core.frame import RgbdFrame, frame_from_arrays
+from lapp_data.image_codec import decode_depth_png
+from lapp_model.core.frame import RgbdFrame, frame_from_encoded
 from lapp_model.core.kinematics import KinematicChain
-from lapp_data.image_codec import decode_colour
 from lapp_model.inputs.shard_index import ShardIndex
-from lapp_model.rgbd.scene_points import ScenePointsConfig, ScenePointsError, scene_points
 from lapp_model.inputs.tensor_cache import cached_tensors
+from lapp_model.rgbd.scene_points import ScenePointsConfig, ScenePointsError, scene_points
 
 __all__ = ["PointBank", "index_frame"]
 
@@ -40,19 +40,15 @@ POOL_MIN_IMAGES = 64
 
 def index_frame(index: ShardIndex, i: int) -> RgbdFrame:
     """Image ``i`` of a dataset as the frame an RGB-D model is conditioned on."""
-    from lapp_data.image_codec import decode_depth_png
-
     depth = index.image_depth[i]
     if depth is None:
         raise ScenePointsError(f"{index.root}: image {i} of scene {index.image_scene[i]} has no depth; an RGB-D "
                                "model needs RGB-D images")
-    return frame_from_arrays(decode_colour(index.image_bytes[i]), decode_depth_png(depth), index.image_intrinsics[i],
-                             index.image_camera_to_base[i], index.image_capture_joints[i])
+    return frame_from_encoded(index.image_bytes[i], depth, index.image_intrinsics[i], index.image_camera_to_base[i],
+                              index.image_capture_joints[i], f"{index.root}: image {i} of scene {index.image_scene[i]}")
 
 
 def _frame_points(i: int) -> tuple[np.ndarray, ...]:
-    from lapp_data.image_codec import decode_depth_png
-
     index, chain, config = _JOB
     frame = index_frame(index, i)
     try:
