@@ -87,7 +87,7 @@ def decode_depth_png(data: bytes, where: str = "PNG") -> np.ndarray:
 
     ``where`` starts the error message (e.g. ``images-00000.parquet row 3: depth``).
     """
-    from PIL import Image, UnidentifiedImageError
+    from PIL import Image, UnidentifiedImageError  # heavy: PIL, only when an image is decoded
 
     width, height, depth, colour = png_header(data, where)
     if depth != BIT_DEPTH or colour != GREYSCALE:
@@ -110,7 +110,7 @@ def decode_colour(data: bytes, where: str = "colour image") -> np.ndarray:
     and the benchmarks all decode through it, so a grey or RGBA image becomes RGB the same
     way everywhere and a broken one is an ``ImageCodecError`` naming ``where``.
     """
-    from PIL import Image, UnidentifiedImageError
+    from PIL import Image, UnidentifiedImageError  # heavy: PIL, only when an image is decoded
 
     try:
         with Image.open(io.BytesIO(data)) as image:

@@ -41,7 +41,7 @@ class Pose:
             raise SpecError(f"orientation: quaternion must have unit norm, got norm {norm:.6f}")
 
     def matrix(self) -> np.ndarray:
-        from scipy.spatial.transform import Rotation
+        from scipy.spatial.transform import Rotation  # heavy: scipy.spatial; lapp_data.scene stays light
 
         t = np.eye(4)
         t[:3, :3] = Rotation.from_quat(self.orientation).as_matrix()
@@ -50,7 +50,7 @@ class Pose:
 
     @staticmethod
     def from_matrix(t: np.ndarray) -> "Pose":
-        from scipy.spatial.transform import Rotation
+        from scipy.spatial.transform import Rotation  # heavy: scipy.spatial; lapp_data.scene stays light
 
         q = Rotation.from_matrix(np.asarray(t)[:3, :3]).as_quat()
         q = q / np.linalg.norm(q)

@@ -19,6 +19,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO
 
+import lz4.frame
+import zstandard
+
 from lapp_data.episode.types import EpisodeError
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
@@ -83,12 +86,8 @@ def _chunk_records(body: memoryview) -> memoryview:
     if len(compressed) != n:
         raise CorruptRecord("chunk records run past the end of the chunk")
     if compression == "zstd":
-        import zstandard
-
         records = zstandard.ZstdDecompressor().decompress(compressed, max_output_size=size)
     elif compression == "lz4":
-        import lz4.frame
-
         records = lz4.frame.decompress(compressed)
     elif compression == "":
         records = bytes(compressed)

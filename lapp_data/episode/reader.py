@@ -17,6 +17,11 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from foxglove_schemas_protobuf.CameraCalibration_pb2 import CameraCalibration
+from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
+from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
+from foxglove_schemas_protobuf.RawImage_pb2 import RawImage
+from google.protobuf.message import DecodeError
 
 from lapp_data.episode.contacts import ContactError, check_contacts
 from lapp_data.episode.mcap_records import CorruptRecord, DataSection, data_section, indexed_metadata_names
@@ -49,7 +54,7 @@ def read_producer(path: Path) -> dict[str, str] | None:
     """The ``producer`` metadata of an episode file, without decoding its messages; None when
     the file is missing, unreadable or has none. Resumable stages compare its ``stage`` and
     ``config_hash`` with their own before they trust (or remove) an existing episode."""
-    from mcap.reader import SeekingReader
+    from mcap.reader import SeekingReader  # heavy: mcap's reader, only here (episodes parse via mcap_records)
 
     try:
         with open(path, "rb") as stream:
@@ -247,12 +252,6 @@ def _aligned_image(msg: Any, camera: CameraSpec, n_objects: int | None, where: s
 def _read_frames(messages: list[tuple[str, int, int, bytes]], scene: SceneSpec, has_tf: bool,
                  path: Path) -> list[EpisodeImage]:
     """The frames of an Episode from the (topic, sequence, log time, payload) frame messages."""
-    from foxglove_schemas_protobuf.CameraCalibration_pb2 import CameraCalibration
-    from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
-    from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
-    from foxglove_schemas_protobuf.RawImage_pb2 import RawImage
-    from google.protobuf.message import DecodeError
-
     images: dict[int, tuple[int, Any]] = {}
     calibrations: dict[int, Any] = {}
     transforms: dict[int, Any] = {}

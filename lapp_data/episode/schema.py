@@ -164,7 +164,7 @@ class ChannelDef:
 
     def schema_data(self) -> bytes:
         if self.proto is not None:
-            from mcap_protobuf.schema import build_file_descriptor_set
+            from mcap_protobuf.schema import build_file_descriptor_set  # heavy: mcap_protobuf, only to write
 
             return build_file_descriptor_set(self.proto).SerializeToString()
         return json.dumps(self.json_schema).encode()

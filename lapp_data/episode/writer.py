@@ -8,6 +8,7 @@ is written, so a refused call leaves the file as it was.
 
 from __future__ import annotations
 
+import io
 import json
 import os
 from collections.abc import Iterable, Sequence
@@ -15,6 +16,8 @@ from pathlib import Path
 from typing import IO, Any, Literal
 
 import numpy as np
+from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
+from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
 
 from lapp_data.episode.contacts import ContactColumns, ContactError, Contacts, ContactTable, contact_rows
 from lapp_data.episode.schema import (
@@ -83,7 +86,7 @@ class EpisodeWriter:
     # context management
 
     def __enter__(self) -> "EpisodeWriter":
-        from mcap.writer import CompressionType, Writer
+        from mcap.writer import CompressionType, Writer  # heavy: mcap's writer, only when an episode is written
 
         if self._stream is not None or self._closed:
             raise EpisodeError(f"{self.path}: an EpisodeWriter can be entered only once")
@@ -161,8 +164,6 @@ class EpisodeWriter:
         was taken in, with ``capture_time_offset_ns`` = their stamp minus the image's).
         Everything is checked before anything is written.
         """
-        from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
-
         self._check_open()
         frame = self._num_frames
         where = f"{self.path}: {TOPIC_COLOR} frame {frame}"
@@ -207,9 +208,7 @@ class EpisodeWriter:
     def _aligned_shape(data: bytes, camera: CameraSpec, where: str) -> tuple[int, int]:
         """(height, width) of the colour image, from its header alone; aligned images must have it,
         and so must the camera (aligned means the colour intrinsics)."""
-        import io
-
-        from PIL import Image, UnidentifiedImageError
+        from PIL import Image, UnidentifiedImageError  # heavy: PIL, only to read an aligned image's header
 
         try:
             width, height = Image.open(io.BytesIO(data)).size  # reads the header only
@@ -335,8 +334,6 @@ class EpisodeWriter:
         and ``faces`` (F x 3 vertex indices), e.g. a ``trimesh.Trimesh``; ``rgba`` in [0, 1].
         Readers ignore this channel; it is for viewing only.
         """
-        from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
-
         self._check_open()
         where = f"{self.path}: {TOPIC_ENTITIES}"
         t = _check_timestamp(timestamp_ns, where)

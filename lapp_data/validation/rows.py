@@ -138,7 +138,7 @@ def _image_problem(data: bytes, fmt: str) -> str | None:
     The width / height columns are the camera's; test episodes pair small images with a
     full-size camera, so the decoded size is not compared with them.
     """
-    from PIL import Image, UnidentifiedImageError
+    from PIL import Image, UnidentifiedImageError  # heavy: PIL, only when image rows are checked
 
     if fmt not in IMAGE_FORMATS:
         return f"format {fmt!r} is not one of {', '.join(IMAGE_FORMATS)}"
