@@ -92,13 +92,13 @@ class Primitive:
             return float(np.pi * self.radius**2 * self.length + 4.0 / 3.0 * np.pi * self.radius**3)
         if self.kind == "sphere":
             return float(4.0 / 3.0 * np.pi * self.radius**3)
-        from scipy.spatial import ConvexHull
+        from scipy.spatial import ConvexHull  # heavy: scipy.spatial, only for a convex part's volume
 
         return float(ConvexHull(self.vertices).volume)
 
     def to_trimesh(self):
         """A triangle mesh of this part in the body frame (for bounds, previews, FCL meshes)."""
-        import trimesh
+        import trimesh  # heavy: trimesh (~1 s), only for meshes of parts
 
         if self.kind == "box":
             mesh = trimesh.creation.box(extents=2.0 * np.asarray(self.half_extents))
@@ -138,7 +138,7 @@ class ObjectGeometry:
         return ObjectGeometry(tuple(p.scaled(factor) for p in self.parts))
 
     def to_trimesh(self):
-        import trimesh
+        import trimesh  # heavy: trimesh (~1 s), only for meshes of parts
 
         return trimesh.util.concatenate([p.to_trimesh() for p in self.parts])
 

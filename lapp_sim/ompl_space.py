@@ -63,7 +63,7 @@ def seed_ompl(seed: int) -> None:
     deterministic sampling"): true of RNG objects that already exist, not of those each plan
     creates afterwards, so the message is silenced.
     """
-    from ompl import util as ou
+    from ompl import util as ou  # heavy: ompl, only where a plan is made
 
     if not 1 <= seed <= OMPL_SEED_RANGE:
         raise ValueError(f"OMPL seed {seed}: must lie in 1..{OMPL_SEED_RANGE} (OMPL ignores 0; see ompl_seed)")
@@ -74,7 +74,7 @@ def seed_ompl(seed: int) -> None:
 @contextlib.contextmanager
 def _ompl_log_level(level_name: str):
     """OMPL logs every plan at INFO: quieter while we plan, restored afterwards."""
-    from ompl import util as ou
+    from ompl import util as ou  # heavy: ompl, only where a plan is made
 
     previous = ou.getLogLevel()
     ou.setLogLevel(getattr(ou, level_name))
@@ -106,7 +106,7 @@ class OmplJointSpace:
 
     def __init__(self, lower: np.ndarray, upper: np.ndarray, motion_resolution: float, valid: BatchValidity,
                  motion_valid: BatchValidity | None = None):
-        from ompl import base as ob
+        from ompl import base as ob  # heavy: ompl, only where a plan is made
 
         self.valid = valid
         self.motion_valid = motion_valid or valid
@@ -144,7 +144,7 @@ class OmplJointSpace:
 
     def problem(self, start: np.ndarray, goal: np.ndarray):
         """An ``ompl.base.ProblemDefinition`` from ``start`` to ``goal`` (7-vectors)."""
-        from ompl import base as ob
+        from ompl import base as ob  # heavy: ompl, only where a plan is made
 
         pdef = ob.ProblemDefinition(self.si)
         for i in range(N_JOINTS):
@@ -175,6 +175,7 @@ def plan_path(space: OmplJointSpace, start: np.ndarray, goal: np.ndarray, *, pla
     ``planner_range``: longest extension (rad), 0 = OMPL's choice. It stops when ``stop`` says
     so, or after ``time_limit`` seconds (give exactly one; see the module docstring).
     """
+    # heavy: ompl, only where a plan is made
     from ompl import base as ob
     from ompl import geometric as og
 

@@ -55,7 +55,7 @@ START_NS = 1_700_000_000 * 10**9
 
 
 def _typestore():
-    from rosbags.typesys import Stores, get_typestore
+    from rosbags.typesys import Stores, get_typestore  # heavy: rosbags, only when a bag is written
 
     return get_typestore(Stores.ROS1_NOETIC)
 
@@ -102,7 +102,7 @@ def write_viewer_bag(path: Path, frames: list[ProxyFrame], intrinsics: PinholeIn
     (``RigCamera.render_intrinsics``), what the Viewer stores as the colour stream's calibration;
     ``joint_states`` (S x 7, radians) are written in order, row 0 the arm's configuration during the frames.
     """
-    from rosbags.rosbag1 import Writer
+    from rosbags.rosbag1 import Writer  # heavy: rosbags, only when a bag is written
 
     store = _typestore()
     types = store.types

@@ -26,6 +26,7 @@ Rendering twice is not bit-identical (llvmpipe's threads: a few pixels differ by
 
 from __future__ import annotations
 
+import importlib.util
 import math
 import pkgutil
 from dataclasses import dataclass
@@ -80,9 +81,8 @@ def load_llvm_users_first() -> None:
     Loaded in the other order, both work, so a process may render proxy frames and then train or
     evaluate a model.
     """
-    import importlib.util
-
     if importlib.util.find_spec("triton") is not None:
+        # optional: triton comes with torch's CUDA wheels; imported here only so its LLVM loads first
         import triton  # noqa: F401
 
 

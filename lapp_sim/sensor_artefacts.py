@@ -181,7 +181,7 @@ def motion_blur_kernel(length_px: float, angle_rad: float) -> np.ndarray:
 
 def motion_blur(rgb: np.ndarray, length_px: float, angle_rad: float) -> np.ndarray:
     """``rgb`` (H x W x 3, any float or uint8) convolved with the line kernel, edges extended; float."""
-    from scipy.ndimage import convolve
+    from scipy.ndimage import convolve  # heavy: scipy.ndimage, only when a proxy frame is made
 
     kernel = motion_blur_kernel(length_px, angle_rad)
     image = np.asarray(rgb, dtype=np.float64)
@@ -208,7 +208,7 @@ def add_sensor_noise(levels: np.ndarray, rng: np.random.Generator, read_noise: f
 
 def jpeg_roundtrip(rgb: np.ndarray, quality: int) -> np.ndarray:
     """``rgb`` (uint8) encoded as JPEG at ``quality`` and decoded again: its blocks and ringing."""
-    from PIL import Image
+    from PIL import Image  # heavy: PIL, only for the JPEG round trip
 
     buffer = io.BytesIO()
     Image.fromarray(np.asarray(rgb, dtype=np.uint8)).save(buffer, format="JPEG", quality=int(quality))
@@ -237,7 +237,7 @@ def _box_mean(image: np.ndarray, side: int) -> np.ndarray:
 
 
 def _window_extremes(image: np.ndarray, radius: int) -> tuple[np.ndarray, np.ndarray]:
-    from scipy.ndimage import maximum_filter, minimum_filter
+    from scipy.ndimage import maximum_filter, minimum_filter  # heavy: scipy.ndimage, only for proxy depth
 
     size = 2 * radius + 1
     return minimum_filter(image, size=size, mode="nearest"), maximum_filter(image, size=size, mode="nearest")
@@ -261,7 +261,7 @@ def stereo_errors(depth_m: np.ndarray, hit: np.ndarray, luminance: np.ndarray | 
         near, far = _window_extremes(filled, 1)
         edge = (far - near) > config.flying_jump
         band_near, band_far = _window_extremes(filled, config.flying_band_px)
-        from scipy.ndimage import binary_dilation
+        from scipy.ndimage import binary_dilation  # heavy: scipy.ndimage, only for proxy depth
 
         band = binary_dilation(edge, iterations=config.flying_band_px) & hit
         flies = band & (rng.random(z.shape) < config.flying_rate)

@@ -8,6 +8,7 @@ Run ``python -m lapp_sim.urdf`` after changing the robot model.
 from __future__ import annotations
 
 import hashlib
+import warnings
 from pathlib import Path
 from xml.sax.saxutils import quoteattr
 
@@ -32,9 +33,7 @@ def _fmt(values) -> str:
 
 
 def _rpy(quat) -> tuple[float, float, float]:
-    import warnings
-
-    from scipy.spatial.transform import Rotation
+    from scipy.spatial.transform import Rotation  # heavy: scipy.spatial, only when the URDF text is generated
 
     with warnings.catch_warnings():  # capsules along y sit at gimbal lock; any valid rpy is fine
         warnings.simplefilter("ignore", UserWarning)

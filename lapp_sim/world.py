@@ -68,7 +68,7 @@ def _convex_obj_path(part: Primitive) -> str:
     digest = hashlib.sha256(part.vertices.tobytes()).hexdigest()[:24]
     path = cache_dir("convex_v2") / f"{digest}.obj"
     if not path.exists():
-        import trimesh
+        import trimesh  # heavy: trimesh (~1 s), only when a convex part's OBJ is not cached yet
 
         # pybullet's OBJ reader keeps only vertices that faces use, and the renderer needs
         # outward faces with normals, so write the hull itself (collision is the hull anyway).

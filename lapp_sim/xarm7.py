@@ -70,7 +70,7 @@ def joint_origin(i: int) -> tuple[np.ndarray, float]:
 
 def _segment_capsule(p0: np.ndarray, p1: np.ndarray, radius: float) -> Primitive | None:
     """A capsule whose axis runs from ``p0`` to ``p1`` (both in the link frame)."""
-    from scipy.spatial.transform import Rotation
+    from scipy.spatial.transform import Rotation  # heavy: scipy.spatial, only when link capsules are built
 
     axis = p1 - p0
     length = float(np.linalg.norm(axis))

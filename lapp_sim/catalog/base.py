@@ -8,6 +8,7 @@ for training scenes), ids at or above it are held out for the unseen-instance te
 
 from __future__ import annotations
 
+import zlib
 from dataclasses import dataclass, field
 from typing import Callable, Optional
 
@@ -73,6 +74,4 @@ class Category:
 
 def _stable_hash(text: str) -> int:
     """A process-independent integer for seeding (Python's ``hash`` is salted per process)."""
-    import zlib
-
     return zlib.crc32(text.encode("utf-8"))

@@ -44,7 +44,7 @@ _MIN_HULL_VOLUME_FRACTION = 1e-6
 
 
 def _mesh(vertices: np.ndarray, faces: np.ndarray):
-    import trimesh
+    import trimesh  # heavy: trimesh, only when a mesh is decomposed (the catalog stays light)
 
     mesh = trimesh.Trimesh(vertices=np.asarray(vertices, dtype=np.float64), faces=np.asarray(faces), process=True)
     if not mesh.is_watertight:
@@ -147,7 +147,7 @@ def _surface_in_cell(mesh, normals: np.ndarray, offsets: np.ndarray) -> np.ndarr
 
 def _cell_vertices_inside(mesh, centre: np.ndarray, normals: np.ndarray, offsets: np.ndarray) -> np.ndarray:
     """Vertices of the (box-closed) Voronoi cell that lie inside the solid (type d)."""
-    from scipy.spatial import HalfspaceIntersection
+    from scipy.spatial import HalfspaceIntersection  # heavy: scipy.spatial, only when a mesh is decomposed
 
     lo, hi = mesh.bounds
     pad = _BOX_PAD * float(np.max(hi - lo))
@@ -162,7 +162,7 @@ def _cell_vertices_inside(mesh, centre: np.ndarray, normals: np.ndarray, offsets
 
 def _cell_part(mesh, centres: np.ndarray, i: int, min_volume: float) -> tuple[np.ndarray | None, float]:
     """Hull vertices and volume of (solid ∩ cell i); ``None`` for an empty or flat share."""
-    from scipy.spatial import ConvexHull, QhullError
+    from scipy.spatial import ConvexHull, QhullError  # heavy: scipy.spatial, only when a mesh is decomposed
 
     normals, offsets = _cell_halfspaces(centres, i)
     pts = np.vstack([_surface_in_cell(mesh, normals, offsets),
@@ -191,7 +191,7 @@ def convex_decomposition(vertices: np.ndarray, faces: np.ndarray, n_parts: int =
     samples stand for), so parts go where the shape is least convex (ears, feet) rather
     than being spread evenly through the bulk.
     """
-    from scipy.spatial import ConvexHull
+    from scipy.spatial import ConvexHull  # heavy: scipy.spatial, only when a mesh is decomposed
 
     if n_parts < 1:
         raise ValueError(f"convex_decomposition.n_parts: must be >= 1, got {n_parts}")

@@ -28,6 +28,7 @@ from functools import lru_cache, partial
 from pathlib import Path
 
 import numpy as np
+import pybullet_data
 
 # the module itself: `from lapp_sim.catalog import decompose` runs catalog/__init__, which imports this module
 import lapp_sim.catalog.decompose as decompose  # noqa: PLR0402
@@ -58,8 +59,6 @@ MESH_MUG_RESIDUE = 7
 
 
 def pybullet_data_path(relative: str) -> Path:
-    import pybullet_data
-
     path = Path(pybullet_data.getDataPath()) / relative
     if not path.is_file():
         raise ValueError(f"pybullet_data file {relative!r} not found at {path}; is pybullet installed?")

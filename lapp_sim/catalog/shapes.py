@@ -86,7 +86,7 @@ def convex(points: np.ndarray) -> Primitive:
     Only the hull's own vertices are kept, so later consumers (pybullet, FCL, OBJ export)
     get the smallest exact description of the same solid.
     """
-    from scipy.spatial import ConvexHull
+    from scipy.spatial import ConvexHull  # heavy: scipy.spatial, only for a convex part (the catalog stays light)
 
     pts = np.asarray(points, dtype=np.float64)
     if pts.ndim != 2 or pts.shape[1] != 3 or len(pts) < 4:
