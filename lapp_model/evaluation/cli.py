@@ -75,6 +75,10 @@ from lapp_model.inputs.shard_index import load_shard_index
 
 log = logging.getLogger("lapp_model.evaluation.cli")
 
+CLIP_NOTE = ("not run here: needs the pretrained CLIP ViT-B/16 weights, which cannot be downloaded on this "
+             "machine (see lapp_model.backbones: put open_clip_model.safetensors under $LAPP_WEIGHTS_DIR)")
+"""Why Table 4's CLIP rows are empty on this machine."""
+
 
 def models_to_evaluate(args: argparse.Namespace) -> tuple[dict[str, Path], dict[str, list[str]]]:
     """Row name -> exported model directory (from --model, --baseline, --blind, --rgb-only and
@@ -134,9 +138,7 @@ def _backbone(config: dict) -> str:
     return f"{seen}, text {config['text_encoder']['kind']}"
 
 
-@user_errors
-def main(argv: list[str] | None = None) -> int:
-    os.environ.setdefault("HF_HUB_OFFLINE", "1")
+def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser = command_parser("lapp_model.evaluation", __doc__, details="lapp_model.evaluation.cli")
     parser.add_argument("--model", type=Path, required=True, metavar="DIR", help="the exported model, the LACO row")
     parser.add_argument("--shards", type=Path, required=True, metavar="DIR", help="the dataset (its test splits)")
@@ -164,7 +166,103 @@ def main(argv: list[str] | None = None) -> int:
                         help="also record the summary in the model's config.json (not in DVC: that dir is an output "
                              "of the export stage)")
     parser.add_argument("-v", "--verbose", action="store_true", help="show the traceback of an error")
-    args = parser.parse_args(argv)
+    return parser.parse_args(argv)
+
+
+def tables_1_to_4(args: argparse.Namespace, models: dict[str, Path], aliases: dict[str, list[str]], results: dict,
+                  checker: dict | None, gt: dict) -> list[str]:
+    """``tables.md`` up to Table 4: each table's rows (ours, then the paper's) and the notes
+    (``checker`` None: the frames lack what the point-cloud checker needs, no rows for it)."""
+    t1 = {"ground truth": (gt["by_n_conditioned"], ("accuracy",))}
+    t1.update({name: (results[name]["by_n_conditioned"], tuple(k for k, _ in METRIC_LABELS))
+               for name in ("LACO", BASELINE_ROW) if name in results})
+    if BLIND_ROW in results:
+        t1[BLIND_ROW] = (results[BLIND_ROW]["by_n_conditioned"], ("accuracy", "balanced_accuracy"))
+    with_checker = {name: r for name, r in results.items() if name not in BASELINES}
+    if checker is not None:
+        t1[POINT_CHECKER_ROW] = (checker["by_n_conditioned"], ("accuracy", "balanced_accuracy"))
+        with_checker[POINT_CHECKER_ROW] = checker
+    lang = {name: r["by_prompt_kind"] for name, r in with_checker.items() if name in ("LACO", POINT_CHECKER_ROW)}
+    unseen = {name: {"seen class, seen instance": r["by_split"].get("test", {}),
+                     "seen class, unseen instance": r["by_split"].get("test_unseen_instance", {}),
+                     "unseen class": r["by_split"].get("test_unseen_class", {})} for name, r in with_checker.items()}
+    backbone = {f"{name}: {_backbone(read_config(models[name]))}": (results[name]["by_n_conditioned"], ("accuracy",))
+                for name in results if name not in BASELINES}
+    notes = [f"`{other}` is the same model as `{name}` (`{models[name]}`): evaluated once, shown as {name}."
+             for name, others in aliases.items() for other in others]
+    md = ["# LACO evaluation", "", f"Model: `{args.model}`; dataset: `{args.shards}`.",
+          ("Accuracy / balanced accuracy / F1 in %, predictions thresholded at 0.5. The paper's rows are its own "
+           "numbers on its data (its Tables 1 to 4), quoted for reference."), "",
+          "## 1. Accuracy per number of conditioned objects (test split, default prompts)", "",
+          per_n_table(t1, PAPER_TABLE1), "",
+          "## 2. Language generalisation (test split)", "",
+          simple_table(["default", "synonym", "description", "colour"], lang, PAPER_TABLE2), "",
+          "## 3. Unseen objects (default prompts)", "",
+          simple_table(["seen class, seen instance", "seen class, unseen instance", "unseen class"], unseen,
+                       PAPER_TABLE3), "",
+          "## 4. Backbones (test split, default prompts, accuracy)", "", per_n_table(backbone, PAPER_TABLE4)]
+    md += [f"| {row} | {CLIP_NOTE} |" + " |" * (len(N_CONDITIONED) - 1) for row in CLIP_ROWS]
+    if checker is not None:
+        md += ["", (f"The {POINT_CHECKER_ROW} reads no language: the mask and each sample's allowed set stand in "
+                    "for grounding, so its Table 2 row differs from its Table 1 numbers only by which samples each "
+                    "kind has.")]
+    if notes:
+        md += [""] + notes
+    return md
+
+
+def table_5(args: argparse.Namespace, sim2real_models: dict) -> tuple[dict | None, list[str]]:
+    """Table 5 (``--sim2real-shards``): the results per model and split, and its markdown lines."""
+    md: list[str] = []
+    sim2real = None
+    if sim2real_models:
+        index5 = load_shard_index(args.sim2real_shards, splits=SIM2REAL_SPLITS)
+        why = missing_geometry(index5, masks=False)
+        if why:
+            raise UserInputError(f"--sim2real-shards {args.sim2real_shards}: {why}")
+        log.info("Table 5 on %s", args.sim2real_shards)
+        sim2real = evaluate_sim2real(sim2real_models, index5)
+        md += ["", "## 5. Sim to real (twin test vs proxy-real test, default prompts)", "",
+               table5_markdown(sim2real, str(args.sim2real_shards))]
+    return sim2real, md
+
+
+def write_outputs(args: argparse.Namespace, md: list[str], results: dict, checker: dict | None, gt: dict,
+                  aliases: dict[str, list[str]], sim2real: dict | None) -> None:
+    """``metrics.json`` (every figure), ``accuracy_by_n.csv`` (the DVC plot), ``tables.md`` and
+    ``summary.json`` (the headline figures, the DVC metrics)."""
+    args.out.mkdir(parents=True, exist_ok=True)
+    metrics = {"ground_truth": gt, "models": results, "clip_rows": {row: CLIP_NOTE for row in CLIP_ROWS},
+               "paper": {"table1": PAPER_TABLE1, "table2": PAPER_TABLE2, "table3": PAPER_TABLE3,
+                         "table4": PAPER_TABLE4},
+               "same_model_as": {other: name for name, others in aliases.items() for other in others}}
+    if checker is not None:
+        metrics["point_checker"] = checker
+    if sim2real is not None:
+        metrics["sim2real"] = {"shards": str(args.sim2real_shards), "models": sim2real,
+                               "gap": asdict(gap(sim2real))}
+    write_json_atomic(args.out / "metrics.json", metrics)
+    write_text_atomic(args.out / PER_N_CSV, per_n_csv({**{name: r for name, r in results.items()},
+                                                       **({POINT_CHECKER_ROW: checker} if checker is not None else {})}))
+    write_text_atomic(args.out / "tables.md", "\n".join(md) + "\n")
+    summary = {"test_accuracy": results["LACO"]["overall"]["accuracy"],
+               "test_balanced_accuracy": results["LACO"]["overall"]["balanced_accuracy"],
+               "test_f1": results["LACO"]["overall"]["f1"],
+               "accuracy_by_n_conditioned": {k: v["accuracy"] for k, v in results["LACO"]["by_n_conditioned"].items()}}
+    if sim2real is not None:
+        summary["sim2real"] = {**asdict(gap(sim2real)), "real_test_accuracy": {
+            name: by_split["real_test"]["overall"].get("accuracy") for name, by_split in sim2real.items()}}
+    write_json_atomic(args.out / "summary.json", summary)
+    if args.write_into_model:
+        config = read_config(args.model)
+        config["metrics"] = {**config.get("metrics", {}), "evaluation": summary}
+        write_config(args.model, config)
+
+
+@user_errors
+def main(argv: list[str] | None = None) -> int:
+    os.environ.setdefault("HF_HUB_OFFLINE", "1")
+    args = parse_args(argv)
     setup_logging(timestamps=False)
     torch.set_num_threads(max(os.cpu_count() or 1, 1))
 
@@ -181,7 +279,7 @@ def main(argv: list[str] | None = None) -> int:
     for name, path in models.items():
         log.info("evaluating %s (%s)", name, path)
         results[name] = evaluate_model(loaded[name], index, shared)
-    checker_missing = missing_geometry(index, masks=True)
+    checker, checker_missing = None, missing_geometry(index, masks=True)
     if checker_missing and args.point_checker:
         raise UserInputError(f"--point-checker: in {args.shards} {checker_missing}")
     if checker_missing:
@@ -191,79 +289,10 @@ def main(argv: list[str] | None = None) -> int:
         checker = evaluate_point_checker(index, shard_frames(index))
     gt = ground_truth(index)
 
-    t1 = {"ground truth": (gt["by_n_conditioned"], ("accuracy",))}
-    t1.update({name: (results[name]["by_n_conditioned"], tuple(k for k, _ in METRIC_LABELS))
-               for name in ("LACO", BASELINE_ROW) if name in results})
-    if BLIND_ROW in results:
-        t1[BLIND_ROW] = (results[BLIND_ROW]["by_n_conditioned"], ("accuracy", "balanced_accuracy"))
-    with_checker = {name: r for name, r in results.items() if name not in BASELINES}
-    if not checker_missing:
-        t1[POINT_CHECKER_ROW] = (checker["by_n_conditioned"], ("accuracy", "balanced_accuracy"))
-        with_checker[POINT_CHECKER_ROW] = checker
-    lang = {name: r["by_prompt_kind"] for name, r in with_checker.items() if name in ("LACO", POINT_CHECKER_ROW)}
-    unseen = {name: {"seen class, seen instance": r["by_split"].get("test", {}),
-                     "seen class, unseen instance": r["by_split"].get("test_unseen_instance", {}),
-                     "unseen class": r["by_split"].get("test_unseen_class", {})} for name, r in with_checker.items()}
-    backbone = {f"{name}: {_backbone(read_config(models[name]))}": (results[name]["by_n_conditioned"], ("accuracy",))
-                for name in results if name not in BASELINES}
-    clip_note = ("not run here: needs the pretrained CLIP ViT-B/16 weights, which cannot be downloaded on this "
-                 "machine (see lapp_model.backbones: put open_clip_model.safetensors under $LAPP_WEIGHTS_DIR)")
-    notes = [f"`{other}` is the same model as `{name}` (`{models[name]}`): evaluated once, shown as {name}."
-             for name, others in aliases.items() for other in others]
-    md = ["# LACO evaluation", "", f"Model: `{args.model}`; dataset: `{args.shards}`.",
-          ("Accuracy / balanced accuracy / F1 in %, predictions thresholded at 0.5. The paper's rows are its own "
-           "numbers on its data (its Tables 1 to 4), quoted for reference."), "",
-          "## 1. Accuracy per number of conditioned objects (test split, default prompts)", "",
-          per_n_table(t1, PAPER_TABLE1), "",
-          "## 2. Language generalisation (test split)", "",
-          simple_table(["default", "synonym", "description", "colour"], lang, PAPER_TABLE2), "",
-          "## 3. Unseen objects (default prompts)", "",
-          simple_table(["seen class, seen instance", "seen class, unseen instance", "unseen class"], unseen,
-                       PAPER_TABLE3), "",
-          "## 4. Backbones (test split, default prompts, accuracy)", "", per_n_table(backbone, PAPER_TABLE4)]
-    md += [f"| {row} | {clip_note} |" + " |" * (len(N_CONDITIONED) - 1) for row in CLIP_ROWS]
-    if not checker_missing:
-        md += ["", (f"The {POINT_CHECKER_ROW} reads no language: the mask and each sample's allowed set stand in "
-                    "for grounding, so its Table 2 row differs from its Table 1 numbers only by which samples each "
-                    "kind has.")]
-    if notes:
-        md += [""] + notes
-    sim2real = None
-    if sim2real_models:
-        index5 = load_shard_index(args.sim2real_shards, splits=SIM2REAL_SPLITS)
-        why = missing_geometry(index5, masks=False)
-        if why:
-            raise UserInputError(f"--sim2real-shards {args.sim2real_shards}: {why}")
-        log.info("Table 5 on %s", args.sim2real_shards)
-        sim2real = evaluate_sim2real(sim2real_models, index5)
-        md += ["", "## 5. Sim to real (twin test vs proxy-real test, default prompts)", "",
-               table5_markdown(sim2real, str(args.sim2real_shards))]
-    args.out.mkdir(parents=True, exist_ok=True)
-    metrics = {"ground_truth": gt, "models": results, "clip_rows": {row: clip_note for row in CLIP_ROWS},
-               "paper": {"table1": PAPER_TABLE1, "table2": PAPER_TABLE2, "table3": PAPER_TABLE3,
-                         "table4": PAPER_TABLE4},
-               "same_model_as": {other: name for name, others in aliases.items() for other in others}}
-    if not checker_missing:
-        metrics["point_checker"] = checker
-    if sim2real is not None:
-        metrics["sim2real"] = {"shards": str(args.sim2real_shards), "models": sim2real,
-                               "gap": asdict(gap(sim2real))}
-    write_json_atomic(args.out / "metrics.json", metrics)
-    write_text_atomic(args.out / PER_N_CSV, per_n_csv({**{name: r for name, r in results.items()},
-                                                       **({POINT_CHECKER_ROW: checker} if not checker_missing else {})}))
-    write_text_atomic(args.out / "tables.md", "\n".join(md) + "\n")
-    summary = {"test_accuracy": results["LACO"]["overall"]["accuracy"],
-               "test_balanced_accuracy": results["LACO"]["overall"]["balanced_accuracy"],
-               "test_f1": results["LACO"]["overall"]["f1"],
-               "accuracy_by_n_conditioned": {k: v["accuracy"] for k, v in results["LACO"]["by_n_conditioned"].items()}}
-    if sim2real is not None:
-        summary["sim2real"] = {**asdict(gap(sim2real)), "real_test_accuracy": {
-            name: by_split["real_test"]["overall"].get("accuracy") for name, by_split in sim2real.items()}}
-    write_json_atomic(args.out / "summary.json", summary)
-    if args.write_into_model:
-        config = read_config(args.model)
-        config["metrics"] = {**config.get("metrics", {}), "evaluation": summary}
-        write_config(args.model, config)
+    md = tables_1_to_4(args, models, aliases, results, checker, gt)
+    sim2real, table5_md = table_5(args, sim2real_models)
+    md += table5_md
+    write_outputs(args, md, results, checker, gt, aliases, sim2real)
     print("\n".join(md))
     return 0
 
