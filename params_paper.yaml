@@ -3,7 +3,7 @@
 #
 #   dvc exp run -n paper $(python -m pipelines.exp_preset params_paper.yaml)
 #
-# The projected data cost (measured per-scene figures) is in README.md, beside the Ray executor.
+# The projected data cost (measured per-scene figures) is in docs/SCALE.md ("The data stages on Ray").
 workers: 16
 
 sim:
