@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import argparse
 import hashlib
-import io
 import json
 import time
 from pathlib import Path
@@ -30,6 +29,7 @@ from pathlib import Path
 import numpy as np
 import pyarrow.parquet as pq
 
+from lapp_data.image_codec import decode_colour
 from lapp_data.scene import SceneSpec
 from lapp_model.inputs.shard_index import load_shard_index
 from planning.scenes import ProblemScenes, scenes_from_shards
@@ -122,14 +122,13 @@ def baseline_scenes(root: Path) -> list[tuple[str, SceneSpec]]:
 
 
 def baseline_image(root: Path, scene_id: str) -> np.ndarray | None:
-    """A scene's first image as it was read before: each images file searched in turn."""
-    from PIL import Image
-
+    """A scene's first image as it was read before: each images file searched in turn (decoded as
+    everywhere, by ``lapp_data.image_codec.decode_colour``: the search is what is compared)."""
     for f in sorted(root.glob("images-*.parquet")):
         table = pq.read_table(f, columns=["scene_id", "image_id", "data"], filters=[("scene_id", "=", scene_id)])
         if table.num_rows:
             data = table.sort_by([("image_id", "ascending")]).column("data")[0].as_py()
-            return np.array(Image.open(io.BytesIO(data)).convert("RGB"), dtype=np.uint8)
+            return decode_colour(data)
     return None
 
 
