@@ -20,6 +20,7 @@ from lapp_data.cli import user_errors
 @user_errors
 def export_main(argv: list[str] | None = None) -> int:
     """``export``: a bad checkpoint or path is one line on stderr and exit 1 (``-v``: the traceback)."""
+    # heavy: torch and lightning (training.checkpoint); `python -m lapp_model --help` stays instant
     from lapp_model.training.checkpoint import CheckpointError, export_checkpoint
 
     parser = argparse.ArgumentParser(
@@ -39,9 +40,11 @@ def export_main(argv: list[str] | None = None) -> int:
 
 
 def cli_main(argv: list[str] | None = None):
+    # heavy: lightning (and torch), only when LightningCLI runs
     from lightning.pytorch.callbacks import ModelCheckpoint
     from lightning.pytorch.cli import LightningCLI, SaveConfigCallback
 
+    # heavy: the training modules pull torch and lightning
     from lapp_model.training.datamodule import LacoDataModule
     from lapp_model.training.module import LacoTrainingModule
 

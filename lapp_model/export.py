@@ -106,7 +106,7 @@ def export_model(model: LacoModel, out: Path, dataset_manifest_sha256: str | Non
                  metrics: dict | None = None, extra: dict | None = None) -> Path:
     """Write ``out/model.safetensors`` then ``out/config.json``, each in one atomic replace
     and readable by all (0644), like every other output of the pipeline."""
-    from safetensors.torch import save
+    from safetensors.torch import save  # heavy: safetensors, only when a model is written
 
     out = Path(out)
     state = _state_to_save(model)
@@ -202,6 +202,7 @@ def config_from_export(path: Path, config: dict) -> LacoConfig | RgbdLacoConfig:
 
 
 def _read_weights(weights: Path, config: dict) -> dict[str, torch.Tensor]:
+    # heavy: safetensors, only when a model is read
     from safetensors import SafetensorError
     from safetensors.torch import load_file
 

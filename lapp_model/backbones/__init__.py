@@ -20,6 +20,7 @@ that family is built.
 
 from __future__ import annotations
 
+from lapp_model.backbones import clip_towers
 from lapp_model.backbones.base import ImageEncoder, TextEncoder, hash_state_dict
 from lapp_model.backbones.specs import (
     BackboneConfigError,
@@ -31,6 +32,7 @@ from lapp_model.backbones.specs import (
     spec_from_dict,
     spec_to_dict,
 )
+from lapp_model.backbones.st_text import build_sentence_transformers_text
 from lapp_model.backbones.weights import lapp_weights_dirs, resolve_open_clip_weights
 
 __all__ = [
@@ -45,8 +47,6 @@ def build_image_encoder(spec: ImageEncoderSpec) -> ImageEncoder:
     if not isinstance(spec, ImageEncoderSpec):
         raise BackboneConfigError(f"build_image_encoder expects an ImageEncoderSpec, got {type(spec).__name__} "
                                   f"(use spec_from_dict for a dict).")
-    from lapp_model.backbones import clip_towers
-
     if spec.kind == "open_clip":
         return clip_towers.build_open_clip_image(spec)
     return clip_towers.build_scratch_image(spec)
@@ -58,11 +58,7 @@ def build_text_encoder(spec: TextEncoderSpec) -> TextEncoder:
         raise BackboneConfigError(f"build_text_encoder expects a TextEncoderSpec, got {type(spec).__name__} "
                                   f"(use spec_from_dict for a dict).")
     if spec.kind == "sentence_transformers":
-        from lapp_model.backbones.st_text import build_sentence_transformers_text
-
         return build_sentence_transformers_text(spec)
-    from lapp_model.backbones import clip_towers
-
     if spec.kind == "open_clip":
         return clip_towers.build_open_clip_text(spec)
     return clip_towers.build_scratch_text(spec)

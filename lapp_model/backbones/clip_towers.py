@@ -69,7 +69,7 @@ def _register_model_name(model: str) -> str:
     """``model`` is an open_clip name or a path to a model-config JSON; returns the name to use.
     A JSON path is registered with open_clip (its file stem becomes the name), which lets an
     exported spec rebuild a custom architecture without code."""
-    import open_clip
+    import open_clip  # heavy: open_clip, only where a CLIP tower or tokenizer is made
 
     if model.endswith(".json"):
         path = Path(model).expanduser()
@@ -101,7 +101,7 @@ def _check_native(model_name: str, cfg: dict[str, Any], want: str) -> None:
 def _create_open_clip(model: str, pretrained: str | None, quick_gelu: bool | None, seed: int,
                       want: str, image_size: int | None = None, context_length: int | None = None):
     """Build the full open_clip model from local files only. Returns (model, name, weights, cfg)."""
-    import open_clip
+    import open_clip  # heavy: open_clip, only where a CLIP tower or tokenizer is made
 
     os.environ.setdefault("HF_HUB_OFFLINE", "1")
     name = _register_model_name(model)
@@ -144,14 +144,14 @@ def _create_open_clip(model: str, pretrained: str | None, quick_gelu: bool | Non
 def _simple_tokenizer():
     """CLIP's BPE tokenizer (vocabulary shipped inside open_clip); built once, it is stateless
     apart from a memo of encoded words, and takes the context length per call."""
-    from open_clip.tokenizer import SimpleTokenizer
+    from open_clip.tokenizer import SimpleTokenizer  # heavy: open_clip, only where a CLIP tower or tokenizer is made
 
     return SimpleTokenizer()
 
 
 @functools.lru_cache(maxsize=1)
 def _bpe_sha256() -> str:
-    from open_clip.tokenizer import default_bpe
+    from open_clip.tokenizer import default_bpe  # heavy: open_clip, only where a CLIP tower or tokenizer is made
 
     return sha256_file(Path(default_bpe()))
 
@@ -162,7 +162,7 @@ class OpenClipImageEncoder(ImageEncoder):
     def __init__(self, tower: nn.Module, *, kind: str, name: str, identity: dict[str, Any], trainable: bool,
                  mean, std, resize_mode: str):
         super().__init__()
-        from open_clip.transformer import VisionTransformer
+        from open_clip.transformer import VisionTransformer  # heavy: open_clip, only where a CLIP tower or tokenizer is made
 
         if not isinstance(tower, VisionTransformer):
             raise BackboneConfigError(f"{name}: expected an open_clip VisionTransformer, got {type(tower).__name__}.")
@@ -196,7 +196,7 @@ class OpenClipTextEncoder(TextEncoder):
 
     def __init__(self, tower: nn.Module, *, kind: str, name: str, identity: dict[str, Any], trainable: bool):
         super().__init__()
-        from open_clip.transformer import TextTransformer
+        from open_clip.transformer import TextTransformer  # heavy: open_clip, only where a CLIP tower or tokenizer is made
 
         if not isinstance(tower, TextTransformer) or tower.cls_emb is not None:
             raise BackboneConfigError(
@@ -240,7 +240,7 @@ def build_open_clip_image(spec: ImageEncoderSpec) -> OpenClipImageEncoder:
     if weights is not None and weights.tag_cfg:
         mean, std = weights.tag_cfg.get("mean", mean), weights.tag_cfg.get("std", std)
     else:
-        import open_clip
+        import open_clip  # heavy: open_clip, only where a CLIP tower or tokenizer is made
 
         pp = open_clip.get_model_preprocess_cfg(clip)
         mean, std = pp.get("mean", mean), pp.get("std", std)
@@ -267,7 +267,7 @@ def _display(name: str, pretrained: str | None, weights: ResolvedWeights | None)
 
 
 def build_scratch_image(spec: ImageEncoderSpec) -> OpenClipImageEncoder:
-    from open_clip.transformer import VisionTransformer
+    from open_clip.transformer import VisionTransformer  # heavy: open_clip, only where a CLIP tower or tokenizer is made
 
     size = spec.image_size or _SCRATCH_IMAGE_DEFAULTS["image_size"]
     arch = dict(image_size=size, patch_size=spec.patch_size, width=spec.width, layers=spec.layers,
@@ -282,7 +282,7 @@ def build_scratch_image(spec: ImageEncoderSpec) -> OpenClipImageEncoder:
 
 
 def build_scratch_text(spec: TextEncoderSpec) -> OpenClipTextEncoder:
-    from open_clip.transformer import TextTransformer
+    from open_clip.transformer import TextTransformer  # heavy: open_clip, only where a CLIP tower or tokenizer is made
 
     context = spec.context_length or _SCRATCH_TEXT_DEFAULTS["context_length"]
     vocab = _simple_tokenizer().vocab_size

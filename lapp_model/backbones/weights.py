@@ -93,7 +93,7 @@ def resolve_open_clip_weights(model_name: str, pretrained: str) -> ResolvedWeigh
         BackboneConfigError: ``pretrained`` is neither an existing path nor a tag open_clip
             knows for ``model_name``, or asks for the hub (``hf-hub:``).
     """
-    import open_clip
+    import open_clip  # heavy: open_clip, only when open_clip weights are resolved
 
     if pretrained.startswith("hf-hub:"):
         raise BackboneConfigError(
@@ -155,7 +155,7 @@ def _hf_repo_and_file(tag_cfg: dict[str, Any]) -> tuple[str, tuple[str, ...]] | 
 def _hf_cached_file(repo_id: str, filenames: tuple[str, ...]) -> Path | None:
     """A file of ``repo_id`` already in the hub cache: a pure filesystem lookup, no request."""
     try:
-        from huggingface_hub import try_to_load_from_cache
+        from huggingface_hub import try_to_load_from_cache  # optional: huggingface_hub, only for its cache
     except ImportError:  # huggingface_hub absent: nothing can be in its cache
         return None
     for filename in filenames:

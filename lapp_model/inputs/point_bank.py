@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from tqdm import tqdm
 
 from lapp_data.image_codec import decode_depth_png
 from lapp_model.core.frame import RgbdFrame, frame_from_encoded
@@ -95,8 +96,6 @@ class PointBank:
 def _compute(index: ShardIndex, chain: KinematicChain, config: ScenePointsConfig, workers: int) -> dict:
     """Every image's points, in forked workers that inherit the index (``_JOB``)."""
     global _JOB
-    from tqdm import tqdm
-
     _JOB = (index, chain, config)
     n = len(index.image_bytes)
     try:

@@ -27,6 +27,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from lapp_data.scene import CameraSpec
+
 
 @dataclass(frozen=True)
 class LinkPixelConfig:
@@ -61,8 +63,6 @@ class LinkPixelConfig:
 
     def camera_from_base(self) -> np.ndarray:
         """``4 x 4``: base-frame points to the optical frame (x right, y down, z forward)."""
-        from lapp_data.scene import CameraSpec
-
         cam = CameraSpec.look_at(self.eye, self.target, self.vertical_fov_deg, 2, 2)
         return np.linalg.inv(cam.pose.matrix())
 

@@ -136,7 +136,7 @@ def denoised_depth(depth_mm: np.ndarray, size: int) -> np.ndarray:
     """
     if size <= 1:
         return depth_mm
-    from scipy.ndimage import median_filter
+    from scipy.ndimage import median_filter  # heavy: scipy.ndimage, only when depth is denoised
 
     return np.where(depth_mm > 0, median_filter(depth_mm, size=size, mode="nearest"), 0).astype(np.uint16)
 

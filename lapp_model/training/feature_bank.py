@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from tqdm import tqdm
 
 from lapp_data.image_codec import decode_colour
 from lapp_model.inputs.shard_index import ShardIndex
@@ -34,8 +35,6 @@ class FeatureBank:
             path = cache_dir / model.image_encoder.fingerprint[:20] / f"images-{key}.pt"
 
             def images() -> torch.Tensor:
-                from tqdm import tqdm
-
                 out = []
                 for start in tqdm(range(0, len(index.image_bytes), batch_size), desc="image features", unit="batch"):
                     pixels = np.stack([decode_colour(b) for b in index.image_bytes[start:start + batch_size]])
