@@ -23,3 +23,12 @@ def _isolated_cache(tmp_path_factory):
         os.environ.pop("LAPP_CACHE_DIR", None)
     else:
         os.environ["LAPP_CACHE_DIR"] = previous
+
+
+@pytest.fixture(scope="session")
+def sim2real_shards(tmp_path_factory):
+    """Table 5's tiny dataset (twin test + proxy-real test scenes, ``tests.support.sim2real``), built
+    once per run for the evaluation tests and the notebooks' small ``make run``; read only."""
+    from tests.support.sim2real import build_sim2real_shards
+
+    return build_sim2real_shards(tmp_path_factory.mktemp("sim2real"))

@@ -15,9 +15,10 @@ import re
 import nbformat
 import pytest
 
+from lapp_model.evaluation.sim2real import TABLE5_ROWS
 from pipelines import notebooks as runner
-from tests.support.small_outputs import TRAIN_RUN, make_small_outputs
 from tests.support.paths import NOTEBOOKS
+from tests.support.small_outputs import TRAIN_RUN, make_small_outputs
 
 DATASET, TRAINING, PLANNING = (NOTEBOOKS / f"{name}.ipynb" for name in ("01_dataset", "02_training", "03_planning"))
 
@@ -27,6 +28,11 @@ def _helpers():
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module
+
+
+def _sections(tables_md: str) -> dict[str, str]:
+    """``tables.md`` by numbered section, read the way the training notebook reads it."""
+    return _helpers().tables_md_sections(tables_md)
 
 
 def _text(executed) -> str:
@@ -40,8 +46,8 @@ def _text(executed) -> str:
 
 
 @pytest.fixture(scope="module")
-def checkout(tmp_path_factory):
-    return make_small_outputs(tmp_path_factory.mktemp("notebook_outputs"))
+def checkout(tmp_path_factory, sim2real_shards):
+    return make_small_outputs(tmp_path_factory.mktemp("notebook_outputs"), sim2real_shards)
 
 
 def test_the_committed_notebooks_are_clean_and_parameterised():
@@ -110,19 +116,29 @@ def test_the_dataset_notebook(checkout):
 
 
 def test_the_training_notebook_with_and_without_a_table_5(checkout, tmp_path):
-    done = runner.execute(TRAINING, {"train_runs": TRAIN_RUN}, cwd=checkout)
-    assert done.figures == 5  # curves, Tables 1 to 4
-    assert "Table 5 (sim-to-real) is not in" in _text(done)
+    """Table 5 as the evaluation writes it (``outputs/eval``: ``metrics["sim2real"]`` and the section
+    ``## 5.`` of ``tables.md``) is shown and plotted; an evaluation run without ``--sim2real-shards``
+    gives the notebook's note instead."""
+    from lapp_model.evaluation import cli as evaluate
 
     metrics = json.loads((checkout / "outputs/eval/metrics.json").read_text())
-    metrics["sim_to_real"] = {"real_test": metrics["models"]["LACO"]["overall"],
-                              "twin_test": metrics["models"]["LACO"]["by_split"]["test"]}
-    (tmp_path / "metrics.json").write_text(json.dumps(metrics))
-    tables = (checkout / "outputs/eval/tables.md").read_text() + "\n## 5. Sim-to-real (real test split)\n\nrows\n"
-    (tmp_path / "tables.md").write_text(tables)
-    done = runner.execute(TRAINING, {"metrics": str(tmp_path / "metrics.json"), "tables": str(tmp_path / "tables.md")},
-                          cwd=checkout)
-    assert done.figures == 6 and "5. Sim-to-real (real test split)" in _text(done)
+    assert "sim2real" in metrics and set(metrics["sim2real"]["models"]) == set(TABLE5_ROWS)
+    table5 = _sections((checkout / "outputs/eval/tables.md").read_text())["5"]
+    done = runner.execute(TRAINING, {"train_runs": TRAIN_RUN}, cwd=checkout)
+    assert done.figures == 6  # curves, Tables 1 to 4, and Table 5's accuracies
+    text = _text(done)
+    assert table5.splitlines()[0] in text and all(f"| {row}, twin test (acc) |" in text for row in TABLE5_ROWS)
+    assert "Table 5 (sim-to-real) is not in" not in text
+
+    without = tmp_path / "eval"
+    models = checkout / "models"
+    assert evaluate.main(["--model", str(models / "tiny"), "--baseline", str(models / "tiny_baseline"),
+                          "--point-checker", "--shards", str(checkout / "datasets/shards"), "--out", str(without)]) == 0
+    assert "sim2real" not in json.loads((without / "metrics.json").read_text())
+    done = runner.execute(TRAINING, {"train_runs": TRAIN_RUN, "metrics": str(without / "metrics.json"),
+                                     "tables": str(without / "tables.md")}, cwd=checkout)
+    assert done.figures == 5  # curves, Tables 1 to 4
+    assert "Table 5 (sim-to-real) is not in" in _text(done)
 
 
 def test_the_planning_notebook_and_its_html_page(checkout, tmp_path, monkeypatch, capsys):

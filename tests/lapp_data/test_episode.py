@@ -20,7 +20,14 @@ from lapp_data.episode import (
 from lapp_data.episode.schema import image_time_ns, state_time_ns
 from lapp_data.scene import SceneSpec
 from lapp_data.specs import SpecError
-from tests.support.episodes import HOME, PRODUCER, hand_made_scene as _scene, png as _png, rewrite_mcap as _rewrite, write_episode as _write
+from tests.support.episodes import (
+    HOME,
+    PRODUCER,
+    hand_made_scene as _scene,
+    png as _png,
+    rewrite_mcap as _rewrite,
+    write_episode as _write,
+)
 
 
 def test_round_trip(tmp_path):

@@ -12,7 +12,13 @@ import lapp_data.episode.writer as episode_writer
 from lapp_data.episode import EPISODE_SCHEMA_VERSION, EpisodeError, EpisodeWriter, read_episode
 from lapp_data.episode.schema import SEGMENTATION_ROBOT
 from lapp_data.scene import CameraSpec
-from tests.support.episodes import PRODUCER, hand_made_scene as _scene, png as _png, rewrite_mcap as _rewrite, write_episode as _write
+from tests.support.episodes import (
+    PRODUCER,
+    hand_made_scene as _scene,
+    png as _png,
+    rewrite_mcap as _rewrite,
+    write_episode as _write,
+)
 
 W, H = 64, 48  # the test scene camera's size
 Q = np.array([0.1, -0.25, 0.3, 0.6, -0.05, 0.8, 1e-9])

@@ -20,7 +20,7 @@ from lapp_model.evaluation import cli as evaluate
 from lapp_model.evaluation import tables as eval_tables
 from lapp_model.evaluation import predict as predict_module
 from pipelines import build_shards
-from tests.support.paths import DEFAULT_RIG, ROOT
+from tests.support.paths import ROOT
 
 TINY_TEXT = {"kind": "scratch", "width": 32, "layers": 1, "heads": 2, "context_length": 16}
 
@@ -216,31 +216,17 @@ def _evaluate_predicts_what_one_condition_at_a_time_does(shards: Path, cross_att
         np.testing.assert_allclose(batched, alone, atol=2e-5, err_msg=name)
 
 
-def _twin_test_start(seed: int) -> int:
-    """A scene index whose twin render the hash puts in twin_test (a two-scene dataset must have one)."""
-    from lapp_data.shards import SplitConfig, assign_split
-
-    return next(i for i in range(1000)
-                if assign_split(f"sim-twin-s{seed}-{i:06d}", "twin", "twin", SplitConfig()) == "twin_test")
-
-
-def test_table_5_scores_the_three_models_on_twin_and_proxy_real_test(tmp_path):
+def test_table_5_scores_the_three_models_on_twin_and_proxy_real_test(sim2real_shards, tmp_path):
     """``--sim2real-shards`` with ``--twin-model`` and ``--finetuned-model``: Table 5's rows, computed from
-    each model's predictions on the twin test scenes and on the held-out proxy-real recordings."""
+    each model's predictions on the twin test scenes and on the held-out proxy-real recordings
+    (``sim2real_shards``: ``tests/conftest.py``)."""
     from lapp_model.evaluation import sim2real as sim2real_table
-    from pipelines import ingest_real, make_proxy_real, sim_render
+    from pipelines import sim_render
 
-    rig = DEFAULT_RIG
     assert sim_render.main(["--split", "unseen_class", "--scenes", "1", "--seed", "2", "--states-per-scene", "12",
                             "--out", str(tmp_path / "sim")]) == 0
     assert build_shards.main(["--episodes", str(tmp_path / "sim"), "--out", str(tmp_path / "shards")]) == 0
-    assert sim_render.main(["--split", "twin", "--rig", str(rig), "--scenes", "1", "--start", str(_twin_test_start(0)),
-                            "--states-per-scene", "12", "--out", str(tmp_path / "twin")]) == 0
-    assert make_proxy_real.main(["--rig", str(rig), "--scenes", "2", "--test-scenes", "1", "--frames-per-scene", "1",
-                                 "--states-per-scene", "12", "--out", str(tmp_path / "proxy")]) == 0
-    assert ingest_real.main(["--input", str(tmp_path / "proxy"), "--out", str(tmp_path / "real")]) == 0
-    s2r = tmp_path / "shards_s2r"
-    assert build_shards.main(["--episodes", str(tmp_path / "twin"), str(tmp_path / "real"), "--out", str(s2r)]) == 0
+    s2r = sim2real_shards
     general, twin = _export_rgbd(tmp_path / "general"), _export_rgbd(tmp_path / "twin_model")
     torch.manual_seed(1)
     finetuned = _export_rgbd(tmp_path / "finetuned")

@@ -45,7 +45,12 @@ from tests.support.bags import (
     write_bag,
     write_labels,
 )
-from tests.support.ingest import BAD_CASES, check_episode as _check_episode, pixels as _pixels, truncate as _truncate
+from tests.support.ingest import (
+    BAD_CASES,
+    check_episode as _check_episode,
+    pixels as _pixels,
+    truncate as _truncate,
+)
 
 
 def run(input_dir: Path, out_dir: Path, *extra: str) -> int:
