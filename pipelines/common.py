@@ -7,6 +7,7 @@ import hashlib
 import json
 import logging
 from collections.abc import Iterable
+from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 
 from lapp_data.files import remove_dead_leftovers
@@ -15,8 +16,6 @@ from lapp_data.specs import SpecError, read_yaml
 
 
 def package_version() -> str:
-    from importlib.metadata import PackageNotFoundError, version
-
     try:
         return version("lapp")
     except PackageNotFoundError:

@@ -195,7 +195,7 @@ def _import_ray():
     """The ``ray`` module, or the one-line error saying how to install it."""
     os.environ["RAY_USAGE_STATS_ENABLED"] = "0"  # read when Ray starts: never report usage
     try:
-        import ray
+        import ray  # optional: pip install 'lapp[ray]', only for --executor ray
     except ImportError as exc:
         raise ExecutorError(f"--executor ray: Ray is not installed ({exc}); {RAY_INSTALL_HINT}") from exc
     return ray

@@ -75,7 +75,7 @@ class ExecutedNotebook:
 
 
 def read_notebook(path: Path):
-    import nbformat
+    import nbformat  # optional: pip install 'lapp[notebooks]'
 
     try:
         return nbformat.read(str(path), as_version=4)
@@ -148,7 +148,7 @@ def check_value(name: str, value: object, default: object, where: str) -> object
 
 def with_parameters(nb, parameters: dict[str, object], path: Path):
     """A copy of ``nb`` with ``parameters`` assigned in a cell after its parameters cell."""
-    import nbformat
+    import nbformat  # optional: pip install 'lapp[notebooks]'
 
     defaults = notebook_parameters(nb, path)
     unknown = sorted(set(parameters) - set(defaults))
@@ -172,6 +172,7 @@ def this_python_kernel(sockets: Path):
     kernel runs in another working folder), not TCP ports, so only this machine's user reaches it;
     the connection file goes there too, so nothing is left in Jupyter's runtime folder.
     """
+    # optional: pip install 'lapp[notebooks]'
     from jupyter_client import KernelManager
     from jupyter_client.kernelspec import KernelSpec, KernelSpecManager
 
@@ -208,6 +209,7 @@ def _failed_cell(nb) -> str:
 def execute(path: Path | str, parameters: dict[str, object] | None = None, cwd: Path | str | None = None,
             timeout: int = 600) -> ExecutedNotebook:
     """Run the notebook at ``path`` with ``parameters`` in a fresh kernel started in ``cwd``."""
+    # optional: pip install 'lapp[notebooks]'
     from nbclient import NotebookClient
     from nbclient.exceptions import CellExecutionError, CellTimeoutError, DeadKernelError
 
@@ -229,6 +231,7 @@ def execute(path: Path | str, parameters: dict[str, object] | None = None, cwd: 
 
 def to_html(executed: ExecutedNotebook) -> str:
     """The executed notebook as one HTML page (JupyterLab's look, no network fetches)."""
+    # optional: pip install 'lapp[notebooks]' (nbconvert, and its jinja2)
     import jinja2
     from nbconvert import HTMLExporter
 

@@ -22,7 +22,8 @@ from tqdm import tqdm
 from lapp_data.cli import setup_logging, user_errors
 from lapp_data.files import write_bytes_atomic, write_json_atomic
 from lapp_data.splits import CATEGORY_RENDER_SPLIT, CATEGORY_SPLITS
-from lapp_sim.depth_noise import DEPTH_NOISE_PRESETS
+from lapp_sim.depth_noise import DEPTH_NOISE_PRESETS, DepthNoiseConfig
+from lapp_sim.scene_sampler import SamplerConfig, SceneSampler
 
 log = logging.getLogger("pipelines.preview")
 
@@ -56,11 +57,10 @@ def parse_args(argv=None) -> argparse.Namespace:
 def main(argv=None) -> int:
     args = parse_args(argv)
     setup_logging(args.verbose)
-    from lapp_sim.depth_noise import DepthNoiseConfig
+    # pybullet (world, render, episodes): imported on use, so --help and argument errors print no build time
     from lapp_sim.episodes import stored_depth
     from lapp_sim.preview_images import contact_sheet, object_labels, preview_tile
     from lapp_sim.render import episode_segmentation, render
-    from lapp_sim.scene_sampler import SamplerConfig, SceneSampler
     from lapp_sim.world import World
 
     config = SamplerConfig(category_split=args.split, split_name=CATEGORY_RENDER_SPLIT[args.split],

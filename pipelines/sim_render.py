@@ -51,7 +51,8 @@ from lapp_data.episode import EpisodeError, read_episode
 from lapp_data.files import tmp_path
 from lapp_data.specs import from_dict, to_dict
 from lapp_data.splits import SIM_RENDER_SPLITS
-from lapp_sim.depth_noise import DEPTH_NOISE_PRESETS
+from lapp_sim.depth_noise import DEPTH_NOISE_PRESETS, DepthNoiseConfig
+from lapp_sim.rig import load_rig
 from pipelines.common import (
     config_hash,
     int_at_least,
@@ -90,7 +91,7 @@ def _init_worker(config, seed: int, producer: dict) -> None:
 
 def _run(job: tuple[int, str]):
     """Render one scene (in a worker); an exception becomes the executor's ``TaskFailure``."""
-    from lapp_sim.episodes import make_episode
+    from lapp_sim.episodes import make_episode  # pybullet (via lapp_sim.world): in workers only
 
     index, path = job
     s = _STATE
@@ -99,7 +100,7 @@ def _run(job: tuple[int, str]):
 
 def failure_record(failure: TaskFailure, config, seed: int) -> dict:
     """A failed scene as the summary lists it (logged): which scene, its seeds, the error and the traceback."""
-    from lapp_sim.episodes import scene_seed
+    from lapp_sim.episodes import scene_seed  # pybullet (via lapp_sim.world): only when a scene failed
 
     index, path = failure.job
     return failure.record(log, index=index, path=path, seed=seed, scene_seed=scene_seed(seed, config.split, index))
@@ -146,9 +147,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
 
 def episode_config(args: argparse.Namespace):
     """The EpisodeConfig of this run: ``--config`` YAML, then the command-line overrides."""
-    from lapp_sim.depth_noise import DepthNoiseConfig
-    from lapp_sim.episodes import EpisodeConfig
-    from lapp_sim.rig import load_rig
+    from lapp_sim.episodes import EpisodeConfig  # pybullet (via lapp_sim.world): not before the arguments are read
 
     data = load_yaml_config(args.config) if args.config else {}
     config = from_dict(EpisodeConfig, data, str(args.config or "config"))
@@ -191,7 +190,7 @@ def prepare_output(out: Path) -> None:
 
 def _existing_episode(path: Path, index: int, sha: str):
     """(counts, None) when ``path`` is an intact episode of this config, else (None, why not)."""
-    from lapp_sim.episodes import EpisodeResult
+    from lapp_sim.episodes import EpisodeResult  # pybullet (via lapp_sim.world): only to resume
 
     try:
         episode = read_episode(path)  # checks every CRC: a flipped bit is found here, not in training
