@@ -33,15 +33,20 @@ robot model (``planning.robot``).
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING, Protocol, runtime_checkable
 
 import numpy as np
 import pybullet as pb
 
 from lapp_data.language import allowed_objects, parse_prompt
+from lapp_data.scene import Pose
 from lapp_model import RgbdFrame
+from lapp_sim.catalog import vocabulary
+from lapp_sim.episodes import DEPTH_NOISE_STREAM, stored_depth
 from lapp_sim.kinematics import check_joints
+from lapp_sim.render import render, render_spec
+from lapp_sim.world import World, WorldConfig
 from lapp_sim.xarm7 import N_JOINTS
 from planning.types import check_field
 
@@ -49,7 +54,6 @@ if TYPE_CHECKING:
     from lapp_data.scene import CameraSpec, SceneSpec
     from lapp_model import LacoModel, LacoPredictor, RgbdLacoModel
     from lapp_sim.depth_noise import DepthNoiseConfig
-    from lapp_sim.world import World
 
 log = logging.getLogger(__name__)
 
@@ -90,8 +94,6 @@ class CollisionFunction(Protocol):
 
 def allowed_for_prompt(spec: SceneSpec, prompt: str) -> tuple[int, ...]:
     """Indices of the scene objects the prompt allows, by the dataset's labelling rules."""
-    from lapp_sim.catalog import vocabulary
-
     return allowed_objects(parse_prompt(prompt, vocabulary()), [o.category for o in spec.objects],
                            [o.colour for o in spec.objects])
 
@@ -144,8 +146,6 @@ class GroundTruthCollision:
 
     def __init__(self, spec: SceneSpec, prompt: str = "", config: GroundTruthConfig | None = None,
                  allowed: tuple[int, ...] | None = None):
-        from lapp_sim.world import World, WorldConfig
-
         self.spec = spec
         self.prompt = prompt
         self.config = config or GroundTruthConfig()
@@ -370,9 +370,6 @@ def scene_frame(spec: SceneSpec, world: World | None = None,
     scene's episode holds), the camera's pose in the robot base frame, and the capture joints (the
     home configuration the arm is rendered at). None: the colour image alone (an RGB model's input).
     """
-    from lapp_sim.episodes import DEPTH_NOISE_STREAM, stored_depth
-    from lapp_sim.render import render, render_spec
-
     if world is None:
         rendering = render_spec(spec)
     else:
@@ -387,9 +384,5 @@ def scene_frame(spec: SceneSpec, world: World | None = None,
 
 def camera_in_base(spec: SceneSpec) -> CameraSpec:
     """The scene's camera with its pose in the robot base frame (the spec's is in the world frame)."""
-    from dataclasses import replace
-
-    from lapp_data.scene import Pose
-
     base_from_world = np.linalg.inv(spec.robot.base_pose.matrix())
     return replace(spec.camera, pose=Pose.from_matrix(base_from_world @ spec.camera.pose.matrix()))

@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import pybullet as pb
 
+from lapp_sim.world import World
 from lapp_sim.xarm7 import N_JOINTS
 from planning.path import densify
 
@@ -49,8 +50,6 @@ class PushOutcome:
 
 def execute_path(spec, path: np.ndarray, target: int, direction, config: PhysicsConfig | None = None) -> PushOutcome:
     """Run ``path`` (K x 7) in physics and measure the push of object ``target`` along ``direction``."""
-    from lapp_sim.world import World
-
     cfg = config or PhysicsConfig()
     path = np.atleast_2d(np.asarray(path, dtype=np.float64))
     u = np.asarray(direction, dtype=np.float64)

@@ -45,11 +45,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from lapp_data.scene import SceneSpec
+from lapp_data.scene import Pose, SceneSpec
 from lapp_sim.xarm7 import HOME, TOOL_RADIUS
 from planning.collision import GroundTruthCollision, GroundTruthConfig, allowed_for_prompt
 from planning.ik import DOWN, IKConfig, solve_ik
 from planning.path import densify, straight_line
+from planning.physics import PhysicsConfig, execute_path
 from planning.robot import RobotModel
 from planning.scenes import ProblemScenes
 
@@ -161,8 +162,6 @@ class _ObjectShape:
 
 
 def _object_shapes(gt: GroundTruthCollision) -> list[_ObjectShape]:
-    from lapp_data.scene import Pose
-
     out = []
     for obj, geom in zip(gt.spec.objects, gt.world.geometries):
         mesh = geom.to_trimesh()
@@ -420,8 +419,6 @@ class ProblemGenerator:
         info = dict(tool_start=p_start.tolist(), tool_goal=p_goal.tolist(), back_extent=back)
         direction = tuple(float(v) for v in u)
         if cfg.verify_push:
-            from planning.physics import PhysicsConfig, execute_path
-
             outcome = execute_path(spec, init, target, direction, self.physics_config or PhysicsConfig())
             info["init_push"] = outcome.displacement
             if outcome.displacement < cfg.success_push + cfg.verify_margin or outcome.other_contacts:

@@ -25,6 +25,8 @@ from pathlib import Path
 import numpy as np
 
 from lapp_data.files import tmp_path
+from lapp_data.scene import Pose
+from planning.path import densify
 
 os.environ.setdefault("RERUN_ANALYTICS", "0")
 
@@ -40,7 +42,7 @@ MAX_ROBOT_FRAMES = 60
 
 
 def _blueprint():
-    import rerun.blueprint as rrb
+    import rerun.blueprint as rrb  # heavy: rerun, only when a recording is written (--record)
 
     return rrb.Blueprint(
         rrb.Horizontal(
@@ -74,7 +76,7 @@ def write_recording(path: Path | str, problem, result, verdict=None, *, image: n
                     gt_distance: np.ndarray | None = None, laco_prob: np.ndarray | None = None,
                     planner: str = "", collision: str = "") -> Path:
     """Write ``path`` (.rrd) for one problem and its plan (see the module docstring)."""
-    import rerun as rr
+    import rerun as rr  # heavy: rerun, only when a recording is written (--record)
 
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -106,8 +108,6 @@ def write_recording(path: Path | str, problem, result, verdict=None, *, image: n
                                       colors=[(*(int(255 * c) for c in table.rgb), 255)],
                                       fill_mode=rr.components.FillMode.Solid), static=True)
     if world is not None:
-        from lapp_data.scene import Pose
-
         label_points = []
         for i, (obj, geom) in enumerate(zip(problem.scene.objects, world.geometries)):
             mesh = geom.to_trimesh()
@@ -124,8 +124,6 @@ def write_recording(path: Path | str, problem, result, verdict=None, *, image: n
                                                         for i in range(len(names))]), static=True)
 
     if robot is not None:
-        from planning.path import densify
-
         dense = densify(result.path, 0.02)
         rec.log("world/tool_path", rr.LineStrips3D([robot.tool_tip(dense)], colors=[(30, 120, 230, 255)],
                                                    radii=0.004), static=True)

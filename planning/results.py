@@ -8,9 +8,12 @@ the same summaries. Every JSON file is strict (NaN and inf become null): DVC rea
 from __future__ import annotations
 
 import json
+from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 
 import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
 
 from lapp_data.files import write_bytes_atomic, write_text_atomic
 from lapp_data.splits import RENDER_SPLITS
@@ -41,9 +44,6 @@ def write_combo_outputs(journal: Journal, cfg: RunConfig, task: str, planner: st
 
 def write_results(d: Path, rows: list[dict]) -> None:
     """``results.parquet`` (with the paths and iteration logs) and ``results.json`` (the same rows)."""
-    import pyarrow as pa
-    import pyarrow.parquet as pq
-
     d.mkdir(parents=True, exist_ok=True)
     write_json_strict(d / "results.json", rows)
     if rows:
@@ -136,8 +136,6 @@ def success_table(summaries: list[dict]) -> str:
 
 
 def versions() -> dict:
-    from importlib.metadata import PackageNotFoundError, version
-
     out = {}
     for pkg in ("cvxpy", "ecos", "rerun-sdk", "ompl", "pybullet", "torch", "numpy"):
         try:

@@ -16,6 +16,7 @@ from pathlib import Path
 from lapp_data.files import sha256_file
 from lapp_sim.depth_noise import DEPTH_NOISE_PRESETS
 from lapp_sim.ompl_space import OMPL_PLANNERS
+from lapp_sim.proxy_real import TRUTH_SUFFIX
 from planning.collision import LACO_CONSTRAINTS, GroundTruthConfig
 from planning.judge import JudgeConfig
 from planning.ompl_planner import OmplPlannerConfig
@@ -124,7 +125,5 @@ def _file_digest(path: Path) -> str | None:
 
 def _folder_digest(folder: Path) -> str:
     """The names and contents of a folder's true scenes (``--truth``)."""
-    from lapp_sim.proxy_real import TRUTH_SUFFIX
-
     files = sorted(folder.glob(f"*{TRUTH_SUFFIX}"))
     return hashlib.sha256(json.dumps([(f.name, sha256_file(f)) for f in files]).encode()).hexdigest()

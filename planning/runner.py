@@ -15,9 +15,13 @@ is the exception's type and message), not the end of the run.
 from __future__ import annotations
 
 import logging
+import multiprocessing as mp
+import threading
 import time
 from collections.abc import Sequence
 from pathlib import Path
+
+from tqdm import tqdm
 
 from lapp_data.cli import UserInputError
 from planning.journal import Journal, lock_output
@@ -139,12 +143,7 @@ def _pending_jobs(tasks, combos, cfg: RunConfig, out: Path, flat: bool, journals
 
 def _finished_jobs(jobs: list[tuple], cfg: RunConfig):
     """Each job's result as soon as it is done (in any order with several workers)."""
-    from tqdm import tqdm
-
     if cfg.workers > 1 and len(jobs) > 1:
-        import multiprocessing as mp
-        import threading
-
         tqdm.set_lock(threading.RLock())  # tqdm's default multiprocessing lock leaks a semaphore here
 
         with mp.get_context("spawn").Pool(min(cfg.workers, len(jobs))) as pool:

@@ -25,6 +25,9 @@ from lapp_data.scene import SceneSpec
 from lapp_data.shard_schema import DEPTH_UNITS_M
 from lapp_data.splits import SIM_TEST_SPLITS
 from lapp_model import RgbdFrame, frame_from_encoded
+from lapp_sim.proxy_real import TRUTH_SUFFIX
+from lapp_sim.real_episodes import EPISODE_PREFIX
+from lapp_sim.scene_sampler import SamplerConfig, SceneSampler
 
 RGBD_FRAME_COLUMNS = ("data", "depth", "depth_units", "intrinsics", "camera_to_base", "capture_joints")
 """The ``images`` columns (shard schema 2) an RGB-D model's frame is read from."""
@@ -45,9 +48,6 @@ def scenes_from_truth(directory: Path | str, truth: Path | str) -> list[tuple[st
     (``make_proxy_real``'s ``NAME.truth.json`` in ``truth``) is what a problem needs to be posed and
     judged in, so the two are joined by the recording's name (``lapp_sim.real_episodes.real_scene_id``).
     """
-    from lapp_sim.proxy_real import TRUTH_SUFFIX
-    from lapp_sim.real_episodes import EPISODE_PREFIX
-
     recorded = LappDataset.open(directory).scene_specs(["real_test"])
     if not recorded:
         raise ValueError(f"--scenes {directory}: no recording in the real_test split (label files' split: test)")
@@ -111,8 +111,6 @@ class ProblemScenes:
         if self.scenes is not None:
             return self.scenes[key % len(self.scenes)]
         if self._sampler is None:
-            from lapp_sim.scene_sampler import SamplerConfig, SceneSampler  # the sampler pulls in pybullet
-
             cfg = self._sampler_config or SamplerConfig(category_split="held_out", split_name="unseen_class")
             self._sampler = SceneSampler(cfg)
         seed = int(key)

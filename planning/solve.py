@@ -23,6 +23,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from lapp_data.files import partial_path
+from lapp_sim.depth_noise import DepthNoiseConfig
 from lapp_sim.ompl_space import OMPL_PLANNERS
 from planning.collision import GroundTruthCollision, LacoCollision, scene_frame
 from planning.journal import json_default
@@ -30,6 +31,7 @@ from planning.judge import judge
 from planning.ompl_planner import OmplPlanner
 from planning.path import path_length
 from planning.problems import Problem, ProblemGenerator, problem_id
+from planning.recording import write_recording
 from planning.results import nan_to_null
 from planning.robot import RobotModel
 from planning.run_config import PLANNERS, RunConfig
@@ -76,8 +78,6 @@ def needs_depth(cfg: RunConfig) -> bool:
 
 def rendered_depth_noise(cfg: RunConfig):
     """The depth noise of a rendered frame for the run's model (None: an RGB model needs no depth)."""
-    from lapp_sim.depth_noise import DepthNoiseConfig
-
     return DepthNoiseConfig.preset(cfg.depth_noise) if needs_depth(cfg) else None
 
 
@@ -225,8 +225,6 @@ def _plan_one(problem: Problem, planner_name: str, kind: str, cfg: RunConfig, ro
     laco_prob = laco.prob(result.path) if laco is not None else None
     recording = None
     if cfg.record:
-        from planning.recording import write_recording
-
         recording = write_recording(recording_path, problem, result, verdict,
                                     image=None if frame is None else frame.colour, world=world, robot=robot,
                                     gt_flags=gt_flags, gt_distance=gt_dist, laco_prob=laco_prob,
@@ -266,7 +264,7 @@ def solve_job(args) -> JobResult:
     """One problem of a run: ``(task, index, combos, cfg, out)`` -> its rows, recordings staged."""
     task, index, combos, cfg, out = args
     if cfg.workers > 1 or cfg.torch_threads is not None:
-        import torch
+        import torch  # heavy: torch, only to set its threads (planning is torch-free without a model)
 
         torch.set_num_threads(1 if cfg.workers > 1 else cfg.torch_threads)
     gen = ProblemGenerator(task, cfg.seed, scene_source(cfg), cfg.problem, cfg.ground_truth)

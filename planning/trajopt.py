@@ -125,7 +125,7 @@ class ConvexSubproblem:
 
     def __init__(self, n_waypoints: int, rows_t: np.ndarray, lower: np.ndarray, upper: np.ndarray,
                  max_step: float):
-        import cvxpy as cp
+        import cvxpy as cp  # heavy: cvxpy, only when LAPP-TrajOpt builds a subproblem
 
         T, m = n_waypoints, len(rows_t)
         self.shape = (T, m)
@@ -174,7 +174,7 @@ class ConvexSubproblem:
 
     def solve(self, solver: str, max_iters: int) -> tuple[np.ndarray | None, float, str]:
         """Solve with the current parameter values: (X or None, model value, status)."""
-        import cvxpy as cp
+        import cvxpy as cp  # heavy: cvxpy, only when LAPP-TrajOpt solves
 
         self.n_solves += 1
         try:

@@ -6,6 +6,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from lapp_data.specs import SpecError
+
 
 @dataclass
 class PlanResult:
@@ -32,6 +34,4 @@ def check_field(ok: bool, name: str, rule: str, value) -> None:
     NaN fails every comparison: pass ``value >= 0``, not ``not value < 0``.
     """
     if not ok:
-        from lapp_data.specs import SpecError
-
         raise SpecError(f"{name}: {rule}, got {value!r}")
