@@ -24,7 +24,6 @@ touched.
 
 from __future__ import annotations
 
-import argparse
 import glob
 import json
 import logging

@@ -11,7 +11,6 @@ error naming the preset file and the key.
 
 from __future__ import annotations
 
-import argparse
 import json
 import shlex
 import sys

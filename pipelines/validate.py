@@ -11,7 +11,6 @@ shows one for an unexpected error).
 
 from __future__ import annotations
 
-import argparse
 import logging
 import sys
 from pathlib import Path
