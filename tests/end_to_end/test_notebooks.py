@@ -106,6 +106,7 @@ def test_a_plot_without_title_or_labels_is_refused():
     plt.close(fig)
 
 
+@pytest.mark.slow
 def test_the_dataset_notebook(checkout):
     done = runner.execute(DATASET, {"path_goals": 2, "path_states": 12}, cwd=checkout)
     assert done.figures == 3  # label balance, camera frames, the sampled path
@@ -115,6 +116,7 @@ def test_the_dataset_notebook(checkout):
     assert "evenly spread states touch an object" in text
 
 
+@pytest.mark.slow
 def test_the_training_notebook_with_and_without_a_table_5(checkout, tmp_path):
     """Table 5 as the evaluation writes it (``outputs/eval``: ``metrics["sim2real"]`` and the section
     ``## 5.`` of ``tables.md``) is shown and plotted; an evaluation run without ``--sim2real-shards``
@@ -141,6 +143,7 @@ def test_the_training_notebook_with_and_without_a_table_5(checkout, tmp_path):
     assert "Table 5 (sim-to-real) is not in" in _text(done)
 
 
+@pytest.mark.slow
 def test_the_planning_notebook_and_its_html_page(checkout, tmp_path, monkeypatch, capsys):
     monkeypatch.chdir(checkout)
     out = tmp_path / "pages"
@@ -155,6 +158,7 @@ def test_the_planning_notebook_and_its_html_page(checkout, tmp_path, monkeypatch
     assert "--param shards: none of" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_a_cell_that_raises_is_one_line_and_writes_no_page(tmp_path, capsys):
     notebook = tmp_path / "broken.ipynb"
     nbformat.write(nbformat.v4.new_notebook(cells=[

@@ -60,6 +60,7 @@ def _single_process_epoch(shards: Path) -> tuple[list[list[list[int]]], list[lis
             pairs(val.dataset, range(len(val.dataset))))
 
 
+@pytest.mark.slow
 def test_ddp_on_two_cpu_processes_sees_each_sample_once_and_exports(rgbd_shards, tmp_path):
     from lapp_model import load
     from lapp_model.__main__ import cli_main, main
@@ -185,6 +186,7 @@ def _ids(batch: dict) -> list[int]:
     return (batch["row"] if "row" in batch else batch["image"] * 1000 + batch["prompt"]).tolist()
 
 
+@pytest.mark.slow
 def test_every_loader_of_the_data_module_is_sharded_by_rank(rgbd_shards):
     from lapp_model.training.datamodule import DataConfigError, LacoDataModule
 
@@ -240,6 +242,7 @@ def _fill_cache(rank: int, shards: str, cache: str, init: str, calls: str) -> No
     dist.destroy_process_group()
 
 
+@pytest.mark.slow
 def test_ranks_missing_one_cache_file_compute_it_once_with_the_pool(rgbd_shards, tmp_path):
     """The ranks of a run share the point bank (and the frozen features: the same ``cached_tensors``):
     one computes it, in its forked pool inside a gloo rank, and the other waits and reads it."""

@@ -102,6 +102,7 @@ def test_the_blind_row_is_computed_and_in_table_1_only(colour_shards, tmp_path):
     assert eval_tables.BLIND_ROW not in rest, "the blind network is a baseline of Table 1, not a backbone"
 
 
+@pytest.mark.slow
 def test_the_blind_config_trains_a_network_without_the_image(colour_shards, tmp_path):
     """configs/laco_blind.yaml over the quick profile, as dvc.yaml's train stage gives them."""
     from lapp_model.__main__ import cli_main

@@ -128,6 +128,7 @@ def test_an_rgbd_model_needs_shards_with_depth(colour_shards, tmp_path, capsys):
     assert "(LACO) is an RGB-D model" in err and "no depth" in err
 
 
+@pytest.mark.slow
 def test_rgb_and_rgbd_models_and_the_checker_in_one_evaluation(tmp_path):
     """Shards of rendered episodes (depth, masks): both kinds of model and the checker's rows."""
     from pipelines import sim_render
@@ -216,6 +217,7 @@ def _evaluate_predicts_what_one_condition_at_a_time_does(shards: Path, cross_att
         np.testing.assert_allclose(batched, alone, atol=2e-5, err_msg=name)
 
 
+@pytest.mark.slow
 def test_table_5_scores_the_three_models_on_twin_and_proxy_real_test(sim2real_shards, tmp_path):
     """``--sim2real-shards`` with ``--twin-model`` and ``--finetuned-model``: Table 5's rows, computed from
     each model's predictions on the twin test scenes and on the held-out proxy-real recordings

@@ -191,6 +191,7 @@ def _mode(path: Path) -> int:
     return stat.S_IMODE(path.stat().st_mode)
 
 
+@pytest.mark.slow
 def test_export_writes_weights_and_config_readable_by_all(rgb_checkpoint, colour_shards, tmp_path, capsys):
     from lapp_model.__main__ import main
     from lapp_model.export import load
@@ -212,6 +213,7 @@ def _one_line_error(rc: int, err: str, *words: str) -> None:
         assert word in lines[0], (word, err)
 
 
+@pytest.mark.slow
 def test_export_of_a_truncated_checkpoint_is_one_line(rgb_checkpoint, tmp_path, capsys):
     from lapp_model.__main__ import main
 
@@ -264,6 +266,7 @@ def test_export_of_a_missing_checkpoint_is_one_line(tmp_path, capsys):
     _one_line_error(rc, capsys.readouterr().err, "nope.ckpt", "no such checkpoint")
 
 
+@pytest.mark.slow
 def test_a_checkpoint_holding_config_dataclasses_exports(rgb_checkpoint, colour_shards, tmp_path):
     """A LacoTrainingModule made in Python (not by LightningCLI) saves its config dataclasses: the
     allow-list lets exactly those through ``weights_only``."""

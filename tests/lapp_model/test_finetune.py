@@ -90,6 +90,7 @@ def _network_tensors(model) -> dict[str, torch.Tensor]:
     return {k: v.detach().clone() for k, v in model.network.state_dict().items()}
 
 
+@pytest.mark.slow
 def test_the_dataset_holds_sim_twin_and_real_splits(mixed_shards):
     from lapp_data.dataset import LappDataset
 
@@ -97,6 +98,7 @@ def test_the_dataset_holds_sim_twin_and_real_splits(mixed_shards):
     assert {"train", *FINE_TUNE_SPLITS} <= set(splits), splits
 
 
+@pytest.mark.slow
 def test_fine_tuning_starts_from_exactly_the_exports_weights(exported, mixed_shards):
     from lapp_model import load
     from lapp_model.inputs.shard_index import load_shard_index
@@ -120,6 +122,7 @@ def test_fine_tuning_starts_from_exactly_the_exports_weights(exported, mixed_sha
     assert torch.allclose(shift, torch.tensor([math.log(3.0), 0.0]))
 
 
+@pytest.mark.slow
 def test_the_anchors_are_the_exports_then_the_new_datas(exported, mixed_shards):
     from lapp_model import load
     from lapp_model.inputs.shard_index import load_shard_index
@@ -144,6 +147,7 @@ def test_the_anchors_are_the_exports_then_the_new_datas(exported, mixed_shards):
     assert fresh.model.config.network.anchor_phrases == new
 
 
+@pytest.mark.slow
 def test_fine_tuning_keeps_frozen_parts_and_trains_the_rest(exported, mixed_shards, tmp_path):
     from lapp_model import load
     from lapp_model.training.checkpoint import export_checkpoint
@@ -158,6 +162,7 @@ def test_fine_tuning_keeps_frozen_parts_and_trains_the_rest(exported, mixed_shar
     assert set(load(exported).config.network.anchor_phrases) < set(tuned.config.network.anchor_phrases)
 
 
+@pytest.mark.slow
 def test_a_config_unlike_the_export_is_refused_naming_file_and_field(exported):
     from lapp_model.export import ModelLoadError
 
@@ -213,6 +218,7 @@ def test_split_weights_give_each_batch_the_mix_asked_for():
     assert abs(sum(c.get("b", 0) for c in counts) - 0.3 * 8 * len(counts)) < 1
 
 
+@pytest.mark.slow
 def test_the_data_module_mixes_the_fine_tuning_splits(mixed_shards):
     from lapp_model.training.datamodule import DataConfigError, LacoDataModule
 

@@ -111,6 +111,7 @@ def test_a_prompt_allows_the_objects_it_names_and_never_the_table():
     assert (forbidden_contact(objects, table, 0b10) == check.collides(q, 0b10)).all()
 
 
+@pytest.mark.slow
 def test_contacts_agree_with_the_simulator_and_ignore_the_arms_own_pixels(rendered):
     episodes, _ = rendered
     checker = PointChecker()
@@ -134,6 +135,7 @@ def test_contacts_agree_with_the_simulator_and_ignore_the_arms_own_pixels(render
     assert np.mean(agree) > 0.95 and found / touching > 0.8
 
 
+@pytest.mark.slow
 def test_the_checker_scores_the_shards_samples_through_evaluate(rendered):
     from lapp_model.evaluation.scores import evaluate_point_checker, missing_geometry, shard_frames
     from lapp_model.inputs.shard_index import load_shard_index
@@ -150,6 +152,7 @@ def test_the_checker_scores_the_shards_samples_through_evaluate(rendered):
         assert result["by_split"][split]["balanced_accuracy"] > 0.75
 
 
+@pytest.mark.slow
 def test_frames_the_checker_cannot_use_are_refused(rendered):
     episodes, _ = rendered
     frame, mask = _frame(next(iter(episodes.values())))

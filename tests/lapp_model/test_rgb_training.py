@@ -14,6 +14,7 @@ import torch
 from tests.support.trained_models import tiny_config
 
 
+@pytest.mark.slow
 def test_fast_dev_run_offline(colour_shards, tmp_path, monkeypatch):
     import socket
 
@@ -31,6 +32,7 @@ def test_fast_dev_run_offline(colour_shards, tmp_path, monkeypatch):
     assert list((tmp_path / "features").rglob("prompts-*.pt")), "frozen text features were not cached"
 
 
+@pytest.mark.slow
 def test_export_load_round_trip_matches_the_trained_module(rgb_checkpoint, colour_shards, tmp_path):
     from lapp_data.image_codec import decode_colour
     from lapp_model.export import load
@@ -59,6 +61,7 @@ def test_export_load_round_trip_matches_the_trained_module(rgb_checkpoint, colou
     assert p.shape == (16,) and g.shape == (16, 7) and torch.isfinite(g).all()
 
 
+@pytest.mark.slow
 def test_checkpoints_name_no_class_so_renaming_the_training_module_keeps_them_exportable(rgb_checkpoint):
     """``export`` builds the module from the class it imports and the checkpoint's
     hyper-parameters; a class path in the checkpoint would tie old checkpoints to old names
@@ -72,6 +75,7 @@ def test_checkpoints_name_no_class_so_renaming_the_training_module_keeps_them_ex
     assert b"TrainingModule" not in pickled and b"lapp_model.training.module" not in pickled
 
 
+@pytest.mark.slow
 def test_corrupt_or_mismatched_exports_fail_clearly(rgb_checkpoint, colour_shards, tmp_path):
     from lapp_model.export import ModelLoadError, load
     from lapp_model.training.checkpoint import export_checkpoint
@@ -93,6 +97,7 @@ def test_corrupt_or_mismatched_exports_fail_clearly(rgb_checkpoint, colour_shard
         load(tmp_path)
 
 
+@pytest.mark.slow
 def test_evaluate_writes_the_paper_tables(rgb_checkpoint, colour_shards, tmp_path):
     from lapp_model.evaluation.cli import main as evaluate
     from lapp_model.training.checkpoint import export_checkpoint
@@ -175,6 +180,7 @@ def test_context_state_subsets_are_drawn_from_the_context(colour_shards):
     assert all(tuple(q) in whole_q for q in item["q"].numpy().tolist())
 
 
+@pytest.mark.slow
 def test_objectness_loss_trains_the_image_tower(colour_shards, tmp_path):
     """The training-only objectness head: fit runs with it, logs it, and it is not exported."""
     from lapp_model.__main__ import main

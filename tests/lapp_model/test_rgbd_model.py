@@ -50,6 +50,7 @@ def test_xarm7_chain_is_lapp_sims_dh_table():
     assert XARM7_CHAIN.alpha == pytest.approx(DH_ALPHA) and XARM7_CHAIN.tool_length == pytest.approx(TOOL_LENGTH)
 
 
+@pytest.mark.slow
 def test_scene_points_drop_the_arm_and_the_table_and_keep_every_object(rendered):
     for episode, colour in rendered:
         image = episode.images[0]
@@ -67,6 +68,7 @@ def test_scene_points_drop_the_arm_and_the_table_and_keep_every_object(rendered)
         assert np.all(points.xyz[points.valid, 2] > table_top + 0.01)
 
 
+@pytest.mark.slow
 def test_scene_points_refuse_frames_an_rgbd_model_cannot_use(rendered):
     episode, colour = rendered[0]
     image = episode.images[0]
@@ -84,11 +86,13 @@ def test_scene_points_refuse_frames_an_rgbd_model_cannot_use(rendered):
         scene_points(**args, config=ScenePointsConfig(arm_radii=(0.1,)))
 
 
+@pytest.mark.slow
 def test_condition_refuses_a_bare_colour_image(model, rendered):
     with pytest.raises(ScenePointsError, match="no depth"):
         model.condition(rendered[0][1], "the mug")
 
 
+@pytest.mark.slow
 def test_prob_and_grad_is_the_gradient_of_prob_and_rows_are_independent(model, rendered):
     predictor = model.condition(_frame(*rendered[0]), "you may touch the mug")
     q = random_configs(6, seed=1)
@@ -106,11 +110,13 @@ def test_prob_and_grad_is_the_gradient_of_prob_and_rows_are_independent(model, r
         predictor.prob(np.full((1, 7), np.nan))
 
 
+@pytest.mark.slow
 def test_a_prompt_naming_nothing_in_the_scene_is_a_valid_prompt(model, rendered):
     p = model.condition(_frame(*rendered[0]), "you may touch the blue airplane").prob(random_configs(4))
     assert p.shape == (4,) and torch.isfinite(p).all()
 
 
+@pytest.mark.slow
 def test_export_and_load_give_the_same_predictions(model, rendered, tmp_path):
     from lapp_model import load
     from lapp_model.export import export_model, read_config
@@ -226,6 +232,7 @@ def test_phrase_template_words_each_phrase_and_names_itself_in_the_fingerprint()
         TextEncoderSpec(kind="sentence_transformers", phrase_template="a photo of a {}.")
 
 
+@pytest.mark.slow
 def test_templated_snap_compares_worded_phrases_and_mixes_the_bare_anchors(rendered):
     """With a template, a prompt's phrase is compared with the anchors worded alike and becomes a
     mixture of the bare anchors (the points' space): MiniLM puts the bare words "travel-sized water

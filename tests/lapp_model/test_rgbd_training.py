@@ -17,6 +17,7 @@ from tests.support.shards import write_test_episodes
 from tests.support.trained_models import TINY_RGBD, fit_rgbd as _fit
 
 
+@pytest.mark.slow
 def test_fit_export_load_and_condition_on_the_datasets_frame(rgbd_shards, tmp_path):
     from lapp_model import load
     from lapp_model.training.checkpoint import export_checkpoint
@@ -54,6 +55,7 @@ def test_fit_export_load_and_condition_on_the_datasets_frame(rgbd_shards, tmp_pa
     assert model.network.anchors.shape[0] == len(vocabulary)
 
 
+@pytest.mark.slow
 def test_the_point_bank_holds_mask_targets_and_the_no_language_baseline_trains(rgbd_shards, tmp_path):
     from lapp_model.inputs.point_bank import PointBank
     from lapp_model.inputs.shard_index import load_shard_index
@@ -72,6 +74,7 @@ def test_the_point_bank_holds_mask_targets_and_the_no_language_baseline_trains(r
     assert (_fit(rgbd_shards, tmp_path / "nolang", use_language=False)).exists()
 
 
+@pytest.mark.slow
 def test_augmented_training_runs_and_stays_out_of_evaluation_and_the_export(rgbd_shards, tmp_path):
     """Training steps turn and re-light the frames (lapp_model.rgbd.augmentation); validation reads
     the recorded frames, and the export carries no trace of the augmentation."""
@@ -108,6 +111,7 @@ def test_augmented_training_runs_and_stays_out_of_evaluation_and_the_export(rgbd
     assert not torch.allclose(turned, plain)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("grounding", ["phrase_similarity", "cross_attention"])
 def test_the_category_loss_trains_and_stays_out_of_the_export(rgbd_shards, tmp_path, grounding):
     from lapp_model.export import read_config
@@ -136,6 +140,7 @@ def test_the_category_loss_trains_and_stays_out_of_the_export(rgbd_shards, tmp_p
     assert (table[0, len(first):] == -1).all()
 
 
+@pytest.mark.slow
 def test_the_name_alignment_candidates_are_the_training_scenes_categories(rgbd_shards):
     """The point-to-name alignment contrasts each point with the training scenes' category names
     only: a held-out (or absent) category's name is never a candidate, and the rows are the
@@ -162,6 +167,7 @@ def test_the_name_alignment_candidates_are_the_training_scenes_categories(rgbd_s
     assert torch.allclose(rows, tokens[:, 0], atol=1e-6)
 
 
+@pytest.mark.slow
 def test_an_rgbd_model_refuses_a_colour_only_dataset(tmp_path):
     from lapp_model.rgbd.scene_points import ScenePointsError
 
@@ -171,6 +177,7 @@ def test_an_rgbd_model_refuses_a_colour_only_dataset(tmp_path):
         _fit(tmp_path / "shards", tmp_path)
 
 
+@pytest.mark.slow
 def test_sample_allowed_bits_match_the_allowed_lists(rgbd_shards):
     from lapp_data.dataset import LappDataset
     from lapp_model.inputs.shard_index import load_shard_index
@@ -200,6 +207,7 @@ def test_the_profiles_compose_to_the_networks_they_claim(configs, field, expecte
     assert model[field[0]][field[1]] == expected
 
 
+@pytest.mark.slow
 def test_the_colour_alignment_targets_each_objects_name_and_colour(rgbd_shards, tmp_path):
     """``colour_weight`` > 0: every training vocabulary phrase is a candidate (never a held-out name), an
     object's targets are the rows of its own name and of its colour with its name, and a colour is

@@ -202,6 +202,7 @@ def test_a_proxy_recording_goes_through_ingest_real_like_a_viewer_bag(rig_scene,
         assert both.mean() > 0.5 and np.median(np.abs(stored[both].astype(int) - frame.depth_mm[both])) <= 1
 
 
+@pytest.mark.slow
 def test_make_proxy_real_writes_recordings_that_ingest_real_reads(tmp_path, capsys):
     import json
 
@@ -239,6 +240,7 @@ def test_make_proxy_real_writes_recordings_that_ingest_real_reads(tmp_path, caps
     assert f"error: {bad}: objects[0]: unknown category 'teapot'" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_a_process_that_rendered_proxy_frames_can_still_import_torch_dynamo(tmp_path):
     """Mesa's LLVM (the EGL plugin) before triton's crashed ``import torch._dynamo``; in a fresh process,
     as a user's script would: render first, then import what lapp_model imports."""

@@ -213,6 +213,7 @@ MIN_PIXELS = 10
 MIN_VISIBLE_SHARE = 0.9
 
 
+@pytest.mark.slow
 def test_sampled_objects_are_visible():
     """Over 20 train scenes, >= 90 % of (scene, object) pairs show >= 10 pixels."""
     from lapp_sim.render import render_spec

@@ -245,6 +245,7 @@ def test_a_kill_after_the_swap_leaves_an_old_copy_the_rerun_drops(sources, refer
     assert leftovers(out) == []
 
 
+@pytest.mark.slow
 def test_a_live_builds_staging_is_never_touched(sources, reference, tmp_path):
     out = tmp_path / "shards"
     dead = tmp_path / f".shards.partial-{_exited_pid()}"
@@ -280,6 +281,7 @@ def _check_state_after_kill(out: Path, reference: dict, with_older: bool) -> Non
         assert hidden == []
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("seed", KILL_SEEDS)
 def test_killed_build_then_rerun_is_byte_identical(seed, sources, reference, tmp_path):
     out = tmp_path / "shards"
@@ -306,6 +308,7 @@ def test_killed_build_then_rerun_is_byte_identical(seed, sources, reference, tmp
     assert leftovers(out) == []
 
 
+@pytest.mark.slow
 def test_two_concurrent_builds_into_one_out_both_succeed(sources, reference, tmp_path):
     out = tmp_path / "shards"
     place_dataset(sources, out, "old")

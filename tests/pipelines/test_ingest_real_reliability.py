@@ -268,6 +268,7 @@ def partial_written(out: Path):
     return lambda: out.is_dir() and any(".partial-" in p.name for p in out.iterdir())
 
 
+@pytest.mark.slow
 def test_kill_at_a_random_point_then_rerun_is_byte_identical(tmp_path, kill_inputs):
     src, reference = kill_inputs
     killed = 0
@@ -281,6 +282,7 @@ def test_kill_at_a_random_point_then_rerun_is_byte_identical(tmp_path, kill_inpu
     assert killed, "every run finished before its kill point: the test killed nothing"
 
 
+@pytest.mark.slow
 def test_two_concurrent_runs_into_one_out_both_succeed(tmp_path, kill_inputs):
     src, reference = kill_inputs
     out = tmp_path / "out"
@@ -292,6 +294,7 @@ def test_two_concurrent_runs_into_one_out_both_succeed(tmp_path, kill_inputs):
     assert leftovers(out) == []
 
 
+@pytest.mark.slow
 def test_a_live_runs_partial_file_is_never_removed(tmp_path):
     """A ``.partial-<pid>`` of a running process (a concurrent ingest) survives; a dead one's does not."""
     src, out = tmp_path / "in", tmp_path / "out"

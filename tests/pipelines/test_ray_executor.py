@@ -48,6 +48,7 @@ def pool_episodes(tmp_path_factory) -> Path:
     return out
 
 
+@pytest.mark.slow
 def test_sim_render_on_ray_writes_the_pools_bytes_and_resumes(ray_instance, pool_episodes, tmp_path):
     out = tmp_path / "ray"
     assert _render(out, *RAY) == 0
@@ -69,6 +70,7 @@ def test_sim_render_on_ray_writes_the_pools_bytes_and_resumes(ray_instance, pool
     assert _bytes(out, "*.mcap") == expected
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("kind", ["pool", "ray"])
 def test_a_failing_scene_names_its_seeds_and_carries_the_workers_traceback(ray_instance, pool_episodes, tmp_path,
                                                                            caplog, kind):
@@ -95,6 +97,7 @@ def test_a_failing_scene_names_its_seeds_and_carries_the_workers_traceback(ray_i
     assert not list(out.glob("*partial*")) and not list(blocked.iterdir())
 
 
+@pytest.mark.slow
 def test_sim_render_joins_a_running_cluster_with_ray_address(ray_instance, pool_episodes, tmp_path):
     """Another process joins this module's instance, as a user joins a cluster."""
     address = ray_instance.get_runtime_context().gcs_address
@@ -108,6 +111,7 @@ def test_sim_render_joins_a_running_cluster_with_ray_address(ray_instance, pool_
     assert (out / name).read_bytes() == (pool_episodes / name).read_bytes()
 
 
+@pytest.mark.slow
 def test_build_shards_on_ray_writes_the_pools_dataset(ray_instance, tmp_path):
     episodes = tmp_path / "sim_train"
     write_test_episodes(episodes, 9)
@@ -131,6 +135,7 @@ def _proxy(out: Path, *extra: str, states: int = 3) -> int:
                                  "--states-per-scene", str(states), "--out", str(out), *extra])
 
 
+@pytest.mark.slow
 def test_make_proxy_real_on_a_pool_or_ray_equals_serial_and_resumes(ray_instance, tmp_path):
     outs = {"serial": [], "pool": ["--workers", "2"], "ray": RAY}
     for name, extra in outs.items():

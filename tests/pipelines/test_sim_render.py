@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 
 import numpy as np
+import pytest
 
 from lapp_data.episode import read_episode
 from lapp_sim.world import World
@@ -15,6 +16,7 @@ def _run(out, *extra):
     return sim_render.main(["--scenes", "3", "--seed", "5", "--out", str(out), *extra])
 
 
+@pytest.mark.slow
 def test_episodes_are_deterministic_and_resumable(tmp_path):
     a, b = tmp_path / "a", tmp_path / "b"
     assert _run(a) == 0
@@ -33,6 +35,7 @@ def test_episodes_are_deterministic_and_resumable(tmp_path):
     assert summary["config_hash"] and summary["config"]["seed"] == 5
 
 
+@pytest.mark.slow
 def test_episode_labels_are_the_world_ground_truth(tmp_path):
     assert _run(tmp_path, "--frames-per-scene", "2") == 0
     episode = read_episode(sorted(tmp_path.glob("*.mcap"))[0])
@@ -45,6 +48,7 @@ def test_episode_labels_are_the_world_ground_truth(tmp_path):
     assert episode.producer["stage"] == "sim_render"
 
 
+@pytest.mark.slow
 def test_held_out_splits_draw_the_right_objects(tmp_path):
     from lapp_sim.catalog import HELD_OUT_INSTANCE_START, get_category
 
@@ -60,6 +64,7 @@ def test_held_out_splits_draw_the_right_objects(tmp_path):
                    for o in scene.objects)
 
 
+@pytest.mark.slow
 def test_states_per_scene_sets_how_many_states_each_episode_holds(tmp_path):
     assert sim_render.main(["--scenes", "1", "--seed", "5", "--out", str(tmp_path), "--states-per-scene", "12"]) == 0
     episode = read_episode(sorted(tmp_path.glob("*.mcap"))[0])

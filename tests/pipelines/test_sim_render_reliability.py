@@ -98,6 +98,7 @@ def _dead_pid() -> int:
 # --- kills ------------------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("workers", [1, 2])
 @pytest.mark.parametrize("seed", KILL_SEEDS)
 def test_a_killed_run_resumes_to_the_uninterrupted_bytes(tmp_path, reference, workers, seed):
@@ -118,6 +119,7 @@ def test_a_killed_run_resumes_to_the_uninterrupted_bytes(tmp_path, reference, wo
 # --- concurrent runs --------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("staggered", [False, True], ids=["together", "second-starts-mid-write"])
 def test_two_runs_into_one_folder_both_succeed(tmp_path, reference, staggered):
     out = tmp_path / "out"
@@ -133,6 +135,7 @@ def test_two_runs_into_one_folder_both_succeed(tmp_path, reference, staggered):
     assert_same_folder(out, reference)
 
 
+@pytest.mark.slow
 def test_only_dead_runs_leftovers_are_removed(tmp_path, reference):
     """A live writer's partial episode survives a run into its folder; a dead one's does not."""
     out = tmp_path / "out"
@@ -159,6 +162,7 @@ def test_only_dead_runs_leftovers_are_removed(tmp_path, reference):
     assert_same_folder(out, reference)
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not Path("/proc/self/stat").is_file(), reason="zombie state is read from Linux /proc")
 def test_an_unreaped_writers_leftover_is_removed(tmp_path, reference):
     """A killed run's workers are orphans until init reaps them (a second or more in a
@@ -182,6 +186,7 @@ def test_an_unreaped_writers_leftover_is_removed(tmp_path, reference):
 # --- resume: what is kept, what is redone, what the summary says ------------------------------
 
 
+@pytest.mark.slow
 def test_the_summary_after_a_resume_describes_the_whole_folder(tmp_path, reference):
     out = tmp_path / "out"
     shutil.copytree(reference, out)
@@ -193,6 +198,7 @@ def test_the_summary_after_a_resume_describes_the_whole_folder(tmp_path, referen
     assert_same_folder(out, reference)
 
 
+@pytest.mark.slow
 def test_extending_a_folder_with_start_counts_every_episode(tmp_path, reference):
     out = tmp_path / "out"
     assert _render(out, scenes=SCENES - 1) == 0
@@ -203,6 +209,7 @@ def test_extending_a_folder_with_start_counts_every_episode(tmp_path, reference)
         assert summary[key] == full[key], key
 
 
+@pytest.mark.slow
 def test_episodes_of_another_config_are_rendered_again(tmp_path, reference):
     """--states-per-scene 12 over a folder of 8-state episodes: the requested ones become
     12-state episodes (each named in the summary); one outside the range is left, and not counted."""
@@ -225,6 +232,7 @@ def test_episodes_of_another_config_are_rendered_again(tmp_path, reference):
         assert read_episode(path).num_states == more_states
 
 
+@pytest.mark.slow
 def test_a_corrupt_episode_is_rendered_again(tmp_path, reference):
     out = tmp_path / "out"
     shutil.copytree(reference, out)

@@ -103,6 +103,7 @@ def test_laco_collision_conditions_each_kind_on_what_it_reads(tiny_rgbd_laco, ti
                                LacoCollision.from_model(tiny_rgb_laco, frame.colour, problem.prompt).prob(q))
 
 
+@pytest.mark.slow
 def test_planning_with_an_rgbd_model_renders_the_frame_for_a_sampled_scene(tiny_rgbd_laco, problem, tmp_path):
     path, _ = tiny_rgbd_laco
     cfg = RunConfig(model=str(path), record=False)
@@ -160,6 +161,7 @@ def _rgbd_dataset(folder: Path, scenes: list[tuple[str, object]], with_depth: se
     return frames
 
 
+@pytest.mark.slow
 def test_planning_with_an_rgbd_model_reads_the_datasets_frame(tiny_rgbd_laco, tmp_path):
     pytest.importorskip("lapp_data.image_codec", reason="the shards' depth codec (shard schema 2) is not here yet")
     path, _ = tiny_rgbd_laco
@@ -189,6 +191,7 @@ def test_planning_with_an_rgbd_model_reads_the_datasets_frame(tiny_rgbd_laco, tm
     assert summary["plans"] == 2 and summary["problems"] == 3
 
 
+@pytest.mark.slow
 def test_planning_on_proxy_real_recordings_is_judged_by_their_true_scenes(tiny_rgbd_laco, tmp_path):
     """``--scenes SHARDS --truth DIR``: problems on the held-out recordings, posed in and judged by the
     true scene (make_proxy_real's NAME.truth.json), LACO conditioned on the recording's frame."""

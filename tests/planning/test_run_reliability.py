@@ -187,6 +187,7 @@ def test_a_model_that_cannot_load_is_one_line_in_run_and_plan_eval(tmp_path, cap
 # -- determinism ------------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_rrtconnect_paths_repeat_for_the_same_seed(tmp_path):
     """Issue 11: two runs of the same problems in one process give the same RRTConnect paths."""
     from planning.run import main
@@ -205,6 +206,7 @@ def test_rrtconnect_paths_repeat_for_the_same_seed(tmp_path):
 # -- resume and stale files --------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_rerun_keeps_finished_rows_and_removes_only_its_own_stale_files(tmp_path):
     out = tmp_path / "out"
     out.mkdir()
@@ -237,6 +239,7 @@ def test_rerun_keeps_finished_rows_and_removes_only_its_own_stale_files(tmp_path
     assert not leftovers(out)
 
 
+@pytest.mark.slow
 def test_a_torn_journal_line_and_a_lost_recording_are_planned_again(tmp_path):
     out = tmp_path / "out"
     assert _run(out, "--problems", "2") == 0
@@ -251,6 +254,7 @@ def test_a_torn_journal_line_and_a_lost_recording_are_planned_again(tmp_path):
     assert len(_results(out)[1]) == 2 and not leftovers(out)
 
 
+@pytest.mark.slow
 def test_plan_eval_resumes_and_retires_combinations_it_no_longer_plans(tmp_path):
     from planning.plan_eval import main as plan_eval
 
@@ -282,6 +286,7 @@ def _shards_with_one_bad_image(folder: Path) -> None:
                   images={"a": png.getvalue(), "b": b"not an image", "c": png.getvalue()})
 
 
+@pytest.mark.slow
 def test_one_bad_problem_is_a_failed_row_not_a_crash(tmp_path):
     shards = tmp_path / "shards"
     _shards_with_one_bad_image(shards)
@@ -307,6 +312,7 @@ def _has_a_row(out: Path, problem_prefix: str) -> bool:
     return any(problem_prefix.encode() in line for line in _journal_lines(out))
 
 
+@pytest.mark.slow
 def test_kill_at_a_random_point_then_rerun_keeps_rows_and_matches_an_uninterrupted_run(tmp_path):
     reference = tmp_path / "reference"
     assert _run(reference, "--problems", KILL_PROBLEMS, "--no-rerun") == 0
@@ -340,6 +346,7 @@ def test_kill_at_a_random_point_then_rerun_keeps_rows_and_matches_an_uninterrupt
     assert killed_any, "every kill fell after the run had finished"
 
 
+@pytest.mark.slow
 def test_a_second_run_into_the_same_folder_refuses_while_the_first_finishes(tmp_path, capsys):
     out = tmp_path / "out"
     problems = 6

@@ -140,6 +140,7 @@ def test_scenes_from_a_shard_directory(tmp_path):
         scenes_from_shards(tmp_path / "missing")
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("task", TASKS)
 def test_run_cli_ground_truth_succeeds_and_writes_verified_recordings(task, tmp_path):
     from planning.run import main
@@ -169,6 +170,7 @@ def test_run_cli_ground_truth_succeeds_and_writes_verified_recordings(task, tmp_
     assert any(p.startswith("/world/objects/") for p in paths)
 
 
+@pytest.mark.slow
 def test_run_cli_with_laco_and_plan_eval_metrics(tmp_path):
     from lapp_model.backbones import ImageEncoderSpec, TextEncoderSpec
     from lapp_model.export import export_model
