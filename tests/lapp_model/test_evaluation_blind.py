@@ -75,6 +75,7 @@ def _row(tables: str, name: str) -> list[str]:
     return match.group(1).split(" | ")
 
 
+@pytest.mark.slow
 def test_the_blind_row_is_computed_and_in_table_1_only(colour_shards, tmp_path):
     from lapp_model.export import load
     from lapp_model.inputs.shard_index import load_shard_index

@@ -98,6 +98,7 @@ def _export_rgbd(out: Path) -> Path:
     return export_model(model, out)
 
 
+@pytest.mark.slow
 def test_tables_show_each_model_once_and_the_rgb_only_row(colour_shards, tmp_path, capsys):
     quick, rgb_only = _export_rgb(tmp_path / "quick"), _export_rgb(tmp_path / "rgb_only")
     out = tmp_path / "eval"

@@ -201,6 +201,7 @@ def test_objectness_loss_trains_the_image_tower(colour_shards, tmp_path):
     assert not any("objectness" in k for k in model.state_dict())
 
 
+@pytest.mark.slow
 def test_grouped_validation_scores_the_same_samples_as_per_sample_validation(colour_shards, tmp_path):
     """With ``contexts_per_batch`` validation runs whole contexts through forward_grouped: the
     same predictions, labels and loss as one sample per row, and the same capped samples."""
