@@ -357,7 +357,7 @@ stages:
           cache: false
 
   # The notebooks executed on the outputs above and rendered to HTML (pipelines/notebooks.py);
-  # the test suite runs the same notebooks on small data (tests/test_notebooks.py).
+  # the test suite runs the same notebooks on small data (tests/end_to_end/test_notebooks.py).
   notebooks:
     cmd: >-
       python -m pipelines.notebooks notebooks/01_dataset.ipynb notebooks/02_training.ipynb

@@ -5,7 +5,7 @@
 # and rgbd_network.grounding cross_attention (phrase embeddings are MiniLM's, sentence-transformers).
 #
 # Several GPUs (DDP, NCCL; untested here: the project's machine has no GPU, DDP itself is tested on
-# 2 CPU processes with gloo in tests/test_ddp_training.py):
+# 2 CPU processes with gloo in tests/lapp_model/test_ddp_training.py):
 #   python -m lapp_model fit -c configs/laco_rgbd_gpu.yaml --trainer.strategy ddp --trainer.devices N
 # The data: numbers are per rank: each of the N processes draws its own batch of contexts_per_batch
 # contexts x states_per_context states (the effective batch is N times that), starts num_workers

@@ -19,7 +19,7 @@ on the table is not rejected for its rounded-off end caps. The base stands on th
 design and is excluded there, as in ``World``. ``valid`` asks for a 2 mm clearance on top
 (``margin``): pybullet's GJK distances of cylinders read up to ~1 mm deep. Against ``World`` on
 uniform configurations: self-collision agrees on ~98.7%, table on ~98.6%, and every disagreement
-is conservative (tests/test_joint_states.py).
+is conservative (tests/lapp_sim/test_joint_states.py).
 
 Objects are deliberately absent: planning for the dataset sweeps through them.
 """

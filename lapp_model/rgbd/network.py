@@ -478,17 +478,3 @@ class RgbdPredictor(LacoPredictor):
         out = self.network.state_logits(self.ctx, q[None])
         return LacoLogits(y_l=out.y_l[0], y=out.y[0])
 
-
-def point_loss(logits: PointLogits, valid: torch.Tensor, is_object: torch.Tensor, allowed: torch.Tensor,
-               use_language: bool) -> torch.Tensor:
-    """BCE of the grounding logits against the mask-derived targets, over valid points."""
-    weight = valid.to(logits.obstacle.dtype)
-    n = weight.sum().clamp(min=1.0)
-    loss = (F.binary_cross_entropy_with_logits(logits.obstacle, is_object.to(weight.dtype), reduction="none")
-            * weight).sum() / n
-    if use_language:
-        on_object = weight * is_object.to(weight.dtype)
-        loss = loss + (F.binary_cross_entropy_with_logits(logits.allowed, allowed.to(weight.dtype),
-                                                          reduction="none") * on_object).sum() / \
-            on_object.sum().clamp(min=1.0)
-    return loss
