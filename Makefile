@@ -13,15 +13,17 @@ $(BIN)/python:
 	$(BIN)/python -m pip install --quiet --upgrade pip
 
 venv: $(BIN)/python
-	$(BIN)/python -m pip install --quiet -c constraints.txt -e ".[dev]"
+	$(BIN)/python -m pip install --quiet --no-compile -c constraints.txt -e ".[dev]"
 
 ## Set up and run the main job: the DVC pipeline on its default profile (params.yaml).
 run: venv
 	PATH="$(abspath $(BIN)):$$PATH" $(BIN)/dvc repro && $(BIN)/python -m pipelines.summary
 
-## Set up and run the test suite.
+## Set up and run the test suite: every test, on TEST_WORKERS processes (pytest-xdist; a test
+## module stays on one worker, so its module fixtures are built once).
+TEST_WORKERS ?= 2
 test: venv
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist loadfile
 
 clean:
 	rm -rf $(VENV) .pytest_cache
