@@ -159,6 +159,9 @@ def _convert_dataclass(cls: type, value: Any, path: str) -> Any:
     if not isinstance(value, dict):
         raise SpecError(f"{path}: expected a mapping for {cls.__name__}, got {type(value).__name__}")
     hints, fields = _dataclass_fields(cls)
+    odd = [key for key in value if not isinstance(key, str)]
+    if odd:  # YAML turns `7: x` into an int key; it cannot name a field (nor be sorted with the names)
+        raise SpecError(f"{path}: field names must be strings, got {odd[0]!r} for {cls.__name__}")
     unknown = sorted(set(value) - set(fields))
     if unknown:
         raise SpecError(f"{path}: unknown field(s) {', '.join(unknown)} for {cls.__name__}")

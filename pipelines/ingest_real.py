@@ -254,6 +254,10 @@ def _ingest_one(recording: Recording, out_path: Path, config: RealEpisodeConfig,
         reason = f"cannot read label file ({exc})"
         log.error("skipping %s: %s", recording.bag.name, reason)
         return recording.labels.name, reason + retire_stale_output(out_path, None, recording.name)
+    except Exception as exc:  # an input we did not foresee: this recording's error, never the run's
+        reason = f"unexpected {type(exc).__name__}: {exc} (a bug? please report)"
+        log.exception("skipping %s: unexpected error", recording.bag.name)
+        return recording.labels.name, reason + retire_stale_output(out_path, None, recording.name)
     if not force and out_path.exists():
         if is_complete_episode(out_path) and _existing_config_hash(out_path) == digest:
             log.debug("%s: already done (%s)", recording.name, out_path)

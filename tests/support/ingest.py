@@ -147,6 +147,9 @@ BAD_CASES = {
     "not yaml": (lambda src: (src / "bad.labels.yaml").write_text("objects: [\n"),
                  ["bad.labels.yaml: not valid YAML"]),
     "typo field": (_edit_labels(contact=[[True, True]]), ["bad.labels.yaml", "unknown field(s) contact"]),
+    "non-string key": (lambda src: (src / "bad.labels.yaml").write_text((src / "bad.labels.yaml").read_text()
+                                                                        + "7: x\n"),
+                       ["bad.labels.yaml", "field names must be strings, got 7"]),
     "missing label file": (lambda src: (src / "bad.labels.yaml").unlink(),
                            ["bad.bag: missing label file bad.labels.yaml"]),
 }
