@@ -40,7 +40,7 @@ from lapp_data.shard_schema import TABLES
 from lapp_data.shards import DatasetStats, ShardConfig, episode_rows, manifest, shard_tables, write_table
 from lapp_data.specs import SpecError, from_dict
 from lapp_sim.catalog import CATALOG, vocabulary
-from pipelines.common import load_yaml_config, producer_info, write_json_atomic
+from pipelines.common import int_at_least, load_yaml_config, producer_info, write_json_atomic
 from pipelines.executor import ExecutorConfig, TaskFailure, add_executor_arguments, executor_config, map_jobs
 
 log = logging.getLogger("pipelines.build_shards")
@@ -290,7 +290,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", type=Path, required=True,
                         help="dataset folder: absent, empty, or a dataset build_shards wrote (else refused)")
     parser.add_argument("--config", type=Path, help="YAML with ShardConfig fields (scenes_per_shard, prompts, ...)")
-    parser.add_argument("--seed", type=int, help="prompt sampling seed (overrides the config)")
+    parser.add_argument("--seed", type=int_at_least(0), help="prompt sampling seed, >= 0 (overrides the config)")
     add_executor_arguments(parser)
     parser.add_argument("-v", "--verbose", action="store_true")
     args = parser.parse_args(argv)

@@ -87,7 +87,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--rig", type=Path, required=True)
     parser.add_argument("--scenes", type=positive, required=True)
     parser.add_argument("--out", type=Path, required=True)
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--seed", type=int_at_least(0), default=0, help="dataset seed, >= 0 (default 0)")
     parser.add_argument("--frames-per-scene", type=positive, default=ProxyRealConfig().frames_per_scene)
     parser.add_argument("--states-per-scene", type=positive, default=ConfigurationSamplerConfig().n_states)
     parser.add_argument("--test-scenes", type=int_at_least(0), default=0,

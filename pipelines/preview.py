@@ -24,6 +24,7 @@ from lapp_data.files import write_bytes_atomic, write_json_atomic
 from lapp_data.splits import CATEGORY_RENDER_SPLIT, CATEGORY_SPLITS
 from lapp_sim.depth_noise import DEPTH_NOISE_PRESETS, DepthNoiseConfig
 from lapp_sim.scene_sampler import SamplerConfig, SceneSampler
+from pipelines.common import int_at_least
 
 log = logging.getLogger("pipelines.preview")
 
@@ -35,7 +36,7 @@ def scene_seed(seed: int, index: int) -> int:
 
 def parse_args(argv=None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(prog="python -m pipelines.preview", description=__doc__.split("\n\n")[0])
-    parser.add_argument("--seed", type=int, default=0, help="base seed (default 0)")
+    parser.add_argument("--seed", type=int_at_least(0), default=0, help="base seed, >= 0 (default 0)")
     parser.add_argument("--scenes", type=int, default=6, help="number of scenes (default 6)")
     parser.add_argument("--out", type=Path, default=Path("preview.png"), help="PNG to write (default preview.png)")
     parser.add_argument("--split", choices=CATEGORY_SPLITS, default="train",

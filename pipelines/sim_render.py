@@ -122,7 +122,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     positive, non_negative = int_at_least(1), int_at_least(0)
     parser = command_parser("pipelines.sim_render", __doc__)
     parser.add_argument("--scenes", type=positive, required=True, help="how many scenes to render (one episode each)")
-    parser.add_argument("--seed", type=int, default=0,
+    parser.add_argument("--seed", type=non_negative, default=0,
                         help="dataset seed; scene i's seeds derive from (seed, split, i) (default 0)")
     parser.add_argument("--out", type=Path, required=True, help="folder of the episodes (created; a rerun resumes)")
     parser.add_argument("--split", choices=SIM_RENDER_SPLITS,
