@@ -61,6 +61,20 @@ class ShardConfig:
     prompts: PromptConfig = field(default_factory=PromptConfig)
     splits: SplitConfig = field(default_factory=SplitConfig)
     compression: str = "zstd"
+    """A Parquet codec pyarrow has here (zstd, snappy, gzip, brotli, lz4, none)."""
+
+    def __post_init__(self) -> None:
+        if self.scenes_per_shard < 1:
+            raise ValueError(f"scenes_per_shard must be >= 1, got {self.scenes_per_shard}")
+        if self.seed < 0:
+            raise ValueError(f"seed must be >= 0, got {self.seed}")
+        try:  # checked before any episode is read, not when the first shard is written
+            known = self.compression == "none" or pa.Codec.is_available(self.compression)
+        except ValueError:
+            known = False
+        if not known:
+            raise ValueError(f"compression {self.compression!r} is not a Parquet codec pyarrow has here "
+                             f"(zstd, snappy, gzip, brotli, lz4, none)")
 
     def to_dict(self) -> dict:
         return asdict(self)

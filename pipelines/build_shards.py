@@ -256,7 +256,8 @@ def build(episode_dirs: list[Path], out: Path, config: ShardConfig,
         with closing(results):  # a failed flush stops the workers at once
             for result in results:
                 if isinstance(result, TaskFailure):  # not a bad episode (those are skips) but a bug or a lost worker
-                    raise RuntimeError(  # noqa: TRY004 (a failed job, not a value of the wrong type)f"build_shards: reading {result.job[2]} failed in worker {result.worker}: "
+                    # (a failed job, not a value of the wrong type: RuntimeError, not TypeError)
+                    raise RuntimeError(f"build_shards: reading {result.job[2]} failed in worker {result.worker}: "  # noqa: TRY004
                                        f"{result.error}\n{result.traceback}")
                 if isinstance(result, dict):
                     log.error("skipped %s: %s", result["episode"], result["reason"])

@@ -319,3 +319,21 @@ def test_two_concurrent_builds_into_one_out_both_succeed(sources, reference, tmp
     assert [proc.returncode for proc in procs] == [0, 0], errors
     assert tree_digest(out) == reference["new"]
     assert leftovers(out) == []
+
+
+def test_a_failed_worker_job_names_its_episode(tmp_path, monkeypatch):
+    """A job that fails in a worker (a bug or a lost worker, not a bad episode) stops the run with
+    a message naming the episode (the message once sat inside a comment and named nothing)."""
+    from pipelines import build_shards
+    from pipelines.executor import TaskFailure
+
+    episodes = tmp_path / "episodes"
+    episodes.mkdir()
+    monkeypatch.setattr(build_shards, "find_episodes", lambda dirs: [("/x/a.mcap", "a", "episodes/a.mcap")])
+
+    def failing_jobs(fn, jobs, *args, **kwargs):
+        yield TaskFailure(job=jobs[0], worker=7, error="boom", traceback="Traceback ...")
+
+    monkeypatch.setattr(build_shards, "map_jobs", failing_jobs)
+    with pytest.raises(RuntimeError, match=r"build_shards: reading episodes/a\.mcap failed in worker 7: boom"):
+        build_shards.build([episodes], tmp_path / "shards", build_shards.ShardConfig())

@@ -1,0 +1,21 @@
+"""ShardConfig refuses what would fail later, or silently never write a shard (issue 25)."""
+
+import pytest
+
+from lapp_data.shards import ShardConfig
+from lapp_data.specs import SpecError, from_dict
+
+
+@pytest.mark.parametrize("fields, why", [
+    ({"scenes_per_shard": 0}, "scenes_per_shard must be >= 1, got 0"),
+    ({"seed": -1}, "seed must be >= 0, got -1"),
+    ({"compression": "lzma9"}, "compression 'lzma9' is not a Parquet codec"),
+])
+def test_a_bad_shard_config_is_a_spec_error_naming_the_file(fields, why):
+    with pytest.raises(SpecError, match=rf"shards\.yaml: {why}"):
+        from_dict(ShardConfig, fields, "shards.yaml")
+
+
+@pytest.mark.parametrize("codec", ["zstd", "snappy", "gzip", "none"])
+def test_the_usual_codecs_are_accepted(codec):
+    assert from_dict(ShardConfig, {"compression": codec}, "shards.yaml").compression == codec
