@@ -12,7 +12,9 @@ Each colour frame gets, when the bag has them, its depth aligned to the colour c
 joint state nearest its stamp (``lapp_sim.real_capture``). The producer record says where the
 camera pose came from (``camera_pose_source``: ``label_file`` or ``nominal``: a shard builder
 marks the images whose camera-to-base transform is unknown) and how the depth was made
-(``depth``: ``aligned_depth_to_color``, ``viewer_aligned`` or ``none``).
+(``depth``: ``aligned_depth_to_color``, ``viewer_aligned`` or ``none``). A depth frame with no
+valid reading (all NaN, zero or out of range) is a warning naming the recording and the frame;
+a recording none of whose depth frames has one is refused.
 
 Bad input raises ``SpecError`` (``RealEpisodeError``, ``BagError``, ``EpisodeError`` or a
 label-file error) naming the file and the field, and then nothing is written.
@@ -217,7 +219,7 @@ def make_real_episode(recording: Recording, path: Path, config: RealEpisodeConfi
                     "depth": depth_source}
         if depth is not None:
             producer["depth_topic"] = depth.stream.topic
-        written = 0
+        written, without_depth = 0, []
         with EpisodeWriter(path, scene, producer) as writer:
             for frame in bag.iter_color_frames(color_topic, keep):
                 if (frame.width, frame.height) != (camera_info.width, camera_info.height):
@@ -228,13 +230,17 @@ def make_real_episode(recording: Recording, path: Path, config: RealEpisodeConfi
                 if joints.stamps_ns is not None:
                     (state,), (offset,) = nearest(joints.stamps_ns, [frame.stamp_ns])
                     capture = {"capture_joints": joints.q[state], "capture_time_offset_ns": int(offset)}
-                writer.write_image(frame.data, frame.format, timestamp_ns=frame.timestamp_ns,
-                                   depth_mm=None if depth is None else depth.depth_mm(frame.index), **capture)
+                depth_mm = None if depth is None else depth.depth_mm(frame.index)
+                if depth_mm is not None and not depth_mm.any():
+                    without_depth.append(frame.index)
+                writer.write_image(frame.data, frame.format, timestamp_ns=frame.timestamp_ns, depth_mm=depth_mm,
+                                   **capture)
                 written += 1
             expected = n_frames if keep is None else len(keep)
             if written != expected:
                 raise RealEpisodeError(f"{bag.name}: {color_topic}: the bag index lists {n_frames} frames but "
                                        f"{written} of the {expected} wanted were read: truncated bag?")
+            _check_depth_readings(bag.name, color_topic, depth, without_depth, written)
             writer.write_states(joints.q, ContactTable(object_collision=labels.contacts, object_distance=None,
                                                        table_collision=labels.table_flags(), table_distance=None),
                                 timestamps_ns=joints.timestamps_ns)
@@ -251,6 +257,28 @@ def _frame_depth(bag: RosbagSource, color_topic: str, info_topic: str, camera_in
         return None
     return FrameDepth(bag, stream, color_topic, info_topic, camera_info, colour_stamps,
                       tolerance_ns=round(config.depth_tolerance_ms * 1e6))
+
+
+def _check_depth_readings(bag_name: str, color_topic: str, depth: FrameDepth | None, without_depth: list[int],
+                          written: int) -> None:
+    """Refuse a recording none of whose depth frames has a reading; warn of each frame without one.
+
+    A depth frame with no valid pixel (all NaN, zero or out of range: ``32FC1`` NaN where the
+    camera saw nothing) is stored as an empty depth image, so an episode made only of such
+    frames would claim to be RGB-D with 0 % depth and nothing would say why. It is refused
+    instead (raised inside the writer, so nothing is written); a recording with some such
+    frames keeps them, with a warning per frame naming it.
+    """
+    if depth is None or not without_depth:
+        return
+    where = f"{bag_name}: {depth.stream.topic}"
+    if len(without_depth) == written:
+        raise RealEpisodeError(f"{where}: no valid depth reading in any of the {written} depth frame(s) matched to "
+                               f"{color_topic} (every pixel NaN, zero or out of range); fix the depth stream, or "
+                               f"record without it for an RGB-only episode")
+    for index in without_depth:
+        log.warning("%s: the depth of %s frame %d has no valid reading (every pixel NaN, zero or out of range); "
+                    "it is stored without depth readings", where, color_topic, index)
 
 
 def _check_finite(joints: _JointStates) -> None:

@@ -21,9 +21,11 @@ an unknown category, the wrong number of flags or joint states, NaN joints, ...)
 with an error naming the file and the field, and writes nothing; the others go on. An
 earlier episode of a skipped recording that was made from other labels or options is
 removed, so ``--out`` never offers ``build_shards`` an episode its current input no longer
-supports. The run is resumable: an episode whose output is complete and was made from the
-same label file and options is not redone (``--force`` redoes it); a killed run leaves only
-``.partial-<pid>`` files, which the next run removes. Two runs into one ``--out`` may run at
+supports; so is an episode whose recording is no longer in ``--input`` at all (a log line
+each), so that ``--out`` holds exactly what the input makes. The run is resumable: an
+episode whose output is complete and was made from the same label file and options is not
+redone (``--force`` redoes it); a killed run leaves only ``.partial-<pid>`` files, which the
+next run removes. Two runs into one ``--out`` may run at
 once. Exit status: 0 when every episode is written or already done, 1 when any was skipped
 (a summary lists each with its reason) or ``--out`` cannot be written, 2 for bad
 command-line arguments.
@@ -187,6 +189,33 @@ def retire_stale_output(out_path: Path, digest: str | None, name: str) -> str:
     return f"; its stale earlier episode {out_path.name} was removed"
 
 
+def retire_orphan_episodes(out: Path, names: set[str]) -> int:
+    """Remove the episodes of ours in ``out`` whose recording ``NAME`` is not in ``--input`` any more.
+
+    ``names`` are the recordings (and unpairable inputs) this run found. An episode of a
+    recording whose bag and label file were both deleted has nothing left to skip it, so
+    without this ``build_shards`` would still read it; after it ``--out`` holds exactly what
+    the input makes. Like ``retire_stale_output``, only files whose producer is this stage go
+    (derived data, rebuilt if the recording comes back); anything else is left, with a warning.
+    Returns how many were removed.
+    """
+    removed = 0
+    for path in sorted(out.glob(f"{OUTPUT_PREFIX}*.mcap")):
+        name = path.stem[len(OUTPUT_PREFIX):]
+        if name in names:
+            continue
+        producer = read_producer(path)
+        if producer is None or producer.get("stage") != STAGE:
+            log.warning("%s: not written by %s (or unreadable) and no recording %s is in --input; left alone, but "
+                        "build_shards would read it", path, STAGE, name)
+            continue
+        path.unlink(missing_ok=True)
+        removed += 1
+        log.warning("removed %s: its recording %s is no longer in --input (derived data this tool wrote; it is "
+                    "rebuilt if the recording comes back)", path, name)
+    return removed
+
+
 # --- CLI --------------------------------------------------------------------------------------
 
 def parse_args(argv=None) -> argparse.Namespace:
@@ -220,6 +249,7 @@ def main(argv=None) -> int:
     config = RealEpisodeConfig(color_topic=args.color_topic, camera_info_topic=args.camera_info_topic,
                                depth_tolerance_ms=args.depth_tolerance_ms)
     recordings, problems = discover(args.input)
+    removed = retire_orphan_episodes(args.out, {r.name for r in recordings} | {p.name for p in problems})
     skipped: list[tuple[str, str]] = []
     for problem in problems:
         log.error("skipping %s: %s", problem.file, problem.reason)
@@ -236,7 +266,8 @@ def main(argv=None) -> int:
             else:
                 written += 1
 
-    log.info("ingest_real: %d written, %d already done, %d skipped", written, done, len(skipped))
+    log.info("ingest_real: %d written, %d already done, %d skipped%s", written, done, len(skipped),
+             f", {removed} removed (their recordings are gone)" if removed else "")
     if skipped:
         lines = "\n".join(f"  {reason}" if reason.startswith(f"{file}:") else f"  {file}: {reason}"
                            for file, reason in skipped)
