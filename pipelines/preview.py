@@ -6,6 +6,11 @@ Scene ``i`` is sampled with seed ``SeedSequence([seed, i]).generate_state(1)[0]`
 tile is captioned with its scene seed and its objects in scene order ("0 red mug"). Next
 to the PNG, ``<out>.json`` holds the arguments, the sampler config, every ``SceneSpec``
 and each object's visible pixel count, so the sheet can be reproduced from it.
+
+The stage overwrites only its own files: ``<out>.json`` must be absent or a sidecar this stage
+wrote (a JSON object of exactly ``args``, ``sampler_config`` and ``scenes``), and an existing
+``<out>`` must have such a sidecar beside it (the sidecar is written first, so a PNG of this
+stage always has one). Anything else is refused in one line before a scene is rendered.
 """
 
 from __future__ import annotations
@@ -13,13 +18,14 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import io
+import json
 import logging
 from pathlib import Path
 
 import numpy as np
 from tqdm import tqdm
 
-from lapp_data.cli import setup_logging, user_errors
+from lapp_data.cli import UserInputError, setup_logging, user_errors
 from lapp_data.files import write_bytes_atomic, write_json_atomic
 from lapp_data.splits import CATEGORY_RENDER_SPLIT, CATEGORY_SPLITS
 from lapp_sim.depth_noise import DEPTH_NOISE_PRESETS, DepthNoiseConfig
@@ -32,6 +38,47 @@ log = logging.getLogger("pipelines.preview")
 def scene_seed(seed: int, index: int) -> int:
     """The seed of scene ``index`` of a preview made with ``seed``."""
     return int(np.random.SeedSequence([int(seed), int(index)]).generate_state(1)[0])
+
+
+SIDECAR_KEYS = frozenset({"args", "sampler_config", "scenes"})
+"""The top-level keys of the sidecar ``main`` writes: what tells a sidecar of this stage from a user's JSON."""
+
+
+def sidecar_path(out: Path) -> Path:
+    """The JSON written beside the PNG ``out``."""
+    return out.with_suffix(".json")
+
+
+def is_preview_sidecar(path: Path) -> bool:
+    """Whether ``path`` holds a sidecar as this stage writes it (recognised by its content, not its name)."""
+    try:
+        record = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, ValueError):
+        return False
+    return (isinstance(record, dict) and set(record) == SIDECAR_KEYS and isinstance(record["args"], dict)
+            and isinstance(record["scenes"], list))
+
+
+def check_outputs_are_ours(out: Path) -> None:
+    """Refuse before rendering when writing ``out`` or its sidecar would overwrite a file this stage did not write.
+
+    ``x.json`` beside ``--out x.png`` is often the user's own file; it is replaced only when its
+    content is a preview sidecar. An existing ``x.png`` is replaced only when such a sidecar is
+    beside it, since the PNG itself carries no mark of its writer.
+    """
+    sidecar = sidecar_path(out)
+    if sidecar == out:
+        raise UserInputError(f"--out {out}: must not end in .json: the preview's sidecar {sidecar.name} is "
+                             "written beside the PNG under that name")
+    ours = sidecar.is_file() and is_preview_sidecar(sidecar)
+    if (sidecar.exists() or sidecar.is_symlink()) and not ours:
+        raise UserInputError(f"--out {out}: {sidecar} is not a preview sidecar written by pipelines.preview (a JSON "
+                             f"object of {', '.join(sorted(SIDECAR_KEYS))}); refusing to overwrite it (move it away "
+                             "or choose another --out)")
+    if (out.exists() or out.is_symlink()) and not ours:
+        raise UserInputError(f"--out {out}: exists without the sidecar {sidecar.name} pipelines.preview writes beside "
+                             "it, so this stage did not write it; refusing to overwrite it (move it away or choose "
+                             "another --out)")
 
 
 def parse_args(argv=None) -> argparse.Namespace:
@@ -58,6 +105,7 @@ def parse_args(argv=None) -> argparse.Namespace:
 def main(argv=None) -> int:
     args = parse_args(argv)
     setup_logging(args.verbose)
+    check_outputs_are_ours(args.out)
     # pybullet (world, render, episodes): imported on use, so --help and argument errors print no build time
     from lapp_sim.episodes import stored_depth
     from lapp_sim.preview_images import contact_sheet, object_labels, preview_tile
@@ -82,11 +130,7 @@ def main(argv=None) -> int:
     tiles = [preview_tile(s, r, most, depth_mm=d, mask=m) for s, r, d, m in zip(specs, renderings, depths, masks)]
     sheet = contact_sheet(tiles, columns=args.columns)
     out = args.out
-    png = io.BytesIO()
-    sheet.save(png, format="PNG")
-    write_bytes_atomic(out, png.getvalue())
-
-    sidecar = out.with_suffix(".json")
+    sidecar = sidecar_path(out)
     record = {
         "args": {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()},
         "sampler_config": dataclasses.asdict(config),
@@ -94,7 +138,11 @@ def main(argv=None) -> int:
                     "object_pixel_counts": r.object_pixel_counts(), "spec": s.to_dict()}
                    for i, (s, r) in enumerate(zip(specs, renderings))],
     }
-    write_json_atomic(sidecar, record, indent=1)
+    check_outputs_are_ours(out)  # again: rendering took a while, and someone may have put a file there meanwhile
+    write_json_atomic(sidecar, record, indent=1)  # first: a PNG of this stage always has its sidecar beside it
+    png = io.BytesIO()
+    sheet.save(png, format="PNG")
+    write_bytes_atomic(out, png.getvalue())
 
     hidden = [(s.seed, label) for s, r in zip(specs, renderings)
               for label, n in zip(object_labels(s), r.object_pixel_counts()) if n == 0]
