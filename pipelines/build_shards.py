@@ -33,7 +33,7 @@ import sys
 from contextlib import closing
 from pathlib import Path
 
-from lapp_data.cli import UserInputError, command_parser, setup_logging, user_errors
+from lapp_data.cli import UserInputError, command_parser, one_line, setup_logging, user_errors
 from lapp_data.episode import EpisodeError, read_episode
 from lapp_data.files import folder_lock, pid_alive, remove_dead_leftovers, sha256_file, writer_pid
 from lapp_data.shard_schema import TABLES
@@ -73,13 +73,29 @@ def _relative_reason(reason: str, path: str, name: str) -> str:
 
 
 def _load(job: tuple[str, str, str]):
-    """Read one episode and derive its rows (runs in a worker process)."""
+    """Read one episode and derive its rows (runs in a worker process).
+
+    Whatever one episode raises is that episode's skip, never the build's end: a bad or
+    foreign file is named with its field, and an error nobody foresaw (a bug, or input that
+    reaches one) is named with its type and asks for a report. Only a lost worker stops the
+    build (``TaskFailure`` in ``build``).
+    """
     path, scene_id, name = job
     try:
         episode = read_episode(Path(path))
         return episode_rows(episode, scene_id, name, _VOCAB, _CONFIG)
     except (EpisodeError, SpecError, ValueError) as exc:
-        return {"episode": name, "reason": _relative_reason(str(exc), path, name)}
+        return {"episode": name, "reason": _relative_reason(one_line(exc), path, name)}
+    except Exception as exc:  # one episode's unforeseen error is its skip, not the build's end
+        log.debug("%s: unexpected error", name, exc_info=True)  # -v: the traceback, for the report
+        reason = f"unexpected {type(exc).__name__}: {one_line(exc)} (a bug? please report)"
+        return {"episode": name, "reason": _relative_reason(reason, path, name)}
+
+
+def skip_line(skip: dict) -> str:
+    """A skipped episode as one line: its reason, prefixed by the episode unless the reason names it first."""
+    episode, reason = skip["episode"], skip["reason"]
+    return reason if reason.startswith(f"{episode}:") else f"{episode}: {reason}"
 
 
 def _folder_name(folder: Path) -> str:
@@ -260,7 +276,7 @@ def build(episode_dirs: list[Path], out: Path, config: ShardConfig,
                     raise RuntimeError(f"build_shards: reading {result.job[2]} failed in worker {result.worker}: "  # noqa: TRY004
                                        f"{result.error}\n{result.traceback}")
                 if isinstance(result, dict):
-                    log.error("skipped %s: %s", result["episode"], result["reason"])
+                    log.error("skipped %s", skip_line(result))
                     skipped.append(result)
                     continue
                 stats.add(result)
@@ -270,7 +286,7 @@ def build(episode_dirs: list[Path], out: Path, config: ShardConfig,
         flush()
         if not shards:
             raise BuildError(f"--episodes: all {len(skipped)} episode(s) were skipped (first: "
-                             f"{skipped[0]['episode']}: {skipped[0]['reason']}); nothing built, {out} left as it was")
+                             f"{skip_line(skipped[0])}); nothing built, {out} left as it was")
         card = manifest(config, stats, shards, vocabulary_card(), producer_info(STAGE, config.hash()), skipped)
         write_json_atomic(staging / MANIFEST, card)
         with swap_lock(out):
@@ -306,7 +322,7 @@ def main(argv: list[str] | None = None) -> int:
              args.out, len(card["shards"]), counts["scenes"], counts["samples"], counts["collision_rate"]["y_l"])
     if skipped:
         log.error("%d episode(s) skipped:\n%s", len(skipped),
-                  "\n".join(f"  {s['episode']}: {s['reason']}" for s in skipped))
+                  "\n".join(f"  {skip_line(s)}" for s in skipped))
         return 1
     return 0
 
