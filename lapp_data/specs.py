@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import json
 import math
 import types
 from pathlib import Path
@@ -18,6 +19,7 @@ from typing import Any, Literal, Union, get_args, get_origin, get_type_hints
 
 import yaml
 
+from lapp_data.bounds import MAX_DOCUMENT_BYTES, MAX_NESTING_DEPTH, MAX_STRING_LENGTH, depth_of
 from lapp_data.cli import UserInputError, one_line
 
 
@@ -63,22 +65,67 @@ def document_from_dict(cls: type, data: Any, name: str, error: type[SpecError] =
         raise error(f"{name}: {message}") from None
 
 
-def read_yaml(path: Path, what: str, *, name: str | None = None, error: type[SpecError] = SpecError) -> Any:
+def read_yaml(path: Path, what: str, *, name: str | None = None, error: type[Exception] = SpecError) -> Any:
     """The parsed content of a YAML file (``None`` for an empty one).
 
     A file that cannot be read (missing, unreadable, not UTF-8) raises ``error`` with
     ``<name>: cannot read <what> (<why>)``, invalid YAML ``<name>: not valid YAML (<why>)`` on one
-    line; ``name`` is how the message names the file (default: ``path`` as given).
+    line; ``name`` is how the message names the file (default: ``path`` as given). A file over
+    ``MAX_DOCUMENT_BYTES`` is refused before it is parsed, one nested over ``MAX_NESTING_DEPTH``
+    as it is parsed (``read_document_text``, ``check_document_depth``).
     """
     name = str(path) if name is None else name
+    text = read_document_text(path, what, name, error)
     try:
-        text = Path(path).read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as exc:
-        raise error(f"{name}: cannot read {what} ({exc})") from exc
-    try:
-        return yaml.safe_load(text)
+        data = yaml.safe_load(text)
     except yaml.YAMLError as exc:
         raise error(f"{name}: not valid YAML ({one_line(exc)})") from exc
+    except RecursionError:  # the parser recurses per level: only a document nested far too deep gets here
+        raise error(f"{name}: nesting: {MAX_NESTING_DEPTH.exceeded('too deep to parse')}") from None
+    return check_document_depth(data, name, error)
+
+
+def read_json(path: Path, what: str, *, name: str | None = None, error: type[Exception] = SpecError) -> Any:
+    """The parsed content of a JSON file, read as :func:`read_yaml` reads YAML: its size and nesting
+    bounded, every failure one line of ``error`` naming the file."""
+    name = str(path) if name is None else name
+    return parse_json(read_document_text(path, what, name, error), name, error)
+
+
+def parse_json(text: str, name: str, error: type[Exception] = SpecError) -> Any:
+    """``json.loads(text)`` with invalid JSON and a nesting over ``MAX_NESTING_DEPTH`` as ``error`` naming
+    ``name``; ``json.loads`` recurses per level and gives ``RecursionError`` on a deep enough document."""
+    try:
+        data = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise error(f"{name}: not valid JSON ({exc})") from exc
+    except RecursionError:
+        raise error(f"{name}: nesting: {MAX_NESTING_DEPTH.exceeded('too deep to parse')}") from None
+    return check_document_depth(data, name, error)
+
+
+def read_document_text(path: Path, what: str, name: str, error: type[Exception] = SpecError) -> str:
+    """A YAML or JSON file's text, refused over ``MAX_DOCUMENT_BYTES`` before it is all read or parsed
+    (reading one byte past the bound, so a pipe or a device is bounded too, not only a file's size)."""
+    try:
+        with Path(path).open("rb") as stream:
+            data = stream.read(MAX_DOCUMENT_BYTES.limit + 1)
+    except OSError as exc:
+        raise error(f"{name}: cannot read {what} ({exc})") from exc
+    if len(data) > MAX_DOCUMENT_BYTES.limit:
+        raise error(f"{name}: size: {MAX_DOCUMENT_BYTES.exceeded('too large to read')}")
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise error(f"{name}: cannot read {what} ({exc})") from exc
+
+
+def check_document_depth(data: Any, name: str, error: type[Exception] = SpecError) -> Any:
+    """``data`` (a parsed document) as it is, or ``error`` when it nests over ``MAX_NESTING_DEPTH``."""
+    depth = depth_of(data)
+    if depth > MAX_NESTING_DEPTH.limit:
+        raise error(f"{name}: nesting: {MAX_NESTING_DEPTH.describe(f'at least {depth}')}")
+    return data
 
 
 def _convert(tp: Any, value: Any, path: str) -> Any:
@@ -134,6 +181,7 @@ def _convert(tp: Any, value: Any, path: str) -> Any:
     if tp is str:
         if not isinstance(value, str):
             raise SpecError(f"{path}: expected a string, got {value!r}")
+        MAX_STRING_LENGTH.check(len(value), path, SpecError)
         return value
     raise TypeError(f"{path}: unsupported spec type {tp!r}")
 
@@ -149,7 +197,7 @@ def _convert_tuple(tp: Any, value: Any, path: str) -> tuple:
     return tuple(_convert(a, v, f"{path}[{i}]") for i, (a, v) in enumerate(zip(args, value)))
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _dataclass_fields(cls: type) -> tuple[dict, dict]:
     """Type hints and init fields of a spec class; resolving hints is slow, so once per class."""
     return get_type_hints(cls), {f.name: f for f in dataclasses.fields(cls) if f.init}

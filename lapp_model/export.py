@@ -22,20 +22,34 @@ Writing an export from a Lightning checkpoint is training's job
 from __future__ import annotations
 
 import hashlib
-import json
+import math
 import typing
 from dataclasses import asdict
 from pathlib import Path
 
 import torch
 
+from lapp_data.bounds import (
+    MAX_ATTENTION_HEADS,
+    MAX_DOCUMENT_BYTES,
+    MAX_IMAGE_SIDE,
+    MAX_MODEL_PARAMETERS,
+    MAX_NETWORK_DEPTH,
+    MAX_NETWORK_WIDTH,
+    MAX_POINTS,
+    MAX_STATE_DIM,
+    MAX_TOKENS,
+    Bound,
+)
 from lapp_data.cli import UserInputError
 from lapp_data.files import sha256_file, write_bytes_atomic, write_json_atomic
-from lapp_data.specs import SpecError, from_dict
+from lapp_data.specs import SpecError, from_dict, parse_json, read_json
 from lapp_model.backbones import ImageEncoderSpec, TextEncoderSpec, spec_from_dict, spec_to_dict
 from lapp_model.core.predictor import MODEL_KINDS
 from lapp_model.rgb.model import LacoConfig, LacoModel
+from lapp_model.rgb.network import LacoNetwork
 from lapp_model.rgbd.model import RgbdLacoConfig, RgbdLacoModel
+from lapp_model.rgbd.network import RgbdLacoNetwork
 
 EXPORT_FORMAT = "lapp-laco"
 EXPORT_VERSION = 2
@@ -46,11 +60,35 @@ WEIGHTS_FILE = "model.safetensors"
 CONFIG_FILE = "config.json"
 MODEL_CLASSES = {"rgb": (LacoModel, LacoConfig), "rgbd": (RgbdLacoModel, RgbdLacoConfig)}
 """Model kind -> (the model, its config); one entry per ``MODEL_KINDS``."""
+NETWORK_CLASSES = {"rgb": LacoNetwork, "rgbd": RgbdLacoNetwork}
+"""Model kind -> the network its model builds from the config's network (``load`` builds it on the
+meta device first, to know the shapes the weights must have without allocating them)."""
 REQUIRED_CONFIG_FIELDS = {"format": str, "version": int, "kind": str, "weights_sha256": str}
 """config.json fields ``load`` cannot do without, and the JSON type each must have; the kind's
 encoders and network (``MODEL_CLASSES``) are objects too."""
 NAMES_SHOWN = 3
 """How many tensor names an error lists before it gives only the count of the rest."""
+SIZE_BOUNDS: dict[str, Bound] = {
+    **dict.fromkeys(("image_token_dim", "text_token_dim", "d_model", "d_point", "width", "hidden", "features",
+                     "state_hidden", "head_hidden"), MAX_NETWORK_WIDTH),
+    **dict.fromkeys(("n_layers", "layers", "point_layers", "subdivisions"), MAX_NETWORK_DEPTH),
+    **dict.fromkeys(("n_heads", "heads"), MAX_ATTENTION_HEADS),
+    **dict.fromkeys(("image_size", "patch_size", "grid"), MAX_IMAGE_SIDE),
+    **dict.fromkeys(("max_points", "near_points", "neighbours", "median_size"), MAX_POINTS),
+    "context_length": MAX_TOKENS, "state_dim": MAX_STATE_DIM,
+}
+"""The bound of each size field of a network or encoder config, at any depth (``points.max_points``);
+a list field's entries have its bound (``state_hidden``: widths). Checked on config.json's own
+values, before any config object, let alone a network, is built (``lapp_data.bounds``)."""
+LIST_BOUNDS: dict[str, Bound] = {"state_hidden": MAX_NETWORK_DEPTH, "head_hidden": MAX_NETWORK_DEPTH}
+"""How many entries a list field may hold: an MLP's hidden sizes are its layers; any other list
+(``radii``, ``anchor_phrases``, a DH table) holds at most ``MAX_TOKENS``."""
+SAFETENSORS_DTYPES = {"F64": torch.float64, "F32": torch.float32, "F16": torch.float16, "BF16": torch.bfloat16,
+                      "I64": torch.int64, "I32": torch.int32, "I16": torch.int16, "I8": torch.int8,
+                      "U8": torch.uint8, "BOOL": torch.bool}
+"""A safetensors header's dtype names, as torch's dtypes (an unknown name stays a string, and fits nothing)."""
+Layout = dict[str, tuple[tuple[int, ...], object]]
+"""Tensor name -> (shape, dtype): what a weights file holds or a model needs, without the values."""
 
 
 class ModelLoadError(UserInputError, ValueError):
@@ -135,14 +173,9 @@ def read_config(path: Path) -> dict:
     """``path/config.json``, checked to be an export of this format with the fields ``load`` needs."""
     path = Path(path)
     where = path / CONFIG_FILE
-    try:
-        config = json.loads(where.read_text())
-    except FileNotFoundError:
+    if not where.exists():
         raise ModelLoadError(f"{path}: no config.json (is this an exported model? see `python -m lapp_model export`)")
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ModelLoadError(f"{where}: unreadable ({exc})") from exc
-    except json.JSONDecodeError as exc:
-        raise ModelLoadError(f"{where}: not valid JSON ({exc})") from exc
+    config = read_json(where, "config.json", error=ModelLoadError)  # size and nesting bounded
     if not isinstance(config, dict):
         raise ModelLoadError(f"{where}: expected a JSON object, got {type(config).__name__}")
     if config.get("format") != EXPORT_FORMAT or config.get("version") not in READABLE_VERSIONS:
@@ -162,7 +195,47 @@ def read_config(path: Path) -> dict:
         if not isinstance(config[field], kind):
             raise ModelLoadError(f"{where}: field {field!r} must be a JSON {_json_type(kind)}, "
                                  f"got {type(config[field]).__name__}")
+    for key in (*model_class.encoder_names, config_class.network_key):
+        check_size_bounds(config[key], f"{where}: {key}", ModelLoadError)
     return config
+
+
+def check_size_bounds(section: dict, where: str, error: type[Exception] = ModelLoadError) -> None:
+    """Refuse a network or encoder config (config.json's, or a training config's ``model`` section)
+    with a size over its bound (``SIZE_BOUNDS``, ``LIST_BOUNDS``), or a scratch transformer whose
+    layers alone would hold over ``MAX_MODEL_PARAMETERS``; the error names ``where`` and the field."""
+    stack = [(section, "")]
+    while stack:  # nesting is bounded by read_json already; a stack keeps this free of recursion anyway
+        node, prefix = stack.pop()
+        for name, value in node.items():
+            field = f"{where}.{prefix}{name}"
+            if isinstance(value, dict):
+                stack.append((value, f"{prefix}{name}."))
+            elif isinstance(value, list):
+                LIST_BOUNDS.get(name, MAX_TOKENS).check(len(value), f"{field} (entries)", error)
+                for index, item in enumerate(value):
+                    _check_size(name, item, f"{field}[{index}]", error)
+            else:
+                _check_size(name, value, field, error)
+    _check_transformer_size(section, where, error)
+
+
+def _check_size(name: str, value, field: str, error: type[Exception]) -> None:
+    if name in SIZE_BOUNDS and isinstance(value, int) and not isinstance(value, bool):
+        SIZE_BOUNDS[name].check(value, field, error)
+
+
+def _check_transformer_size(section: dict, where: str, error: type[Exception]) -> None:
+    """A scratch encoder is built from ``width``, ``layers`` and ``mlp_ratio`` alone, before its
+    weights can be compared: each of its layers holds at least (4 + 2 mlp_ratio) width^2 weights
+    (attention and MLP), so a config whose layers exceed ``MAX_MODEL_PARAMETERS`` is refused unbuilt."""
+    width, layers, ratio = section.get("width"), section.get("layers"), section.get("mlp_ratio", 4.0)
+    if not all(isinstance(v, (int, float)) and not isinstance(v, bool) and v > 0 for v in (width, layers, ratio)):
+        return  # absent or mistyped: the spec's own checks name it
+    weights = layers * (4 + 2 * ratio) * width ** 2
+    if not weights <= MAX_MODEL_PARAMETERS.limit:
+        raise error(f"{where}: width {width} x layers {layers} x mlp_ratio {ratio:g}: "
+                    + MAX_MODEL_PARAMETERS.describe(f"at least {weights:.3g}"))
 
 
 def _from_version_1(config: dict, where: Path) -> dict:
@@ -201,13 +274,54 @@ def config_from_export(path: Path, config: dict) -> LacoConfig | RgbdLacoConfig:
     return config_class(network=network, **specs)
 
 
+def read_header(weights: Path) -> Layout:
+    """The tensors a safetensors file holds, from its header alone: an 8-byte little-endian length,
+    then that much JSON (name -> dtype, shape, offsets). No tensor is read, so a file's claims can be
+    checked against the config before anything is allocated; their total is ``MAX_MODEL_PARAMETERS``
+    at most."""
+    if not weights.exists():
+        raise ModelLoadError(f"{weights}: missing")
+    try:
+        with weights.open("rb") as stream:
+            size = int.from_bytes(stream.read(8), "little")
+            MAX_DOCUMENT_BYTES.check(size, f"{weights}: header", ModelLoadError)
+            text = stream.read(size).decode("utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ModelLoadError(f"{weights}: unreadable ({exc})") from exc
+    header = parse_json(text, f"{weights}: header", ModelLoadError)
+    if not isinstance(header, dict):
+        raise ModelLoadError(f"{weights}: unreadable (the header is not a safetensors header)")
+    layout = {name: _entry_layout(weights, name, entry) for name, entry in header.items() if name != "__metadata__"}
+    total = sum(math.prod(shape) for shape, _ in layout.values())
+    MAX_MODEL_PARAMETERS.check(total, f"{weights}: tensors", ModelLoadError)
+    return layout
+
+
+def _entry_layout(weights: Path, name: str, entry) -> tuple[tuple[int, ...], object]:
+    shape = entry.get("shape") if isinstance(entry, dict) else None
+    if not (isinstance(shape, list) and all(isinstance(n, int) and not isinstance(n, bool) and n >= 0 for n in shape)
+            and isinstance(entry.get("dtype"), str)):
+        raise ModelLoadError(f"{weights}: unreadable (header entry {name!r} is not a tensor's dtype and shape)")
+    return tuple(shape), SAFETENSORS_DTYPES.get(entry["dtype"], entry["dtype"])
+
+
+def layout_of(tensors: dict[str, torch.Tensor]) -> Layout:
+    return {name: (tuple(t.shape), t.dtype) for name, t in tensors.items()}
+
+
+def _planned_network(kind: str, model_config: LacoConfig | RgbdLacoConfig) -> Layout:
+    """The network tensors (file keys ``network.*``) that ``model_config`` implies, from the network
+    built on the meta device: shapes and dtypes, no memory, and no second account of the architecture."""
+    with torch.device("meta"):
+        network = NETWORK_CLASSES[kind](model_config.network)
+    return {f"network.{key}": (tuple(v.shape), v.dtype) for key, v in network.state_dict().items()}
+
+
 def _read_weights(weights: Path, config: dict) -> dict[str, torch.Tensor]:
     # heavy: safetensors, only when a model is read
     from safetensors import SafetensorError
     from safetensors.torch import load_file
 
-    if not weights.exists():
-        raise ModelLoadError(f"{weights}: missing")
     if sha256_file(weights) != config["weights_sha256"]:
         raise ModelLoadError(f"{weights}: sha256 differs from config.json (corrupt or from another export)")
     try:
@@ -216,39 +330,53 @@ def _read_weights(weights: Path, config: dict) -> dict[str, torch.Tensor]:
         raise ModelLoadError(f"{weights}: unreadable ({exc})") from exc
 
 
-def _check_weights(weights: Path, state: dict[str, torch.Tensor], expected: dict[str, torch.Tensor]) -> None:
-    """Refuse a file that is not exactly the model config.json describes, or holds NaN/inf.
+def _check_layout(weights: Path, found: Layout, expected: Layout, only: str | None = None,
+                  absent_parts: tuple[str, ...] = ()) -> None:
+    """Refuse a file that is not exactly the model config.json describes (``only``: compare the tensors
+    under that key prefix alone, as before the model is built; ``absent_parts``: parts the file must
+    carry and holds no tensor of, named too when the compared ones do not fit).
 
     ``load_state_dict`` alone is not enough: a part with no keys in the file would keep its
     random init, and it casts a wrong dtype silently.
     """
-    missing = sorted(expected.keys() - state.keys())
-    unexpected = sorted(state.keys() - expected.keys())
-    misfit = sorted(k for k in expected.keys() & state.keys()
-                    if state[k].shape != expected[k].shape or state[k].dtype != expected[k].dtype)
+    if only is not None:
+        found = {k: v for k, v in found.items() if k.startswith(f"{only}.")}
+        expected = {k: v for k, v in expected.items() if k.startswith(f"{only}.")}
+    missing = sorted(expected.keys() - found.keys())
+    unexpected = sorted(found.keys() - expected.keys())
+    misfit = sorted(k for k in expected.keys() & found.keys() if found[k] != expected[k])
     problems = []
     if missing:
         problems.append(f"missing {len(missing)} tensor(s): {_few(missing)}")
     if unexpected:
         problems.append(f"{len(unexpected)} unexpected tensor(s): {_few(unexpected)}")
     if misfit:
-        details = [f"{k} is {tuple(state[k].shape)} {state[k].dtype}, needs {tuple(expected[k].shape)} "
-                   f"{expected[k].dtype}" for k in misfit]
+        details = [f"{k} is {found[k][0]} {found[k][1]}, needs {expected[k][0]} {expected[k][1]}" for k in misfit]
         problems.append(f"{len(misfit)} tensor(s) of the wrong shape or dtype: {_few(details)}")
     if problems:
-        parts = sorted({key.split(".", 1)[0] for key in missing + unexpected + misfit})
+        problems += [f"no {part} tensor at all" for part in absent_parts]
+        parts = sorted({key.split(".", 1)[0] for key in missing + unexpected + misfit} | set(absent_parts))
         raise ModelLoadError(f"{weights}: weights do not fit the {' and '.join(parts)} in config.json: "
                              + "; ".join(problems))
-    non_finite = _non_finite(state)
-    if non_finite:
-        raise ModelLoadError(f"{weights}: NaN or infinite values in {len(non_finite)} tensor(s): {_few(non_finite)}")
 
 
 def load(path: Path | str, device: str | torch.device = "cpu") -> AnyLacoModel:
-    """Rebuild an exported LACO model (no Lightning, no unpickling)."""
+    """Rebuild an exported LACO model (no Lightning, no unpickling).
+
+    Nothing is built from an untrusted size: config.json's sizes are checked against their bounds
+    (``read_config``), then the weights file's header against the network the config implies (built
+    on the meta device), and only then is the model built and filled (``load_weights``)."""
     path = Path(path)
     config = read_config(path)
-    model = MODEL_CLASSES[config["kind"]][0](config_from_export(path, config))
+    model_config = config_from_export(path, config)
+    weights = path / WEIGHTS_FILE
+    header = read_header(weights)
+    stored = [name for name in MODEL_CLASSES[config["kind"]][0].encoder_names  # as _exported_parts decides
+              if getattr(model_config, name).trainable or getattr(model_config, name).kind == "scratch"]
+    absent = tuple(name for name in stored if not any(key.startswith(f"{name}.") for key in header))
+    _check_layout(weights, header, _planned_network(config["kind"], model_config), only="network",
+                  absent_parts=absent)
+    model = MODEL_CLASSES[config["kind"]][0](model_config)
     load_weights(model, path, config)
     return model.to(device).eval()
 
@@ -261,8 +389,11 @@ def load_weights(model: AnyLacoModel, path: Path, config: dict) -> None:
     ``load`` builds the model from the export's own config; fine-tuning
     (``LacoTrainingModule.init_from``) passes the one its config built, checked to match first."""
     weights = path / WEIGHTS_FILE
+    _check_layout(weights, read_header(weights), layout_of(_exported_tensors(model)))
     state = _read_weights(weights, config)
-    _check_weights(weights, state, _exported_tensors(model))
+    non_finite = _non_finite(state)
+    if non_finite:
+        raise ModelLoadError(f"{weights}: NaN or infinite values in {len(non_finite)} tensor(s): {_few(non_finite)}")
     for prefix, module in _exported_parts(model).items():
         part = {k[len(prefix) + 1:]: v for k, v in state.items() if k.startswith(f"{prefix}.")}
         module.load_state_dict(part, strict=True)

@@ -13,7 +13,9 @@ import json
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
+from lapp_data.bounds import MAX_PROBLEMS
 from lapp_data.files import sha256_file
+from lapp_data.specs import SpecError
 from lapp_sim.depth_noise import DEPTH_NOISE_PRESETS
 from lapp_sim.ompl_space import OMPL_PLANNERS
 from lapp_sim.proxy_real import TRUTH_SUFFIX
@@ -85,6 +87,7 @@ class RunConfig:
         """The run's own ranges (the nested configs check theirs): one rule for code, files and flags."""
         check_field(self.seed >= 0, "seed", "must be >= 0", self.seed)
         check_field(self.problems >= 1, "problems", "must be >= 1 (problems per task)", self.problems)
+        MAX_PROBLEMS.check(self.problems, "problems", SpecError)  # the job list is built up front
         check_field(self.workers >= 1, "workers", "must be >= 1", self.workers)
         check_field(self.torch_threads is None or self.torch_threads >= 1, "torch_threads",
                     "must be >= 1, or null for torch's default", self.torch_threads)

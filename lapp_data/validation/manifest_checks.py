@@ -8,7 +8,6 @@ one shard of each table per index 0..n-1, and no Parquet file left unlisted.
 
 from __future__ import annotations
 
-import json
 import re
 from dataclasses import dataclass
 from pathlib import Path, PurePosixPath
@@ -17,7 +16,7 @@ from lapp_data.language import Vocabulary
 from lapp_data.manifest import MANIFEST, SHARD_NAME, check_schema_version
 from lapp_data.shard_schema import TABLES
 from lapp_data.shards import ShardConfig
-from lapp_data.specs import SpecError, from_dict
+from lapp_data.specs import SpecError, from_dict, read_json
 from lapp_data.validation.report import ValidationReport, type_name
 
 SHA256_HEX = re.compile(r"[0-9a-f]{64}")
@@ -36,10 +35,10 @@ class Shard:
 
 def load_manifest(root: Path, report: ValidationReport) -> dict | None:
     path = root / MANIFEST
-    try:
-        card = json.loads(path.read_text())
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        report.error(f"{path}: cannot read the manifest ({exc})")
+    try:  # bounded in size and nesting (lapp_data.bounds): a manifest nested 100,000 deep is one violation
+        card = read_json(path, "the manifest")
+    except SpecError as exc:
+        report.error(str(exc))
         return None
     if not isinstance(card, dict):
         report.error(f"{MANIFEST}: the manifest is a JSON {type_name(card)}, expected an object")
