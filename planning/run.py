@@ -27,7 +27,7 @@ from pathlib import Path
 os.environ.setdefault("RERUN_ANALYTICS", "0")
 
 from lapp_data.cli import setup_logging, user_errors
-from lapp_data.specs import SpecError, from_dict, to_dict
+from lapp_data.specs import SpecError, from_dict, read_json, to_dict
 from lapp_sim.depth_noise import DEPTH_NOISE_PRESETS
 from planning.collision import LACO_CONSTRAINTS
 from planning.problems import TASK_SUMMARIES, TASKS
@@ -136,10 +136,7 @@ def config_from_args(args) -> RunConfig:
 
 
 def _read_config_file(path: Path) -> dict:
-    try:
-        overrides = json.loads(path.read_text())
-    except json.JSONDecodeError as exc:
-        raise SpecError(f"--config {path}: not valid JSON ({exc})") from exc
+    overrides = read_json(path, "the settings file", name=f"--config {path}")  # size and nesting bounded
     if not isinstance(overrides, dict):
         raise SpecError(f"--config {path}: expected a JSON object of RunConfig fields, got {type(overrides).__name__}")
     return overrides
