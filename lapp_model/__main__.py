@@ -3,8 +3,9 @@
     python -m lapp_model fit -c configs/laco_rgb_quick.yaml          # LightningCLI: fit / validate / test
     python -m lapp_model export --ckpt CKPT --out models/NAME    # safetensors + config.json
 
-``fit`` and friends are LightningCLI's own (its argument errors, its exit codes); ``export``
-reports a user's mistake in one line (``lapp_data.cli.user_errors``).
+``fit`` and friends are LightningCLI's own (its argument errors, its exit codes), and like ``export``
+they report a user's mistake that LightningCLI meets (a ``--model.init_from`` that is no export, a
+``--ckpt_path`` that is no LAPP checkpoint) in one line (``lapp_data.cli.user_errors``; ``-v``: the traceback).
 """
 
 from __future__ import annotations
@@ -39,14 +40,41 @@ def export_main(argv: list[str] | None = None) -> int:
     return 0
 
 
+VERBOSE_FLAGS = ("-v", "--verbose")
+"""``user_errors``' flag for the traceback; LightningCLI has no such option, so it is taken out of its arguments."""
+
+
+@user_errors
+def lightning_main(argv: list[str] | None = None) -> int:
+    """fit / validate / test / predict: a user error (``ModelLoadError``, ``CheckpointError``, ...) is one line
+    on stderr and exit 1, as for every stage; LightningCLI's own argument errors keep their exit 2."""
+    if argv is None:  # the command line: LightningCLI reads sys.argv itself (given both, it warns)
+        sys.argv[1:] = [word for word in sys.argv[1:] if word not in VERBOSE_FLAGS]
+    else:
+        argv = [word for word in argv if word not in VERBOSE_FLAGS]
+    cli_main(argv)
+    return 0
+
+
 def cli_main(argv: list[str] | None = None):
     # heavy: lightning (and torch), only when LightningCLI runs
+    import torch
     from lightning.pytorch.callbacks import ModelCheckpoint
     from lightning.pytorch.cli import LightningCLI, SaveConfigCallback
 
     # heavy: the training modules pull torch and lightning
+    from lapp_model.training.checkpoint import CHECKPOINT_TYPES, check_resume_checkpoint
     from lapp_model.training.datamodule import LacoDataModule
     from lapp_model.training.module import LacoTrainingModule
+
+    class LappCLI(LightningCLI):
+        def parse_arguments(self, parser, args) -> None:
+            """Check ``--ckpt_path`` as soon as it is known, before LightningCLI reads the checkpoint's
+            hyper-parameters (a raw ``UnpicklingError`` there) and before a model or dataset is built."""
+            super().parse_arguments(parser, args)
+            subcommand = self.config.get("subcommand")
+            if subcommand:
+                check_resume_checkpoint(self.config[subcommand].get("ckpt_path"))
 
     class SaveConfigBesideOutputs(SaveConfigCallback):
         """The full resolved config goes beside the run and beside its checkpoints.
@@ -65,11 +93,13 @@ def cli_main(argv: list[str] | None = None):
                                  overwrite=True, multifile=self.multifile)
 
     # LacoDataModule shards its loaders by rank itself (lapp_model.training.samplers.RankShard): Lightning's
-    # DistributedSampler injection cannot handle its batch sampler and would shard the others twice
-    return LightningCLI(LacoTrainingModule, LacoDataModule, args=argv,
-                        trainer_defaults={"use_distributed_sampler": False},
-                        save_config_callback=SaveConfigBesideOutputs,
-                        save_config_kwargs={"overwrite": True, "save_to_log_dir": False})
+    # DistributedSampler injection cannot handle its batch sampler and would shard the others twice.
+    # Lightning's own checkpoint load allows what check_resume_checkpoint allowed: our config types too.
+    with torch.serialization.safe_globals(list(CHECKPOINT_TYPES)):
+        return LappCLI(LacoTrainingModule, LacoDataModule, args=argv,
+                       trainer_defaults={"use_distributed_sampler": False},
+                       save_config_callback=SaveConfigBesideOutputs,
+                       save_config_kwargs={"overwrite": True, "save_to_log_dir": False})
 
 
 USAGE = """usage: python -m lapp_model {fit,validate,test,predict,export} ...
@@ -99,8 +129,7 @@ def main(argv: list[str] | None = None) -> int:
         return 0 if args else 2
     if args[0] == "export":
         return export_main(args[1:])
-    cli_main(argv)  # None: LightningCLI reads sys.argv itself
-    return 0
+    return lightning_main(argv)
 
 
 if __name__ == "__main__":

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import pickle
 import re
+import zipfile
 from pathlib import Path
 
 import torch
@@ -25,7 +26,6 @@ from lapp_model.rgbd.network import RgbdNetworkConfig
 from lapp_model.rgbd.scene_points import ScenePointsConfig
 from lapp_model.training.module import LacoTrainingModule
 
-
 CHECKPOINT_TYPES = (ImageEncoderSpec, TextEncoderSpec, LacoNetworkConfig, KinematicChain, LinkPixelConfig,
                     RgbdNetworkConfig, ScenePointsConfig)
 """The only classes a checkpoint may ask to build: LacoTrainingModule's hyper-parameters when it was
@@ -34,7 +34,7 @@ tensors, numbers, strings and containers, which ``weights_only`` allows anyway."
 
 
 class CheckpointError(UserInputError, ValueError):
-    """A checkpoint given to ``export`` is unreadable, not ours, or asks to run code."""
+    """A checkpoint given to ``export`` or to ``fit --ckpt_path`` is unreadable, not ours, or asks to run code."""
 
 
 # -- checkpoints ---------------------------------------------------------------------------
@@ -62,27 +62,50 @@ def _refused_global(exc: pickle.UnpicklingError) -> str | None:
     return match.group(1) if match else "an operation outside tensors and containers"
 
 
-def read_checkpoint(ckpt: Path) -> dict:
+def read_checkpoint(ckpt: Path, option: str = "") -> dict:
     """A Lightning checkpoint's dict, unpickled with only tensors and our config types allowed.
 
     A crafted checkpoint (a ``__reduce__`` that runs code) is refused by the restricted
-    unpickler before anything runs; a truncated or foreign file is reported in one line.
+    unpickler before anything runs; a truncated or foreign file is reported in one line, naming
+    the file (after ``option``, the command-line option that gave it, when there is one). A zip
+    checkpoint's tensors are memory-mapped, not read: a check before Lightning's own load costs
+    no second copy of the weights.
     """
     ckpt = Path(ckpt)
+    where = f"{option} {ckpt}" if option else str(ckpt)
     try:
         with torch.serialization.safe_globals(list(CHECKPOINT_TYPES)):
-            checkpoint = torch.load(str(ckpt), map_location="cpu", weights_only=True)
+            checkpoint = torch.load(str(ckpt), map_location="cpu", weights_only=True, mmap=zipfile.is_zipfile(ckpt))
     except UNREADABLE_CHECKPOINT as exc:
         asked = _refused_global(exc) if isinstance(exc, pickle.UnpicklingError) else None
         if asked is not None:
-            raise CheckpointError(f"{ckpt}: refused: unpickling it would run {asked}, which no LAPP checkpoint "
-                                  "holds (only checkpoints written by `python -m lapp_model fit` are exported; "
-                                  "nothing in it was run)") from exc
-        raise CheckpointError(f"{ckpt}: not a readable checkpoint, truncated or not a torch file "
+            raise CheckpointError(f"{where}: refused, not a LAPP checkpoint: unpickling it would run {asked}, "
+                                  "which no LAPP checkpoint holds (only checkpoints written by "
+                                  "`python -m lapp_model fit` are read; nothing in it was run)") from exc
+        raise CheckpointError(f"{where}: not a readable checkpoint, truncated or not a torch file "
                               f"({_first_sentence(exc)})") from exc
     if not isinstance(checkpoint, dict) or not isinstance(checkpoint.get("state_dict"), dict):
-        raise CheckpointError(f"{ckpt}: not a Lightning checkpoint (no 'state_dict')")
+        raise CheckpointError(f"{where}: not a Lightning checkpoint (no 'state_dict')")
     return checkpoint
+
+
+LIGHTNING_CHECKPOINT_NAMES = ("last", "best", "hpc")
+"""``--ckpt_path`` values Lightning resolves itself to a checkpoint it wrote (not a file name)."""
+
+
+def check_resume_checkpoint(ckpt_path: str | Path | None) -> None:
+    """Refuse a ``--ckpt_path`` (fit, validate, test, predict) that is missing, unreadable or asks to run
+    code, in one line, before a model or dataset is built: Lightning would otherwise find out only
+    after setting the data up, with a raw ``UnpicklingError`` or miniz message. The names Lightning
+    resolves (``last``, ``best``, ``hpc``, a model registry) and remote URLs are left to it."""
+    if ckpt_path is None:
+        return
+    text = str(ckpt_path)
+    if text in LIGHTNING_CHECKPOINT_NAMES or text.lower().startswith("registry") or "://" in text:
+        return
+    if not Path(text).is_file():
+        raise CheckpointError(f"--ckpt_path {text}: no such checkpoint")
+    read_checkpoint(Path(text), option="--ckpt_path")
 
 
 def _module_from_checkpoint(ckpt: Path):
