@@ -83,6 +83,9 @@ scratch encoder's layers may hold, checked on its config before it is built."""
 MAX_SCENES = Bound("MAX_SCENES", 1_000_000, "scenes")
 """Scenes of one rendering, recording or preview run (and the index of its first scene). The
 paper's training set is 5,000 scenes; a million is two hundred times that."""
+MAX_PREVIEW_SCENES = Bound("MAX_PREVIEW_SCENES", 256, "scenes")
+"""Scenes (and columns) of one preview grid: every tile is in one PNG held in memory, and 256 tiles
+of colour, depth and mask make a grid of about 100 MB, more than one can look at (``params.yaml``: 6)."""
 MAX_STATES_PER_SCENE = Bound("MAX_STATES_PER_SCENE", 100_000, "states")
 """Labelled joint configurations per scene (the paper: about 40; ``params.yaml``: 160)."""
 MAX_FRAMES_PER_SCENE = Bound("MAX_FRAMES_PER_SCENE", 1000, "frames")
@@ -125,5 +128,5 @@ def depth_of(document: object) -> int:
 
 __all__ = ["MAX_ATTENTION_HEADS", "MAX_DOCUMENT_BYTES", "MAX_FRAMES_PER_SCENE", "MAX_IMAGE_SIDE",
            "MAX_MODEL_PARAMETERS", "MAX_NESTING_DEPTH", "MAX_NETWORK_DEPTH", "MAX_NETWORK_WIDTH", "MAX_POINTS",
-           "MAX_PROBLEMS", "MAX_SCENES", "MAX_STATES_PER_SCENE", "MAX_STATE_DIM", "MAX_STRING_LENGTH", "MAX_TOKENS",
+           "MAX_PREVIEW_SCENES", "MAX_PROBLEMS", "MAX_SCENES", "MAX_STATES_PER_SCENE", "MAX_STATE_DIM", "MAX_STRING_LENGTH", "MAX_TOKENS",
            "Bound", "depth_of"]

@@ -10,6 +10,7 @@ from collections.abc import Iterable
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 
+from lapp_data.bounds import Bound
 from lapp_data.files import remove_dead_leftovers
 from lapp_data.files import write_json_atomic  # noqa: F401  (re-exported: the stages import it from here)
 from lapp_data.specs import SpecError, read_yaml
@@ -48,8 +49,10 @@ def remove_leftovers(out: Path, patterns: Iterable[str], log: logging.Logger) ->
             log.info("removed %s, left by a killed run", leftover.name)
 
 
-def int_at_least(minimum: int):
-    """An argparse type: an integer >= ``minimum`` (argparse prints the one-line error and exits 2)."""
+def int_at_least(minimum: int, at_most: Bound | None = None):
+    """An argparse type: an integer >= ``minimum`` and, given ``at_most`` (a ``lapp_data.bounds`` bound:
+    every count a flag sets has one), no larger than its limit; argparse prints the one-line error
+    (``argument --scenes: 2000000 scenes is over the bound of ...``) and exits 2."""
 
     def parse(text: str) -> int:
         try:
@@ -58,6 +61,8 @@ def int_at_least(minimum: int):
             raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
         if value < minimum:
             raise argparse.ArgumentTypeError(f"must be >= {minimum}, got {value}")
+        if at_most is not None and value > at_most.limit:
+            raise argparse.ArgumentTypeError(at_most.describe(value))
         return value
 
     return parse

@@ -51,6 +51,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from lapp_data.bounds import MAX_FRAMES_PER_SCENE, MAX_SCENES, MAX_STATES_PER_SCENE
 from lapp_data.cli import UserInputError, command_parser, setup_logging, user_errors
 from lapp_data.files import tmp_path, write_json_atomic, write_text_atomic
 from lapp_data.specs import to_dict
@@ -82,17 +83,19 @@ _STATE: dict = {}
 
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
-    positive = int_at_least(1)
+    scenes, some_scenes = int_at_least(1, MAX_SCENES), int_at_least(0, MAX_SCENES)
     parser = command_parser("pipelines.make_proxy_real", __doc__)
     parser.add_argument("--rig", type=Path, required=True)
-    parser.add_argument("--scenes", type=positive, required=True)
+    parser.add_argument("--scenes", type=scenes, required=True)
     parser.add_argument("--out", type=Path, required=True)
     parser.add_argument("--seed", type=int_at_least(0), default=0, help="dataset seed, >= 0 (default 0)")
-    parser.add_argument("--frames-per-scene", type=positive, default=ProxyRealConfig().frames_per_scene)
-    parser.add_argument("--states-per-scene", type=positive, default=ConfigurationSamplerConfig().n_states)
-    parser.add_argument("--test-scenes", type=int_at_least(0), default=0,
+    parser.add_argument("--frames-per-scene", type=int_at_least(1, MAX_FRAMES_PER_SCENE),
+                        default=ProxyRealConfig().frames_per_scene)
+    parser.add_argument("--states-per-scene", type=int_at_least(1, MAX_STATES_PER_SCENE),
+                        default=ConfigurationSamplerConfig().n_states)
+    parser.add_argument("--test-scenes", type=some_scenes, default=0,
                         help="the first scenes, labelled split: test (default 0: every split by hash at build_shards)")
-    parser.add_argument("--val-scenes", type=int_at_least(0), default=0,
+    parser.add_argument("--val-scenes", type=some_scenes, default=0,
                         help="scenes labelled split: val, after the test scenes (default 0)")
     add_executor_arguments(parser)
     parser.add_argument("-v", "--verbose", action="store_true")

@@ -25,6 +25,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from lapp_data.bounds import MAX_PREVIEW_SCENES
 from lapp_data.cli import UserInputError, setup_logging, user_errors
 from lapp_data.files import write_bytes_atomic, write_json_atomic
 from lapp_data.splits import CATEGORY_RENDER_SPLIT, CATEGORY_SPLITS
@@ -84,21 +85,18 @@ def check_outputs_are_ours(out: Path) -> None:
 def parse_args(argv=None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(prog="python -m pipelines.preview", description=__doc__.split("\n\n")[0])
     parser.add_argument("--seed", type=int_at_least(0), default=0, help="base seed, >= 0 (default 0)")
-    parser.add_argument("--scenes", type=int, default=6, help="number of scenes (default 6)")
+    parser.add_argument("--scenes", type=int_at_least(1, MAX_PREVIEW_SCENES), default=6,
+                        help="number of scenes (default 6)")
     parser.add_argument("--out", type=Path, default=Path("preview.png"), help="PNG to write (default preview.png)")
     parser.add_argument("--split", choices=CATEGORY_SPLITS, default="train",
                         help="object category split to sample from (default train)")
     parser.add_argument("--held-out-instances", action="store_true", help="draw held-out instance ids")
-    parser.add_argument("--columns", type=int, default=2, help="tiles per row (default 2; a tile is colour, depth, mask)")
+    parser.add_argument("--columns", type=int_at_least(1, MAX_PREVIEW_SCENES), default=2,
+                        help="tiles per row (default 2; a tile is colour, depth, mask)")
     parser.add_argument("--depth-noise", choices=DEPTH_NOISE_PRESETS, default="d435",
                         help="noise model of the depth shown, as sim_render stores it (default d435)")
     parser.add_argument("-v", "--verbose", action="store_true")
-    args = parser.parse_args(argv)
-    if args.scenes < 1:
-        parser.error("--scenes must be >= 1")
-    if args.columns < 1:
-        parser.error("--columns must be >= 1")
-    return args
+    return parser.parse_args(argv)
 
 
 @user_errors

@@ -46,6 +46,7 @@ from contextlib import closing
 from dataclasses import replace
 from pathlib import Path
 
+from lapp_data.bounds import MAX_FRAMES_PER_SCENE, MAX_SCENES, MAX_STATES_PER_SCENE
 from lapp_data.cli import UserInputError, command_parser, setup_logging, user_errors
 from lapp_data.episode import EpisodeError, read_episode
 from lapp_data.files import tmp_path
@@ -119,17 +120,18 @@ def _episode_index(path: Path, split: str, seed: int) -> int | None:
 # --- arguments --------------------------------------------------------------------------------
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
-    positive, non_negative = int_at_least(1), int_at_least(0)
+    non_negative = int_at_least(0)
     parser = command_parser("pipelines.sim_render", __doc__)
-    parser.add_argument("--scenes", type=positive, required=True, help="how many scenes to render (one episode each)")
+    parser.add_argument("--scenes", type=int_at_least(1, MAX_SCENES), required=True,
+                        help="how many scenes to render (one episode each)")
     parser.add_argument("--seed", type=non_negative, default=0,
                         help="dataset seed; scene i's seeds derive from (seed, split, i) (default 0)")
     parser.add_argument("--out", type=Path, required=True, help="folder of the episodes (created; a rerun resumes)")
     parser.add_argument("--split", choices=SIM_RENDER_SPLITS,
                         help="which objects the scenes draw: the training classes, unseen instances, unseen classes "
                              "or a rig's twin (default train)")
-    parser.add_argument("--frames-per-scene", type=positive, help="camera views per scene")
-    parser.add_argument("--states-per-scene", type=positive,
+    parser.add_argument("--frames-per-scene", type=int_at_least(1, MAX_FRAMES_PER_SCENE), help="camera views per scene")
+    parser.add_argument("--states-per-scene", type=int_at_least(1, MAX_STATES_PER_SCENE),
                         help="joint states per scene (configurations.n_states; the paper: about 40)")
     parser.add_argument("--depth-noise", choices=DEPTH_NOISE_PRESETS,
                         help="noise model of the stored depth: d435 (a RealSense D435's errors, the default) or none "
@@ -139,7 +141,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
                         help="a rig file (configs/rigs/*.yaml, lapp_sim.rig): render the twin split on that real "
                              "set-up's table, objects and calibrated camera, each frame's camera perturbed within "
                              "--config's camera_perturbation")
-    parser.add_argument("--start", type=non_negative, default=0, help="first scene index (to extend a dataset)")
+    parser.add_argument("--start", type=int_at_least(0, MAX_SCENES), default=0, help="first scene index (to extend a dataset)")
     add_executor_arguments(parser)
     parser.add_argument("-v", "--verbose", action="store_true", help="debug logging, and the traceback of an error")
     return parser.parse_args(argv)
