@@ -44,6 +44,7 @@ from typing import Any, Literal
 
 import numpy as np
 
+from lapp_data.bounds import MAX_IMAGE_SIDE
 from lapp_data.depth_alignment import PinholeIntrinsics, camera_spec
 from lapp_data.point_map import DepthError
 from lapp_data.scene import CameraSpec, Pose
@@ -125,6 +126,9 @@ class RigCamera:
             intr.check("intrinsics")
         except DepthError as exc:
             raise RigError(str(exc)) from None
+        for name, side in (("intrinsics.width", intr.width), ("intrinsics.height", intr.height),
+                           ("render_size[0]", self.render_size[0]), ("render_size[1]", self.render_size[1])):
+            MAX_IMAGE_SIDE.check(side, name, RigError)  # before anything renders (a huge size crashed the renderer)
         # pixel centres at 0 .. width - 1, so the image spans -0.5 .. width - 0.5 (OpenCV)
         if not (-0.5 <= intr.cx <= intr.width - 0.5 and -0.5 <= intr.cy <= intr.height - 0.5):
             raise RigError(f"intrinsics: principal point ({intr.cx:g}, {intr.cy:g}) lies outside the "
@@ -157,7 +161,8 @@ class RigConfig:
     camera: RigCamera
     objects: tuple[str, ...]
     """Catalog categories, one entry per physical object (list a category twice for two copies);
-    a twin scene draws a subset, each at most once."""
+    a twin scene draws a subset, each at most once. Never a held-out class (``mug``, ...): twin
+    scenes train the twin model, and a held-out class must stay unseen by training."""
     robot: Literal["xarm7"] = "xarm7"
 
     def __post_init__(self) -> None:
@@ -165,9 +170,13 @@ class RigConfig:
             raise RigError("objects: expected at least one catalog category")
         for index, name in enumerate(self.objects):
             try:
-                get_category(name)
+                category = get_category(name)
             except ValueError as exc:
                 raise RigError(f"objects[{index}]: {exc}") from None
+            if category.split == "held_out":
+                raise RigError(f"objects[{index}]: {name!r} is a held-out class (lapp_sim.catalog, split held_out): "
+                               f"twin scenes are training data, and the class is kept out of training for the "
+                               f"unseen-class test; use a training or real_twin category")
         self._check_camera_sees_table()
 
     def _check_camera_sees_table(self) -> None:
