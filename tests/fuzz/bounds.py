@@ -24,11 +24,11 @@ HARD_SECONDS = 10.0
 """One example longer than this is a hang (the ci deadline is 3 s; a loaded machine is slow, not stuck)."""
 PEAK_BYTES = 256 * 2**20
 """The most Python memory one example may hold at once. The documents are a few kB (long strings
-100 kB); the bound is well above the 64 MiB buffer ``lapp_data.specs.read_document_text`` asks for to
+10 kB); the bound is well above the 64 MiB buffer ``lapp_data.specs.read_document_text`` asks for to
 read one byte past ``MAX_DOCUMENT_BYTES`` (mostly untouched pages), and far below a reader building
 something of gigabytes from a number in a small file."""
 
-BOMB_SECONDS = 1.5
+BOMB_SECONDS = 0.75
 """The alarm of an alias-bomb example: refusing one takes milliseconds, walking one takes hours."""
 class Hang(BaseException):
     """Raised by the alarm inside a reader that ran past ``HARD_SECONDS``; a BaseException, so a

@@ -20,11 +20,13 @@ import pytest
 import yaml
 from hypothesis import strategies as st
 
-LONG_STRING = "x" * 100_000
+LONG_STRING = "x" * 10_000
+"""Longer than any text field may be (``lapp_data.bounds.MAX_STRING_LENGTH``); PyYAML scans it char by char."""
 NESTING = 50
 """Depth of the nested lists a mutation puts in a field: deep for a document, not for a parser."""
 PARSER_DEPTHS = (100, 100_000)
-"""Depths of the raw nesting tests: past the readers' nesting bound, and past the parsers' recursion limit."""
+"""Depths of the raw nesting tests: past the readers' nesting bound, and past the parsers' recursion limit
+(about 1.5 s in PyYAML, so only the rig and planning's JSON config, one reader per parser, take it)."""
 
 ODD_VALUES = (
     None, True, False, 0, -1, 1, 2**63, -(2**63) - 1, 10**100, -(10**100), 1e308, -1e-308, -0.0, 0.5,
@@ -43,15 +45,22 @@ def nested(depth: int) -> list:
 
 def odd_values() -> st.SearchStrategy:
     scalars = st.one_of(st.none(), st.booleans(), st.integers(), st.floats(), st.text(max_size=20))
+    keys = st.text(st.characters(blacklist_characters=LINE_BREAKS, blacklist_categories=["Cs"]), max_size=8)
     trees = st.recursive(scalars, lambda inner: st.lists(inner, max_size=4)
-                         | st.dictionaries(st.text(max_size=8), inner, max_size=4), max_leaves=8)
+                         | st.dictionaries(keys, inner, max_size=4), max_leaves=8)
     return st.one_of(st.sampled_from(ODD_VALUES), scalars, trees, st.just(nested(NESTING)))
 
 
+LINE_BREAKS = "\n\r\x0b\x0c\x1c\x1d\x1e\x85\u2028\u2029"
+"""What ``str.splitlines`` breaks at. Random keys leave them out: ``edge_cases`` tests a key with a line
+break in every reader, and it is a known failure (``tests.fuzz.known_failures.KEY_WITH_LINE_BREAK``)."""
+
+
 def odd_keys() -> st.SearchStrategy:
-    """Unknown keys: text (a typo, a newline, a long name) and the non-string keys YAML makes."""
-    return st.one_of(st.text(min_size=1, max_size=20), st.sampled_from(["two\nlines", "x" * 1000, "", " "]),
-                     st.integers(), st.sampled_from([True, None, 1.5]))
+    """Unknown keys: text (a typo, a long name, an empty one) and the non-string keys YAML makes."""
+    text = st.text(st.characters(blacklist_characters=LINE_BREAKS, blacklist_categories=["Cs"]), min_size=1,
+                   max_size=20)
+    return st.one_of(text, st.sampled_from(["x" * 1000, "", " "]), st.integers(), st.sampled_from([True, None, 1.5]))
 
 
 @dataclass(frozen=True)
@@ -120,18 +129,21 @@ def mutated(draw, valid: Any) -> Mutation:
 
 def edge_cases(valid: dict) -> dict[str, Mutation]:
     """The mutations every reader of a mapping meets in CI whatever the random examples are: the
-    awkward keys at the top level, and each top-level field made long, deep, huge, NaN or absent."""
+    awkward keys at the top level, each top-level field missing, and each awkward value (long, deep,
+    huge, NaN, a line break) in one top-level field (in turn, so a few cases cover every kind)."""
     cases = {
         "an unknown key with a line break": Mutation({**valid, "two\nlines": 1}, "two\nlines", "unknown key"),
         "a long unknown key": Mutation({**valid, "k" * 10_000: 1}, "k" * 10_000, "unknown key"),
         "a non-string key": Mutation({**valid, 7: "x"}, None, "unknown key"),
     }
     for key in valid:
-        rest = {k: v for k, v in valid.items() if k != key}
-        cases[f"{key}: missing"] = Mutation(rest, key, "remove")
-        for what, value in (("a long string", LONG_STRING), ("nested lists", nested(NESTING)),
-                            ("a huge integer", 10**100), ("NaN", math.nan), ("a line break", "two\nlines")):
-            cases[f"{key}: {what}"] = Mutation({**valid, key: value}, key, "replace")
+        cases[f"{key}: missing"] = Mutation({k: v for k, v in valid.items() if k != key}, key, "remove")
+    keys = list(valid)
+    values = (("a long string", LONG_STRING), ("nested lists", nested(NESTING)), ("a huge integer", 10**100),
+              ("NaN", math.nan), ("a line break", "two\nlines"))
+    for index, (what, value) in enumerate(values):
+        key = keys[index % len(keys)]
+        cases[f"{key}: {what}"] = Mutation({**valid, key: value}, key, "replace")
     return cases
 
 

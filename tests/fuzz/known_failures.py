@@ -45,3 +45,5 @@ def json_crash_params(field: str, known: bool = True) -> list:
     """A JSON object whose ``field`` is an integer of 5000 digits; a strict xfail when ``known``."""
     marks = [pytest.mark.xfail(strict=True, reason=JSON_LONG_INTEGER)] if known else []
     return [pytest.param('{"%s": %s}' % (field, "1" * 5000), id="an integer of 5000 digits", marks=marks)]
+PRESET_KEY_WITH_LINE_BREAK = ("issue 25: pipelines.exp_preset.preset_flags puts an unknown key in its message as it "
+                              "is ('{preset}: {key}: not a parameter'): a key with a line break makes two lines")
