@@ -47,3 +47,6 @@ def json_crash_params(field: str, known: bool = True) -> list:
     return [pytest.param('{"%s": %s}' % (field, "1" * 5000), id="an integer of 5000 digits", marks=marks)]
 PRESET_KEY_WITH_LINE_BREAK = ("issue 25: pipelines.exp_preset.preset_flags puts an unknown key in its message as it "
                               "is ('{preset}: {key}: not a parameter'): a key with a line break makes two lines")
+MANIFEST_RECURSION = ("issue 25: lapp_data.dataset.read_manifest parses manifest.json with json.loads and catches "
+                      "JSONDecodeError only: a manifest nested 100,000 deep is a RecursionError traceback from "
+                      "LappDataset.open (lapp_data.specs.parse_json, uncommitted, refuses it)")
