@@ -40,7 +40,8 @@ def render(out: Path, scenes: int, workers: int, start: int = 0) -> dict:
                             "--workers", str(workers), "--out", str(out)])
     if code != 0:
         raise SystemExit(f"sim_render failed with exit code {code}")
-    return json.loads((out / "sim_render.json").read_text())
+    # the folder's summary and this run's figures (timings: the run record)
+    return {**json.loads((out / "sim_render.json").read_text()), **json.loads((out / "sim_render.run.json").read_text())}
 
 
 def bench_render(tmp: Path, args: argparse.Namespace) -> Path:

@@ -16,7 +16,7 @@
    nothing, per task.
 3. The per-scene cost at the paper's 40 states and 1 frame: ``--projection-scenes`` scenes rendered
    on Ray with ``--workers`` workers; the worker-seconds of a scene are the sum of its phases
-   (``seconds_by_phase`` in the stage's summary: sampling, world, render, configurations,
+   (``seconds_by_phase`` in the stage's run record ``sim_render.run.json``: sampling, world, render, configurations,
    labels, write), so they exclude start-up and include what two busy workers on two cores cost
    each other.
 4. The projection for 5,000 scenes x 40 states x 1 frame on C cores:
@@ -65,7 +65,8 @@ def render(out: Path, scenes: int, states: int, frames: int, depth_noise: str, e
     wall = time.perf_counter() - start
     if code != 0:
         raise SystemExit(f"sim_render {' '.join(argv)} failed with exit code {code}")
-    return {**json.loads((out / "sim_render.json").read_text()), "wall": wall}
+    return {**json.loads((out / "sim_render.json").read_text()), **json.loads((out / "sim_render.run.json").read_text()),
+            "wall": wall}
 
 
 def worker_seconds_per_scene(summary: dict) -> float:

@@ -8,6 +8,16 @@ still exists.
 
 - ``<name>.partial-<pid>``: a large output being written in place (episodes, staged datasets).
 - ``.<name>.tmp-<pid>``: a small file being replaced (JSON, Parquet results, weights).
+
+Two more kinds of file live beside a stage's data without being part of it, and ``.dvcignore``
+keeps both out of DVC's hashes (``tests/repo/test_dvcignore.py`` asks DVC itself), so
+the same commit and seed give the same hashed bytes on any machine:
+
+- ``<name>.run.json`` (``run_record_path``): what one run did and how long it took (timings,
+  what it rendered or kept). A resumed run, a loaded machine or another thread count changes
+  it; the data beside it stays the same.
+- ``.<stage>-<config hash>.writer-lock`` (``config_writers``): held by the runs writing a
+  folder, so that a run of another config refuses instead of replacing their files.
 """
 
 from __future__ import annotations
@@ -19,9 +29,14 @@ import os
 import re
 import shutil
 import threading
+from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Iterator
+
+from lapp_data.cli import UserInputError
+
+RUN_RECORD_SUFFIX = ".run.json"
+WRITER_LOCK_SUFFIX = ".writer-lock"
 
 _PID_SUFFIX = re.compile(r"(?:\.partial|\.tmp|\.old)-(\d+)$")
 
@@ -110,6 +125,80 @@ def folder_lock(folder: Path) -> Iterator[None]:
     try:
         fcntl.flock(fd, fcntl.LOCK_EX)
         yield
+    finally:
+        os.close(fd)
+
+
+class OutputBusyError(UserInputError):
+    """Another run is writing the output folder, and sharing it would mix their results."""
+
+
+def run_record_path(path: Path) -> Path:
+    """Where the per-run figures of the output ``path`` go: ``NAME.run.json`` beside it."""
+    path = Path(path)
+    return path.with_name(path.name.removesuffix(".json") + RUN_RECORD_SUFFIX)
+
+
+def _try_exclusive(path: Path) -> bool | None:
+    """Whether nobody holds a lock on ``path`` (None: the file is gone)."""
+    try:
+        fd = os.open(path, os.O_RDWR)
+    except FileNotFoundError:
+        return None
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        return True
+    except BlockingIOError:
+        return False
+    finally:
+        os.close(fd)
+
+
+@contextmanager
+def config_writers(folder: Path, stage: str, config_sha: str) -> Iterator[None]:
+    """Let the runs of one config write ``folder`` together and refuse a run of another config.
+
+    Two runs of one config make the same files, so they may share a folder (each resumes over
+    the other's work); a run of another config would replace their files under them, so it
+    stops with ``OutputBusyError`` before writing anything. Each run holds a shared ``flock`` on
+    ``.<stage>-<config hash>.writer-lock`` while it runs; claims and releases happen under
+    ``folder_lock``, so two runs starting together cannot both pass. A killed run's lock file is
+    unlocked by the kernel and removed by the next run.
+    """
+    folder = Path(folder)
+    mine = folder / f".{stage}-{config_sha[:16]}{WRITER_LOCK_SUFFIX}"
+    with folder_lock(folder):
+        fd = os.open(mine, os.O_CREAT | os.O_RDWR, 0o644)
+        fcntl.flock(fd, fcntl.LOCK_SH)
+        try:
+            for other in sorted(folder.glob(f".{stage}-*{WRITER_LOCK_SUFFIX}")):
+                if other == mine:
+                    continue
+                free = _try_exclusive(other)
+                if free:
+                    other.unlink(missing_ok=True)  # a killed run's
+                elif free is False:
+                    theirs = other.name.removeprefix(f".{stage}-").removesuffix(WRITER_LOCK_SUFFIX)
+                    raise OutputBusyError(
+                        f"{folder}: another {stage} run of another config (config_hash {theirs[:12]}, this run's "
+                        f"{config_sha[:12]}) is writing it; wait for it to finish or choose another --out")
+        except BaseException:
+            _release(mine, fd)
+            raise
+    try:
+        yield
+    finally:
+        with folder_lock(folder):
+            _release(mine, fd)
+
+
+def _release(path: Path, fd: int) -> None:
+    """Drop this run's shared lock; remove the file if no other run of its config holds it."""
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        path.unlink(missing_ok=True)
+    except BlockingIOError:
+        pass
     finally:
         os.close(fd)
 

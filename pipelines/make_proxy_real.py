@@ -36,7 +36,11 @@ this config lists it and its bag and label file are both there; everything else 
 again. A run of another config first rewrites the summary with none listed, so a kill after that
 never lets an old recording pass for a new one. Leftover temporary files of dead runs are removed.
 A failed scene is logged with its seeds and the worker's traceback, listed in the summary
-(``scenes_failed``), and the run exits 1 with the other recordings written.
+(``scenes_failed``), and the run exits 1 with the other recordings written. A run of another
+config into a folder that a run is writing refuses in one line (``lapp_data.files.config_writers``).
+This run's own figures (recordings written, seconds) go to ``make_proxy_real.run.json``, which
+DVC does not hash (``lapp_data.files.run_record_path``), so the folder's hashed bytes depend
+only on the config and seed.
 """
 
 from __future__ import annotations
@@ -53,7 +57,7 @@ import yaml
 
 from lapp_data.bounds import MAX_FRAMES_PER_SCENE, MAX_SCENES, MAX_STATES_PER_SCENE
 from lapp_data.cli import UserInputError, command_parser, setup_logging, user_errors
-from lapp_data.files import tmp_path, write_json_atomic, write_text_atomic
+from lapp_data.files import config_writers, run_record_path, tmp_path, write_json_atomic, write_text_atomic
 from lapp_data.specs import to_dict
 from lapp_sim.episodes import EpisodeConfig
 from lapp_sim.joint_states import ConfigurationSamplerConfig, sample_configurations
@@ -76,7 +80,7 @@ PROXY_STATEMENT = ("A PROXY for real recordings, not real data: rig twin scenes 
                    "(OpenGL) renderer instead of TinyRenderer, lit from 12-30 deg elevation (training: 35-85), "
                    "with sensor artefacts (calibration error, motion blur, exposure and white balance, noise, JPEG, "
                    "D435 depth); labels from the simulator's ground truth.")
-LEFTOVER_PATTERNS = (".proxy_*.tmp-*", f".{SUMMARY_NAME}.*tmp-*")
+LEFTOVER_PATTERNS = (".proxy_*.tmp-*", f".{SUMMARY_NAME}.*tmp-*", f".{STAGE}.run.json.*tmp-*")
 """What a killed run leaves (a label file, bag or summary being written); removed once its writer is gone."""
 
 _STATE: dict = {}
@@ -177,20 +181,9 @@ def complete_recordings(out: Path, sha: str) -> set[str]:
             and all((out / f"{name}{suffix}").is_file() for suffix in (".bag", ".labels.yaml", TRUTH_SUFFIX))}
 
 
-@user_errors
-def main(argv: list[str] | None = None) -> int:
-    args = parse_args(argv)
-    setup_logging(args.verbose)
-    executor = executor_config(args)
-    rig = load_rig(args.rig)
-    episode = EpisodeConfig(split="twin", rig=rig)
-    proxy = ProxyRealConfig(frames_per_scene=args.frames_per_scene)
-    states = ConfigurationSamplerConfig(n_states=args.states_per_scene)
-    # what makes one recording: --scenes is not part of it, so a rerun with more scenes keeps the others
-    config = {"seed": args.seed, "val_scenes": args.val_scenes, "test_scenes": args.test_scenes, "rig": to_dict(rig),
-              "proxy": to_dict(proxy), "configurations": to_dict(states)}
-    sha = config_hash(config)
-    prepare_output(args.out)
+def write_recordings(args, executor, episode, proxy, states, config: dict, sha: str):
+    """Keep this config's complete recordings in ``--out``, write the rest, and keep the summary
+    current after each; returns (failures, the scenes written or tried, seconds)."""
     recordings = complete_recordings(args.out, sha)
     todo = [i for i in range(args.scenes) if scene_name(i) not in recordings]
     log.info("%d recordings requested, %d already complete, %d to write", args.scenes, args.scenes - len(todo),
@@ -218,7 +211,28 @@ def main(argv: list[str] | None = None) -> int:
             write_summary(complete=False)
     elapsed = time.perf_counter() - start
     failures.sort(key=lambda f: f["index"])
-    write_summary(complete=not failures, recordings_written=len(todo) - len(failures), seconds=round(elapsed, 1))
+    write_summary(complete=not failures)
+    write_json_atomic(run_record_path(args.out / SUMMARY_NAME), {
+        "config_hash": sha, "recordings_written": len(todo) - len(failures), "seconds": round(elapsed, 1)}, indent=2)
+    return failures, todo, elapsed
+
+
+@user_errors
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
+    setup_logging(args.verbose)
+    executor = executor_config(args)
+    rig = load_rig(args.rig)
+    episode = EpisodeConfig(split="twin", rig=rig)
+    proxy = ProxyRealConfig(frames_per_scene=args.frames_per_scene)
+    states = ConfigurationSamplerConfig(n_states=args.states_per_scene)
+    # what makes one recording: --scenes is not part of it, so a rerun with more scenes keeps the others
+    config = {"seed": args.seed, "val_scenes": args.val_scenes, "test_scenes": args.test_scenes, "rig": to_dict(rig),
+              "proxy": to_dict(proxy), "configurations": to_dict(states)}
+    sha = config_hash(config)
+    prepare_output(args.out)
+    with config_writers(args.out, STAGE, sha):
+        failures, todo, elapsed = write_recordings(args, executor, episode, proxy, states, config, sha)
     remove_leftovers(args.out, LEFTOVER_PATTERNS, log)
     log.info("wrote %d proxy recordings to %s in %.1f s (%d kept)", len(todo) - len(failures), args.out, elapsed,
              args.scenes - len(todo))

@@ -28,10 +28,15 @@ file. Leftovers of killed runs are removed, but only once their process is gone,
 into one folder do not break each other (same config: both succeed, the folder is what one
 run makes).
 
+A run of another config into a folder that a run is writing refuses in one line
+(``lapp_data.files.config_writers``) instead of replacing that run's episodes under it.
+
 ``DIR/sim_render.json`` records the config, its hash and what the folder holds for that config:
 ``episodes``, ``states`` and ``fraction_states_touching_an_object`` count every complete
-episode of this config, split and seed in the folder, whichever run made it. The fields in
-``PER_RUN_FIELDS`` describe this run only (its timings and what it rendered or kept).
+episode of this config, split and seed in the folder, whichever run made it, so the same config
+and seed give the same bytes whatever the machine, its load or the run's history.
+``DIR/sim_render.run.json`` holds ``PER_RUN_FIELDS``: this run's timings and what it rendered
+or kept. DVC does not hash it (``.dvcignore``; ``lapp_data.files.run_record_path``).
 """
 
 from __future__ import annotations
@@ -49,7 +54,7 @@ from pathlib import Path
 from lapp_data.bounds import MAX_FRAMES_PER_SCENE, MAX_SCENES, MAX_STATES_PER_SCENE
 from lapp_data.cli import UserInputError, command_parser, setup_logging, user_errors
 from lapp_data.episode import EpisodeError, read_episode
-from lapp_data.files import tmp_path
+from lapp_data.files import config_writers, run_record_path, tmp_path
 from lapp_data.specs import from_dict, to_dict
 from lapp_data.splits import SIM_RENDER_SPLITS
 from lapp_sim.depth_noise import DEPTH_NOISE_PRESETS, DepthNoiseConfig
@@ -76,10 +81,10 @@ log = logging.getLogger("pipelines.sim_render")
 SUMMARY_NAME = "sim_render.json"
 PER_RUN_FIELDS = ("scenes_rendered", "scenes_kept", "scenes_replaced", "seconds", "scenes_per_second",
                   "seconds_by_phase")
-"""Summary fields about this run rather than the folder: they differ between an uninterrupted
-run and a resumed one (timings, and which episodes this run made)."""
+"""The run record's fields (``sim_render.run.json``): about this run rather than the folder, they
+differ between an uninterrupted run and a resumed one (timings, and which episodes this run made)."""
 
-LEFTOVER_PATTERNS = ("sim-*.mcap.partial-*", f".{SUMMARY_NAME}.*tmp-*")
+LEFTOVER_PATTERNS = ("sim-*.mcap.partial-*", f".{SUMMARY_NAME}.*tmp-*", ".sim_render.run.json.*tmp-*")
 """What a killed run of this stage leaves (an episode or the summary being written); only
 these names are cleaned up, and only once their writer process is gone."""
 
@@ -238,39 +243,30 @@ def render(todo: list[tuple[int, str]], executor: ExecutorConfig, config, seed: 
 
 
 def summarise(config_dict: dict, sha: str, producer: dict, requested: int, episodes: list, not_counted: dict,
-              failures: list, rendered: list, kept: int, replaced: dict, elapsed: float) -> dict:
-    """The run summary: the folder's episodes of this config, then this run's own figures."""
+              failures: list) -> dict:
+    """The folder summary: the config, and every episode of it that the folder holds."""
     states = sum(e.n_states for e in episodes)
     touching = sum(e.n_touching for e in episodes)
+    return {"config": config_dict, "config_hash": sha, "producer": producer, "scenes_requested": requested,
+            "episodes": len(episodes), "states": states,
+            "fraction_states_touching_an_object": touching / states if states else None,
+            "scenes_failed": failures, "episodes_not_counted": not_counted}
+
+
+def run_record(sha: str, rendered: list, kept: int, replaced: dict, elapsed: float) -> dict:
+    """This run's own figures (``PER_RUN_FIELDS``), for ``sim_render.run.json``."""
     phases: dict[str, float] = {}
     for r in rendered:
         for k, v in r.seconds.items():
             phases[k] = phases.get(k, 0.0) + v
-    return {"config": config_dict, "config_hash": sha, "producer": producer, "scenes_requested": requested,
-            "episodes": len(episodes), "states": states,
-            "fraction_states_touching_an_object": touching / states if states else None,
-            "scenes_failed": failures, "episodes_not_counted": not_counted,
-            # this run only (PER_RUN_FIELDS)
-            "scenes_rendered": len(rendered), "scenes_kept": kept, "scenes_replaced": replaced,
-            "seconds": elapsed, "scenes_per_second": len(rendered) / elapsed if rendered else None,
-            "seconds_by_phase": phases}
+    record = {"scenes_rendered": len(rendered), "scenes_kept": kept, "scenes_replaced": replaced,
+              "seconds": elapsed, "scenes_per_second": len(rendered) / elapsed if rendered else None,
+              "seconds_by_phase": phases}
+    return {"config_hash": sha, **record}
 
 
-@user_errors
-def main(argv: list[str] | None = None) -> int:
-    args = parse_args(argv)
-    setup_logging(args.verbose)
-    config = episode_config(args)
-    executor = executor_config(args)
-    config_dict = {"seed": args.seed, "episode": config.record()}
-    sha = config_hash(config_dict)
-    # the noise parameters also sit in every episode's producer record, readable without the config
-    extra = {"depth_noise": json.dumps(to_dict(config.depth_noise), sort_keys=True)}
-    if args.rig is not None:
-        extra["rig"] = args.rig.name  # which set-up, for a reader; its content is in the config hash
-    producer = producer_info("sim_render", sha, **extra)
-
-    prepare_output(args.out)
+def render_into(args, config, executor: ExecutorConfig, sha: str, config_dict: dict, producer: dict):
+    """Resume the folder: keep its good episodes of this config, render the rest, write the summaries."""
     requested = range(args.start, args.start + args.scenes)
     good, bad = survey(args.out, config.split, args.seed, sha)
     for index, (path, reason) in sorted(bad.items()):
@@ -290,8 +286,29 @@ def main(argv: list[str] | None = None) -> int:
     replaced = {bad[i][0].name: bad[i][1] for i in requested if i in bad and i in episodes}
     not_counted = {path.name: reason for i, (path, reason) in sorted(bad.items()) if i not in episodes}
     summary = summarise(config_dict, sha, producer, len(requested), [episodes[i] for i in sorted(episodes)],
-                        not_counted, failures, results, kept, replaced, elapsed)
+                        not_counted, failures)
     write_json_atomic(args.out / SUMMARY_NAME, summary)
+    write_json_atomic(run_record_path(args.out / SUMMARY_NAME), run_record(sha, results, kept, replaced, elapsed))
+    return summary, results, failures, elapsed
+
+
+@user_errors
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
+    setup_logging(args.verbose)
+    config = episode_config(args)
+    executor = executor_config(args)
+    config_dict = {"seed": args.seed, "episode": config.record()}
+    sha = config_hash(config_dict)
+    # the noise parameters also sit in every episode's producer record, readable without the config
+    extra = {"depth_noise": json.dumps(to_dict(config.depth_noise), sort_keys=True)}
+    if args.rig is not None:
+        extra["rig"] = args.rig.name  # which set-up, for a reader; its content is in the config hash
+    producer = producer_info("sim_render", sha, **extra)
+
+    prepare_output(args.out)
+    with config_writers(args.out, "sim_render", sha):
+        summary, results, failures, elapsed = render_into(args, config, executor, sha, config_dict, producer)
     # again at the end: a killed writer still dying (in a system call, or not yet reaped) when this
     # run began is gone by now
     remove_leftovers(args.out, LEFTOVER_PATTERNS, log)

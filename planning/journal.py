@@ -1,9 +1,12 @@
 """What ``planning.run`` has finished, kept as it finishes: a kill loses one problem, not the run.
 
-Each (task, planner, collision) output folder holds ``journal.jsonl``: one JSON line per finished
-problem, ``{"key", "index", "row", "problem"}``, appended and fsynced the moment the problem is
-done. ``results.parquet``, ``results.json``, the summary and ``problems.json`` are rebuilt from it
-at the end, so they exist only for a finished run and always agree with the journal.
+Each (task, planner, collision) output folder holds ``journal.run.jsonl``: one JSON line per
+finished problem, ``{"key", "index", "row", "problem"}``, appended and fsynced the moment the
+problem is done. ``results.parquet``, ``results.json``, the summary and ``problems.json`` are
+rebuilt from it at the end, so they exist only for a finished run and always agree with the
+journal. The journal is a run record (``lapp_data.files``): its lines come in the order the
+problems finished and carry their wall-clock times, so DVC does not hash it; the files rebuilt
+from it are in problem order and keep the times apart (``planning.results.TIMINGS_NAME``).
 
 - ``key`` names the configuration that made the row (``run_config.config_key``): a rerun keeps only
   rows of its own key and plans the rest; a row of another configuration is never reused.
@@ -32,22 +35,21 @@ from pathlib import Path
 
 import numpy as np
 
-from lapp_data.cli import UserInputError
-from lapp_data.files import remove_dead_leftovers, write_bytes_atomic
+from lapp_data.files import RUN_RECORD_SUFFIX, OutputBusyError, remove_dead_leftovers, write_bytes_atomic
 
 log = logging.getLogger(__name__)
 
-JOURNAL_NAME = "journal.jsonl"
+JOURNAL_NAME = "journal.run.jsonl"  # a run record: .dvcignore's *.run.jsonl
+LEGACY_JOURNAL_NAME = "journal.jsonl"
+"""What the journal was called before it became a run record; a rerun renames it and resumes."""
+TIMINGS_NAME = "timings" + RUN_RECORD_SUFFIX
+"""Each problem's wall-clock times and the combination's time figures, apart from the results."""
 RESULT_NAMES = ("results.parquet", "results.json", "summary.json", "success_table.md", "config.json",
-                "problems.json")
+                "problems.json", TIMINGS_NAME)
 """The files rebuilt from the journal at the end of a run (``problems.json`` only in the flat layout)."""
 RECORDING_SUFFIX = ".rrd"
 FAILED_STATUSES = ("error", "generation_error")
 """Row statuses of a problem that raised instead of being planned: retried by a rerun."""
-
-
-class OutputBusyError(UserInputError):
-    """Another planning run is writing the same output folder."""
 
 
 @contextlib.contextmanager
@@ -125,6 +127,9 @@ class Journal:
         """
         remove_dead_leftovers(self.folder, "*.partial-*")
         remove_dead_leftovers(self.folder, ".*.tmp-*")
+        legacy = self.folder / LEGACY_JOURNAL_NAME
+        if legacy.is_file() and not self.path.exists():
+            os.replace(legacy, self.path)
         entries = read_entries(self.path)
         latest = {e.index: e for e in entries if e.key == self.key}  # a later line of a problem supersedes
         kept = {i: e for i, e in latest.items() if self._keeps(e, indices, record)}

@@ -8,9 +8,12 @@ Every task (``reach_nolang``, ``reach_1lang``, ``push_1lang`` and the wrong-prom
 ``trajopt,rrtconnect``) with the ground truth, and with LAPP-TrajOpt on LACO when ``--model`` is
 given (an RGB or an RGB-D model), on the same seeded problems. Writes ``<out>/metrics.json`` (per
 task and combination: success rate, violation rate, the share of plans accepted through the
-target, which for ``reach_1lang_wrong`` is the wrong-prompt control, and plan times; with
-``--metrics FILE`` the headline ones also go to FILE, the DVC metrics), ``<out>/success_table.md`` and one ``planning.run``-style directory per combination,
-``<out>/<task>-<planner>-<collision>/`` (results, summary, config and the Rerun recordings).
+target, which for ``reach_1lang_wrong`` is the wrong-prompt control; with ``--metrics FILE`` the
+headline ones also go to FILE, the DVC metrics), ``<out>/success_table.md`` and one
+``planning.run``-style directory per combination, ``<out>/<task>-<planner>-<collision>/`` (results,
+summary, config and the Rerun recordings). Plan times and the run's wall time go to
+``<out>/metrics.run.json`` and each combination's ``timings.run.json``: run records, which DVC does
+not hash, so the hashed outputs of one commit and seed are the same bytes on every machine.
 
 Reruns resume like ``planning.run``: each combination keeps its finished rows of the same
 settings and plans the rest; the folders of combinations no longer asked for are emptied of what
@@ -29,9 +32,9 @@ from pathlib import Path
 os.environ.setdefault("RERUN_ANALYTICS", "0")
 
 from lapp_data.cli import setup_logging, user_errors
-from lapp_data.files import write_text_atomic
+from lapp_data.files import run_record_path, write_text_atomic
 from planning.problems import TASKS
-from planning.results import success_table, summarise, versions, write_json_strict
+from planning.results import split_times, success_table, summarise, versions, write_json_strict
 from planning.run import add_common_arguments, config_from_args, tasks_help
 from planning.run_config import PLANNERS
 from planning.runner import run_matrix
@@ -42,9 +45,15 @@ DESCRIPTION = ("The planning evaluation matrix (the DVC stage plan_eval): every 
 """``plan_eval``'s description in ``--help`` (plain text: the module docstring is reStructuredText)."""
 
 
+METRIC_FIELDS = ("problems", "successes", "success_rate", "plans", "violations", "violation_rate",
+                 "accepted_violation_rate", "accepted_through_target_rate", "planner_solved_rate")
+"""``<out>/metrics.json`` per task and combination. The plan times (``planning.results.TIME_FIGURES``)
+and the run's wall time go to ``<out>/metrics.run.json``: they change with the machine, so DVC does
+not hash them."""
+
 HEADLINE_FIELDS = ("problems", "successes", "accepted_violation_rate")
 """What ``--metrics`` keeps per task and combination (``dvc metrics show`` compares these across
-experiments; plan times and the other rates stay in ``<out>/metrics.json``)."""
+experiments; the other rates stay in ``<out>/metrics.json``, the plan times in ``<out>/metrics.run.json``)."""
 
 
 def headline_metrics(metrics: dict) -> dict:
@@ -86,20 +95,18 @@ def main(argv: list[str] | None = None) -> int:
     wall = time.perf_counter() - t0
     summaries = [summarise([r for r in rows if r["task"] == t and r["planner"] == p and r["collision"] == k], t, p, k)
                  for t in tasks for p, k in combos]
-    metrics = {t: {f"{s['planner']}-{s['collision']}": {key: s[key] for key in
-                   ("problems", "successes", "success_rate", "plans", "violations", "violation_rate",
-                    "accepted_violation_rate", "accepted_through_target_rate", "planner_solved_rate",
-                    "median_plan_time", "mean_plan_time", "p90_plan_time", "max_plan_time")}
+    metrics = {t: {f"{s['planner']}-{s['collision']}": {key: s[key] for key in METRIC_FIELDS}
                    for s in summaries if s["task"] == t} for t in tasks}
-    metrics["wall_time_s"] = wall
     metrics["problems_per_task"] = cfg.problems
     metrics["seed"] = cfg.seed
     write_json_strict(args.out / "metrics.json", metrics)
+    times = {t: {f"{s['planner']}-{s['collision']}": split_times(s).times for s in summaries if s["task"] == t}
+             for t in tasks}
+    write_json_strict(run_record_path(args.out / "metrics.json"), {**times, "wall_time_s": wall})
     if metrics_path != args.out / "metrics.json":
         write_json_strict(metrics_path, headline_metrics(metrics))
-    write_text_atomic(args.out / "success_table.md", success_table(summaries))
-    write_json_strict(args.out / "run.json", dict(argv=sys.argv[1:] if argv is None else argv, versions=versions(),
-                                                  wall_time_s=wall))
+    write_text_atomic(args.out / "success_table.md", success_table(summaries, with_times=False))
+    write_json_strict(args.out / "run.json", dict(argv=sys.argv[1:] if argv is None else argv, versions=versions()))
     sys.stdout.write(success_table(summaries))
     sys.stdout.write(f"wall time {wall:.1f} s\n")
     return 0

@@ -3,11 +3,17 @@
 Its own module because two writers share it: ``planning.runner`` rebuilds each combination's
 files from its journal, and ``planning.plan_eval`` writes the matrix's metrics and table from
 the same summaries. Every JSON file is strict (NaN and inf become null): DVC reads the metrics.
+
+Wall-clock times (``TIMING_FIELDS`` of a row, each TrajOpt iteration's ``solve_time`` and the
+figures made of them) depend on the machine and its load, so they never enter the files DVC
+hashes: they go to ``timings.run.json`` (``TIMINGS_NAME``) beside the results, and the same commit
+and seed give byte-identical results, summaries and tables on any machine.
 """
 
 from __future__ import annotations
 
 import json
+from dataclasses import dataclass
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 
@@ -17,8 +23,16 @@ import pyarrow.parquet as pq
 
 from lapp_data.files import write_bytes_atomic, write_text_atomic
 from lapp_data.splits import RENDER_SPLITS
-from planning.journal import Journal, json_default
+from planning.journal import TIMINGS_NAME, Journal, json_default
 from planning.run_config import RunConfig, config_dict
+
+TIMING_FIELDS = ("plan_time", "condition_time", "judge_time")
+"""A row's wall-clock seconds: the planner, LACO's conditioning on the frame, the judge."""
+ITERATION_TIMING_FIELDS = ("solve_time", "eval_time")
+"""Wall-clock seconds in each entry of a row's ``iterations`` log (a JSON list, TrajOpt's): the
+convex solve and the evaluation of its candidate."""
+TIME_FIGURES = ("median_plan_time", "mean_plan_time", "p90_plan_time", "max_plan_time", "median_condition_time")
+"""The summary's figures made of wall-clock times."""
 
 PAPER_SUCCESS = {"reach_nolang": "7/10", "reach_1lang": "8/10", "push_1lang": "9/10"}
 """LAPP-TrajOpt with LACO in the paper (table "success rates of LAPP-TrajOpt")."""
@@ -29,12 +43,13 @@ def write_combo_outputs(journal: Journal, cfg: RunConfig, task: str, planner: st
     d = journal.folder
     entries = journal.entries()
     rows = [e.row for e in entries]
-    write_results(d, rows)
     summary = summarise(rows, task, planner, kind)
     summary["generation_errors"] = [dict(task=task, index=e.index, error=e.row["reason"]) for e in entries
                                     if e.row["status"] == "generation_error"]
-    write_json_strict(d / "summary.json", summary)
-    write_text_atomic(d / "success_table.md", success_table([summary]))
+    timed = split_times(summary)
+    write_results(d, rows, timed.times)
+    write_json_strict(d / "summary.json", timed.rest)
+    write_text_atomic(d / "success_table.md", success_table([summary], with_times=False))
     write_json_strict(d / "config.json", dict(run=config_dict(cfg), task=task, planner=planner, collision=kind,
                                              key=journal.key, versions=versions()))
     if flat:
@@ -42,14 +57,48 @@ def write_combo_outputs(journal: Journal, cfg: RunConfig, task: str, planner: st
     return rows
 
 
-def write_results(d: Path, rows: list[dict]) -> None:
-    """``results.parquet`` (with the paths and iteration logs) and ``results.json`` (the same rows)."""
+@dataclass(frozen=True)
+class Timed:
+    """A record split in two: ``rest`` for the hashed files, ``times`` for ``timings.run.json``."""
+
+    rest: dict
+    times: dict
+
+
+def split_row(row: dict) -> Timed:
+    """A row without its wall-clock seconds, and those seconds (the iterations' as a list)."""
+    rest = {k: v for k, v in row.items() if k not in TIMING_FIELDS}
+    times = {k: row[k] for k in TIMING_FIELDS if k in row}
+    iterations = row.get("iterations")
+    if isinstance(iterations, str) and iterations.startswith("["):
+        log = json.loads(iterations)
+        if all(isinstance(step, dict) for step in log):
+            for field in ITERATION_TIMING_FIELDS:
+                times[f"iteration_{field}s"] = [step.get(field) for step in log]
+            rest["iterations"] = json.dumps([{k: v for k, v in step.items() if k not in ITERATION_TIMING_FIELDS}
+                                             for step in log])
+    return Timed(rest, times)
+
+
+def split_times(summary: dict) -> Timed:
+    """A summary without its time figures, and those figures."""
+    return Timed({k: v for k, v in summary.items() if k not in TIME_FIGURES},
+                 {k: summary[k] for k in TIME_FIGURES if k in summary})
+
+
+def write_results(d: Path, rows: list[dict], time_figures: dict | None = None) -> None:
+    """``results.parquet`` (with the paths and iteration logs) and ``results.json`` (the same rows),
+    without wall-clock times; those go to ``timings.run.json`` (per problem, and ``time_figures``)."""
     d.mkdir(parents=True, exist_ok=True)
-    write_json_strict(d / "results.json", rows)
+    split = [split_row(r) for r in rows]
+    kept = [s.rest for s in split]
+    write_json_strict(d / "results.json", kept)
     if rows:
         sink = pa.BufferOutputStream()
-        pq.write_table(pa.Table.from_pylist(rows), sink, compression="zstd")
+        pq.write_table(pa.Table.from_pylist(kept), sink, compression="zstd")
         write_bytes_atomic(d / "results.parquet", sink.getvalue().to_pybytes())
+    write_json_strict(d / TIMINGS_NAME, {"summary": time_figures or {},
+                                         "problems": {str(r.get("problem_id")): s.times for r, s in zip(rows, split)}})
 
 
 def summarise(rows: list[dict], task: str, planner: str, collision: str) -> dict:
@@ -117,13 +166,16 @@ def _finite_times(values: list) -> np.ndarray:
     return times[np.isfinite(times)]
 
 
-def success_table(summaries: list[dict]) -> str:
+def success_table(summaries: list[dict], with_times: bool = True) -> str:
     """Success beside the two controls: plans that violate the prompt (of all plans, and of those the
-    planner accepted), and (the wrong-prompt control's number) plans accepted through the target."""
+    planner accepted), and (the wrong-prompt control's number) plans accepted through the target.
+
+    ``with_times=False`` leaves out the plan-time columns: the table written to a file that DVC
+    hashes must not change with the machine (the terminal's copy has them)."""
+    times = "median plan time (s) | p90 (s) | " if with_times else ""
     lines = [("| task | planner | collision | success | rate | by render split | violations | "
-              "accepted plans violating | accepted through target | median plan time (s) | p90 (s) | "
-              "paper (LACO, TrajOpt) |"),
-             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+              f"accepted plans violating | accepted through target | {times}paper (LACO, TrajOpt) |"),
+             "|---|---|---|---|---|---|---|---|---|---|" + ("---|---|" if with_times else "")]
     for s in summaries:
         by_split = ", ".join(f"{split} {c['successes']}/{c['problems']}" for split, c in
                              s["success_by_render_split"].items()) or "-"
@@ -131,7 +183,8 @@ def success_table(summaries: list[dict]) -> str:
                      f"{s['success_rate']:.0%} | {by_split} | {s['violations']}/{s['plans']} ({s['violation_rate']:.0%}) | "
                      f"{s['accepted_violations']}/{s['accepted_plans']} ({s['accepted_violation_rate']:.0%}) | "
                      f"{s['accepted_through_target']}/{s['plans']} ({s['accepted_through_target_rate']:.0%}) | "
-                     f"{s['median_plan_time']:.3f} | {s['p90_plan_time']:.3f} | {s['paper_laco_trajopt'] or '-'} |")
+                     + (f"{s['median_plan_time']:.3f} | {s['p90_plan_time']:.3f} | " if with_times else "")
+                     + f"{s['paper_laco_trajopt'] or '-'} |")
     return "\n".join(lines) + "\n"
 
 

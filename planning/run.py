@@ -4,12 +4,13 @@
         --problems 10 --seed 0 --out outputs/planning/reach_1lang
 
 writes into ``--out``: ``results.parquet`` and ``results.json`` (one row per problem: success by
-the ground truth, the reason of a failure, planner status, timings, the path and TrajOpt's
-iteration log), ``summary.json`` and ``success_table.md`` (the success rate beside the paper's),
+the ground truth, the reason of a failure, planner status, the path and TrajOpt's iteration log),
+``summary.json`` and ``success_table.md`` (the success rate beside the paper's), ``timings.run.json``
+(each problem's wall-clock seconds, kept apart: ``planning.results``),
 ``config.json`` (every setting and package version), ``problems.json`` (the problems, scenes
 included) and one Rerun recording per problem, ``<problem_id>.rrd`` (``rerun FILE`` opens it).
 
-Each problem's row goes to ``journal.jsonl`` as soon as it is planned; a rerun with the same
+Each problem's row goes to ``journal.run.jsonl`` as soon as it is planned; a rerun with the same
 settings plans only the problems it lacks, and one with other settings starts over, removing the
 results and recordings of the old ones (``planning.journal``). A problem that raises is a failed
 row. Settings: built-in defaults, then ``--config FILE``, then the flags given, checked as one.

@@ -30,6 +30,7 @@ from lapp_model.rgbd.augmentation import PointAugmentation
 from lapp_model.rgbd.model import RgbdLacoConfig, RgbdLacoModel
 from lapp_model.rgbd.network import RgbdNetworkConfig
 from lapp_model.rgbd.objective import RgbdObjective
+from lapp_model.training.checkpoint_paths import make_paths_relative, resolve_relative_paths
 from lapp_model.training.warm_start import freeze_parts, start_from_export
 
 OBJECTIVES = {RgbObjective.kind: RgbObjective, RgbdObjective.kind: RgbdObjective}
@@ -203,8 +204,10 @@ class LacoTrainingModule(L.LightningModule):
         checkpoint["lapp_val_metrics"] = {k: float(v) for k, v in self.trainer.callback_metrics.items()
                                           if k.startswith("val/")}
         checkpoint.update(self.objective.checkpoint_extras(self.model))
+        make_paths_relative(checkpoint)  # the same bytes from any clone's folder
 
     def on_load_checkpoint(self, checkpoint: dict) -> None:
+        resolve_relative_paths(checkpoint)  # before ModelCheckpoint compares its dirpath
         self.objective.restore(self.model, checkpoint)
         # checkpoints from before the objectives kept their training-only heads on the module itself
         state = checkpoint.get("state_dict", {})

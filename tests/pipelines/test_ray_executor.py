@@ -59,12 +59,12 @@ def test_sim_render_on_ray_writes_the_pools_bytes_and_resumes(ray_instance, pool
 
     stamps = {p.name: p.stat().st_mtime_ns for p in out.glob("*.mcap")}
     assert _render(out, *RAY) == 0  # everything complete: nothing rendered
-    assert json.loads((out / "sim_render.json").read_text())["scenes_rendered"] == 0
+    assert json.loads((out / "sim_render.run.json").read_text())["scenes_rendered"] == 0
     victim = sorted(stamps)[1]
     (out / victim).unlink()
     assert _render(out, *RAY) == 0
-    summary = json.loads((out / "sim_render.json").read_text())
-    assert (summary["scenes_rendered"], summary["scenes_kept"], summary["episodes"]) == (1, 2, 3)
+    summary, run = (json.loads((out / name).read_text()) for name in ("sim_render.json", "sim_render.run.json"))
+    assert (run["scenes_rendered"], run["scenes_kept"], summary["episodes"]) == (1, 2, 3)
     assert {n: t for n, t in stamps.items() if n != victim} == \
         {p.name: p.stat().st_mtime_ns for p in out.glob("*.mcap") if p.name != victim}
     assert _bytes(out, "*.mcap") == expected
@@ -149,11 +149,11 @@ def test_make_proxy_real_on_a_pool_or_ray_equals_serial_and_resumes(ray_instance
     assert summary["complete"] and summary["recordings"] == ["proxy_00000", "proxy_00001"]
     stamps = {p.name: p.stat().st_mtime_ns for p in out.glob("proxy_*")}
     assert _proxy(out, *RAY) == 0
-    assert json.loads((out / "make_proxy_real.json").read_text())["recordings_written"] == 0
+    assert json.loads((out / "make_proxy_real.run.json").read_text())["recordings_written"] == 0
     assert {p.name: p.stat().st_mtime_ns for p in out.glob("proxy_*")} == stamps
     (out / "proxy_00001.bag").unlink()  # its label file alone is not a recording
     assert _proxy(out, *RAY) == 0
-    assert json.loads((out / "make_proxy_real.json").read_text())["recordings_written"] == 1
+    assert json.loads((out / "make_proxy_real.run.json").read_text())["recordings_written"] == 1
     assert {n: t for n, t in stamps.items() if n.startswith("proxy_00000")} == \
         {p.name: p.stat().st_mtime_ns for p in out.glob("proxy_00000*")}
     assert _bytes(out, "proxy_*") == recordings["serial"]
@@ -161,7 +161,8 @@ def test_make_proxy_real_on_a_pool_or_ray_equals_serial_and_resumes(ray_instance
     # another config: the files under final names are whole but not this config's, so all are redone
     assert _proxy(out, *RAY, states=4) == 0
     again = json.loads((out / "make_proxy_real.json").read_text())
-    assert again["recordings_written"] == 2 and again["config_hash"] != summary["config_hash"]
+    assert json.loads((out / "make_proxy_real.run.json").read_text())["recordings_written"] == 2
+    assert again["config_hash"] != summary["config_hash"]
     assert _bytes(out, "proxy_*.bag") != {n: b for n, b in recordings["serial"].items() if n.endswith(".bag")}
     assert not [p for p in out.iterdir() if p.name.startswith(".")]
 

@@ -6,8 +6,8 @@ removed; an episode of another config, or a corrupt one, is rendered again; the 
 describes every episode of the config in the folder; a bad argument or ``--out`` is one line
 and writes nothing.
 
-``sim_render.json`` carries timings, so it is compared by its deterministic fields only (all but
-``sim_render.PER_RUN_FIELDS``); every other file is compared byte for byte.
+Every hashed file, ``sim_render.json`` included, is compared byte for byte; only the run record
+``sim_render.run.json`` (timings and what this run did) may differ, and DVC does not hash it.
 """
 
 from __future__ import annotations
@@ -23,6 +23,7 @@ from pathlib import Path
 import pytest
 
 from lapp_data.episode import read_episode
+from lapp_data.files import run_record_path
 from pipelines import sim_render
 from tests.support.killing import ENV, kill_at_random_point, leftovers, run_stage, stage, tree_digest
 
@@ -32,6 +33,7 @@ SCENES = 3
 SMALL = ("--seed", SEED, "--states-per-scene", STATES)
 """A tiny render: three scenes of eight states take about two seconds."""
 SUMMARY = sim_render.SUMMARY_NAME
+RUN_RECORD = run_record_path(Path(SUMMARY)).name
 KILL_SEEDS = (0, 1, 2)
 FIRST_KILL_DELAY_S = 0.4
 """Upper bound of the seeded kill delay after the first partial episode appears (a tiny run
@@ -48,22 +50,22 @@ def _render(out: Path, *extra: object, scenes: int = SCENES) -> int:
     return sim_render.main(_args(out, *extra, scenes=scenes))
 
 
-def deterministic(summary: dict) -> dict:
-    return {k: v for k, v in summary.items() if k not in sim_render.PER_RUN_FIELDS}
-
-
 def _summary(folder: Path) -> dict:
     return json.loads((folder / SUMMARY).read_text())
 
 
+def _run_record(folder: Path) -> dict:
+    return json.loads((folder / RUN_RECORD).read_text())
+
+
 def _episodes(folder: Path) -> dict[str, str]:
-    return tree_digest(folder, ignore=(SUMMARY,))
+    return tree_digest(folder, ignore=(SUMMARY, RUN_RECORD))
 
 
 def assert_same_folder(folder: Path, reference: Path) -> None:
     """Byte-identical episodes, the same deterministic summary, nothing left behind."""
     assert _episodes(folder) == _episodes(reference)
-    assert deterministic(_summary(folder)) == deterministic(_summary(reference))
+    assert (folder / SUMMARY).read_bytes() == (reference / SUMMARY).read_bytes()
     assert leftovers(folder) == []
 
 
@@ -136,6 +138,25 @@ def test_two_runs_into_one_folder_both_succeed(tmp_path, reference, staggered):
 
 
 @pytest.mark.slow
+def test_a_run_of_another_config_into_a_folder_being_written_refuses(tmp_path, capsys):
+    """The later run used to replace the earlier one's episodes under it, both exiting 0 (issue 25)."""
+    out, scenes = tmp_path / "out", 8
+    first = subprocess.Popen(stage("pipelines.sim_render", *_args(out, scenes=scenes)), env=_env(),
+                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    while not _has_written(out)() and first.poll() is None:
+        time.sleep(0.01)
+    assert first.poll() is None, "the first run ended before the second could start"
+    assert _render(out, "--states-per-scene", STATES + 4, scenes=scenes) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "another sim_render run of another config" in err[0] and str(out) in err[0], err
+    _, first_err = first.communicate(timeout=300)
+    assert first.returncode == 0, first_err
+    episodes = sorted(out.glob("*.mcap"))
+    assert len(episodes) == scenes and all(read_episode(p).num_states == STATES for p in episodes)
+    assert leftovers(out) == [] and not list(out.glob(".*lock"))
+
+
+@pytest.mark.slow
 def test_only_dead_runs_leftovers_are_removed(tmp_path, reference):
     """A live writer's partial episode survives a run into its folder; a dead one's does not."""
     out = tmp_path / "out"
@@ -192,8 +213,8 @@ def test_the_summary_after_a_resume_describes_the_whole_folder(tmp_path, referen
     shutil.copytree(reference, out)
     (out / f"sim-train-s{SEED}-000001.mcap").unlink()
     assert _render(out) == 0
-    summary = _summary(out)
-    assert summary["scenes_rendered"] == 1 and summary["scenes_kept"] == SCENES - 1
+    summary, run = _summary(out), _run_record(out)
+    assert run["scenes_rendered"] == 1 and run["scenes_kept"] == SCENES - 1
     assert summary["episodes"] == SCENES and summary["states"] == SCENES * STATES
     assert_same_folder(out, reference)
 
@@ -221,13 +242,13 @@ def test_episodes_of_another_config_are_rendered_again(tmp_path, reference):
     outside = f"sim-train-s{SEED}-{SCENES - 1:06d}.mcap"
     assert {k: v for k, v in _episodes(out).items() if k != outside} == _episodes(fresh)
     assert (out / outside).read_bytes() == (reference / outside).read_bytes()  # not requested: not touched
-    summary = _summary(out)
+    summary, replaced = _summary(out), _run_record(out)["scenes_replaced"]
     assert summary["episodes"] == SCENES - 1 and summary["states"] == (SCENES - 1) * more_states
-    assert {k: v for k, v in deterministic(summary).items() if k != "episodes_not_counted"} == \
-        {k: v for k, v in deterministic(_summary(fresh)).items() if k != "episodes_not_counted"}
+    assert {k: v for k, v in summary.items() if k != "episodes_not_counted"} == \
+        {k: v for k, v in _summary(fresh).items() if k != "episodes_not_counted"}
     assert list(summary["episodes_not_counted"]) == [outside]
-    assert len(summary["scenes_replaced"]) == SCENES - 1
-    assert all("another config" in why for why in summary["scenes_replaced"].values())
+    assert len(replaced) == SCENES - 1
+    assert all("another config" in why for why in replaced.values())
     for path in sorted(out.glob("*.mcap"))[:SCENES - 1]:
         assert read_episode(path).num_states == more_states
 
@@ -242,9 +263,9 @@ def test_a_corrupt_episode_is_rendered_again(tmp_path, reference):
     victim.write_bytes(bytes(data))
     assert _render(out) == 0
     assert_same_folder(out, reference)
-    summary = _summary(out)
-    assert list(summary["scenes_replaced"]) == [victim.name]
-    assert "corrupt" in summary["scenes_replaced"][victim.name]
+    replaced = _run_record(out)["scenes_replaced"]
+    assert list(replaced) == [victim.name]
+    assert "corrupt" in replaced[victim.name]
 
 
 # --- bad input --------------------------------------------------------------------------------

@@ -17,6 +17,7 @@ from planning.collision import GroundTruthCollision, allowed_for_prompt
 from planning.judge import judge
 from planning.physics import execute_path
 from planning.problems import TASKS, ProblemGenerator
+from planning.journal import TIMINGS_NAME
 from planning.recording import ENTITY_PATHS
 from planning.results import PAPER_SUCCESS, success_table, summarise
 from planning.robot import RobotModel
@@ -189,7 +190,10 @@ def test_run_cli_with_laco_and_plan_eval_metrics(tmp_path):
     assert main(["--task", "reach_1lang", "--planner", "trajopt", "--collision", "laco", "--model", str(model),
                  "--problems", "1", "--out", str(out)]) == 0
     row = json.loads((out / "results.json").read_text())[0]
-    assert row["collision"] == "laco" and row["condition_time"] > 0 and np.isfinite(row["laco_prob_max"])
+    assert row["collision"] == "laco" and np.isfinite(row["laco_prob_max"])
+    assert "condition_time" not in row  # wall-clock seconds are in the run record, apart from the hashed results
+    times = json.loads((out / TIMINGS_NAME).read_text())["problems"][row["problem_id"]]
+    assert times["condition_time"] > 0 and times["plan_time"] > 0
     rrd = out / f"{row['problem_id']}.rrd"
     assert "/collision/laco_prob" in _entity_paths(rrd)
 
@@ -197,11 +201,14 @@ def test_run_cli_with_laco_and_plan_eval_metrics(tmp_path):
     assert plan_eval(["--tasks", "reach_1lang,push_1lang", "--planners", "trajopt,rrtconnect", "--problems", "1",
                       "--no-rerun", "--model", str(model), "--out", str(metrics_out)]) == 0
     metrics = json.loads((metrics_out / "metrics.json").read_text())
+    run_record = json.loads((metrics_out / "metrics.run.json").read_text())
+    assert run_record["wall_time_s"] > 0
     for task in ("reach_1lang", "push_1lang"):
         assert set(metrics[task]) == {"trajopt-ground_truth", "rrtconnect-ground_truth", "trajopt-laco"}
         assert metrics[task]["trajopt-ground_truth"]["success_rate"] == 1.0
         assert metrics[task]["trajopt-ground_truth"]["violation_rate"] == 0.0
-        assert metrics[task]["rrtconnect-ground_truth"]["median_plan_time"] >= 0
+        assert "median_plan_time" not in metrics[task]["rrtconnect-ground_truth"]
+        assert run_record[task]["rrtconnect-ground_truth"]["median_plan_time"] >= 0
     assert (metrics_out / "reach_1lang-trajopt-laco" / "results.parquet").exists()
     assert not list(metrics_out.rglob("*.rrd"))
 
