@@ -10,6 +10,8 @@ deadline would only complain after it finished) or whose Python allocations peak
 
 from __future__ import annotations
 
+import re
+import resource
 import signal
 import tracemalloc
 from collections.abc import Callable, Iterable
@@ -73,6 +75,25 @@ def bounded(seconds: float = HARD_SECONDS, peak_bytes: int | None = PEAK_BYTES):
     if peak_bytes is not None and peak > peak_bytes:
         raise LargeAllocation(f"the reader's allocations peaked at {peak / 2**20:.0f} MiB "
                               f"(bound {peak_bytes / 2**20:.0f} MiB)")
+
+
+@contextmanager
+def address_space_limit(extra_bytes: int):
+    """Let the process grow by ``extra_bytes`` of address space at most (``RLIMIT_AS``), for readers
+    whose allocations ``tracemalloc`` does not see (torch's): an allocation past it fails at once,
+    and is reported as ``LargeAllocation``, instead of the machine paging until it is killed."""
+    with open("/proc/self/statm") as stream:
+        size = int(stream.read().split()[0]) * resource.getpagesize()
+    previous = resource.getrlimit(resource.RLIMIT_AS)
+    resource.setrlimit(resource.RLIMIT_AS, (size + extra_bytes, previous[1]))
+    try:
+        yield
+    except (MemoryError, RuntimeError) as exc:
+        if isinstance(exc, RuntimeError) and not re.search(r"can't allocate|out of memory|not enough memory", str(exc)):
+            raise
+        raise LargeAllocation(f"an allocation over the {extra_bytes / 2**30:.0f} GiB bound: {exc}") from None
+    finally:
+        resource.setrlimit(resource.RLIMIT_AS, previous)
 
 
 def check_message(exc: BaseException, file_label: str | tuple[str, ...], fields: Iterable[str] = ()) -> None:

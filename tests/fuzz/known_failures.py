@@ -41,12 +41,15 @@ def yaml_crash_params(field: str) -> list:
             for name, text in YAML_CRASHERS.items()]
 
 
-def json_crash_params(field: str, known: bool = True) -> list:
-    """A JSON object whose ``field`` is an integer of 5000 digits; a strict xfail when ``known``."""
-    marks = [pytest.mark.xfail(strict=True, reason=JSON_LONG_INTEGER)] if known else []
-    return [pytest.param('{"%s": %s}' % (field, "1" * 5000), id="an integer of 5000 digits", marks=marks)]
+def json_crash_params(field: str) -> list:
+    """A JSON object whose ``field`` is an integer of 5000 digits, as a strict xfail (``JSON_LONG_INTEGER``)."""
+    return [pytest.param('{"%s": %s}' % (field, "1" * 5000), id="an integer of 5000 digits",
+                         marks=pytest.mark.xfail(strict=True, reason=JSON_LONG_INTEGER))]
 PRESET_KEY_WITH_LINE_BREAK = ("issue 25: pipelines.exp_preset.preset_flags puts an unknown key in its message as it "
                               "is ('{preset}: {key}: not a parameter'): a key with a line break makes two lines")
 MANIFEST_RECURSION = ("issue 25: lapp_data.dataset.read_manifest parses manifest.json with json.loads and catches "
                       "JSONDecodeError only: a manifest nested 100,000 deep is a RecursionError traceback from "
                       "LappDataset.open (lapp_data.specs.parse_json, uncommitted, refuses it)")
+FINGERPRINT_LINE_BREAK = ("issue 25: lapp_model.export.load_weights quotes config.json's *_fingerprint as it is "
+                          "(expected[:12]): a fingerprint with a line break makes a message of two lines; it needs "
+                          "repr(), or a check that a fingerprint is 64 hex digits")
