@@ -23,6 +23,7 @@ from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
 from foxglove_schemas_protobuf.RawImage_pb2 import RawImage
 from google.protobuf.message import DecodeError
 
+from lapp_data.cli import one_line
 from lapp_data.episode.contacts import ContactError, check_contacts
 from lapp_data.episode.mcap_records import CorruptRecord, DataSection, data_section, indexed_metadata_names
 from lapp_data.episode.schema import (
@@ -80,6 +81,8 @@ def _read_metadata(records: list[tuple[str, dict[str, str]]], path: Path) -> tup
         scene = SceneSpec.from_json(found[SCENE_METADATA]["json"], source_name="scene")
     except SpecError as exc:
         raise EpisodeError(f"{path}: metadata {exc}") from exc
+    except (RecursionError, ValueError) as exc:  # json.loads: nested too deep, or an integer past Python's digit limit
+        raise EpisodeError(f"{path}: metadata {SCENE_METADATA}: not valid JSON ({one_line(exc)})") from None
     if PRODUCER_METADATA not in found:
         raise EpisodeError(f"{path}: metadata {PRODUCER_METADATA}: missing")
     producer = found[PRODUCER_METADATA]
@@ -121,6 +124,18 @@ class _BadField(ValueError):
 _JOINT_NAMES = list(JOINT_NAMES)
 _CONTACT_FIELDS = ("object_collision", "object_distance", "table_collision", "table_distance")
 _JSON = json.JSONDecoder()  # json.loads without its per-call encoding sniffing (MCAP JSON is UTF-8)
+
+
+def _decode_json(payload: bytes) -> Any:
+    """A message's JSON. json raises RecursionError for a document nested too deep and ValueError for an
+    integer past Python's digit limit, not JSONDecodeError: both are invalid JSON here, as its errors are."""
+    text = str(payload, "utf-8")
+    try:
+        return _JSON.decode(text)
+    except json.JSONDecodeError:
+        raise
+    except (RecursionError, ValueError) as exc:
+        raise json.JSONDecodeError(one_line(exc), text[:100], 0) from None
 
 
 def _state_id(msg: Any) -> int:
@@ -166,7 +181,7 @@ def _read_states(messages: list[tuple[str, int, bytes]], n_objects: int, path: P
     for topic, log_time, payload in messages:
         state_id = None
         try:
-            msg = _JSON.decode(str(payload, "utf-8"))
+            msg = _decode_json(payload)
             state_id = _state_id(msg)
             if state_id in (positions if topic == TOPIC_JOINT_STATES else contacts):
                 raise _BadField("duplicate state id")
@@ -213,7 +228,7 @@ def _read_states(messages: list[tuple[str, int, bytes]], n_objects: int, path: P
 def _capture_joints(payload: bytes, where: str) -> tuple[np.ndarray, int]:
     """(joints, time offset) of a capture joint-state message; joints read-only float32 like ``Episode.joints``."""
     try:
-        msg = _JSON.decode(str(payload, "utf-8"))
+        msg = _decode_json(payload)
         if not isinstance(msg, dict):
             raise _BadField(f"expected a JSON object, got {type(msg).__name__}")
         position = _joint_position(msg)
