@@ -9,7 +9,9 @@ per worker). The settings are ``planning.run_config``'s, the files ``planning.re
 Nothing finished is lost: each problem's rows are journaled the moment it is done
 (``planning.journal``) and the result files are rebuilt from the journal at the end, so a rerun
 after a kill plans only what is missing. A problem that raises is a failed row (its ``reason``
-is the exception's type and message), not the end of the run.
+is the exception's type and message), not the end of the run; so is one drawn on a dataset scene
+that could not be loaded (``planning.scenes.UnusableScene``, one warning line per scene when the
+run starts). Only what no problem could use (a dataset with no usable scene) is refused.
 """
 
 from __future__ import annotations
@@ -28,6 +30,7 @@ from planning.journal import Journal, lock_output
 from planning.problems import TASKS
 from planning.results import write_combo_outputs
 from planning.run_config import COLLISIONS, PLANNERS, RunConfig, config_key
+from planning.scenes import SceneSourceError
 from planning.solve import cached_model, scene_source, solve_job
 
 log = logging.getLogger(__name__)
@@ -60,11 +63,15 @@ def check_run(tasks: list[str], combos: list[tuple[str, str]], cfg: RunConfig) -
         cached_model(cfg.model)  # a broken export is a ModelLoadError now, not a failed row per problem
     if cfg.scenes is not None:
         try:
-            scene_source(cfg)
+            source = scene_source(cfg)
+        except SceneSourceError as exc:  # names its flag already
+            raise PlanningInputError(str(exc)) from exc
         except ValueError as exc:
             if isinstance(exc, UserInputError):
                 raise
             raise PlanningInputError(f"--scenes {cfg.scenes}: {exc}") from exc
+        for scene_id, why in source.unusable():  # the run goes on: their problems are generation_error rows
+            log.warning("scene %s cannot be used, its problems will fail: %s", scene_id, why)
 
 
 def run_matrix(tasks: list[str], combos: list[tuple[str, str]], cfg: RunConfig, out: Path,

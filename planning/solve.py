@@ -35,7 +35,7 @@ from planning.recording import write_recording
 from planning.results import nan_to_null
 from planning.robot import RobotModel
 from planning.run_config import PLANNERS, RunConfig
-from planning.scenes import ProblemScenes, scenes_from_shards, scenes_from_truth
+from planning.scenes import ProblemScenes, SceneUnusableError, scenes_from_shards, scenes_from_truth
 from planning.support_plane import SupportPlaneConfig, WithSupportPlane, measured_table_height
 from planning.trajopt import TrajOpt
 
@@ -273,8 +273,11 @@ def solve_job(args) -> JobResult:
     except Exception as exc:  # noqa: BLE001 - a generation failure is a failed row, not a crash of the run
         log.error("%s problem %d: %s", task, index, failure_reason(exc))
         pid = problem_id(task, cfg.seed, index)
-        return JobResult(task, index, None, [(p, k, failed_row(task, p, k, pid, cfg.seed, failure_reason(exc),
-                                                              "generation_error"), None) for p, k in combos])
+        rows = [failed_row(task, p, k, pid, cfg.seed, failure_reason(exc), "generation_error") for p, k in combos]
+        if isinstance(exc, SceneUnusableError):  # drawn on a scene that could not be loaded: the row names it
+            for row in rows:
+                row["scene_id"] = exc.scene_id
+        return JobResult(task, index, None, [(row["planner"], row["collision"], row, None) for row in rows])
     try:  # a dataset scene's recorded frame (its file may be bad)
         frame = gen.scenes.frame(problem.scene_id, depth=needs_depth(cfg)) if _needs_frame(cfg) else None
     except Exception as exc:  # noqa: BLE001
