@@ -30,7 +30,7 @@ PEAK_BYTES = 256 * 2**20
 read one byte past ``MAX_DOCUMENT_BYTES`` (mostly untouched pages), and far below a reader building
 something of gigabytes from a number in a small file."""
 
-BOMB_SECONDS = 0.75
+BOMB_SECONDS = 0.5
 """The alarm of an alias-bomb example: refusing one takes milliseconds, walking one takes hours."""
 class Hang(BaseException):
     """Raised by the alarm inside a reader that ran past ``HARD_SECONDS``; a BaseException, so a

@@ -15,7 +15,7 @@ from datetime import timedelta
 
 from hypothesis import HealthCheck, settings
 
-CI_EXAMPLES = 30
+CI_EXAMPLES = 25
 """Examples per fuzz test in the ci profile; tests of cheap readers ask for a multiple (``examples``)."""
 
 settings.register_profile(

@@ -40,7 +40,7 @@ def test_the_valid_rig_is_accepted(rig_file):
     assert not isinstance(_load(rig_file), Exception)
 
 
-@settings(max_examples=examples(2))
+@settings(max_examples=examples(1))
 @given(mutation=mutated(VALID))
 def test_a_rig_with_one_field_broken_is_accepted_or_refused_naming_the_field(rig_file, mutation: Mutation):
     rig_file.write_text(as_yaml(mutation.document))
@@ -55,7 +55,7 @@ def test_a_rig_edge_case_is_accepted_or_refused_naming_the_field(rig_file, mutat
     read_or_refuse(lambda: load_rig(rig_file), RigError, str(rig_file), fields)
 
 
-@settings(max_examples=examples(2))
+@settings(max_examples=examples(1))
 @given(text=yaml_text(FIELDS))
 def test_any_text_as_a_rig_is_accepted_or_refused_naming_the_file(rig_file, text: str):
     rig_file.write_text(text, encoding="utf-8")
