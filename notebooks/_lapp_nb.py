@@ -10,17 +10,60 @@ Every figure goes through ``show``, which refuses a plot a person could not read
 with data needs a title (or the figure a suptitle), axis labels unless it is an image, and a
 colour bar needs a label. So the test suite, which runs every notebook, fails on an unlabelled
 plot as it fails on a cell that raises.
+
+Importing this module imports pybullet without its start-up banner (``import_pybullet_quietly``): the
+notebooks import it first, before the ``lapp_sim`` and ``planning`` code that imports pybullet.
 """
 
 from __future__ import annotations
 
+import importlib.util
 import os
+import sys
+import tempfile
 import textwrap
 from pathlib import Path
 
 import numpy as np
 
 PERCENT = 100.0
+PYBULLET_BANNER = "pybullet build time:"
+"""How the line pybullet prints on import begins (``pybullet build time: Jan 29 2025 23:17:20``)."""
+
+
+def without_banner(text: str) -> str:
+    """``text`` less pybullet's start-up banner line; anything else in it is kept."""
+    return "".join(line for line in text.splitlines(keepends=True) if not line.startswith(PYBULLET_BANNER))
+
+
+def import_pybullet_quietly() -> None:
+    """Import pybullet (if installed and not yet imported) with its banner held back.
+
+    pybullet prints its build time from C, to file descriptor 2, when it is imported; the kernel
+    forwards that descriptor into the notebook, so every page that touched the simulator showed a
+    red stderr box. Descriptor 2 goes to a temporary file during the import, and whatever else the
+    import wrote there (a real warning or error) is written to stderr afterwards, so only the
+    banner is dropped.
+    """
+    if "pybullet" in sys.modules or importlib.util.find_spec("pybullet") is None:
+        return
+    with tempfile.TemporaryFile() as caught:
+        sys.stderr.flush()
+        saved = os.dup(2)
+        os.dup2(caught.fileno(), 2)
+        try:
+            import pybullet  # noqa: F401  (here, not at the top: with descriptor 2 redirected)
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+            caught.seek(0)
+            rest = without_banner(caught.read().decode(errors="replace"))
+            if rest:
+                sys.stderr.write(rest)
+                sys.stderr.flush()
+
+
+import_pybullet_quietly()
 
 
 class UnreadablePlot(ValueError):

@@ -14,7 +14,9 @@ The kernel is this interpreter (``sys.executable``, whatever kernel specs are in
 in the current directory with the notebook's folder and this checkout on ``PYTHONPATH``, so the
 notebook imports its helpers (``notebooks/_lapp_nb.py``) and the same ``lapp_*`` code as the
 runner. Paths in parameters are relative to the current directory (the repository root in the
-DVC stage ``notebooks``).
+DVC stage ``notebooks``). It talks to the kernel over Unix sockets in a private folder it removes after,
+under ``TMPDIR``, or under ``/tmp`` when ``TMPDIR``'s path is too long for a socket; the kernel is stopped
+however the run ends (a kernel that cannot start is one line; SIGINT or SIGTERM stop the run and its kernel).
 
 A notebook whose cell raises is one line, ``error: NOTEBOOK: cell K (its first line) raised ...``, exit 1, and
 writes no HTML; a page appears whole, under its final name, only for a notebook that ran through.
@@ -26,11 +28,15 @@ from __future__ import annotations
 
 import argparse
 import ast
+import asyncio
+import contextlib
 import copy
 import logging
 import os
+import signal
 import sys
 import tempfile
+import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -164,16 +170,36 @@ def with_parameters(nb, parameters: dict[str, object], path: Path):
     return nb
 
 
+SOCKET_PATH_MAX = 103
+"""Bytes a Unix socket's path may have: ``sun_path`` is 108 bytes on Linux and 104 on macOS, with its NUL."""
+SOCKETS_PREFIX = "lapp-kernel-"
+_LONGEST_SOCKET = f"/{SOCKETS_PREFIX}XXXXXXXX/kernel-99"
+"""The longest socket path under a sockets folder (``mkdtemp``'s 8 letters; jupyter numbers ipc "ports" 1, 2, ...)."""
+
+
+def sockets_base() -> str:
+    """Where the kernel's private socket folder goes: the temporary folder (``TMPDIR``), or ``/tmp`` when that
+    path is too long for a Unix socket (zmq then fails to connect, ``File name too long``)."""
+    for base in dict.fromkeys([tempfile.gettempdir(), "/tmp"]):
+        if len(os.fsencode(base + _LONGEST_SOCKET)) <= SOCKET_PATH_MAX and os.access(base, os.W_OK | os.X_OK):
+            return base
+    raise NotebookError(f"TMPDIR {tempfile.gettempdir()}: too long for the kernel's Unix sockets "
+                        f"(at most {SOCKET_PATH_MAX - len(_LONGEST_SOCKET)} characters) and /tmp is not writable: "
+                        "set TMPDIR to a shorter folder")
+
+
 def this_python_kernel(sockets: Path):
     """A kernel manager that starts ``sys.executable``'s ipykernel, ignoring installed kernel specs
     (a user's ``python3`` spec may name another interpreter; CI's venv has none of its own).
 
-    It talks to the kernel over Unix sockets in the folder ``sockets`` (an absolute path: the
-    kernel runs in another working folder), not TCP ports, so only this machine's user reaches it;
-    the connection file goes there too, so nothing is left in Jupyter's runtime folder.
+    It talks to the kernel over Unix sockets in the folder ``sockets`` (an absolute path, short enough for
+    a socket: ``sockets_base``; the kernel runs in another working folder), not TCP ports, so only this
+    machine's user reaches it; the connection file goes there too, so nothing is left in Jupyter's runtime
+    folder. The asynchronous manager: nbclient awaits it on one event loop, where the synchronous one runs
+    each call on a helper thread's loop, which a failed start left waiting forever at exit.
     """
     # optional: pip install 'lapp[notebooks]'
-    from jupyter_client import KernelManager
+    from jupyter_client import AsyncKernelManager
     from jupyter_client.kernelspec import KernelSpec, KernelSpecManager
 
     class ThisPython(KernelSpecManager):
@@ -183,12 +209,18 @@ def this_python_kernel(sockets: Path):
                               language="python", name=kernel_name)
 
     sockets = sockets.resolve()
-    return KernelManager(kernel_name="python3", kernel_spec_manager=ThisPython(), transport="ipc",
-                         ip=str(sockets / "kernel"), connection_file=str(sockets / "kernel.json"))
+    return AsyncKernelManager(kernel_name="python3", kernel_spec_manager=ThisPython(), transport="ipc",
+                              ip=str(sockets / "kernel"), connection_file=str(sockets / "kernel.json"), log=KERNEL_LOG)
 
 
 def kernel_env(notebook_dir: Path) -> dict[str, str]:
+    """The kernel's environment: the caller's, ``KERNEL_ENV``'s defaults, this checkout on ``PYTHONPATH``.
+
+    Less pytest's ``PYTEST_CURRENT_TEST``: ipykernel forwards what C code writes to descriptors 1 and 2
+    (pybullet's banner, a library's warning) into the notebook except under pytest, and the tests must see
+    the page a user gets."""
     env = {**KERNEL_ENV, **os.environ}
+    env.pop("PYTEST_CURRENT_TEST", None)
     paths = [str(notebook_dir.resolve()), str(CHECKOUT)] + [p for p in env.get("PYTHONPATH", "").split(os.pathsep) if p]
     env["PYTHONPATH"] = os.pathsep.join(dict.fromkeys(paths))
     return env
@@ -206,9 +238,69 @@ def _failed_cell(nb) -> str:
     return "a cell raised, and no output says which"
 
 
+KERNEL_LOG = logging.getLogger("pipelines.notebooks.kernel")
+"""The kernel manager's log: quiet while the kernel starts, whose failure is this stage's one line."""
+
+
+def _kernel_start_errors() -> tuple[type[BaseException], ...]:
+    """What starting a kernel raises when it cannot: zmq's errors (a socket path too long or not writable),
+    a kernel that exits before it answers (``RuntimeError``), one that never answers (``TimeoutError``)."""
+    import zmq  # optional: pip install 'lapp[notebooks]' (jupyter_client's transport)
+
+    return zmq.ZMQError, OSError, RuntimeError, TimeoutError
+
+
+@contextlib.contextmanager
+def _quiet(logger: logging.Logger):
+    """``logger`` says nothing inside: jupyter_client logs a failed start's traceback before raising it."""
+    level = logger.level
+    logger.setLevel(logging.CRITICAL + 1)
+    try:
+        yield
+    finally:
+        logger.setLevel(level)
+
+
+@contextlib.contextmanager
+def _sigterm_as_interrupt():
+    """SIGTERM stops the run as Ctrl-C does (``KeyboardInterrupt``), so the kernel is stopped on the way out
+    (``asyncio.run`` cancels the run, whose ``finally`` stops it) instead of outliving the runner; nbclient
+    handles both signals itself while a cell runs (it stops the kernel, and the run ends: ``Kernel died``)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGTERM, signal.default_int_handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+async def _run_in_kernel(client, km, env: dict[str, str], cwd: Path, path: Path) -> None:
+    """Start the kernel, run the notebook, and stop the kernel whatever happened (a failed start included:
+    nbclient stops only a kernel it started, and only once it has started)."""
+    try:
+        try:
+            with _quiet(km.log):
+                await km.start_kernel(env=env, cwd=str(cwd), extra_arguments=client.extra_arguments)
+        except _kernel_start_errors() as exc:
+            raise NotebookError(f"{path}: the kernel did not start ({one_line(exc)})") from exc
+        await client.async_execute()
+    finally:
+        if client.kc is not None:
+            client.kc.stop_channels()
+        if km.has_kernel:
+            await km.shutdown_kernel(now=True)
+        await km.cleanup_resources()
+
+
 def execute(path: Path | str, parameters: dict[str, object] | None = None, cwd: Path | str | None = None,
             timeout: int = 600) -> ExecutedNotebook:
-    """Run the notebook at ``path`` with ``parameters`` in a fresh kernel started in ``cwd``."""
+    """Run the notebook at ``path`` with ``parameters`` in a fresh kernel started in ``cwd``.
+
+    The kernel runs on an event loop of its own (``asyncio.run``), closed when the notebook is done, and the
+    kernel is stopped on every way out: a signal (SIGINT, SIGTERM) during a cell stops it and ends the run
+    in one line; after it no handler of nbclient's is left to swallow the next signal."""
     # optional: pip install 'lapp[notebooks]'
     from nbclient import NotebookClient
     from nbclient.exceptions import CellExecutionError, CellTimeoutError, DeadKernelError
@@ -218,10 +310,12 @@ def execute(path: Path | str, parameters: dict[str, object] | None = None, cwd: 
     nb = with_parameters(read_notebook(path), parameters, path)
     cwd = Path(cwd or Path.cwd())
     t0 = time.perf_counter()
-    with tempfile.TemporaryDirectory(prefix="lapp-kernel-") as sockets:
-        client = NotebookClient(nb, km=this_python_kernel(Path(sockets)), timeout=timeout, allow_errors=False)
+    with tempfile.TemporaryDirectory(prefix=SOCKETS_PREFIX, dir=sockets_base()) as sockets:
+        km = this_python_kernel(Path(sockets))
+        client = NotebookClient(nb, km=km, timeout=timeout, allow_errors=False, shutdown_kernel="immediate")
         try:
-            client.execute(env=kernel_env(path.parent), cwd=str(cwd))
+            with _sigterm_as_interrupt():
+                asyncio.run(_run_in_kernel(client, km, kernel_env(path.parent), cwd, path))
         except CellExecutionError as exc:
             raise NotebookError(f"{path}: {_failed_cell(nb)}") from exc
         except (CellTimeoutError, DeadKernelError) as exc:
