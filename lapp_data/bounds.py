@@ -107,26 +107,92 @@ and 100,000 levels broke them with ``RecursionError``."""
 MAX_STRING_LENGTH = Bound("MAX_STRING_LENGTH", 4096, "characters")
 """Length of any text field (a path, a prompt, a category, a note): 4096 is Linux's PATH_MAX, the
 longest text a spec field names, and far past any prompt."""
+MAX_DOCUMENT_NODES = Bound("MAX_DOCUMENT_NODES", 10_000_000, "nodes")
+"""Mappings, lists and scalars of one document, counted as if its YAML aliases were expanded
+(``measure``). The project's manifests hold about 600 and a paper-scale one some thousands; one
+listing every episode of a ``MAX_SCENES`` run as skipped or without a camera pose (a few values
+each) still fits. A YAML "billion laughs" of 300 bytes holds 9**9 = 387 million once expanded,
+which every reader that walks, copies or prints it (a message quoting a wrong value) visits one by
+one, for hours; 10 million is a few seconds of such a walk."""
+
+
+def _children(node: object):
+    """A container's (key, child) pairs; None for a scalar."""
+    if isinstance(node, dict):
+        return iter(node.items())
+    if isinstance(node, (list, tuple)):
+        return enumerate(node)
+    return None
+
+
+def measure(document: object) -> tuple[int, int, tuple]:
+    """``(depth, nodes, crowded)`` of ``document`` (parsed JSON / YAML: dicts, lists, scalars).
+
+    ``depth`` is how deeply it nests (a scalar is 0); past ``MAX_NESTING_DEPTH`` the walk stops and
+    says ``MAX_NESTING_DEPTH.limit + 1``, and so does a container that holds itself (a YAML alias
+    inside its own anchor: nested without end). ``nodes`` counts every container and scalar as if
+    YAML's aliases were expanded, which is what a reader walking, copying or printing the document
+    visits: a 300-byte "billion laughs" (an anchored list referenced 9 times, 9 levels deep) is 9**9
+    of them. It is capped at ``MAX_DOCUMENT_NODES.limit + 1``, and when it is over the bound
+    ``crowded`` is the path (keys and indices) of the smallest part of the document over it.
+
+    One visit per distinct container (shared ones are counted from their first visit, by ``id``),
+    with an explicit stack, not by recursion, so it measures the documents it exists to refuse."""
+    top = _children(document)
+    if top is None:
+        return 0, 1, ()
+    cap, too_deep = MAX_DOCUMENT_NODES.limit + 1, MAX_NESTING_DEPTH.limit + 1
+    measured: dict[int, tuple[int, int]] = {}  # id -> (depth, nodes) of a container walked to its end
+    stack = [(document, top, [0, 1])]  # (container, its pairs not yet seen, [deepest child, nodes])
+    open_ids = {id(document)}
+    while stack:
+        node, pairs, totals = stack[-1]
+        for _, child in pairs:
+            below = _children(child)
+            if below is None:
+                totals[1] += 1
+                continue
+            if id(child) in measured:
+                depth, nodes = measured[id(child)]
+                if len(stack) + depth > MAX_NESTING_DEPTH.limit:
+                    return too_deep, 0, ()
+                totals[0], totals[1] = max(totals[0], depth), min(cap, totals[1] + nodes)
+                continue
+            if id(child) in open_ids or len(stack) + 1 > MAX_NESTING_DEPTH.limit:
+                return too_deep, 0, ()  # a container inside itself, or deeper than any document may be
+            open_ids.add(id(child))
+            stack.append((child, below, [0, 1]))
+            break
+        else:
+            stack.pop()
+            open_ids.discard(id(node))
+            measured[id(node)] = depth, nodes = totals[0] + 1, totals[1]
+            if stack:
+                parent = stack[-1][2]
+                parent[0], parent[1] = max(parent[0], depth), min(cap, parent[1] + nodes)
+    depth, nodes = measured[id(document)]
+    return depth, nodes, (_crowded(document, measured) if nodes > MAX_DOCUMENT_NODES.limit else ())
+
+
+def _crowded(document: object, measured: dict[int, tuple[int, int]]) -> tuple:
+    """The path to the smallest part of ``document`` over ``MAX_DOCUMENT_NODES``: from the top, into
+    the largest child for as long as that child alone is over the bound."""
+    path, node = [], document
+    while True:
+        over = [(measured[id(child)][1], key, child) for key, child in _children(node)
+                if id(child) in measured and measured[id(child)][1] > MAX_DOCUMENT_NODES.limit]
+        if not over:
+            return tuple(path)
+        _, key, node = max(over, key=lambda entry: entry[0])
+        path.append(key)
 
 
 def depth_of(document: object) -> int:
-    """How deeply ``document`` (parsed JSON / YAML: dicts, lists, scalars) nests; a scalar is 0.
-
-    Walks with an explicit stack, not by recursion, so it measures the documents it exists to refuse."""
-    deepest, stack = 0, [(document, 0)]
-    while stack:
-        node, depth = stack.pop()
-        children = node.values() if isinstance(node, dict) else node if isinstance(node, (list, tuple)) else None
-        if children is None:
-            continue
-        deepest = max(deepest, depth + 1)
-        if deepest > MAX_NESTING_DEPTH.limit:
-            return deepest  # deep enough to refuse; no need to walk the rest
-        stack.extend((child, depth + 1) for child in children)
-    return deepest
+    """How deeply ``document`` nests (``measure``'s depth): a scalar is 0, ``[{}]`` is 2."""
+    return measure(document)[0]
 
 
-__all__ = ["MAX_ATTENTION_HEADS", "MAX_DOCUMENT_BYTES", "MAX_FRAMES_PER_SCENE", "MAX_IMAGE_SIDE",
-           "MAX_MODEL_PARAMETERS", "MAX_NESTING_DEPTH", "MAX_NETWORK_DEPTH", "MAX_NETWORK_WIDTH", "MAX_POINTS",
-           "MAX_PREVIEW_SCENES", "MAX_PROBLEMS", "MAX_SCENES", "MAX_STATES_PER_SCENE", "MAX_STATE_DIM", "MAX_STRING_LENGTH", "MAX_TOKENS",
-           "Bound", "depth_of"]
+__all__ = ["MAX_ATTENTION_HEADS", "MAX_DOCUMENT_BYTES", "MAX_DOCUMENT_NODES", "MAX_FRAMES_PER_SCENE",
+           "MAX_IMAGE_SIDE", "MAX_MODEL_PARAMETERS", "MAX_NESTING_DEPTH", "MAX_NETWORK_DEPTH", "MAX_NETWORK_WIDTH",
+           "MAX_POINTS", "MAX_PREVIEW_SCENES", "MAX_PROBLEMS", "MAX_SCENES", "MAX_STATES_PER_SCENE", "MAX_STATE_DIM",
+           "MAX_STRING_LENGTH", "MAX_TOKENS", "Bound", "depth_of", "measure"]

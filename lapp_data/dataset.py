@@ -16,7 +16,6 @@ the scenes in ``scenes-k``, so a shard whose scenes are all in other splits is n
 
 from __future__ import annotations
 
-import json
 from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import cached_property
@@ -32,7 +31,7 @@ from lapp_data.columns import as_numpy, combined
 from lapp_data.manifest import MANIFEST, Manifest, TableName
 from lapp_data.scene import SceneSpec
 from lapp_data.shard_schema import SCHEMAS, TABLES, check_schema
-from lapp_data.specs import SpecError
+from lapp_data.specs import SpecError, read_json
 from lapp_data.splits import DatasetSplit
 
 
@@ -144,10 +143,7 @@ def read_manifest(root: Path) -> Manifest:
     if not path.exists():
         raise DatasetError(f"{path}: missing, so {root} is not a dataset folder (pipelines.build_shards writes "
                            f"{MANIFEST} beside the scenes-*, images-*, states-* and samples-*.parquet shards)")
-    try:
-        data = json.loads(path.read_text())
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise DatasetError(f"{path}: cannot read the dataset manifest ({exc})") from exc
+    data = read_json(path, "the dataset manifest", error=DatasetError)  # size, nesting and digits bounded
     try:
         return Manifest.from_dict(data)
     except SpecError as exc:

@@ -19,7 +19,7 @@ from typing import Literal
 import numpy as np
 
 from lapp_data.colours import COLOUR_NAMES
-from lapp_data.specs import SpecError, from_dict, to_dict
+from lapp_data.specs import SpecError, from_dict, parse_json, to_dict
 from lapp_data.splits import DatasetSplit, RenderSplit
 
 SCENE_SCHEMA_VERSION = 1
@@ -223,11 +223,9 @@ class SceneSpec:
 
     @staticmethod
     def from_json(text: str, source_name: str = "scene") -> "SceneSpec":
-        try:
-            data = json.loads(text)
-        except json.JSONDecodeError as exc:
-            raise SpecError(f"{source_name}: not valid JSON ({exc})") from exc
-        return SceneSpec.from_dict(data, source_name)
+        """Reads the JSON text (``to_json``'s); invalid JSON, one nested too deep or holding an integer
+        past Python's digit limit is a ``SpecError`` naming ``source_name`` (``parse_json``)."""
+        return SceneSpec.from_dict(parse_json(text, source_name), source_name)
 
 
 __all__ = [

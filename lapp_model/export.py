@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import hashlib
 import math
+import re
 import typing
 from dataclasses import asdict
 from pathlib import Path
@@ -43,7 +44,7 @@ from lapp_data.bounds import (
 )
 from lapp_data.cli import UserInputError
 from lapp_data.files import sha256_file, write_bytes_atomic, write_json_atomic
-from lapp_data.specs import SpecError, from_dict, parse_json, read_json
+from lapp_data.specs import SpecError, from_dict, parse_json, read_json, shown_value
 from lapp_model.backbones import ImageEncoderSpec, TextEncoderSpec, spec_from_dict, spec_to_dict
 from lapp_model.core.predictor import MODEL_KINDS
 from lapp_model.rgb.model import LacoConfig, LacoModel
@@ -401,9 +402,14 @@ def load_weights(model: AnyLacoModel, path: Path, config: dict) -> None:
             module.refresh_fingerprint()
     for name in model.encoder_names:
         expected = config.get(f"{name}_fingerprint")
+        if expected and not isinstance(expected, str):
+            raise ModelLoadError(f"{path / CONFIG_FILE}: {name}_fingerprint: expected a string of hex digits, "
+                                 f"got {shown_value(expected)}")
         if expected and getattr(model, name).fingerprint != expected:
+            # config.json's text, quoted unless it is hex digits: a line break in it cannot break the message
+            shown = expected[:12] if re.fullmatch(r"[0-9a-f]+", expected) else shown_value(expected, 40)
             raise ModelLoadError(f"{path}: the {name} built from config.json has fingerprint "
-                                 f"{getattr(model, name).fingerprint[:12]}, the model was trained with {expected[:12]} "
+                                 f"{getattr(model, name).fingerprint[:12]}, the model was trained with {shown} "
                                  "(different backbone weights on this machine)")
 
 

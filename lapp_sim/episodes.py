@@ -15,9 +15,10 @@ from typing import Literal
 
 import numpy as np
 
+from lapp_data.bounds import MAX_FRAMES_PER_SCENE
 from lapp_data.episode import Episode, EpisodeWriter
 from lapp_data.scene import SceneSpec
-from lapp_data.specs import to_dict
+from lapp_data.specs import SpecError, to_dict
 from lapp_data.splits import SimRenderSplit
 from lapp_sim.depth_noise import DepthNoiseConfig, apply_depth_noise
 from lapp_sim.geometry import pose_matrix
@@ -62,6 +63,7 @@ class EpisodeConfig:
         # an episode without an image cannot be written; refuse the config before any scene is rendered
         if isinstance(self.frames_per_scene, bool) or self.frames_per_scene < 1:
             raise ValueError(f"{type(self).__name__}.frames_per_scene: must be >= 1, got {self.frames_per_scene}")
+        MAX_FRAMES_PER_SCENE.check(self.frames_per_scene, "frames_per_scene", SpecError)  # held in memory per scene
         if self.rig is not None and self.split != "twin":
             raise ValueError(f"{type(self).__name__}.rig: a rig renders the twin split only, got split {self.split!r}")
 

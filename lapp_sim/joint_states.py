@@ -44,6 +44,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from lapp_data.bounds import MAX_STATES_PER_SCENE
+from lapp_data.specs import SpecError
 from lapp_sim.fast_collision import ArmCollisionModel
 from lapp_sim.geometry import quat_to_matrix
 from lapp_sim.ompl_space import OMPL_PLANNERS, OMPL_SEED_RANGE, OmplJointSpace, OmplPlannerName, plan_path
@@ -135,6 +137,7 @@ class ConfigurationSamplerConfig:
         name = type(self).__name__
         if self.n_states < 1:
             raise ValueError(f"{name}.n_states: must be >= 1, got {self.n_states}")
+        MAX_STATES_PER_SCENE.check(self.n_states, "n_states", SpecError)  # a --config sets it; arrays are sized by it
         for attr in ("uniform_fraction", "near_fraction", "goal_bias"):
             if not 0.0 <= getattr(self, attr) <= 1.0:
                 raise ValueError(f"{name}.{attr}: must be in [0, 1], got {getattr(self, attr)}")

@@ -14,6 +14,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from lapp_data.bounds import MAX_IMAGE_SIDE
 from lapp_data.colours import colour_rgb
 from lapp_data.scene import (
     CameraSpec,
@@ -26,6 +27,7 @@ from lapp_data.scene import (
     SceneSpec,
     TableSpec,
 )
+from lapp_data.specs import SpecError
 from lapp_data.splits import CategorySplit, RenderSplit
 from lapp_sim.catalog import categories_in_split, get_category
 from lapp_sim.geometry import yaw_quat
@@ -63,6 +65,10 @@ class CameraConfig:
     eye_jitter: float = 0.04
     target_jitter: float = 0.03
     fov_jitter_deg: float = 2.0
+
+    def __post_init__(self) -> None:
+        for name in ("width", "height"):  # before anything renders: a huge size crashed the renderer (as a rig's)
+            MAX_IMAGE_SIDE.check(getattr(self, name), name, SpecError)
 
 
 @dataclass(frozen=True)

@@ -25,7 +25,6 @@ touched.
 from __future__ import annotations
 
 import glob
-import json
 import logging
 import os
 import shutil
@@ -38,7 +37,7 @@ from lapp_data.episode import EpisodeError, read_episode
 from lapp_data.files import folder_lock, pid_alive, remove_dead_leftovers, sha256_file, writer_pid
 from lapp_data.shard_schema import TABLES
 from lapp_data.shards import DatasetStats, ShardConfig, episode_rows, manifest, shard_tables, write_table
-from lapp_data.specs import SpecError, from_dict
+from lapp_data.specs import SpecError, from_dict, read_json
 from lapp_sim.catalog import CATALOG, vocabulary
 from pipelines.common import int_at_least, load_yaml_config, producer_info, write_json_atomic
 from pipelines.executor import ExecutorConfig, TaskFailure, add_executor_arguments, executor_config, map_jobs
@@ -140,9 +139,9 @@ def check_out_apart_from_episodes(out: Path, episode_dirs: list[Path]) -> None:
 
 def _dataset_manifest(out: Path) -> dict | None:
     """``out``'s manifest when it is a build_shards manifest, else None."""
-    try:
-        card = json.loads((out / MANIFEST).read_text())
-    except (OSError, ValueError):
+    try:  # bounded (lapp_data.specs.read_json): a manifest nested 100,000 deep is no dataset, not a traceback
+        card = read_json(out / MANIFEST, "the manifest")
+    except SpecError:
         return None
     if not isinstance(card, dict) or not isinstance(card.get("producer"), dict):
         return None

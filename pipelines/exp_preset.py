@@ -19,7 +19,7 @@ from pathlib import Path
 import yaml
 
 from lapp_data.cli import UserInputError, command_parser, user_errors
-from lapp_data.specs import read_yaml
+from lapp_data.specs import read_yaml, shown_name
 
 
 def _leaves(tree: dict, prefix: str = "") -> dict[str, object]:
@@ -52,7 +52,7 @@ def preset_flags(preset: Path, base: Path = Path("params.yaml")) -> list[str]:
     flags = []
     for key, value in _leaves(_load(preset)).items():
         if key not in known:
-            raise UserInputError(f"{preset}: {key}: not a parameter of {base}")
+            raise UserInputError(f"{preset}: {shown_name(key)}: not a parameter of {base}")
         if value != known[key]:
             flags += ["-S", f"{key}={_literal(value)}"]
     return flags

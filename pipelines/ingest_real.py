@@ -40,7 +40,6 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
-import yaml
 from tqdm import tqdm
 from tqdm.contrib.logging import logging_redirect_tqdm
 
@@ -49,7 +48,7 @@ from lapp_data.episode import is_complete_episode, read_producer
 from lapp_data.files import sha256_file
 from lapp_data.real_labels import LABEL_SUFFIX, joint_csv_path, parse_labels
 from lapp_data.rosbag import is_ros2_bag
-from lapp_data.specs import SpecError
+from lapp_data.specs import SpecError, document_text, parse_yaml
 from lapp_sim.real_episodes import (
     DEFAULT_DEPTH_TOLERANCE_MS,
     EPISODE_PREFIX,
@@ -127,10 +126,12 @@ def episode_config_hash(recording: Recording, config: RealEpisodeConfig) -> str:
     label_bytes = recording.labels.read_bytes()
     csv_digest = None
     try:
-        csv_path = joint_csv_path(recording.labels, parse_labels(yaml.safe_load(label_bytes), recording.labels.name))
+        name = recording.labels.name  # parsed as load_labels parses the file (bounded), from the bytes hashed
+        labels = parse_labels(parse_yaml(document_text(label_bytes, "label file", name), name), name)
+        csv_path = joint_csv_path(recording.labels, labels)
         if csv_path is not None and csv_path.is_file():
             csv_digest = sha256_file(csv_path)
-    except (yaml.YAMLError, SpecError, OSError):
+    except (SpecError, OSError):
         pass  # a broken label file (or a CSV outside its folder) fails properly when it is loaded
     return config_hash({"stage": STAGE, "episode": recording.name, "options": config.record(),
                         "labels_sha256": hashlib.sha256(label_bytes).hexdigest(), "joints_csv_sha256": csv_digest})

@@ -26,9 +26,9 @@ HARD_SECONDS = 10.0
 """One example longer than this is a hang (the ci deadline is 3 s; a loaded machine is slow, not stuck)."""
 PEAK_BYTES = 256 * 2**20
 """The most Python memory one example may hold at once. The documents are a few kB (long strings
-10 kB); the bound is well above the 64 MiB buffer ``lapp_data.specs.read_document_text`` asks for to
-read one byte past ``MAX_DOCUMENT_BYTES`` (mostly untouched pages), and far below a reader building
-something of gigabytes from a number in a small file."""
+10 kB; ``lapp_data.specs.read_document_text`` reads a file in one piece of its size), so the bound
+is generous for what a reader builds from them, and far below a reader building something of
+gigabytes from a number in a small file."""
 
 BOMB_SECONDS = 0.5
 """The alarm of an alias-bomb example: refusing one takes milliseconds, walking one takes hours."""
@@ -98,7 +98,8 @@ def address_space_limit(extra_bytes: int):
 
 def check_message(exc: BaseException, file_label: str | tuple[str, ...], fields: Iterable[str] = ()) -> None:
     """``exc``'s message is one line, names ``file_label`` (or one of several files) and, when
-    ``fields`` are given, one of them."""
+    ``fields`` are given, one of them: as it is, or quoted (``repr``) as a message shows a name that is
+    no plain word (``lapp_data.specs.shown_name``: ``'two\\nlines'``)."""
     message = str(exc)
     files = (file_label,) if isinstance(file_label, str) else file_label
     assert message.strip(), f"{type(exc).__name__} with an empty message"
@@ -106,7 +107,7 @@ def check_message(exc: BaseException, file_label: str | tuple[str, ...], fields:
     assert any(f in message for f in files), f"the message names none of {files}: {message[:2000]!r}"
     fields = [f for f in fields if f]
     if fields:
-        assert any(f in message for f in fields), \
+        assert any(f in message or repr(f) in message for f in fields), \
             f"the message names none of the fields {sorted(fields)[:10]}: {message[:2000]!r}"
 
 

@@ -52,8 +52,8 @@ def odd_values() -> st.SearchStrategy:
 
 
 LINE_BREAKS = "\n\r\x0b\x0c\x1c\x1d\x1e\x85\u2028\u2029"
-"""What ``str.splitlines`` breaks at. Random keys leave them out: ``edge_cases`` tests a key with a line
-break in every reader, and it is a known failure (``tests.fuzz.known_failures.KEY_WITH_LINE_BREAK``)."""
+"""What ``str.splitlines`` breaks at. Random keys leave them out, so that the field a refusal names can be
+looked for as it is: ``edge_cases`` tests a key with a line break in every reader (a message quotes it)."""
 
 
 def odd_keys() -> st.SearchStrategy:
@@ -165,14 +165,40 @@ def as_json(doc: Any) -> str:
 
 _YAML_PIECES = ("{", "}", "[", "]", ": ", ":", "- ", "-", ",", " ", "\n", "  ", "&a ", "*a", "*b", "!!python/object ",
                 "!!binary ", "!!str ", "!!null ", "? ", "|", ">", "'", '"', "#", "%YAML 1.1\n", "---\n", "...\n",
-                "~", "null", ".nan", ".inf", "-.inf", "1e999", "0x1F", "0o17", "2024-01-01", "<<: ", "\t", "\\")
+                "~", "null", ".nan", ".inf", "-.inf", "1e999", "0x1F", "0o17", "2024-01-01", "<<: ", "\t", "\\",
+                "!!float ", "!!int ", "!!bool ", "!!timestamp ", "2024-02-30", "1" * 5000)
 _JSON_PIECES = ("{", "}", "[", "]", ":", ",", " ", '"', '"a"', "0", "-1", "1e999", "1.5", "NaN", "Infinity",
                 "-Infinity", "true", "false", "null", "\\u0000", "\\ud800", "\n")
 
 
+YAML_CRASHERS = {
+    "a !!float tag on a non-number": "{field}: !!float ;\n",
+    "an empty !!int": "{field}: !!int\n",
+    "a !!bool tag on a non-boolean": "{field}: !!bool x\n",
+    "a !!timestamp tag on a non-date": "{field}: !!timestamp x\n",
+    "a date that does not exist": "{field}: 2024-02-30\n",
+    "an integer of 5000 digits": "{field}: " + "1" * 5000 + "\n",
+}
+"""YAML that PyYAML's constructors fail on with an exception other than ``yaml.YAMLError`` (``ValueError``,
+``IndexError``, ``KeyError``, ``AttributeError``), or, for the date, would build a ``datetime`` of
+(``lapp_data.specs`` resolves no implicit dates: it is the string it reads as)."""
+
+
+def yaml_crash_params(field: str) -> list:
+    """``YAML_CRASHERS`` under ``field``, as pytest parameters named by the case."""
+    return [pytest.param(text.format(field=field), id=name) for name, text in YAML_CRASHERS.items()]
+
+
+def json_crash_params(field: str) -> list:
+    """A JSON object whose ``field`` is an integer of 5000 digits: ``json.loads`` raises ``ValueError``
+    for it (Python's digit limit), not ``JSONDecodeError``."""
+    return [pytest.param(f'{{"{field}": {"1" * 5000}}}', id="an integer of 5000 digits")]
+
+
 def yaml_text(fields: set[str] = frozenset()) -> st.SearchStrategy[str]:
-    """Arbitrary text, and text made of YAML's syntax and the document's own field names (without the
-    scalar tags PyYAML fails on: ``tests.fuzz.known_failures.YAML_CRASHERS`` test those, in every reader)."""
+    """Arbitrary text, and text made of YAML's syntax (scalar tags and the scalars PyYAML's constructors
+    fail on among it; ``YAML_CRASHERS`` are those, in every reader for certain) and the document's own
+    field names."""
     pieces = st.sampled_from(_YAML_PIECES + tuple(sorted(fields)))
     return st.one_of(st.text(max_size=200), st.lists(pieces, max_size=60).map("".join))
 

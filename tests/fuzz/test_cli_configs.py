@@ -32,11 +32,7 @@ from planning.run_config import RunConfig
 from tests.fuzz.bounds import BOMB_SECONDS, examples, read_or_refuse
 from tests.fuzz.documents import (
     PARSER_DEPTHS, Mutation, alias_bomb, as_json, as_yaml, deep_json, deep_yaml, edge_case_params, field_names,
-    flipped_bytes, json_text, mutated, raw_bytes, yaml_text,
-)
-from tests.fuzz.known_failures import (
-    ALIAS_BOMB_HANGS, KEY_WITH_LINE_BREAK, PRESET_KEY_WITH_LINE_BREAK, json_crash_params,
-    yaml_crash_params,
+    flipped_bytes, json_crash_params, json_text, mutated, raw_bytes, yaml_crash_params, yaml_text,
 )
 from tests.support.paths import ROOT
 
@@ -85,10 +81,6 @@ READERS = {reader.name: reader for reader in (
 )}
 YAML_READERS = [name for name, reader in READERS.items() if reader.yaml]
 JSON_READERS = [name for name, reader in READERS.items() if not reader.yaml]
-KNOWN_FAILURES = {("sim_render", "an unknown key with a line break"): KEY_WITH_LINE_BREAK,
-                  ("build_shards", "an unknown key with a line break"): KEY_WITH_LINE_BREAK,
-                  ("planning", "an unknown key with a line break"): KEY_WITH_LINE_BREAK,
-                  ("exp_preset", "an unknown key with a line break"): PRESET_KEY_WITH_LINE_BREAK}
 
 
 @pytest.fixture(scope="module")
@@ -109,8 +101,7 @@ def test_the_valid_config_is_accepted(config_file, name: str):
 def _edge_cases() -> list:
     cases = []
     for name, reader in READERS.items():
-        known = {case: why for (which, case), why in KNOWN_FAILURES.items() if which == name}
-        for param in edge_case_params(reader.valid, known):
+        for param in edge_case_params(reader.valid):
             cases.append(pytest.param(name, *param.values, id=f"{name}-{param.id}", marks=param.marks))
     return cases
 
@@ -176,7 +167,6 @@ def test_a_deeply_nested_config_is_refused_naming_the_file(config_file, name: st
 
 
 @pytest.mark.parametrize("name", YAML_READERS)
-@pytest.mark.xfail(strict=True, reason=ALIAS_BOMB_HANGS)
 def test_a_config_with_an_alias_bomb_is_refused_in_bounded_time(config_file, name: str):
     config_file.write_text(alias_bomb("seed"))
     _read(READERS[name], config_file, ["seed"], seconds=BOMB_SECONDS)

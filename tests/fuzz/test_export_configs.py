@@ -20,10 +20,9 @@ import lapp_model.export as export
 from lapp_model import ModelLoadError, load
 from tests.fuzz.bounds import address_space_limit, examples, read_or_refuse
 from tests.fuzz.documents import (
-    PARSER_DEPTHS, as_json, deep_json, edge_case_params, edge_cases, field_names, flipped_bytes, json_text, mutated,
-    raw_bytes,
+    PARSER_DEPTHS, as_json, deep_json, edge_case_params, edge_cases, field_names, flipped_bytes, json_crash_params,
+    json_text, mutated, raw_bytes,
 )
-from tests.fuzz.known_failures import FINGERPRINT_LINE_BREAK, json_crash_params
 from tests.support.trained_models import random_rgb_laco
 
 ADDRESS_SPACE = 4 * 2**30
@@ -65,8 +64,7 @@ def test_a_config_json_with_one_field_broken_is_accepted_or_refused_naming_the_f
 
 def _edge_case_names() -> list:
     # config.json may carry fields of its own (``extra`` of export_model): an unknown key is accepted
-    params = edge_case_params({name: None for name in TOP_LEVEL},
-                              {"image_encoder_fingerprint: a line break": FINGERPRINT_LINE_BREAK})
+    params = edge_case_params({name: None for name in TOP_LEVEL})
     return [pytest.param(param.id, id=param.id, marks=param.marks) for param in params]
 
 

@@ -19,9 +19,8 @@ from lapp_sim.real_episodes import RealEpisodeConfig, Recording, make_real_episo
 from tests.fuzz.bounds import BOMB_SECONDS, examples, read_or_refuse
 from tests.fuzz.documents import (
     PARSER_DEPTHS, Mutation, alias_bomb, as_yaml, deep_yaml, edge_case_params, field_names, flipped_bytes, mutated,
-    raw_bytes, yaml_text,
+    raw_bytes, yaml_crash_params, yaml_text,
 )
-from tests.fuzz.known_failures import ALIAS_BOMB_HANGS, KEY_WITH_LINE_BREAK, yaml_crash_params
 from tests.support.bags import random_flags, viewer_episode
 
 PRODUCER = {"version": "0.0.0", "stage": "fuzz", "config_hash": "fuzz"}
@@ -30,7 +29,6 @@ VALID = {"robot": "xarm7",
          "frames": "all", "joint_states": {"csv": "rec.joints.csv"}, "contacts": random_flags(4, seed=13)}
 """The label file ``viewer_episode`` writes for the recording ``rec`` (4 joint states, 2 objects)."""
 FIELDS = field_names(VALID)
-KNOWN_FAILURES = {"an unknown key with a line break": KEY_WITH_LINE_BREAK}
 
 
 @pytest.fixture(scope="module")
@@ -65,7 +63,7 @@ def test_a_label_file_with_one_field_broken_is_accepted_or_refused_naming_the_fi
     _ingest(recording, FIELDS | {mutation.field} if mutation.field else ())
 
 
-@pytest.mark.parametrize("mutation", edge_case_params(VALID, KNOWN_FAILURES))
+@pytest.mark.parametrize("mutation", edge_case_params(VALID))
 def test_a_label_file_edge_case_is_accepted_or_refused_naming_the_field(recording, mutation: Mutation):
     _write(recording, mutation.document)
     _ingest(recording, FIELDS | {mutation.field} if mutation.field else ())
@@ -115,7 +113,6 @@ def test_a_deeply_nested_label_file_is_refused_naming_the_file(recording, depth:
                                              PRODUCER), SpecError, names, peak_bytes=None)
 
 
-@pytest.mark.xfail(strict=True, reason=ALIAS_BOMB_HANGS)
 def test_a_label_file_with_an_alias_bomb_is_refused_in_bounded_time(recording):
     recording.labels.write_text(as_yaml({k: v for k, v in VALID.items() if k != "contacts"}) + alias_bomb("contacts"))
     read_or_refuse(lambda: make_real_episode(recording, recording.labels.parent / "x.mcap", RealEpisodeConfig(),

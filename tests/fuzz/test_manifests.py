@@ -21,10 +21,9 @@ from lapp_data.validation import validate_dataset
 from lapp_sim.catalog import vocabulary
 from tests.fuzz.bounds import bounded, examples, read_or_refuse
 from tests.fuzz.documents import (
-    PARSER_DEPTHS, as_json, deep_json, edge_case_params, edge_cases, field_names, flipped_bytes, json_text, mutated,
-    raw_bytes,
+    PARSER_DEPTHS, as_json, deep_json, edge_case_params, edge_cases, field_names, flipped_bytes, json_crash_params,
+    json_text, mutated, raw_bytes,
 )
-from tests.fuzz.known_failures import KEY_WITH_LINE_BREAK, MANIFEST_RECURSION, json_crash_params
 from tests.support.episodes import hand_made_scene
 from tests.support.shards import write_dataset
 
@@ -69,8 +68,7 @@ def _edge_case_names() -> list:
     """The edge cases by name (the manifest is written by a fixture; its top-level fields are these)."""
     fields = ["schema_version", "producer", "config", "config_hash", "counts", "vocabulary", "shards",
               "skipped_episodes", "episodes_without_camera_pose"]
-    known = {"an unknown key with a line break": KEY_WITH_LINE_BREAK}
-    params = edge_case_params({name: None for name in fields}, known)
+    params = edge_case_params({name: None for name in fields})
     return [pytest.param(param.id, id=param.id, marks=param.marks) for param in params]
 
 
@@ -101,8 +99,7 @@ def test_json_that_breaks_the_parser_in_a_manifest_is_refused_naming_the_file(da
     _check(dataset)
 
 
-@pytest.mark.parametrize("depth", [PARSER_DEPTHS[0], pytest.param(PARSER_DEPTHS[1], marks=pytest.mark.xfail(
-    strict=True, reason=MANIFEST_RECURSION))])
+@pytest.mark.parametrize("depth", PARSER_DEPTHS)
 def test_a_deeply_nested_manifest_is_refused_naming_the_file(dataset, depth: int):
     (dataset / MANIFEST).write_text(f'{{"shards": {deep_json(depth)}}}')
     path = dataset / MANIFEST

@@ -15,9 +15,8 @@ from lapp_sim.rig import RigError, load_rig
 from tests.fuzz.bounds import BOMB_SECONDS, examples, read_or_refuse
 from tests.fuzz.documents import (
     PARSER_DEPTHS, Mutation, alias_bomb, as_yaml, deep_yaml, edge_case_params, field_names, flipped_bytes, mutated,
-    raw_bytes, yaml_text,
+    raw_bytes, yaml_crash_params, yaml_text,
 )
-from tests.fuzz.known_failures import ALIAS_BOMB_HANGS, KEY_WITH_LINE_BREAK, yaml_crash_params
 from tests.support.paths import ROOT
 
 RIG = ROOT / "configs" / "rigs" / "xarm7_d435_table.yaml"
@@ -48,7 +47,7 @@ def test_a_rig_with_one_field_broken_is_accepted_or_refused_naming_the_field(rig
     read_or_refuse(lambda: load_rig(rig_file), RigError, str(rig_file), fields)
 
 
-@pytest.mark.parametrize("mutation", edge_case_params(VALID, {"an unknown key with a line break": KEY_WITH_LINE_BREAK}))
+@pytest.mark.parametrize("mutation", edge_case_params(VALID))
 def test_a_rig_edge_case_is_accepted_or_refused_naming_the_field(rig_file, mutation: Mutation):
     rig_file.write_text(as_yaml(mutation.document))
     fields = FIELDS | {mutation.field} if mutation.field else ()
@@ -81,7 +80,6 @@ def test_a_deeply_nested_rig_is_refused_naming_the_file(rig_file, depth: int):
     read_or_refuse(lambda: load_rig(rig_file), RigError, str(rig_file), peak_bytes=None)
 
 
-@pytest.mark.xfail(strict=True, reason=ALIAS_BOMB_HANGS)
 def test_a_rig_with_an_alias_bomb_is_refused_in_bounded_time(rig_file):
     rig_file.write_text(as_yaml({k: v for k, v in VALID.items() if k != "objects"}) + alias_bomb("objects"))
     read_or_refuse(lambda: load_rig(rig_file), RigError, str(rig_file), ["objects"], seconds=BOMB_SECONDS)

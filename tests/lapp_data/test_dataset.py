@@ -98,11 +98,25 @@ def test_opening_checks_the_files_the_manifest_lists(copy_of, tmp_path):
         LappDataset.open(tmp_path / "nothing here")
     (tmp_path / "bad").mkdir()
     (tmp_path / "bad" / MANIFEST).write_text("{")
-    with pytest.raises(DatasetError, match="cannot read the dataset manifest"):
+    with pytest.raises(DatasetError, match="bad/manifest.json: not valid JSON"):
         LappDataset.open(tmp_path / "bad")
     (copy_of / "states-00002.parquet").unlink()
     with pytest.raises(DatasetError, match="states-00002.parquet: listed in the manifest but missing"):
         LappDataset.open(copy_of)
+
+
+@pytest.mark.parametrize(("text", "why"), [
+    ('{"schema_version": ' + "1" * 5000 + "}", r"not valid JSON \(Exceeds the limit \(4300 digits\)"),
+    ('{"shards": ' + "[" * 100_000 + "]" * 100_000 + "}", "nesting: too deep to parse"),
+    ("\ufeff{}", "not valid JSON"),
+], ids=["an integer of 5000 digits", "nested 100000 deep", "a byte order mark"])
+def test_a_manifest_json_cannot_parse_is_one_dataset_error_naming_it(tmp_path, text, why):
+    """json.loads raises ValueError and RecursionError for the first two, not JSONDecodeError (issue 25)."""
+    (tmp_path / "bad").mkdir()
+    (tmp_path / "bad" / MANIFEST).write_text(text, encoding="utf-8")
+    with pytest.raises(DatasetError, match=f"^{tmp_path / 'bad' / MANIFEST}: {why}") as raised:
+        LappDataset.open(tmp_path / "bad")
+    assert "\n" not in str(raised.value)
 
 
 def test_opening_checks_each_shard_index_has_every_table(copy_of):

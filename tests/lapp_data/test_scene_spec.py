@@ -91,6 +91,18 @@ def test_bad_json_names_the_source():
         SceneSpec.from_json("{not json", source_name="episode_7.mcap")
 
 
+@pytest.mark.parametrize(("text", "why"), [
+    ('{"seed": ' + "1" * 5000 + "}", "not valid JSON (Exceeds the limit (4300 digits)"),
+    ("[" * 100_000 + "]" * 100_000, "nesting: too deep to parse"),
+    ('{"objects": ' + "[" * 70 + "]" * 70 + "}", "nesting: at least 65 levels"),
+])
+def test_scene_json_that_json_loads_fails_on_is_a_spec_error_naming_the_source(text, why):
+    """RecursionError and ValueError (a long integer) are no JSONDecodeError (issue 25)."""
+    with pytest.raises(SpecError) as raised:
+        SceneSpec.from_json(text, source_name="shards: scene a")
+    assert str(raised.value).startswith(f"shards: scene a: {why}")
+
+
 def test_real_scene_with_unknown_poses_and_light_round_trips_but_cannot_be_simulated():
     from dataclasses import replace
 

@@ -133,3 +133,36 @@ def test_every_training_config_is_within_the_bounds(name):
     for key in ("image_encoder", "text_encoder", "network", "rgbd_network"):
         if isinstance(model.get(key), dict):
             check_size_bounds(model[key], f"{name}: model.{key}", ModelLoadError)
+
+
+def test_a_config_json_integer_past_the_digit_limit_is_one_line(model_dir, nothing_built):
+    """json.loads raises ValueError (not JSONDecodeError) for it (issue 25)."""
+    from lapp_model.export import ModelLoadError, load
+
+    path = model_dir / "config.json"
+    path.write_text(path.read_text().replace('"version": 2', '"version": ' + "2" * 5000))
+    with pytest.raises(ModelLoadError, match=rf"^{path}: not valid JSON \(Exceeds the limit \(4300 digits\)"):
+        load(model_dir)
+
+
+@pytest.mark.parametrize("fingerprint", ["two\nlines", "x" * 5000, 7, ["a"]],
+                         ids=["a line break", "long", "int", "list"])
+def test_a_fingerprint_that_is_no_hex_string_is_one_line(model_dir, fingerprint):
+    """load_weights quoted config.json's fingerprint as it was (a line break made two lines; 7 a TypeError)."""
+    from lapp_model.export import ModelLoadError, load
+
+    _edit_config(model_dir, lambda c: c.update(image_encoder_fingerprint=fingerprint))
+    with pytest.raises(ModelLoadError) as raised:
+        load(model_dir)
+    message = str(raised.value)
+    assert message.startswith(str(model_dir)) and "image_encoder" in message and "\n" not in message, message
+    assert len(message) < 400, message
+
+
+def test_a_fingerprint_mismatch_names_both_fingerprints_short(model_dir):
+    from lapp_model.export import ModelLoadError, load
+
+    _edit_config(model_dir, lambda c: c.update(image_encoder_fingerprint="ab" * 32))
+    with pytest.raises(ModelLoadError, match=r": the image_encoder built from config\.json has fingerprint "
+                                             r"[0-9a-f]{12}, the model was trained with abababababab \(different"):
+        load(model_dir)

@@ -337,3 +337,16 @@ def test_a_failed_worker_job_names_its_episode(tmp_path, monkeypatch):
     monkeypatch.setattr(build_shards, "map_jobs", failing_jobs)
     with pytest.raises(RuntimeError, match=r"build_shards: reading episodes/a\.mcap failed in worker 7: boom"):
         build_shards.build([episodes], tmp_path / "shards", build_shards.ShardConfig())
+
+
+@pytest.mark.parametrize("text", ["[" * 100_000 + "]" * 100_000, '{"producer": ' + "1" * 5000 + "}"],
+                         ids=["nested 100000 deep", "an integer of 5000 digits"])
+def test_an_out_whose_manifest_json_cannot_parse_is_refused_untouched(tmp_path, text):
+    """The manifest is read bounded (lapp_data.specs.read_json): json.loads raised RecursionError and
+    ValueError past its JSONDecodeError for these (issue 25); such an --out is no dataset of this stage."""
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "manifest.json").write_text(text)
+    with pytest.raises(build_shards.BuildError, match=r"exists and is not a dataset written by build_shards"):
+        build_shards.check_out_replaceable(out)
+    assert (out / "manifest.json").read_text() == text

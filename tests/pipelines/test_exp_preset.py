@@ -39,3 +39,14 @@ def test_the_table_1_plots_name_columns_that_evaluate_writes():
              for columns in definition["y"].values() for c in columns]
     assert named and set(named) <= written
     assert all(f"outputs/eval/{eval_tables.PER_N_CSV}" in definition["y"] for plot in plots for definition in plot.values())
+
+
+@pytest.mark.parametrize("key", ["two\nlines", "a\u2028b", "x y"])
+def test_an_unknown_key_that_is_no_plain_word_is_quoted_on_one_line(tmp_path, key):
+    base = tmp_path / "params.yaml"
+    base.write_text("seed: 0\n")
+    preset = tmp_path / "preset.yaml"
+    preset.write_text(yaml.safe_dump({"sim": {key: 1}}))
+    with pytest.raises(exp_preset.UserInputError) as raised:
+        exp_preset.preset_flags(preset, base)
+    assert str(raised.value) == f"{preset}: {'sim.' + key!r}: not a parameter of {base}"

@@ -442,3 +442,19 @@ def test_label_split_must_be_a_known_split(tmp_path):
                         split="holdout")
     with pytest.raises(SpecError, match=r"x.labels.yaml: split"):
         load_labels(path)
+
+
+@pytest.mark.parametrize("text", ["contacts: !!float ;\n", "contacts: " + "1" * 5000 + "\n", "\x00",
+                                  "contacts: &a [1, *a]\n", "contacts: [[[[" * 30 + "]]]]" * 30 + "\n"],
+                         ids=["a bad float", "an integer of 5000 digits", "a NUL", "a list inside itself", "deep"])
+def test_a_label_file_pyyaml_fails_on_still_has_a_config_hash(tmp_path, text):
+    """The resume hash parses the label bytes as load_labels does (bounded): a label file PyYAML's constructors
+    fail on (ValueError, not YAMLError) was a traceback there, before its episode could fail properly (issue 25)."""
+    from lapp_sim.real_episodes import RealEpisodeConfig, Recording
+
+    labels = tmp_path / "rec.labels.yaml"
+    labels.write_text(text)
+    recording = Recording(name="rec", bag=tmp_path / "rec.bag", labels=labels)
+    digest = ingest_real.episode_config_hash(recording, RealEpisodeConfig())
+    labels.write_text(text + "# edited\n")
+    assert len(digest) == 64 and ingest_real.episode_config_hash(recording, RealEpisodeConfig()) != digest
