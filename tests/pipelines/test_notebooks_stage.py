@@ -117,9 +117,11 @@ def test_a_kernel_that_cannot_start_is_one_line_and_leaves_nothing(tmp_path):
 def test_a_signal_mid_cell_ends_the_run_and_its_kernel(tmp_path, stop):
     notebook = _notebook(tmp_path / "sleepy.ipynb", "import time\nprint('started', flush=True)\ntime.sleep(300)")
     marker = uuid.uuid4().hex
+    own_tmp = tmp_path / "tmp"
+    own_tmp.mkdir()
     proc = subprocess.Popen([sys.executable, "-m", "pipelines.notebooks", str(notebook), "--out",
-                             str(tmp_path / "out")], cwd=ROOT, env=_env(marker), stdout=subprocess.DEVNULL,
-                            stderr=subprocess.PIPE, text=True)
+                             str(tmp_path / "out")], cwd=ROOT, env=_env(marker, TMPDIR=str(own_tmp)),
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     try:
         deadline = time.monotonic() + RUN_TIMEOUT_S
         while len(_processes_marked(marker)) < 2 and time.monotonic() < deadline:  # the runner and its kernel
@@ -133,6 +135,7 @@ def test_a_signal_mid_cell_ends_the_run_and_its_kernel(tmp_path, stop):
             proc.wait()
     assert proc.returncode != 0, err
     assert not (tmp_path / "out" / "sleepy.html").exists()
+    assert list(own_tmp.iterdir()) == [], "the kernel's socket folder was left behind"
     _no_kernel_left(marker)
 
 
