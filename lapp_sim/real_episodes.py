@@ -219,6 +219,7 @@ def make_real_episode(recording: Recording, path: Path, config: RealEpisodeConfi
                     "depth": depth_source}
         if depth is not None:
             producer["depth_topic"] = depth.stream.topic
+        producer.update(bag.device_info(color_topic))  # .db3 recordings: device_name, device_serial
         written, without_depth = 0, []
         with EpisodeWriter(path, scene, producer) as writer:
             for frame in bag.iter_color_frames(color_topic, keep):

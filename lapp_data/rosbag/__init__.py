@@ -15,11 +15,18 @@ Real episodes are RealSense recordings. Supported layouts:
   ``camera_info``;
 - ROS 2 bag folders (``metadata.yaml`` plus sqlite3 or MCAP storage) with ``sensor_msgs/Image``
   or ``sensor_msgs/CompressedImage``, ``sensor_msgs/CameraInfo`` and ``sensor_msgs/JointState``;
-  realsense-ros 4 puts its topics under the node's namespace (``/camera/camera/...``).
+  realsense-ros 4 puts its topics under the node's namespace (``/camera/camera/...``);
+- librealsense ``.db3`` recordings (the current SDK's ``rs.recorder``, the Viewer, ``rs-record``:
+  one ROS 2 sqlite3 file without ``metadata.yaml``, read by ``db3``): the Viewer's layout with
+  colour ``.../image/data/compressed`` (PNG/JPEG) or raw ``.../image/data``, depth
+  ``.../image/data/compressedDepth`` (a 16-bit PNG behind a 12-byte header) or raw Z16
+  (``mono16``), intrinsics from ``.../image/camera_info``, and options, extrinsics and device
+  info as ``std_msgs/String`` (``librealsense``).
 
 One job per module:
 
 - ``reader``: opening a bag (``RosbagSource``) and iterating its messages;
+- ``db3``: the sqlite3 reader of ``.db3`` recordings; ``librealsense``: their text topics;
 - ``layouts``: which topics hold the colour, camera-info and depth streams of a RealSense recording;
 - ``codecs``: decoding one message (image, depth, camera info, joint names) into numbers;
 - ``errors``: ``BagError``.
@@ -51,12 +58,13 @@ from lapp_data.rosbag.codecs import (
     header_stamp_ns,
     joint_order,
 )
+from lapp_data.rosbag.db3 import DB3_SUFFIX, is_db3_recording
 from lapp_data.rosbag.errors import BagError
 from lapp_data.rosbag.layouts import ALIGNED_DEPTH, DepthStream
 from lapp_data.rosbag.reader import RosbagSource, is_ros2_bag
 
 __all__ = [
-    "ALIGNED_DEPTH", "CAMERA_INFO", "COMPRESSED_IMAGE", "IMAGE", "IMAGE_TYPES", "JOINT_STATE", "RAW_ENCODINGS",
+    "ALIGNED_DEPTH", "CAMERA_INFO", "DB3_SUFFIX", "COMPRESSED_IMAGE", "IMAGE", "IMAGE_TYPES", "JOINT_STATE", "RAW_ENCODINGS",
     "BagError", "ColourFrame", "DepthFrame", "DepthStream", "JointStateRecord", "RosbagSource", "compressed_image",
-    "decode_depth_image", "encode_raw_image", "header_stamp_ns", "is_ros2_bag", "joint_order",
+    "decode_depth_image", "encode_raw_image", "header_stamp_ns", "is_db3_recording", "is_ros2_bag", "joint_order",
 ]

@@ -16,9 +16,11 @@ from typing import Any, Literal
 
 import numpy as np
 
+from lapp_data.bounds import MAX_IMAGE_SIDE
 from lapp_data.depth_alignment import ENCODINGS as DEPTH_ENCODINGS
 from lapp_data.depth_alignment import PinholeIntrinsics
 from lapp_data.episode.schema import IMAGE_MAGIC, JOINT_NAMES
+from lapp_data.image_codec import PNG_SIGNATURE, ImageCodecError, decode_depth_png, png_header
 from lapp_data.rosbag.errors import BagError
 
 IMAGE = "sensor_msgs/msg/Image"
@@ -28,6 +30,12 @@ JOINT_STATE = "sensor_msgs/msg/JointState"
 FLOAT32 = "std_msgs/msg/Float32"
 TRANSFORM = "geometry_msgs/msg/Transform"
 IMAGE_TYPES = (IMAGE, COMPRESSED_IMAGE)
+COMPRESSED_DEPTH_SUFFIX = "/compressedDepth"
+"""``image_transport``'s compressed depth (what librealsense's ROS 2 writer records): a
+``CompressedImage`` whose ``format`` is ``16UC1; compressedDepth png`` and whose ``data`` is a
+12-byte header (``compressed_depth_image_transport``'s ``ConfigHeader``: an int32 format, two
+float32 quantisation parameters, unused for 16-bit depth) and a 16-bit greyscale PNG."""
+COMPRESSED_DEPTH_HEADER_BYTES = 12
 
 RAW_ENCODINGS = {"rgb8": 3, "bgr8": 3, "rgba8": 4, "bgra8": 4, "mono8": 1}
 DEPTH_DTYPES = {"16UC1": np.dtype("<u2"), "mono16": np.dtype("<u2"), "32FC1": np.dtype("<f4")}
@@ -152,6 +160,27 @@ def decode_depth_image(msg: Any, where: str) -> tuple[str, np.ndarray]:
     return encoding, pixels.astype(DEPTH_DTYPES[encoding].newbyteorder("="))
 
 
+def decode_compressed_depth(msg: Any, where: str) -> tuple[str, np.ndarray]:
+    """Encoding (``16UC1``: the sensor's units) and H x W uint16 pixels of a ``compressedDepth`` message."""
+    fmt = str(msg.format)
+    encoding = fmt.split(";", 1)[0].strip()
+    if encoding not in ("16UC1", "mono16") or "compressedDepth" not in fmt:
+        raise BagError(f"{where}: format: unsupported compressed depth {fmt!r}; expected '16UC1; compressedDepth png'")
+    data = bytes(np.asarray(msg.data, dtype=np.uint8).tobytes())
+    payload = data[COMPRESSED_DEPTH_HEADER_BYTES:]
+    if not payload.startswith(PNG_SIGNATURE):
+        raise BagError(f"{where}: data: the compressedDepth payload is not a PNG (after its "
+                       f"{COMPRESSED_DEPTH_HEADER_BYTES}-byte header, first bytes {payload[:8]!r}; "
+                       f"{len(data)} bytes in all)")
+    try:
+        width, height, _, _ = png_header(payload, f"{where}: data")
+        for name, side in (("width", width), ("height", height)):
+            MAX_IMAGE_SIDE.check(side, f"{where}: data: PNG {name}", BagError)  # before decoding a huge image
+        return "16UC1", decode_depth_png(payload, f"{where}: data")
+    except ImageCodecError as exc:
+        raise BagError(str(exc)) from None
+
+
 def header_stamp_ns(msg: Any) -> int:
     """``header.stamp`` in nanoseconds (ROS 1 and ROS 2 alike: ``sec`` and ``nanosec``)."""
     stamp = msg.header.stamp
@@ -203,7 +232,7 @@ def _field(msg: Any, name: str) -> Any:
 
 
 __all__ = [
-    "CAMERA_INFO", "COMPRESSED_IMAGE", "DEPTH_DTYPES", "FLOAT32", "IMAGE", "IMAGE_TYPES", "JOINT_STATE",
+    "CAMERA_INFO", "COMPRESSED_DEPTH_SUFFIX", "COMPRESSED_IMAGE", "DEPTH_DTYPES", "FLOAT32", "IMAGE", "IMAGE_TYPES", "JOINT_STATE",
     "RAW_ENCODINGS", "TRANSFORM", "ColourFrame", "DepthFrame", "JointStateRecord", "compressed_image",
-    "decode_depth_image", "encode_raw_image", "header_stamp_ns", "joint_order", "parse_camera_info",
+    "decode_compressed_depth", "decode_depth_image", "encode_raw_image", "header_stamp_ns", "joint_order", "parse_camera_info",
 ]

@@ -3,8 +3,10 @@
 Supported layouts (see ``lapp_data.rosbag``): the RealSense Viewer's ROS 1 bags
 (``/device_<d>/sensor_<s>/<Stream>_<i>/image/data``, each stream's ``info/camera_info``, the
 depth sensor's ``option/Depth Units/value`` and each stream's extrinsic ``<stream>/tf/<group>``)
-and realsense-ros's ROS 1 and ROS 2 bags (``<ns>/color/image_raw``, ``<ns>/color/camera_info``,
-``<ns>/aligned_depth_to_color/image_raw``). Each function takes an open ``RosbagSource``
+the same layout in librealsense's ROS 2 ``.db3`` recordings (``.../image/data/compressed`` colour,
+``.../image/data/compressedDepth`` depth, ``std_msgs/String`` options and extrinsics:
+``lapp_data.rosbag.librealsense``) and realsense-ros's ROS 1 and ROS 2 bags (``<ns>/color/image_raw``,
+``<ns>/color/camera_info``, ``<ns>/aligned_depth_to_color/image_raw``). Each function takes an open ``RosbagSource``
 (``lapp_data.rosbag.reader``, which calls them from its methods of the same names).
 """
 
@@ -19,14 +21,33 @@ from typing import Any, Literal, Protocol
 import numpy as np
 
 from lapp_data.depth_alignment import RigidTransform
-from lapp_data.rosbag.codecs import CAMERA_INFO, FLOAT32, IMAGE, IMAGE_TYPES, TRANSFORM
+from lapp_data.rosbag.codecs import (
+    CAMERA_INFO,
+    COMPRESSED_DEPTH_SUFFIX,
+    COMPRESSED_IMAGE,
+    FLOAT32,
+    IMAGE,
+    IMAGE_TYPES,
+    TRANSFORM,
+)
 from lapp_data.rosbag.errors import BagError, message_layout
+from lapp_data.rosbag.librealsense import (
+    STRING,
+    TF_MESSAGE,
+    TF_STATIC,
+    option_value,
+    string_extrinsic,
+    tf_static_extrinsic,
+)
 
 ALIGNED_DEPTH = "aligned_depth_to_color"
 """realsense-ros's depth resampled into the colour camera: ``<namespace>/aligned_depth_to_color/image_raw``."""
 VIEWER_DEPTH_UNITS_OPTION = "Depth Units"
 """The depth sensor option librealsense records as ``/device_<d>/sensor_<s>/option/Depth Units/value``."""
-_VIEWER_STREAM = re.compile(r"^/device_(?P<device>\d+)/sensor_(?P<sensor>\d+)/(?P<stream>[A-Za-z]+)_\d+/image/data$")
+DB3_DEPTH_UNITS_OPTION = "Depth_Units"
+"""Its name in librealsense's ROS 2 recordings (``.../option/Depth_Units/value``, a ``std_msgs/String``)."""
+_VIEWER_STREAM = re.compile(r"^/device_(?P<device>\d+)/sensor_(?P<sensor>\d+)/(?P<stream>[A-Za-z]+)_\d+/image/data"
+                            r"(/compressed|/compressedDepth)?$")
 
 _NOT_COLOUR = re.compile(r"depth|infra|(^|[/_])ir($|[/_\d])|confidence|fisheye|disparity", re.IGNORECASE)
 """Image topics that are not the colour stream (RealSense depth, infrared, fisheye...)."""
@@ -126,7 +147,8 @@ def detect_depth_stream(bag: Bag, color_topic: str) -> DepthStream | None:
     topics = bag.topics
 
     def present(topic: str) -> bool:
-        return topics.get(topic) == IMAGE and bag.message_count(topic) > 0
+        compressed_depth = topics.get(topic) == COMPRESSED_IMAGE and topic.endswith(COMPRESSED_DEPTH_SUFFIX)
+        return (topics.get(topic) == IMAGE or compressed_depth) and bag.message_count(topic) > 0
 
     parts = color_topic.split("/")
     if "color" in parts:
@@ -149,11 +171,22 @@ def viewer_depth_units(bag: Bag, depth_topic: str) -> float:
     """Metres per depth unit of a Viewer depth stream: its sensor's ``Depth Units`` option."""
     sensor = depth_topic.split("/")[:3]
     topic = "/".join([*sensor, "option", VIEWER_DEPTH_UNITS_OPTION, "value"])
-    if bag.topics.get(topic) != FLOAT32:
+    text_topic = "/".join([*sensor, "option", DB3_DEPTH_UNITS_OPTION, "value"])  # .db3: a std_msgs/String
+    if bag.topics.get(topic) != FLOAT32 and (bag.topics.get(text_topic) == STRING or bag.name.endswith(".db3")):
+        topic, msgtype = text_topic, STRING
+    else:
+        msgtype = FLOAT32
+    if bag.topics.get(topic) != msgtype:
         found = "no such topic" if topic not in bag.topics else f"has type {bag.topics[topic]}"
         raise BagError(f"{bag.name}: {topic}: depth units: missing ({found}); the depth sensor's "
-                       f"'{VIEWER_DEPTH_UNITS_OPTION}' option (std_msgs/Float32) scales {depth_topic}")
-    values = {float(msg.data) for _, _, msg in bag.iter_messages(topic)}
+                       f"'{VIEWER_DEPTH_UNITS_OPTION}' option ({msgtype.replace('/msg/', '/')}) scales {depth_topic}")
+    if msgtype == STRING:
+        values = {option_value(msg.data, f"{bag.name}: {topic} message {index}")
+                  for index, _, msg in bag.iter_messages(topic)}
+    else:
+        values = {float(msg.data) for _, _, msg in bag.iter_messages(topic)}
+    if len(values) > 1 and any(math.isnan(v) for v in values):
+        values = {math.nan}  # NaN != NaN: several NaN values are one bad value, said as such below
     if len(values) != 1:
         raise BagError(f"{bag.name}: {topic}: depth units: expected one value, got "
                        f"{sorted(values) if values else 'no message'}")
@@ -182,6 +215,14 @@ def _viewer_tf(bag: Bag, image_topic: str) -> tuple[str, np.ndarray]:
     stream = image_topic.rsplit("/image/data", 1)[0]
     pattern = re.compile(re.escape(stream) + r"/tf/\d+")
     found = [t for t, mt in bag.topics.items() if mt == TRANSFORM and pattern.fullmatch(t)]
+    if not found:
+        text = re.compile(re.escape(stream) + r"/tf/ref_\d+")  # librealsense's ROS 2 writer: a std_msgs/String
+        strings = [t for t, mt in bag.topics.items() if mt == STRING and text.fullmatch(t)]
+        if len(strings) == 1:
+            return _string_tf(bag, strings[0])
+        if not strings and bag.topics.get(TF_STATIC) == TF_MESSAGE:
+            return _tf_static(bag, image_topic)
+        found = strings
     if len(found) != 1:
         raise BagError(f"{bag.name}: {stream}/tf/<group>: extrinsic: expected one geometry_msgs/Transform "
                        f"topic, found {', '.join(found) if found else 'none'}")
@@ -204,5 +245,30 @@ def _viewer_tf(bag: Bag, image_topic: str) -> tuple[str, np.ndarray]:
     raise BagError(f"{bag.name}: {topic}: extrinsic: no message")
 
 
-__all__ = ["ALIGNED_DEPTH", "VIEWER_DEPTH_UNITS_OPTION", "Bag", "DepthStream", "detect_camera_info_topic", "detect_color_topic",
-           "detect_depth_stream", "viewer_depth_units", "viewer_extrinsic"]
+def _string_tf(bag: Bag, topic: str) -> tuple[str, np.ndarray]:
+    for index, _, msg in bag.iter_messages(topic):
+        where = f"{bag.name}: {topic} message {index}"
+        with message_layout(where):
+            text = str(msg.data)
+        return topic.rsplit("/", 1)[1], string_extrinsic(text, where)
+    raise BagError(f"{bag.name}: {topic}: extrinsic: no message")
+
+
+def _tf_static(bag: Bag, image_topic: str) -> tuple[str, np.ndarray]:
+    """A stream's extrinsic from ``/tf_static``: the transform whose child is its images' frame."""
+    frame_id = None
+    for index, _, msg in bag.iter_messages(image_topic):
+        with message_layout(f"{bag.name}: {image_topic} message {index}"):
+            frame_id = str(msg.header.frame_id)
+        break
+    if frame_id is None:
+        raise BagError(f"{bag.name}: {image_topic}: no message, so no frame id to find its extrinsic by")
+    messages = [(index, msg) for index, _, msg in bag.iter_messages(TF_STATIC)]
+    where = f"{bag.name}: {TF_STATIC}"
+    with message_layout(where):
+        return tf_static_extrinsic(messages, frame_id, where)
+
+
+__all__ = ["ALIGNED_DEPTH", "DB3_DEPTH_UNITS_OPTION", "VIEWER_DEPTH_UNITS_OPTION", "Bag", "DepthStream",
+           "detect_camera_info_topic", "detect_color_topic", "detect_depth_stream", "viewer_depth_units",
+           "viewer_extrinsic"]

@@ -1,4 +1,5 @@
-"""Reading ROS 1 ``.bag`` files and ROS 2 bag folders with ``rosbags``: topics and messages.
+"""Reading ROS 1 ``.bag`` files, ROS 2 bag folders (``rosbags``) and librealsense ``.db3``
+recordings (``lapp_data.rosbag.db3``): topics and messages.
 
 Message types are taken from the definitions stored in the bag (ROS 1 always has them; ROS 2
 bags that lack them fall back to the ROS 2 Humble definitions, which are the same for the
@@ -18,6 +19,8 @@ import numpy as np
 from lapp_data.depth_alignment import PinholeIntrinsics, RigidTransform
 from lapp_data.episode.schema import JOINT_NAMES
 from lapp_data.rosbag.codecs import (
+    COMPRESSED_DEPTH_SUFFIX,
+    COMPRESSED_IMAGE,
     IMAGE,
     IMAGE_TYPES,
     JOINT_STATE,
@@ -25,12 +28,14 @@ from lapp_data.rosbag.codecs import (
     DepthFrame,
     JointStateRecord,
     compressed_image,
+    decode_compressed_depth,
     decode_depth_image,
     encode_raw_image,
     header_stamp_ns,
     joint_order,
     parse_camera_info,
 )
+from lapp_data.rosbag.db3 import DB3_SUFFIX, Db3Reader
 from lapp_data.rosbag.errors import BagError, describe, message_layout
 from lapp_data.rosbag.layouts import (
     DepthStream,
@@ -40,6 +45,7 @@ from lapp_data.rosbag.layouts import (
     viewer_depth_units,
     viewer_extrinsic,
 )
+from lapp_data.rosbag.librealsense import STRING, device_records
 
 
 def is_ros2_bag(path: Path) -> bool:
@@ -47,12 +53,14 @@ def is_ros2_bag(path: Path) -> bool:
 
 
 class RosbagSource:
-    """One ROS 1 bag (``NAME.bag``) or ROS 2 bag folder, opened for reading (a context manager)."""
+    """One ROS 1 bag (``NAME.bag``), ROS 2 bag folder or librealsense ``NAME.db3``, opened for
+    reading (a context manager)."""
 
     def __init__(self, path: Path):
         self.path = Path(path)
         self.name = self.path.name
-        self.is_ros2 = self.path.is_dir()
+        self.is_db3 = self.path.suffix == DB3_SUFFIX and not self.path.is_dir()
+        self.is_ros2 = self.path.is_dir() or self.is_db3  # CDR messages, ROS 2 types
         self._reader: Any = None
         self._stores: dict[tuple[str, str], Any] = {}
 
@@ -70,15 +78,16 @@ class RosbagSource:
         from rosbags.rosbag1 import Reader as Reader1
         from rosbags.rosbag2 import Reader as Reader2
 
-        if self.is_ros2 and not is_ros2_bag(self.path):
+        if self.is_ros2 and not self.is_db3 and not is_ros2_bag(self.path):
             raise BagError(f"{self.name}: not a ROS 2 bag folder (no metadata.yaml)")
         if not self.is_ros2 and self.path.suffix != ".bag":
             raise BagError(f"{self.name}: not a ROS 1 bag (expected a .bag file)")
         try:
-            reader = (Reader2 if self.is_ros2 else Reader1)(self.path)
+            reader = Db3Reader(self.path) if self.is_db3 else (Reader2 if self.is_ros2 else Reader1)(self.path)
             reader.open()
         except Exception as exc:  # ReaderError, struct/EOF errors, YAML errors, sqlite errors...
-            raise BagError(f"{self.name}: cannot open bag: truncated or corrupt? ({describe(exc)})") from exc
+            what = "recording" if self.is_db3 else "bag"
+            raise BagError(f"{self.name}: cannot open {what}: truncated or corrupt? ({describe(exc)})") from exc
         self._reader = reader
 
     def close(self) -> None:
@@ -225,16 +234,30 @@ class RosbagSource:
 
     def iter_depth_frames(self, topic: str, keep: set[int] | None = None) -> Iterator[DepthFrame]:
         """Decoded depth frames of ``topic`` (only indices in ``keep``, when given), in recording order."""
-        if self.topics.get(topic) != IMAGE:
+        compressed = self.topics.get(topic) == COMPRESSED_IMAGE and topic.endswith(COMPRESSED_DEPTH_SUFFIX)
+        if self.topics.get(topic) != IMAGE and not compressed:
             raise BagError(f"{self.name}: {topic}: expected sensor_msgs/Image depth, got {self.topics.get(topic)}")
         for index, _, msg in self.iter_messages(topic):
             if keep is not None and index not in keep:
                 continue
             where = f"{self.name}: {topic} frame {index}"
             with message_layout(where):
-                encoding, pixels = decode_depth_image(msg, where)
+                encoding, pixels = (decode_compressed_depth if compressed else decode_depth_image)(msg, where)
                 stamp = header_stamp_ns(msg)
             yield DepthFrame(index=index, stamp_ns=stamp, encoding=encoding, pixels=pixels)
+
+    def device_info(self, color_topic: str) -> dict[str, str]:
+        """The producer's ``device_name`` / ``device_serial`` of a ``.db3`` recording's colour device
+        (its ``/device_<d>/info`` string); empty for other recordings, or when not recorded."""
+        device = color_topic.split("/")[1] if color_topic.startswith("/device_") else None
+        topic = f"/{device}/info"
+        if not self.is_db3 or device is None or self.topics.get(topic) != STRING:
+            return {}
+        records: dict[str, str] = {}
+        for index, _, msg in self.iter_messages(topic):
+            with message_layout(f"{self.name}: {topic} message {index}"):
+                records.update(device_records(str(msg.data), f"{self.name}: {topic} message {index}"))
+        return records
 
     def joint_states(self, topic: str) -> list[JointStateRecord]:
         """Every ``sensor_msgs/JointState`` on ``topic``, as joint1..joint7 positions.
