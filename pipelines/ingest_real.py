@@ -3,7 +3,8 @@
     python -m pipelines.ingest_real --input DIR --out DIR [--color-topic TOPIC]
                                     [--camera-info-topic TOPIC] [--depth-tolerance-ms MS] [--force] [-v]
 
-Each recording in ``--input`` (a ROS 1 ``NAME.bag``, or a ROS 2 bag folder ``NAME/``) with
+Each recording in ``--input`` (a ROS 1 ``NAME.bag``, a ROS 2 bag folder ``NAME/``, or a
+librealsense ``NAME.db3``, what the current RealSense SDK and Viewer record) with
 its label file ``NAME.labels.yaml`` beside it becomes ``<out>/real_NAME.mcap``, in the same
 episode schema as the simulator's (``lapp_data.episode``) with ``source: real``. The label
 file schema is in ``lapp_data.real_labels`` and ``datasets/README.md`` ("Real episodes"); one
@@ -47,7 +48,7 @@ from lapp_data.cli import UserInputError, setup_logging, user_errors
 from lapp_data.episode import is_complete_episode, read_producer
 from lapp_data.files import sha256_file
 from lapp_data.real_labels import LABEL_SUFFIX, joint_csv_path, parse_labels
-from lapp_data.rosbag import is_ros2_bag
+from lapp_data.rosbag import DB3_SUFFIX, is_ros2_bag
 from lapp_data.specs import SpecError, document_text, parse_yaml
 from lapp_sim.real_episodes import (
     DEFAULT_DEPTH_TOLERANCE_MS,
@@ -84,15 +85,15 @@ class Problem:
 def discover(input_dir: Path) -> tuple[list[Recording], list[Problem]]:
     """Recordings with their label files, and the inputs that cannot be paired.
 
-    Only the top level of ``input_dir`` is searched: ``NAME.bag`` files, folders with a
-    ``metadata.yaml`` (ROS 2 bags) and ``NAME.labels.yaml`` files.
+    Only the top level of ``input_dir`` is searched: ``NAME.bag`` and ``NAME.db3`` files, folders
+    with a ``metadata.yaml`` (ROS 2 bags) and ``NAME.labels.yaml`` files.
     """
     bags: dict[str, list[Path]] = {}
     labels: dict[str, Path] = {}
     for entry in sorted(input_dir.iterdir()):
         if entry.is_file() and entry.name.endswith(LABEL_SUFFIX):
             labels[entry.name[: -len(LABEL_SUFFIX)]] = entry
-        elif entry.is_file() and entry.suffix == ".bag":
+        elif entry.is_file() and entry.suffix in (".bag", DB3_SUFFIX):
             bags.setdefault(entry.stem, []).append(entry)
         elif is_ros2_bag(entry):
             bags.setdefault(entry.name, []).append(entry)
@@ -106,7 +107,7 @@ def discover(input_dir: Path) -> tuple[list[Recording], list[Problem]]:
         elif not found:
             folder = input_dir / name
             why = (f"{folder.name}/ is not a ROS 2 bag (no metadata.yaml)" if folder.is_dir()
-                   else f"no recording {name}.bag or ROS 2 bag folder {name}/ beside it")
+                   else f"no recording {name}.bag or ROS 2 bag folder {name}/ (or {name}{DB3_SUFFIX}) beside it")
             problems.append(Problem(name, labels[name].name, why))
         elif name not in labels:
             problems.append(Problem(name, found[0].name, f"missing label file {name}{LABEL_SUFFIX} beside it"))
