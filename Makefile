@@ -6,14 +6,29 @@ BIN := $(VENV)/bin
 export DVC_NO_ANALYTICS := 1
 export RERUN_ANALYTICS := 0
 
-.PHONY: run test venv clean
+.PHONY: run test venv system-packages clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
 
-venv: $(BIN)/python
+# pyrealsense2 (a dependency) loads libusb-1.0.so.0: Debian's libusb-1.0-0, installed here when
+# missing and we run as root; otherwise one line says what to run.
+LIBUSB_PACKAGE := libusb-1.0-0
+
+venv: $(BIN)/python system-packages
 	$(BIN)/python -m pip install --quiet --no-compile -c constraints.txt -e ".[dev]"
+
+system-packages:
+	@if ! (ldconfig -p || /sbin/ldconfig -p) 2>/dev/null | grep -q 'libusb-1\.0\.so\.0'; then \
+	  if [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null; then \
+	    echo "installing $(LIBUSB_PACKAGE) (pyrealsense2 needs libusb-1.0.so.0)"; \
+	    apt-get install -y -qq $(LIBUSB_PACKAGE) >/dev/null 2>&1 || \
+	      { apt-get update -qq && apt-get install -y -qq $(LIBUSB_PACKAGE); }; \
+	  else \
+	    echo "libusb-1.0.so.0 is missing: pyrealsense2 will not import; run: sudo apt-get install -y $(LIBUSB_PACKAGE)"; \
+	  fi; \
+	fi
 
 ## Set up and run the main job: the DVC pipeline on its default profile (params.yaml).
 run: venv
