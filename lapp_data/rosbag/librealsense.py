@@ -97,14 +97,13 @@ def string_extrinsic(text: str, where: str) -> np.ndarray:
 
 def tf_static_extrinsic(messages: list[tuple[int, Any]], frame_id: str, where: str) -> tuple[str, np.ndarray]:
     """From ``/tf_static`` messages (``(index, TFMessage)``): the group and 4 x 4 reference -> stream
-    of the stream whose frame is ``frame_id``."""
+    of the stream whose frame is ``frame_id`` (its latest transform, as tf keeps it)."""
     from scipy.spatial.transform import Rotation  # heavy: only when an extrinsic is read from /tf_static
 
     found = [(index, t) for index, msg in messages for t in msg.transforms if str(t.child_frame_id) == frame_id]
-    if len(found) != 1:
-        raise BagError(f"{where}: extrinsic: expected one transform of child frame {frame_id!r}, "
-                       f"found {len(found)}")
-    (index, transform), = found
+    if not found:
+        raise BagError(f"{where}: extrinsic: no transform of child frame {frame_id!r}")
+    index, transform = found[-1]  # librealsense republishes every static transform so far: the latest holds
     here = f"{where} message {index}"
     q = transform.transform.rotation
     t = transform.transform.translation
