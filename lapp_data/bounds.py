@@ -95,6 +95,59 @@ MAX_PROBLEMS = Bound("MAX_PROBLEMS", 100_000, "problems")
 """Planning problems per task (the paper-scale preset plans 100); each is a job with a scene, and
 the job list of a run is built up front."""
 
+# -- counts of a config's loops and buffers (sim_render, planning and training configs) ---------
+MAX_OBJECTS_PER_SCENE = Bound("MAX_OBJECTS_PER_SCENE", 64, "objects")
+"""Objects of one sampled scene (``sampler.max_objects``; the paper: 2 to 5). Each is a pybullet body
+and a column of every label table, and placing them is quadratic in their number."""
+MAX_PLACEMENT_ATTEMPTS = Bound("MAX_PLACEMENT_ATTEMPTS", 2000, "attempts")
+"""Placement attempts of a scene's objects (``sampler.max_placement_attempts``: 200). The attempts
+nest (each of a scene's, which builds a pybullet world, tries as many spots per object), so 2000
+is some seconds per object and a minute per scene where 10**6 was hours."""
+MAX_GOAL_POOL = Bound("MAX_GOAL_POOL", 100_000, "configurations")
+"""Uniform configurations of one goal pool (``configurations.goal_pool_size``: 4096), whose forward
+kinematics are one numpy batch: about 100 MB at this bound."""
+MAX_GOAL_POOLS = Bound("MAX_GOAL_POOLS", 1000, "pools")
+"""Goal pools drawn per scene at most (``configurations.max_goal_pools``: 16; about 3 are used)."""
+MAX_PLANS_PER_SCENE = Bound("MAX_PLANS_PER_SCENE", 1000, "plans")
+"""Plans attempted per scene for its joint states (``configurations.max_plans``: 24)."""
+MAX_PLAN_ITERATIONS = Bound("MAX_PLAN_ITERATIONS", 100_000, "iterations")
+"""Iterations (or motion checks) of one sampling-planner plan: ``configurations.plan_iterations`` (60)
+and ``plan_motion_checks`` (100), the planning run's ``sampling.max_iterations`` (4000),
+``rrtstar_iterations`` (6000) and ``rrtstar_improve_iterations`` (300). An RRT* tree keeps a state per
+iteration; 100,000 is minutes of one plan, where a few million are hours and a GB of tree."""
+MAX_DEPTH_PATCHES = Bound("MAX_DEPTH_PATCHES", 1000, "patches")
+"""Depth dropout patches per frame (``depth_noise.patch_count``: 0 to 3), drawn and cleared one by one."""
+MAX_WAYPOINTS = Bound("MAX_WAYPOINTS", 1000, "waypoints")
+"""Waypoints of a TrajOpt trajectory (``trajopt.n_waypoints``, ``problem.n_waypoints``; the paper: 10):
+each is 7 variables of every convex subproblem."""
+MAX_SUBSTEPS = Bound("MAX_SUBSTEPS", 100, "substeps")
+"""Constrained pieces of each TrajOpt segment (``trajopt.substeps``: 4): states constrained per
+segment, each with its collision rows, in every convex subproblem."""
+MAX_COLLISION_ROWS = Bound("MAX_COLLISION_ROWS", 1024, "rows")
+"""Collision constraint rows per constrained state (``ground_truth.max_pairs``: 24)."""
+MAX_SQP_ITERATIONS = Bound("MAX_SQP_ITERATIONS", 100, "iterations")
+"""Each of TrajOpt's three nested loops (``trajopt.penalty_iterations``, ``convexify_iterations``,
+``trust_iterations``; the paper: 5, 5, 2): at this bound a plan solves at most 10**6 subproblems."""
+MAX_SOLVER_ITERATIONS = Bound("MAX_SOLVER_ITERATIONS", 10_000, "iterations")
+"""Iterations of the convex solver per subproblem (``trajopt.solver_max_iters``: 100)."""
+MAX_PROBLEM_ATTEMPTS = Bound("MAX_PROBLEM_ATTEMPTS", 1000, "attempts")
+"""Tries to pose one planning problem: ``problem.attempts_per_scene`` (12) in each of at most
+``problem.max_scenes_per_problem`` (40) scenes, each scene a fresh pybullet world."""
+MAX_PHYSICS_STEPS = Bound("MAX_PHYSICS_STEPS", 100_000, "steps")
+"""Simulation steps of a push's settling or holding (``judge.physics``: ``settle_time`` and
+``hold_time`` times ``hz``: 72 and 120). 100,000 steps are about 7 minutes simulated at 240 Hz."""
+MAX_WORKERS = Bound("MAX_WORKERS", 256, "workers")
+"""Processes or threads one run starts (a planning run's ``workers`` and ``torch_threads``, a data
+loader's ``num_workers``; the paper-scale preset: 16). Each process holds its own copy of the scene,
+model or shard index: 256 is the cores of the largest single machines."""
+MAX_BATCH_SIZE = Bound("MAX_BATCH_SIZE", 8192, "items")
+"""Items of one batch: samples (``data.batch_size``: 32 to 64), or (image, prompt) contexts
+(``data.contexts_per_batch``: 32 to 128, and ``contexts_per_image`` of each image). A batch of
+8192 224 x 224 colour images is 1.2 GB."""
+MAX_EVAL_SAMPLES = Bound("MAX_EVAL_SAMPLES", 10_000_000, "samples")
+"""Samples a validation pass draws (``data.max_val_samples``: 5,000 to 50,000; the paper's whole val
+split is about 200,000): their row indices are drawn up front (80 MB at the bound)."""
+
 # -- documents (YAML and JSON files read: rigs, label files, configs, manifests) ----------------
 MAX_DOCUMENT_BYTES = Bound("MAX_DOCUMENT_BYTES", 64 * 1024 * 1024, "bytes")
 """Size of one YAML or JSON document, checked before it is parsed. The largest the project
@@ -192,7 +245,42 @@ def depth_of(document: object) -> int:
     return measure(document)[0]
 
 
-__all__ = ["MAX_ATTENTION_HEADS", "MAX_DOCUMENT_BYTES", "MAX_DOCUMENT_NODES", "MAX_FRAMES_PER_SCENE",
-           "MAX_IMAGE_SIDE", "MAX_MODEL_PARAMETERS", "MAX_NESTING_DEPTH", "MAX_NETWORK_DEPTH", "MAX_NETWORK_WIDTH",
-           "MAX_POINTS", "MAX_PREVIEW_SCENES", "MAX_PROBLEMS", "MAX_SCENES", "MAX_STATES_PER_SCENE", "MAX_STATE_DIM",
-           "MAX_STRING_LENGTH", "MAX_TOKENS", "Bound", "depth_of", "measure"]
+__all__ = [
+    "MAX_ATTENTION_HEADS",
+    "MAX_BATCH_SIZE",
+    "MAX_COLLISION_ROWS",
+    "MAX_DEPTH_PATCHES",
+    "MAX_DOCUMENT_BYTES",
+    "MAX_DOCUMENT_NODES",
+    "MAX_EVAL_SAMPLES",
+    "MAX_FRAMES_PER_SCENE",
+    "MAX_GOAL_POOL",
+    "MAX_GOAL_POOLS",
+    "MAX_IMAGE_SIDE",
+    "MAX_MODEL_PARAMETERS",
+    "MAX_NESTING_DEPTH",
+    "MAX_NETWORK_DEPTH",
+    "MAX_NETWORK_WIDTH",
+    "MAX_OBJECTS_PER_SCENE",
+    "MAX_PHYSICS_STEPS",
+    "MAX_PLACEMENT_ATTEMPTS",
+    "MAX_PLANS_PER_SCENE",
+    "MAX_PLAN_ITERATIONS",
+    "MAX_POINTS",
+    "MAX_PREVIEW_SCENES",
+    "MAX_PROBLEMS",
+    "MAX_PROBLEM_ATTEMPTS",
+    "MAX_SCENES",
+    "MAX_SOLVER_ITERATIONS",
+    "MAX_SQP_ITERATIONS",
+    "MAX_STATES_PER_SCENE",
+    "MAX_STATE_DIM",
+    "MAX_STRING_LENGTH",
+    "MAX_SUBSTEPS",
+    "MAX_TOKENS",
+    "MAX_WAYPOINTS",
+    "MAX_WORKERS",
+    "Bound",
+    "depth_of",
+    "measure",
+]

@@ -44,6 +44,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from lapp_data.bounds import MAX_DEPTH_PATCHES, MAX_IMAGE_SIDE
 from lapp_data.specs import SpecError
 
 MAX_DEPTH_MM = 65535
@@ -91,11 +92,13 @@ class DepthNoiseConfig:
             raise SpecError(f"edge_threshold: must be positive, got {self.edge_threshold}")
         if isinstance(self.edge_radius, bool) or not isinstance(self.edge_radius, int) or self.edge_radius < 1:
             raise SpecError(f"edge_radius: must be an integer >= 1, got {self.edge_radius!r}")
+        MAX_IMAGE_SIDE.check(self.edge_radius, "edge_radius", SpecError)  # a shift of the image per pixel of it
         if not 0.0 <= self.edge_dropout <= 1.0:
             raise SpecError(f"edge_dropout: must be in [0, 1], got {self.edge_dropout}")
         low, high = _check_range("patch_count", self.patch_count, int)
         if not 0 <= low <= high:
             raise SpecError(f"patch_count: need 0 <= min <= max, got {tuple(self.patch_count)}")
+        MAX_DEPTH_PATCHES.check(high, "patch_count", SpecError)  # drawn and cleared one by one, per frame
         low, high = _check_range("patch_size", self.patch_size, (int, float))
         if not 0.0 < low <= high <= 1.0:
             raise SpecError(f"patch_size: need 0 < min <= max <= 1, got {tuple(self.patch_size)}")

@@ -44,7 +44,13 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from lapp_data.bounds import MAX_STATES_PER_SCENE
+from lapp_data.bounds import (
+    MAX_GOAL_POOL,
+    MAX_GOAL_POOLS,
+    MAX_PLAN_ITERATIONS,
+    MAX_PLANS_PER_SCENE,
+    MAX_STATES_PER_SCENE,
+)
 from lapp_data.specs import SpecError
 from lapp_sim.fast_collision import ArmCollisionModel
 from lapp_sim.geometry import quat_to_matrix
@@ -59,6 +65,12 @@ if TYPE_CHECKING:
 
 ORIGIN_PATH = "path"
 ORIGIN_UNIFORM = "uniform"
+
+
+_COUNT_BOUNDS = (("goal_pool_size", MAX_GOAL_POOL), ("max_goal_pools", MAX_GOAL_POOLS),
+                 ("plan_iterations", MAX_PLAN_ITERATIONS), ("plan_motion_checks", MAX_PLAN_ITERATIONS),
+                 ("max_plans", MAX_PLANS_PER_SCENE), ("states_per_path", MAX_STATES_PER_SCENE))
+"""``ConfigurationSamplerConfig``'s counts (besides ``n_states``) and their bounds."""
 
 
 @dataclass(frozen=True)
@@ -153,6 +165,8 @@ class ConfigurationSamplerConfig:
                      "max_goal_pools", "max_plans"):
             if getattr(self, attr) < 1:
                 raise ValueError(f"{name}.{attr}: must be >= 1, got {getattr(self, attr)}")
+        for attr, bound in _COUNT_BOUNDS:  # a --config sets them; pools, plans and picks are sized by them
+            bound.check(getattr(self, attr), attr, SpecError)
         if self.plan_time is not None and not self.plan_time > 0:
             raise ValueError(f"{name}.plan_time: must be positive or None, got {self.plan_time}")
 

@@ -14,7 +14,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from lapp_data.bounds import MAX_IMAGE_SIDE
+from lapp_data.bounds import MAX_IMAGE_SIDE, MAX_OBJECTS_PER_SCENE, MAX_PLACEMENT_ATTEMPTS
 from lapp_data.colours import colour_rgb
 from lapp_data.scene import (
     CameraSpec,
@@ -106,6 +106,9 @@ class SamplerConfig:
         if not 1 <= self.min_objects <= self.max_objects:
             raise ValueError(f"SamplerConfig.min_objects/max_objects: need 1 <= min <= max, "
                              f"got {self.min_objects}, {self.max_objects}")
+        # before any scene is drawn: bodies and label columns per object, placement loops nested per attempt
+        MAX_OBJECTS_PER_SCENE.check(self.max_objects, "max_objects", SpecError)
+        MAX_PLACEMENT_ATTEMPTS.check(self.max_placement_attempts, "max_placement_attempts", SpecError)
 
 
 class PlacementError(RuntimeError):

@@ -23,6 +23,8 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
+from lapp_data.bounds import MAX_PLAN_ITERATIONS
+from lapp_data.specs import SpecError
 from lapp_sim.ompl_space import OMPL_PLANNERS, OmplJointSpace, OmplPlannerName, ompl_seed, plan_path
 from planning.collision import CollisionFunction
 from planning.robot import RobotModel
@@ -61,6 +63,8 @@ class OmplPlannerConfig:
         check_field(self.rrtstar_improve_iterations >= 0, "rrtstar_improve_iterations", "must be >= 0",
                     self.rrtstar_improve_iterations)
         check_field(0 <= self.goal_bias <= 1, "goal_bias", "must lie in [0, 1]", self.goal_bias)
+        for name in ("max_iterations", "rrtstar_iterations", "rrtstar_improve_iterations"):  # a tree state each
+            MAX_PLAN_ITERATIONS.check(getattr(self, name), name, SpecError)
 
 
 class OmplPlanner:

@@ -10,11 +10,14 @@ objects (and whether the table) the arm touched at any step (``getContactPoints`
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
 import pybullet as pb
 
+from lapp_data.bounds import MAX_PHYSICS_STEPS
+from lapp_data.specs import SpecError
 from lapp_sim.world import World
 from lapp_sim.xarm7 import N_JOINTS
 from planning.path import densify
@@ -33,6 +36,11 @@ class PhysicsConfig:
     gravity: float = -9.81
     contact_distance: float = 0.0
     """Contact points with distance <= this (m) count as touching."""
+
+    def __post_init__(self) -> None:
+        for name in ("settle_time", "hold_time"):  # steps stepped one by one: refused before a world is built
+            steps = getattr(self, name) * self.hz
+            MAX_PHYSICS_STEPS.check(int(steps) if math.isfinite(steps) else steps, name, SpecError)
 
 
 @dataclass

@@ -13,7 +13,7 @@ import json
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
-from lapp_data.bounds import MAX_PROBLEMS
+from lapp_data.bounds import MAX_COLLISION_ROWS, MAX_PROBLEM_ATTEMPTS, MAX_PROBLEMS, MAX_WAYPOINTS, MAX_WORKERS
 from lapp_data.files import sha256_file
 from lapp_data.specs import SpecError
 from lapp_sim.depth_noise import DEPTH_NOISE_PRESETS
@@ -89,8 +89,14 @@ class RunConfig:
         check_field(self.problems >= 1, "problems", "must be >= 1 (problems per task)", self.problems)
         MAX_PROBLEMS.check(self.problems, "problems", SpecError)  # the job list is built up front
         check_field(self.workers >= 1, "workers", "must be >= 1", self.workers)
+        MAX_WORKERS.check(self.workers, "workers", SpecError)  # each a process with its own scene and model
         check_field(self.torch_threads is None or self.torch_threads >= 1, "torch_threads",
                     "must be >= 1, or null for torch's default", self.torch_threads)
+        if self.torch_threads is not None:
+            MAX_WORKERS.check(self.torch_threads, "torch_threads", SpecError)
+        # the nested configs' counts whose classes (planning.collision, planning.problems) do not bound them
+        for name, value, bound in nested_counts(self):
+            bound.check(value, name, SpecError)
         check_field(self.laco_constraint in LACO_CONSTRAINTS, "laco_constraint",
                     f"must be one of {', '.join(LACO_CONSTRAINTS)}", self.laco_constraint)
         check_field(0 < self.laco_threshold < 1, "laco_threshold", "must lie in (0, 1)", self.laco_threshold)
@@ -101,6 +107,14 @@ class RunConfig:
                     "must be >= 0 (m), or null for LACO alone", self.support_plane_margin)
         check_field(self.truth is None or self.scenes is not None, "truth",
                     "needs scenes (the shards holding the recordings' frames)", self.truth)
+
+
+def nested_counts(cfg: RunConfig) -> tuple:
+    """(field path, value, bound) of the nested counts ``RunConfig`` bounds itself."""
+    return (("ground_truth.max_pairs", cfg.ground_truth.max_pairs, MAX_COLLISION_ROWS),
+            ("problem.n_waypoints", cfg.problem.n_waypoints, MAX_WAYPOINTS),
+            ("problem.attempts_per_scene", cfg.problem.attempts_per_scene, MAX_PROBLEM_ATTEMPTS),
+            ("problem.max_scenes_per_problem", cfg.problem.max_scenes_per_problem, MAX_PROBLEM_ATTEMPTS))
 
 
 def config_dict(cfg: RunConfig) -> dict:

@@ -32,6 +32,7 @@ from lapp_data.dataset import LappDataset, read_shard
 from lapp_data.image_codec import decode_colour
 from lapp_data.scene import SceneSpec
 from lapp_data.shard_schema import DEPTH_UNITS_M
+from lapp_data.specs import read_document_text
 from lapp_data.splits import SIM_TEST_SPLITS
 from lapp_model import RgbdFrame, frame_from_encoded
 from lapp_sim.proxy_real import TRUTH_SUFFIX
@@ -124,7 +125,8 @@ def _true_scene(scene_id: str, recorded: SceneSpec, truth: Path) -> SceneSpec:
     path = truth / f"{scene_id.removeprefix(EPISODE_PREFIX)}{TRUTH_SUFFIX}"
     if not path.is_file():
         raise ValueError(f"--truth {truth}: no {path.name} for recording {scene_id}")
-    true = SceneSpec.from_json(path.read_text(), str(path))
+    # size bounded (MAX_DOCUMENT_BYTES) before it is read whole; a failure is a SpecError (ValueError) naming it
+    true = SceneSpec.from_json(read_document_text(path, "the true scene", str(path)), str(path))
     if true.categories != recorded.categories:
         raise ValueError(f"{path}: objects {list(true.categories)}, but recording {scene_id} is labelled "
                          f"{list(recorded.categories)}")

@@ -43,6 +43,8 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
+from lapp_data.bounds import MAX_SOLVER_ITERATIONS, MAX_SQP_ITERATIONS, MAX_SUBSTEPS, MAX_WAYPOINTS
+from lapp_data.specs import SpecError
 from lapp_sim.xarm7 import JOINT_LOWER, JOINT_UPPER, N_JOINTS
 from planning.collision import CollisionFunction
 from planning.path import straight_line
@@ -95,6 +97,11 @@ class TrajOptConfig:
         for name in ("max_step", "mu0", "s0", "k", "min_trust_box"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"TrajOptConfig.{name} must be > 0; got {getattr(self, name)}")
+        # before a subproblem is built: its variables and rows are sized by these, its loops count by them
+        for name, bound in (("n_waypoints", MAX_WAYPOINTS), ("substeps", MAX_SUBSTEPS),
+                            ("penalty_iterations", MAX_SQP_ITERATIONS), ("convexify_iterations", MAX_SQP_ITERATIONS),
+                            ("trust_iterations", MAX_SQP_ITERATIONS), ("solver_max_iters", MAX_SOLVER_ITERATIONS)):
+            bound.check(getattr(self, name), name, SpecError)
 
 
 def state_layout(n_waypoints: int, substeps: int) -> tuple[np.ndarray, np.ndarray]:

@@ -26,6 +26,7 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader, Dataset, RandomSampler, SequentialSampler, WeightedRandomSampler
 
+from lapp_data.bounds import MAX_BATCH_SIZE, MAX_EVAL_SAMPLES, MAX_STATES_PER_SCENE, MAX_WORKERS
 from lapp_data.cache import cache_dir
 from lapp_data.cli import UserInputError
 from lapp_data.image_codec import decode_colour
@@ -44,6 +45,21 @@ decoding it once instead of per sample removes most of the PNG work."""
 
 class DataConfigError(UserInputError, ValueError):
     """A ``data:`` setting that cannot apply to this dataset or this way of batching."""
+
+
+DATA_COUNT_BOUNDS = (("batch_size", MAX_BATCH_SIZE), ("contexts_per_batch", MAX_BATCH_SIZE),
+                     ("contexts_per_image", MAX_BATCH_SIZE), ("states_per_context", MAX_STATES_PER_SCENE),
+                     ("max_val_samples", MAX_EVAL_SAMPLES), ("num_workers", MAX_WORKERS))
+"""The ``data:`` counts a training config sets, and their bounds (``lapp_data.bounds``): batches,
+index draws and loader processes are sized by them."""
+
+
+def check_data_counts(settings: dict) -> None:
+    """Refuse a ``data:`` count over its bound (None: unset), before any dataset or loader is built."""
+    for name, bound in DATA_COUNT_BOUNDS:
+        value = settings.get(name)
+        if value is not None:
+            bound.check(value, f"data.{name}", DataConfigError)
 
 
 class DecodedImages:
@@ -170,6 +186,9 @@ class LacoDataModule(L.LightningDataModule):
         of each image drawn (``ImageGroupedBatches``): a model that encodes each distinct
         image of a batch once (the RGB-D network) then does less work per batch."""
         super().__init__()
+        check_data_counts({"batch_size": batch_size, "contexts_per_batch": contexts_per_batch,
+                           "contexts_per_image": contexts_per_image, "states_per_context": states_per_context,
+                           "max_val_samples": max_val_samples, "num_workers": num_workers})
         self.save_hyperparameters()
         self.index: ShardIndex | None = None
         self.bank: FeatureBank | None = None
