@@ -22,6 +22,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from lapp_data.bounds import MAX_SCENES
 from lapp_data.episode import Episode, EpisodeImage
 from lapp_data.image_codec import encode_depth_png
 from lapp_data.language import Vocabulary, collision_labels
@@ -66,6 +67,7 @@ class ShardConfig:
     def __post_init__(self) -> None:
         if self.scenes_per_shard < 1:
             raise ValueError(f"scenes_per_shard must be >= 1, got {self.scenes_per_shard}")
+        MAX_SCENES.check(self.scenes_per_shard, "scenes_per_shard", ValueError)
         if self.seed < 0:
             raise ValueError(f"seed must be >= 0, got {self.seed}")
         try:  # checked before any episode is read, not when the first shard is written

@@ -44,6 +44,7 @@ from typing import Any
 
 from tqdm import tqdm
 
+from lapp_data.bounds import MAX_WORKERS
 from lapp_data.cli import UserInputError
 from pipelines.common import int_at_least
 
@@ -77,6 +78,7 @@ class ExecutorConfig:
             raise ExecutorError(f"--executor: expected one of {', '.join(EXECUTORS)}, got {self.kind!r}")
         if self.workers < 1:
             raise ExecutorError(f"--workers: must be >= 1, got {self.workers}")
+        MAX_WORKERS.check(self.workers, "--workers", ExecutorError)
         if self.ray_address is not None and self.kind != "ray":
             raise ExecutorError(f"--ray-address {self.ray_address}: needs --executor ray")
 
@@ -112,7 +114,7 @@ def log_failures(logger: logging.Logger, failures: list[dict], file_key: str) ->
 
 def add_executor_arguments(parser: argparse.ArgumentParser) -> None:
     """``--workers``, ``--executor`` and ``--ray-address``, the same for every data stage."""
-    parser.add_argument("--workers", type=int_at_least(1), default=1,
+    parser.add_argument("--workers", type=int_at_least(1, MAX_WORKERS), default=1,
                         help="worker processes (pool), or CPUs of the local Ray instance (default 1)")
     parser.add_argument("--executor", choices=EXECUTORS, default="pool",
                         help="pool: local processes (the default); ray: one Ray task per job "

@@ -19,3 +19,11 @@ def test_a_bad_shard_config_is_a_spec_error_naming_the_file(fields, why):
 @pytest.mark.parametrize("codec", ["zstd", "snappy", "gzip", "none"])
 def test_the_usual_codecs_are_accepted(codec):
     assert from_dict(ShardConfig, {"compression": codec}, "shards.yaml").compression == codec
+
+
+def test_scenes_per_shard_over_its_bound_is_one_line_naming_the_bound():
+    from lapp_data.bounds import MAX_SCENES  # the bound's constant, named in the message
+
+    with pytest.raises(SpecError, match=r"shards\.yaml: scenes_per_shard: 1000001 scenes is over the bound of "
+                                        r"1000000 \(lapp_data\.bounds\.MAX_SCENES\)"):
+        from_dict(ShardConfig, {"scenes_per_shard": MAX_SCENES.limit + 1}, "shards.yaml")

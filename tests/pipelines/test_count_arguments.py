@@ -54,3 +54,14 @@ def test_a_count_at_its_bound_is_accepted(stage, flag, bound, tmp_path):
         argv += ["--scenes", str(MAX_SCENES.limit)]  # held-out scenes are some of --scenes
     args = module.parse_args(argv)
     assert getattr(args, flag.removeprefix("--").replace("-", "_")) == bound.limit
+
+
+def test_workers_over_its_bound_is_one_argument_error(capsys):
+    from lapp_data.bounds import MAX_WORKERS  # the bound's constant, named in the message
+    from pipelines import build_shards
+
+    with pytest.raises(SystemExit) as exited:
+        build_shards.main(["--episodes", "x", "--out", "y", "--workers", str(MAX_WORKERS.limit + 1)])
+    assert exited.value.code == 2
+    err = capsys.readouterr().err
+    assert "--workers" in err and "MAX_WORKERS" in err
