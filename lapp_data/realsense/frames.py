@@ -40,7 +40,9 @@ Joints = Sequence[float] | Callable[[], Sequence[float]] | None
 """The arm's configuration at capture: fixed, read per frame, or unknown."""
 COLOUR_CHANNELS = {"rgb8": (0, 1, 2), "bgr8": (2, 1, 0), "rgba8": (0, 1, 2), "bgra8": (2, 1, 0)}
 WAIT_MS = 5000
-"""How long to wait for a frameset before a recording is taken as played out (or a camera as gone)."""
+"""How long to wait for a frameset before a camera is taken as gone (a recording: as played out)."""
+POLL_MS = 50
+"""How often a recording's playback is asked whether it has stopped, while no frameset comes."""
 
 
 class RealSenseError(UserInputError):
@@ -112,6 +114,7 @@ class RealSenseFrames:
         self.name = Path(source).name if recording else f"camera {source}"
         self._rs: Any = None
         self._pipeline: Any = None
+        self._playback: Any = None
         self.device_name = self.device_serial = ""
 
     @classmethod
@@ -144,7 +147,8 @@ class RealSenseFrames:
         self._pipeline = pipeline
         device = profile.get_device()
         if self.is_recording:
-            device.as_playback().set_real_time(False)  # every frame, as fast as it is read, none dropped for time
+            self._playback = device.as_playback()
+            self._playback.set_real_time(False)  # every frame, as fast as it is read, none dropped for time
         for attr, info in (("device_name", rs.camera_info.name), ("device_serial", rs.camera_info.serial_number)):
             if device.supports(info):
                 setattr(self, attr, str(device.get_info(info)))
@@ -162,15 +166,28 @@ class RealSenseFrames:
         align = rs.align(rs.stream.color)
         index = 0
         while True:
-            arrived, frames = self._pipeline.try_wait_for_frames(self.wait_ms)
-            if not arrived:
-                if self.is_recording:
-                    return
-                raise RealSenseError(f"{self.name}: no frames for {self.wait_ms} ms: disconnected?")
+            frames = self._next_frames(rs)
+            if frames is None:
+                return
             where = f"{self.name} frame {index}"
             joints = _joints_now(self.joints, where)
             yield self._frame(rs, align, frames, index, joints, where)
             index += 1
+
+    def _next_frames(self, rs: Any) -> Any:
+        """The next frameset; None when a recording has played out."""
+        waited = 0
+        while True:
+            arrived, frames = self._pipeline.try_wait_for_frames(POLL_MS)
+            if arrived:
+                return frames
+            waited += POLL_MS
+            if self._playback is not None and self._playback.current_status() == rs.playback_status.stopped:
+                return None
+            if waited >= self.wait_ms:
+                if self.is_recording:
+                    return None
+                raise RealSenseError(f"{self.name}: no frames for {self.wait_ms} ms: disconnected?")
 
     def _frame(self, rs: Any, align: Any, frames: Any, index: int, joints: tuple[float, ...] | None,
                where: str) -> RealSenseFrame:
@@ -200,5 +217,5 @@ class RealSenseFrames:
                               joints=joints)
 
 
-__all__ = ["COLOUR_CHANNELS", "WAIT_MS", "Joints", "RealSenseError", "RealSenseFrame", "RealSenseFrames",
+__all__ = ["COLOUR_CHANNELS", "POLL_MS", "WAIT_MS", "Joints", "RealSenseError", "RealSenseFrame", "RealSenseFrames",
            "import_pyrealsense2"]

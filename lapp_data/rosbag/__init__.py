@@ -64,7 +64,8 @@ from lapp_data.rosbag.layouts import ALIGNED_DEPTH, DepthStream
 from lapp_data.rosbag.reader import RosbagSource, is_ros2_bag
 
 __all__ = [
-    "ALIGNED_DEPTH", "CAMERA_INFO", "DB3_SUFFIX", "COMPRESSED_IMAGE", "IMAGE", "IMAGE_TYPES", "JOINT_STATE", "RAW_ENCODINGS",
+    "ALIGNED_DEPTH", "CAMERA_INFO", "COMPRESSED_IMAGE", "DB3_SUFFIX", "IMAGE", "IMAGE_TYPES", "JOINT_STATE",
+    "RAW_ENCODINGS",
     "BagError", "ColourFrame", "DepthFrame", "DepthStream", "JointStateRecord", "RosbagSource", "compressed_image",
     "decode_depth_image", "encode_raw_image", "header_stamp_ns", "is_db3_recording", "is_ros2_bag", "joint_order",
 ]

@@ -232,7 +232,8 @@ def _field(msg: Any, name: str) -> Any:
 
 
 __all__ = [
-    "CAMERA_INFO", "COMPRESSED_DEPTH_SUFFIX", "COMPRESSED_IMAGE", "DEPTH_DTYPES", "FLOAT32", "IMAGE", "IMAGE_TYPES", "JOINT_STATE",
-    "RAW_ENCODINGS", "TRANSFORM", "ColourFrame", "DepthFrame", "JointStateRecord", "compressed_image",
-    "decode_compressed_depth", "decode_depth_image", "encode_raw_image", "header_stamp_ns", "joint_order", "parse_camera_info",
+    "CAMERA_INFO", "COMPRESSED_DEPTH_SUFFIX", "COMPRESSED_IMAGE", "DEPTH_DTYPES", "FLOAT32", "IMAGE", "IMAGE_TYPES",
+    "JOINT_STATE", "RAW_ENCODINGS", "TRANSFORM", "ColourFrame", "DepthFrame", "JointStateRecord", "compressed_image",
+    "decode_compressed_depth", "decode_depth_image", "encode_raw_image", "header_stamp_ns", "joint_order",
+    "parse_camera_info",
 ]
