@@ -189,7 +189,8 @@ def _list_words(prompt: str) -> list[str]:
 def _phrase_category(words: Sequence[str], vocabulary: Vocabulary) -> tuple[str, str] | None:
     """(category, the vocabulary phrase) that ``words`` name, a plural naming its singular."""
     phrase = " ".join(words)
-    for candidate in (phrase, phrase[:-1] if phrase.endswith("s") else "", phrase[:-2] if phrase.endswith("es") else ""):
+    singulars = (phrase[:-1] if phrase.endswith("s") else "", phrase[:-2] if phrase.endswith("es") else "")
+    for candidate in (phrase, *singulars):
         category = vocabulary.category_of(candidate) if candidate else None
         if category is not None:
             return category, candidate

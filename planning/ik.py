@@ -63,3 +63,23 @@ def solve_ik(robot: RobotModel, target: np.ndarray, seed: np.ndarray, axis: np.n
     tips, axes = robot.tool_tip(q), robot.tool_axis(q)
     ok = np.linalg.norm(target - tips[0]) < cfg.position_tolerance and axes[0] @ axis > cos_tol
     return q, bool(ok)
+
+
+def ik_seeds(robot: RobotModel, first: list[np.ndarray], n_random: int, seed: int) -> np.ndarray:
+    """IK seeds: ``first`` (e.g. the start, the capture and home configurations), then ``n_random``
+    uniform within the planning bounds (a seeded stream, so the same call gives the same seeds)."""
+    rng = np.random.default_rng(seed)
+    rand = rng.uniform(robot.plan_lower, robot.plan_upper, size=(n_random, N_JOINTS))
+    return np.vstack([np.atleast_2d(np.asarray(q, dtype=np.float64)) for q in first] + [rand])
+
+
+def solve_ik_from_seeds(robot: RobotModel, target: np.ndarray, seeds: np.ndarray, axis: np.ndarray = DOWN,
+                        config: IKConfig | None = None) -> np.ndarray:
+    """Every distinct converged solution within the joint limits, one ``solve_ik`` per seed (each
+    seed its own rest), in seed order: K x 7 (K = 0 when none converged)."""
+    found: list[np.ndarray] = []
+    for seed in np.atleast_2d(seeds):
+        q, ok = solve_ik(robot, target, seed, axis, config=config)
+        if ok and not any(np.abs(q - other).max() < 1e-3 for other in found):
+            found.append(q)
+    return np.asarray(found, dtype=np.float64).reshape(-1, N_JOINTS)

@@ -160,3 +160,69 @@ def write_recording(path: Path | str, problem, result, verdict=None, *, image: n
     rec.disconnect()
     os.replace(tmp, path)
     return path
+
+
+PLAN_ENTITY_PATHS = ("prompt", "scene/image", "world/table", "world/tool_path", "world/robot", "world/goal",
+                     "trajectory/q", "trajectory/qd", "collision/laco_prob")
+"""``write_plan_recording``'s entities (``python -m planning.plan``'s ``plan.rrd``): the arm along the
+timed trajectory on the timeline ``time`` (seconds), its joints and velocities, LACO's probability."""
+
+
+def write_plan_recording(path: Path | str, plan, *, image: np.ndarray | None = None, scene=None, robot=None,
+                         laco_prob: np.ndarray | None = None) -> Path:
+    """Write ``path`` (.rrd) for one ``planning.scene_plan.Plan``: the prompt and status, the frame's
+    image, the table of ``scene`` (when the source has one), the tool tip along the trajectory and the
+    arm's capsules on the timeline ``time`` (every ``MAX_ROBOT_FRAMES``-th sample), ``q`` and ``qd`` per
+    joint and ``laco_prob`` per sample. A plan without a trajectory shows its waypoints (or nothing)."""
+    import rerun as rr  # heavy: rerun, only when a recording is written
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    rid = uuid.uuid5(uuid.NAMESPACE_URL, f"lapp-plan/{path.resolve()}")
+    rec = rr.RecordingStream("lapp_plan", recording_id=rid, send_properties=True)
+    tmp = tmp_path(path)
+    rec.save(str(tmp))
+    lines = [f"# plan: {plan.status}", "", f"**prompt:** `{plan.prompt or '(empty: nothing allowed)'}`",
+             f"conditioned on `{plan.conditioned_prompt}`", "", f"planner `{plan.settings.planner}`"]
+    if plan.reason:
+        lines += ["", plan.reason]
+    rec.log("prompt", rr.TextDocument("\n".join(lines), media_type=rr.MediaType.MARKDOWN), static=True)
+    if image is not None:
+        rec.log("scene/image", rr.Image(np.asarray(image)), static=True)
+    rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+    if scene is not None:
+        table = scene.table
+        top = np.asarray(table.pose.position)
+        rec.log("world/table", rr.Boxes3D(centers=[top - [0.0, 0.0, table.size[2] / 2.0]],
+                                          half_sizes=[np.asarray(table.size) / 2.0],
+                                          colors=[(*(int(255 * c) for c in table.rgb), 255)]), static=True)
+    traj = plan.trajectory
+    states = traj.q if traj is not None else (plan.waypoints if plan.waypoints is not None else None)
+    if robot is not None and states is not None and len(states):
+        rec.log("world/tool_path", rr.LineStrips3D([robot.tool_tip(densify(states, 0.02))],
+                                                   colors=[(30, 120, 230, 255)], radii=0.004), static=True)
+        if plan.goal is not None:
+            rec.log("world/goal", rr.Points3D(robot.tool_tip(plan.goal), radii=0.01, colors=[ALLOWED_RGBA]),
+                    static=True)
+        times = traj.t if traj is not None else np.arange(len(states), dtype=np.float64)
+        picks = np.unique(np.linspace(0, len(states) - 1, min(len(states), MAX_ROBOT_FRAMES)).round().astype(int))
+        for k in picks:
+            p0, p1, radii = robot.capsules(states[k])
+            axis = p1 - p0
+            lengths = np.linalg.norm(axis, axis=1)
+            quats = [_quat_from_z(a) if l > 1e-9 else np.array([0.0, 0.0, 0.0, 1.0]) for a, l in zip(axis, lengths)]
+            rec.set_time("time", duration=float(times[k]))
+            rec.log("world/robot", rr.Capsules3D(lengths=lengths, radii=radii, translations=p0, quaternions=quats,
+                                                 colors=[ROBOT_RGBA] * len(radii)))
+    if traj is not None:
+        for k, t in enumerate(traj.t):
+            rec.set_time("time", duration=float(t))
+            for j in range(traj.q.shape[1]):
+                rec.log(f"trajectory/q/joint{j + 1}", rr.Scalars(float(traj.q[k, j])))
+                rec.log(f"trajectory/qd/joint{j + 1}", rr.Scalars(float(traj.qd[k, j])))
+            if laco_prob is not None:
+                rec.log("collision/laco_prob", rr.Scalars(float(laco_prob[k])))
+    rec.flush()
+    rec.disconnect()
+    os.replace(tmp, path)
+    return path

@@ -27,6 +27,16 @@ def value_and_central_gradient(fn, q: np.ndarray, step: float) -> tuple[np.ndarr
     return d[:, 0], (d[:, 1:1 + N_JOINTS] - d[:, 1 + N_JOINTS:]) / (2 * step)
 
 
+JOINT_VELOCITY_LIMIT = np.full(N_JOINTS, np.pi)
+"""rad/s per joint: UFACTORY's "Maximum Joint Speed 180 deg/s" for the xArm5/6/7 (xArm user manual,
+section 8.1 "Technical Specifications", xArm-Developer/ufactory_doc_usermanual), the ``velocity="3.14"``
+of every joint in UFACTORY's xArm7 URDF (``lapp_sim/assets/xarm7/xarm7.urdf``)."""
+JOINT_ACCELERATION_LIMIT = np.full(N_JOINTS, 20.0)
+"""rad/s^2 per joint: the largest joint acceleration UFACTORY's controller accepts, the xArm Python SDK's
+``_max_joint_acc`` (``xarm/x3/base.py``: ``self._min_joint_acc, self._max_joint_acc = 0.01, 20.0  #
+rad/s^2``, the range of ``set_joint_maxacc``; the SDK's default motion uses 500 deg/s^2 = 8.7 rad/s^2)."""
+
+
 @dataclass(frozen=True)
 class RobotConfig:
     self_margin: float = 0.01
@@ -39,12 +49,22 @@ class RobotModel:
     """Limits, self-clearance and forward kinematics of the arm of one scene."""
 
     def __init__(self, spec, config: RobotConfig | None = None):
+        """``spec``: the scene (its robot's base pose); None puts the base at the origin."""
         self.config = config or RobotConfig()
-        self.arm = ArmCollisionModel.from_spec(spec, margin=self.config.self_margin)
+        self.arm = (ArmCollisionModel.from_spec(spec, margin=self.config.self_margin) if spec is not None
+                    else ArmCollisionModel(margin=self.config.self_margin))
         self.lower = JOINT_LOWER.copy()
         self.upper = JOINT_UPPER.copy()
         self.plan_lower = PLAN_LOWER.copy()
         self.plan_upper = PLAN_UPPER.copy()
+        self.velocity_limit = JOINT_VELOCITY_LIMIT.copy()
+        self.acceleration_limit = JOINT_ACCELERATION_LIMIT.copy()
+
+    @classmethod
+    def in_base_frame(cls, config: RobotConfig | None = None) -> RobotModel:
+        """The arm with its base at the origin (everything in the robot base frame), for a frame
+        that comes without a scene: self-clearance, limits and kinematics need no table or world."""
+        return cls(None, config)
 
     def self_clearance(self, q: np.ndarray) -> np.ndarray:
         """Smallest signed clearance between checked link pairs, B (negative = overlap)."""
