@@ -35,6 +35,7 @@ from lapp_data.cli import UserInputError
 from lapp_data.depth_alignment import PinholeIntrinsics, RigidTransform
 from lapp_data.episode.schema import JOINT_NAMES
 from lapp_data.realsense.depth import colour_axis_depth_mm
+from lapp_data.realsense.playback import played_framesets
 
 Joints = Sequence[float] | Callable[[], Sequence[float]] | None
 """The arm's configuration at capture: fixed, read per frame, or unknown."""
@@ -42,6 +43,8 @@ COLOUR_CHANNELS = {"rgb8": (0, 1, 2), "bgr8": (2, 1, 0), "rgba8": (0, 1, 2), "bg
 WAIT_MS = 5000
 """How long to wait for a frameset before a camera is taken as gone (a recording: as played out)."""
 POLL_MS = 50
+DEPTH_TOLERANCE_MS = 20.0
+"""``every_frame``: how far (librealsense timestamps) a colour frame's depth frame may be (as ingest_real's)."""
 """How often a recording's playback is asked whether it has stopped, while no frameset comes."""
 
 
@@ -109,12 +112,15 @@ class RealSenseFrames:
     """Colour, aligned depth, intrinsics, timestamps and joints from librealsense (a context manager,
     iterated for its frames). Build one with ``camera`` or ``recording``."""
 
-    def __init__(self, source: str, *, recording: bool, joints: Joints = None, wait_ms: int = WAIT_MS):
+    def __init__(self, source: str, *, recording: bool, joints: Joints = None, wait_ms: int = WAIT_MS,
+                 every_frame: bool = False, depth_tolerance_ms: float = DEPTH_TOLERANCE_MS):
         self.source, self.is_recording, self.joints, self.wait_ms = source, recording, joints, wait_ms
+        self.every_frame, self.depth_tolerance_ms = every_frame, depth_tolerance_ms
         self.name = Path(source).name if recording else f"camera {source}"
         self._rs: Any = None
         self._pipeline: Any = None
         self._playback: Any = None
+        self._played: Iterator[Any] | None = None
         self.device_name = self.device_serial = ""
 
     @classmethod
@@ -123,11 +129,18 @@ class RealSenseFrames:
         return cls(str(serial), recording=False, joints=joints, wait_ms=wait_ms)
 
     @classmethod
-    def recording(cls, path: Path | str, *, joints: Joints = None, wait_ms: int = WAIT_MS) -> RealSenseFrames:
-        """A recording librealsense plays back (``.db3``; a ``.bag`` that librealsense wrote)."""
+    def recording(cls, path: Path | str, *, joints: Joints = None, wait_ms: int = WAIT_MS, every_frame: bool = False,
+                  depth_tolerance_ms: float = DEPTH_TOLERANCE_MS) -> RealSenseFrames:
+        """A recording librealsense plays back (``.db3``; a ``.bag`` that librealsense wrote).
+
+        ``every_frame``: every colour frame in recording order, each with the depth frame nearest in
+        timestamp within ``depth_tolerance_ms`` (``lapp_data.realsense.playback``: the sensors played
+        directly, since ``rs.pipeline``'s syncer may drop the first framesets); otherwise the pipeline's
+        framesets, as a camera gives them."""
         if not Path(path).is_file():
             raise RealSenseError(f"{path}: no such recording")
-        return cls(str(path), recording=True, joints=joints, wait_ms=wait_ms)
+        return cls(str(path), recording=True, joints=joints, wait_ms=wait_ms, every_frame=every_frame,
+                   depth_tolerance_ms=depth_tolerance_ms)
 
     def _config(self, rs: Any) -> Any:
         config = rs.config()
@@ -139,6 +152,11 @@ class RealSenseFrames:
 
     def __enter__(self) -> RealSenseFrames:
         rs = self._rs = import_pyrealsense2()
+        if self.every_frame:
+            device, self._played = played_framesets(rs, self.source, self.name, self.depth_tolerance_ms,
+                                                    self.wait_ms)
+            self._device_info(rs, device)
+            return self
         pipeline = rs.pipeline()
         try:
             profile = pipeline.start(self._config(rs))
@@ -149,24 +167,28 @@ class RealSenseFrames:
         if self.is_recording:
             self._playback = device.as_playback()
             self._playback.set_real_time(False)  # every frame, as fast as it is read, none dropped for time
+        self._device_info(rs, device)
+        return self
+
+    def _device_info(self, rs: Any, device: Any) -> None:
         for attr, info in (("device_name", rs.camera_info.name), ("device_serial", rs.camera_info.serial_number)):
             if device.supports(info):
                 setattr(self, attr, str(device.get_info(info)))
-        return self
 
     def __exit__(self, *exc_info) -> None:
+        self._played = None  # the played frames are released with it
         if self._pipeline is not None:
             pipeline, self._pipeline = self._pipeline, None
             pipeline.stop()
 
     def __iter__(self) -> Iterator[RealSenseFrame]:
-        if self._pipeline is None:
+        if self._pipeline is None and self._played is None:
             raise RealSenseError(f"{self.name}: not started (use it as a context manager)")
         rs = self._rs
         align = rs.align(rs.stream.color)
         index = 0
         while True:
-            frames = self._next_frames(rs)
+            frames = self._next_frames(rs) if self._played is None else next(self._played, None)
             if frames is None:
                 return
             where = f"{self.name} frame {index}"
@@ -217,5 +239,5 @@ class RealSenseFrames:
                               joints=joints)
 
 
-__all__ = ["COLOUR_CHANNELS", "POLL_MS", "WAIT_MS", "Joints", "RealSenseError", "RealSenseFrame", "RealSenseFrames",
+__all__ = ["COLOUR_CHANNELS", "DEPTH_TOLERANCE_MS", "POLL_MS", "WAIT_MS", "Joints", "RealSenseError", "RealSenseFrame", "RealSenseFrames",
            "import_pyrealsense2"]

@@ -1,8 +1,8 @@
 """Real librealsense recordings (``.db3``) written from numpy frames, for the ``.db3`` tests.
 
-``write_recording`` builds an ``rs.software_device`` with a depth sensor (Z16, its ``depth_units``
-option) and a colour sensor, registers the depth -> colour extrinsic, and records it with
-``rs.recorder``: the file is what the RealSense SDK writes for a camera (the topics, the text
+``write_recording`` records with ``lapp_data.realsense.record`` (an ``rs.software_device`` with a depth
+sensor (Z16, its ``depth_units`` option) and a colour sensor, the depth -> colour extrinsic registered,
+and ``rs.recorder``): the file is what the RealSense SDK writes for a camera (the topics, the text
 options and extrinsics, ``compressedDepth`` or raw depth). The depth images are a ray cast of a
 small scene in the depth camera (a slanted wall and a board in front of it, with holes), so the
 alignment into the colour camera has parallax, occlusion and missing readings to get right.
@@ -13,15 +13,16 @@ needs pyrealsense2 (the test modules ``importorskip`` it first).
 from __future__ import annotations
 
 import sqlite3
-import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-import pyrealsense2 as rs
 from rosbags.typesys import Stores, get_typestore
 from scipy.spatial.transform import Rotation
+
+from lapp_data.depth_alignment import PinholeIntrinsics, RigidTransform
+from lapp_data.realsense.record import RecordedDevice, record_frames
 
 ROS2 = get_typestore(Stores.ROS2_HUMBLE)
 COLOUR_TOPIC = "/device_0/sensor_1/Color_0/image/data/compressed"
@@ -78,15 +79,6 @@ GEOMETRIES = {
 """Three geometries of different sizes, intrinsics, extrinsics (a centimetre, a degree) and units."""
 
 
-def _intrinsics(size, k) -> rs.intrinsics:
-    i = rs.intrinsics()
-    i.width, i.height = size
-    i.fx, i.fy, i.ppx, i.ppy = k
-    i.model = rs.distortion.brown_conrady
-    i.coeffs = [0.0] * 5
-    return i
-
-
 def scene_depth(geometry: Geometry, frame: int, seed: int = 0) -> np.ndarray:
     """The depth sensor's Z16 image of frame ``frame``: a ray cast of the wall and board, with holes."""
     (w, h), (fx, fy, cx, cy) = geometry.depth_size, geometry.depth_k
@@ -122,55 +114,29 @@ class Written:
 def write_recording(path: Path, geometry: Geometry = GEOMETRIES["d435_like"], *, n_frames: int = 3,
                     compress: bool = True, depth: bool = True, colour: bool = True, seed: int = 0,
                     units: float | None = None, gap_s: float = 0.03) -> Written:
-    """Record ``n_frames`` framesets with librealsense's own recorder (``.db3``)."""
+    """Record ``n_frames`` framesets with librealsense's own recorder (``.db3``; ``lapp_data.realsense.record``)."""
     written = Written(Path(path), geometry)
-    device = rs.software_device()
-    streams = []
-    if depth:
-        depth_sensor = device.add_sensor("Stereo Module")
-        stream = rs.video_stream()
-        stream.type, stream.index, stream.uid = rs.stream.depth, 0, 0
-        stream.width, stream.height = geometry.depth_size
-        stream.fps, stream.bpp, stream.fmt = 30, 2, rs.format.z16
-        stream.intrinsics = _intrinsics(geometry.depth_size, geometry.depth_k)
-        depth_profile = depth_sensor.add_video_stream(stream)
-        depth_sensor.add_read_only_option(rs.option.depth_units, geometry.units if units is None else units)
-        streams.append((depth_sensor, depth_profile, 2, geometry.depth_size[0], scene_depth, written.depth))
-    if colour:
-        colour_sensor = device.add_sensor("RGB Camera")
-        stream = rs.video_stream()
-        stream.type, stream.index, stream.uid = rs.stream.color, 0, 1
-        stream.width, stream.height = geometry.colour_size
-        stream.fps, stream.bpp, stream.fmt = 30, 3, rs.format.rgb8
-        stream.intrinsics = _intrinsics(geometry.colour_size, geometry.colour_k)
-        colour_profile = colour_sensor.add_video_stream(stream)
-        streams.append((colour_sensor, colour_profile, 3, geometry.colour_size[0], scene_colour, written.colour))
-    if depth and colour:
-        matrix = geometry.depth_to_colour()
-        extrinsics = rs.extrinsics()
-        extrinsics.rotation = [float(v) for v in matrix[:3, :3].T.reshape(-1)]  # column-major
-        extrinsics.translation = [float(v) for v in matrix[:3, 3]]
-        depth_profile.register_extrinsics_to(colour_profile, extrinsics)
-    device.register_info(rs.camera_info.name, DEVICE_NAME)
-    device.register_info(rs.camera_info.serial_number, SERIAL)
-    recorder = rs.recorder(str(path), device, compress)
-    for sensor, profile, _, _, _, _ in streams:
-        sensor.open(profile)
-        sensor.start(lambda frame: None)
-    for i in range(n_frames):
-        for sensor, profile, bpp, width, make, keep in streams:
-            pixels = make(geometry, i, seed)
-            keep.append(pixels)
-            frame = rs.software_video_frame()
-            frame.pixels, frame.bpp, frame.stride = pixels, bpp, width * bpp
-            frame.timestamp, frame.domain, frame.frame_number = i * 1000.0 / 30, rs.timestamp_domain.hardware_clock, i
-            frame.profile = profile.as_video_stream_profile()
-            sensor.on_video_frame(frame)
-        time.sleep(gap_s)
-    for sensor, *_ in streams:
-        sensor.stop()
-        sensor.close()
-    del recorder  # closes the file
+
+    def pinhole(size, k) -> PinholeIntrinsics:
+        return PinholeIntrinsics(width=size[0], height=size[1], fx=k[0], fy=k[1], cx=k[2], cy=k[3])
+
+    matrix = geometry.depth_to_colour()
+    device = RecordedDevice(colour=pinhole(geometry.colour_size, geometry.colour_k) if colour else None,
+                            depth=pinhole(geometry.depth_size, geometry.depth_k) if depth else None,
+                            depth_units=geometry.units if units is None else units,
+                            depth_to_colour=RigidTransform(rotation=matrix[:3, :3], translation=matrix[:3, 3]),
+                            name=DEVICE_NAME, serial=SERIAL)
+
+    def frames():
+        for i in range(n_frames):
+            pair = (scene_colour(geometry, i, seed) if colour else None, scene_depth(geometry, i, seed) if depth else None)
+            if depth:
+                written.depth.append(pair[1])
+            if colour:
+                written.colour.append(pair[0])
+            yield pair
+
+    record_frames(Path(path), device, frames(), compress=compress, gap_s=gap_s)
     return written
 
 
