@@ -19,7 +19,7 @@ Schema (documented for dataset users in ``datasets/README.md``, "Label file sche
       - {category: pringles, colour: red}
       - {category: spam, colour: blue, pose: {position: [0.45, 0.1, 0.0], yaw: 0.3}}  # pose optional
     frames: all                   # or a list of colour-frame indices to keep
-    joint_states: {topic: /xarm/joint_states}    # or {csv: NAME.joints.csv}
+    joint_states: {topic: /xarm/joint_states}    # or {csv: NAME.joints.csv}, optionally with capture_row: 0
     contacts:                     # one row per joint state, one flag per object
       - [false, true]
     table_contacts: [false]       # optional, one per joint state
@@ -95,11 +95,19 @@ class JointStatesLabel:
 
     topic: str | None = None
     csv: str | None = None
+    capture_row: int | None = None
+    """With ``csv``: the 0-based row the arm stood in while every frame was taken (a recording without a
+    joint-state topic, e.g. librealsense's); it is each image's capture configuration, time offset 0.
+    Omitted: the images have none (a topic's states are matched to the images by stamp instead)."""
 
     def __post_init__(self) -> None:
         if (self.topic is None) == (self.csv is None):
             raise SpecError("topic/csv: expected exactly one of 'topic' (a JointState topic of the bag) "
                             "or 'csv' (a file beside the label file)")
+        if self.capture_row is not None and self.csv is None:
+            raise SpecError("capture_row: only with 'csv' (a topic's joint states are matched to the frames by stamp)")
+        if self.capture_row is not None and self.capture_row < 0:
+            raise SpecError(f"capture_row: rows are 0-based, got {self.capture_row}")
         if self.topic is not None and not self.topic.startswith("/"):
             raise SpecError(f"topic: expected an absolute ROS topic name, got {self.topic!r}")
         if self.csv is not None:

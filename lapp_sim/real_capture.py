@@ -33,8 +33,9 @@ from lapp_data.depth_alignment import (
 from lapp_data.point_map import DepthError
 from lapp_data.rosbag import BagError, DepthFrame, DepthStream, RosbagSource
 
-DepthSource = Literal["aligned_depth_to_color", "viewer_aligned", "none"]
-"""The producer's ``depth`` record: how the episode's depth was made."""
+DepthSource = Literal["aligned_depth_to_color", "viewer_aligned", "rs_align", "none"]
+"""The producer's ``depth`` record: how the episode's depth was made (``rs_align``: librealsense's own
+``rs.align``, through ``lapp_sim.librealsense_episode``)."""
 ALIGNED_MM_PER_UNIT = 0.001
 """realsense-ros publishes ``16UC1`` depth in millimetres (REP 118)."""
 INTRINSICS_TOLERANCE_PX = 1e-3

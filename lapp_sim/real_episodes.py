@@ -77,23 +77,39 @@ DEFAULT_DEPTH_TOLERANCE_MS = 20.0
 whole one (so a dropped depth frame is not silently replaced by its neighbour)."""
 
 
+READERS = ("rosbag", "librealsense")
+"""How a recording is read: ``rosbag``, the pure reader (``lapp_data.rosbag``: every layout, no
+librealsense), or ``librealsense`` (``lapp_sim.librealsense_episode``: what librealsense opens)."""
+
+
 @dataclass(frozen=True)
 class RealEpisodeConfig:
-    """Which topics of the bag to read (None: detect them), and how depth is matched to colour."""
+    """Which reader, which topics of the bag to read (None: detect them), and how depth is matched to colour."""
 
     color_topic: str | None = None
     camera_info_topic: str | None = None
     depth_tolerance_ms: float = DEFAULT_DEPTH_TOLERANCE_MS
+    reader: str = READERS[0]
 
     def __post_init__(self) -> None:
         if not (np.isfinite(self.depth_tolerance_ms) and self.depth_tolerance_ms >= 0):
             raise RealEpisodeError(f"depth_tolerance_ms: must be a non-negative number of milliseconds, "
                                    f"got {self.depth_tolerance_ms}")
+        if self.reader not in READERS:
+            raise RealEpisodeError(f"reader: expected one of {', '.join(READERS)}, got {self.reader!r}")
+        if self.reader != READERS[0] and (self.color_topic or self.camera_info_topic):
+            raise RealEpisodeError(f"reader: {self.reader} reads no topics; color_topic and camera_info_topic "
+                                   f"are for the rosbag reader")
 
     def record(self) -> dict[str, str | float | None]:
-        """The options that change an episode's content (they enter its config hash)."""
-        return {"color_topic": self.color_topic, "camera_info_topic": self.camera_info_topic,
-                "depth_tolerance_ms": self.depth_tolerance_ms}
+        """The options that change an episode's content (they enter its config hash); ``reader`` only
+        when it is not the default, so the default's hashes are what they were before it existed."""
+        record: dict[str, str | float | None] = {"color_topic": self.color_topic,
+                                                 "camera_info_topic": self.camera_info_topic,
+                                                 "depth_tolerance_ms": self.depth_tolerance_ms}
+        if self.reader != READERS[0]:
+            record["reader"] = self.reader
+        return record
 
 
 @dataclass(frozen=True)
@@ -116,6 +132,8 @@ class _JointStates:
     None when the states are not a time series of the recording (a CSV)."""
     source: str
     """The producer's ``joint_states`` record."""
+    capture_row: int | None = None
+    """The state every frame was taken in (a CSV's ``capture_row``), when the states are no time series."""
 
 
 def episode_seed(name: str) -> int:
@@ -156,17 +174,32 @@ def _check_categories(labels: RealLabels, label_name: str) -> None:
 
 
 def _joint_states(labels: RealLabels, csv_joints: tuple[np.ndarray, list[str]] | None,
-                  bag: RosbagSource) -> _JointStates:
+                  bag: RosbagSource | None, label_name: str = "") -> _JointStates:
     """The states' joints: from the CSV when the labels name one, else from the bag's topic."""
     if csv_joints is not None:
         q, where = csv_joints
-        return _JointStates(q, where, [None] * len(q), None, f"joint_states.csv {labels.joint_states.csv}")
+        row = labels.joint_states.capture_row
+        if row is not None and row >= len(q):
+            raise RealEpisodeError(f"{label_name}: joint_states.capture_row: row {row}, but "
+                                   f"{labels.joint_states.csv} has {len(q)} row(s)")
+        return _JointStates(q, where, [None] * len(q), None, f"joint_states.csv {labels.joint_states.csv}", row)
     topic = labels.joint_states.topic
     records = bag.joint_states(topic)
     q = np.asarray([r.position for r in records], dtype=np.float64).reshape(-1, len(JOINT_NAMES))
     return _JointStates(q, [f"{bag.name}: {topic} message {r.index}: position" for r in records],
                         [r.timestamp_ns for r in records], np.asarray([r.stamp_ns for r in records], dtype=np.int64),
                         f"joint_states.topic {topic} of {bag.name}")
+
+
+def capture_joints(joints: _JointStates, stamp_ns: int) -> dict:
+    """An image's ``capture_joints`` / ``capture_time_offset_ns``: the state nearest its stamp, the CSV's
+    ``capture_row`` (offset 0), or none."""
+    if joints.stamps_ns is not None:
+        (state,), (offset,) = nearest(joints.stamps_ns, [stamp_ns])
+        return {"capture_joints": joints.q[state], "capture_time_offset_ns": int(offset)}
+    if joints.capture_row is not None:
+        return {"capture_joints": joints.q[joints.capture_row], "capture_time_offset_ns": 0}
+    return {}
 
 
 def make_real_episode(recording: Recording, path: Path, config: RealEpisodeConfig,
@@ -177,6 +210,11 @@ def make_real_episode(recording: Recording, path: Path, config: RealEpisodeConfi
     what was read from the bag (its name, the label file, the topics, the joint source and
     the bag's frame count) is added to it.
     """
+    if config.reader == "librealsense":
+        # that module builds on this one's helpers (importing it at the top would be a cycle)
+        from lapp_sim.librealsense_episode import make_librealsense_episode
+
+        return make_librealsense_episode(recording, path, config, producer)
     labels = load_labels(recording.labels)
     label_name = recording.labels.name
     _check_categories(labels, label_name)  # before opening a possibly huge bag
@@ -191,7 +229,7 @@ def make_real_episode(recording: Recording, path: Path, config: RealEpisodeConfi
             log.warning("%s: %s has %s distortion %s; it is ignored (episodes store pinhole intrinsics only)",
                         bag.name, info_topic, camera_info.distortion_model or "unnamed",
                         [round(c, 5) for c in camera_info.distortion])
-        joints = _joint_states(labels, csv_joints, bag)
+        joints = _joint_states(labels, csv_joints, bag, label_name)
         if len(joints.q) != labels.num_states:
             raise RealEpisodeError(f"{label_name}: contacts: {labels.num_states} row(s), one per joint state, but "
                                    f"{joints.source} has {len(joints.q)} joint state(s)")
@@ -227,10 +265,7 @@ def make_real_episode(recording: Recording, path: Path, config: RealEpisodeConfi
                     raise RealEpisodeError(f"{bag.name}: {color_topic} frame {frame.index}: image is "
                                            f"{frame.width}x{frame.height} but {info_topic} says "
                                            f"{camera_info.width}x{camera_info.height}")
-                capture = {}
-                if joints.stamps_ns is not None:
-                    (state,), (offset,) = nearest(joints.stamps_ns, [frame.stamp_ns])
-                    capture = {"capture_joints": joints.q[state], "capture_time_offset_ns": int(offset)}
+                capture = capture_joints(joints, frame.stamp_ns)
                 depth_mm = None if depth is None else depth.depth_mm(frame.index)
                 if depth_mm is not None and not depth_mm.any():
                     without_depth.append(frame.index)
@@ -241,7 +276,8 @@ def make_real_episode(recording: Recording, path: Path, config: RealEpisodeConfi
             if written != expected:
                 raise RealEpisodeError(f"{bag.name}: {color_topic}: the bag index lists {n_frames} frames but "
                                        f"{written} of the {expected} wanted were read: truncated bag?")
-            _check_depth_readings(bag.name, color_topic, depth, without_depth, written)
+            _check_depth_readings(None if depth is None else f"{bag.name}: {depth.stream.topic}", color_topic,
+                                  without_depth, written)
             writer.write_states(joints.q, ContactTable(object_collision=labels.contacts, object_distance=None,
                                                        table_collision=labels.table_flags(), table_distance=None),
                                 timestamps_ns=joints.timestamps_ns)
@@ -260,8 +296,7 @@ def _frame_depth(bag: RosbagSource, color_topic: str, info_topic: str, camera_in
                       tolerance_ns=round(config.depth_tolerance_ms * 1e6))
 
 
-def _check_depth_readings(bag_name: str, color_topic: str, depth: FrameDepth | None, without_depth: list[int],
-                          written: int) -> None:
+def _check_depth_readings(where: str | None, color_topic: str, without_depth: list[int], written: int) -> None:
     """Refuse a recording none of whose depth frames has a reading; warn of each frame without one.
 
     A depth frame with no valid pixel (all NaN, zero or out of range: ``32FC1`` NaN where the
@@ -270,9 +305,8 @@ def _check_depth_readings(bag_name: str, color_topic: str, depth: FrameDepth | N
     instead (raised inside the writer, so nothing is written); a recording with some such
     frames keeps them, with a warning per frame naming it.
     """
-    if depth is None or not without_depth:
+    if where is None or not without_depth:  # where: the depth stream (None: the recording has none)
         return
-    where = f"{bag_name}: {depth.stream.topic}"
     if len(without_depth) == written:
         raise RealEpisodeError(f"{where}: no valid depth reading in any of the {written} depth frame(s) matched to "
                                f"{color_topic} (every pixel NaN, zero or out of range); fix the depth stream, or "
@@ -290,5 +324,6 @@ def _check_finite(joints: _JointStates) -> None:
                                f"got {joints.q[state, joint]}")
 
 
-__all__ = ["DEFAULT_DEPTH_TOLERANCE_MS", "EPISODE_PREFIX", "NOMINAL_TABLE_RGB", "RealEpisodeConfig", "RealEpisodeError",
+__all__ = ["DEFAULT_DEPTH_TOLERANCE_MS", "EPISODE_PREFIX", "NOMINAL_TABLE_RGB", "READERS", "RealEpisodeConfig",
+           "RealEpisodeError",
            "RealEpisodeResult", "Recording", "episode_seed", "make_real_episode", "real_scene", "real_scene_id"]

@@ -1,6 +1,6 @@
 """Real episodes: RealSense recordings plus hand-made label files -> episode MCAP files.
 
-    python -m pipelines.ingest_real --input DIR --out DIR [--color-topic TOPIC]
+    python -m pipelines.ingest_real --input DIR --out DIR [--reader rosbag|librealsense] [--color-topic TOPIC]
                                     [--camera-info-topic TOPIC] [--depth-tolerance-ms MS] [--force] [-v]
 
 Each recording in ``--input`` (a ROS 1 ``NAME.bag``, a ROS 2 bag folder ``NAME/``, or a
@@ -16,6 +16,14 @@ Depth comes with the colour frames when the bag has it (realsense-ros's
 the colour camera); each colour frame takes the depth frame nearest in stamp, which must be
 within ``--depth-tolerance-ms``. A bag without depth makes an RGB-only episode, and the log
 says so.
+
+``--reader`` says who reads the recordings: ``rosbag`` (the default), the project's pure reader
+(``lapp_data.rosbag``: every layout above, no librealsense), or ``librealsense``
+(``lapp_sim.librealsense_episode``): whatever librealsense opens (``.db3``, a ``.bag`` librealsense
+wrote), its own colour, ``rs.align`` depth (converted to the episodes' convention), intrinsics and
+timestamps; the joint states then come from the label file's CSV. The option enters an episode's
+config hash only when it is not the default, and the producer of a librealsense episode says
+``reader: librealsense``.
 
 An episode with bad input (a truncated or corrupt bag, no colour stream, a label file naming
 an unknown category, the wrong number of flags or joint states, NaN joints, ...) is skipped
@@ -53,6 +61,7 @@ from lapp_data.specs import SpecError, document_text, parse_yaml
 from lapp_sim.real_episodes import (
     DEFAULT_DEPTH_TOLERANCE_MS,
     EPISODE_PREFIX,
+    READERS,
     RealEpisodeConfig,
     Recording,
     make_real_episode,
@@ -225,6 +234,9 @@ def parse_args(argv=None) -> argparse.Namespace:
     parser.add_argument("--input", type=Path, required=True,
                         help="folder with NAME.bag / NAME/ (ROS 2) recordings and NAME.labels.yaml files")
     parser.add_argument("--out", type=Path, required=True, help="folder for the real_NAME.mcap episodes")
+    parser.add_argument("--reader", choices=READERS, default=READERS[0],
+                        help="who reads the recordings: rosbag, the pure reader of every layout (default), or "
+                             "librealsense, what librealsense opens (.db3; joint states from the label file's CSV)")
     parser.add_argument("--color-topic", default=None,
                         help="colour image topic of every bag (default: auto-detect)")
     parser.add_argument("--camera-info-topic", default=None,
@@ -237,6 +249,9 @@ def parse_args(argv=None) -> argparse.Namespace:
     args = parser.parse_args(argv)
     if not args.input.is_dir():
         parser.error(f"--input {args.input}: not a folder")
+    if args.reader != READERS[0] and (args.color_topic or args.camera_info_topic):
+        parser.error(f"--color-topic / --camera-info-topic: only with --reader {READERS[0]} "
+                     f"(librealsense plays the recording's one colour stream)")
     if not 0 <= args.depth_tolerance_ms < float("inf"):  # also refuses nan
         parser.error(f"--depth-tolerance-ms: must be a non-negative number of milliseconds, got {args.depth_tolerance_ms}")
     return args
@@ -249,7 +264,7 @@ def main(argv=None) -> int:
     prepare_out(args.out)
     remove_leftovers(args.out, (PARTIAL_PATTERN,), log)  # never a concurrent ingest's partial episode
     config = RealEpisodeConfig(color_topic=args.color_topic, camera_info_topic=args.camera_info_topic,
-                               depth_tolerance_ms=args.depth_tolerance_ms)
+                               depth_tolerance_ms=args.depth_tolerance_ms, reader=args.reader)
     recordings, problems = discover(args.input)
     removed = retire_orphan_episodes(args.out, {r.name for r in recordings} | {p.name for p in problems})
     skipped: list[tuple[str, str]] = []
@@ -299,7 +314,7 @@ def _ingest_one(recording: Recording, out_path: Path, config: RealEpisodeConfig,
                  out_path.name)
     try:
         result = make_real_episode(recording, out_path, config, producer_info(STAGE, digest))
-    except SpecError as exc:  # RealEpisodeError, BagError, EpisodeError, label-file errors
+    except UserInputError as exc:  # RealEpisodeError, BagError, EpisodeError, label-file and librealsense errors
         reason = str(exc)
         log.error("skipping %s: %s", recording.bag.name, exc)
     except Exception as exc:  # a bug or an input we did not foresee: report it, go on with the rest

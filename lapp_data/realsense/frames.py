@@ -35,7 +35,7 @@ from lapp_data.cli import UserInputError
 from lapp_data.depth_alignment import PinholeIntrinsics, RigidTransform
 from lapp_data.episode.schema import JOINT_NAMES
 from lapp_data.realsense.depth import colour_axis_depth_mm
-from lapp_data.realsense.playback import played_framesets
+from lapp_data.realsense.playback import play_recording
 
 Joints = Sequence[float] | Callable[[], Sequence[float]] | None
 """The arm's configuration at capture: fixed, read per frame, or unknown."""
@@ -122,6 +122,10 @@ class RealSenseFrames:
         self._playback: Any = None
         self._played: Iterator[Any] | None = None
         self.device_name = self.device_serial = ""
+        self.colour_frames: int | None = None
+        """``every_frame``: how many colour frames the recording holds (known once started)."""
+        self.has_depth: bool | None = None
+        """``every_frame``: whether it has a depth stream (known once started)."""
 
     @classmethod
     def camera(cls, serial: str, *, joints: Joints = None, wait_ms: int = WAIT_MS) -> RealSenseFrames:
@@ -153,9 +157,10 @@ class RealSenseFrames:
     def __enter__(self) -> RealSenseFrames:
         rs = self._rs = import_pyrealsense2()
         if self.every_frame:
-            device, self._played = played_framesets(rs, self.source, self.name, self.depth_tolerance_ms,
-                                                    self.wait_ms)
-            self._device_info(rs, device)
+            played = play_recording(rs, self.source, self.name, self.depth_tolerance_ms, self.wait_ms)
+            self.colour_frames, self.has_depth = len(played.frames["color"]), bool(played.frames["depth"])
+            self._played = played.framesets()
+            self._device_info(rs, played.device)
             return self
         pipeline = rs.pipeline()
         try:

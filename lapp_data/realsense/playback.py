@@ -111,14 +111,14 @@ class PlayedRecording:
             yield queue.wait_for_frame().as_frameset()
 
 
-def played_framesets(rs: Any, path: str, name: str, tolerance_ms: float, wait_ms: int) -> tuple[Any, Iterator[Any]]:
-    """The playback device of ``path`` (its info) and its framesets (``PlayedRecording``)."""
+def play_recording(rs: Any, path: str, name: str, tolerance_ms: float, wait_ms: int) -> PlayedRecording:
+    """``path`` played out: its device (``device``), its frames (``frames``) and ``framesets()``."""
     played = PlayedRecording(rs, path, name, tolerance_ms, wait_ms)
     try:
         played.play()
     finally:
         played.stop()
-    return played.device, played.framesets()
+    return played
 
 
-__all__ = ["PLAYBACK_POLL_S", "PlaybackError", "PlayedRecording", "played_framesets"]
+__all__ = ["PLAYBACK_POLL_S", "PlaybackError", "PlayedRecording", "play_recording"]
