@@ -1,13 +1,17 @@
 """Proxy-real recordings of a rig: RealSense Viewer ROS 1 bags plus label files, for ``ingest_real``.
 
-    python -m pipelines.make_proxy_real --rig configs/rigs/xarm7_d435_table.yaml --scenes 20 --out DIR
+    python -m pipelines.make_proxy_real --rig configs/rigs/xarm7_d435_table.yaml --scenes 20 --out DIR [--format db3]
 
 There are no real recordings here, so the sim-to-real gap is measured on a proxy that takes
 exactly the path a recording takes: each scene of the rig becomes ``DIR/proxy_NNNNN.bag`` (the
 Viewer's layout with the arm's joint states, ``lapp_sim.proxy_bag``) and ``proxy_NNNNN.labels.yaml``
 (``lapp_sim.proxy_real.scene_labels``: the home configuration the frames were taken in, then the
-sampled states), which
-``python -m pipelines.ingest_real --input DIR`` reads like any recording. It is a proxy, not real
+sampled states). With ``--format db3`` it becomes ``DIR/proxy_NNNNN.db3`` instead, written by
+librealsense's own recorder as the current SDK records a camera (``lapp_sim.proxy_db3``), with the
+joint states where a user of such a recording keeps them, ``proxy_NNNNN.joints.csv`` beside it (row 0
+the capture configuration, named by the label file's ``joint_states: {csv: ..., capture_row: 0}``);
+the frames, labels and truth are the same. ``python -m pipelines.ingest_real --input DIR`` reads
+either folder like any recordings. It is a proxy, not real
 data: the frames come from a second renderer (OpenGL through EGL, lit from outside the training
 range: ``lapp_sim.proxy_render``) with a camera's artefacts (``lapp_sim.sensor_artefacts``), and
 the scenes are the rig's twin scenes, drawn from their own seed stream. ``DIR/make_proxy_real.json``
@@ -62,6 +66,7 @@ from lapp_data.specs import to_dict
 from lapp_sim.episodes import EpisodeConfig
 from lapp_sim.joint_states import ConfigurationSamplerConfig, sample_configurations
 from lapp_sim.proxy_bag import JOINTS_TOPIC, write_viewer_bag
+from lapp_sim.proxy_db3 import JOINTS_SUFFIX, joint_states_label, write_joint_csv, write_viewer_db3
 from lapp_sim.proxy_real import TRUTH_SUFFIX, ProxyRealConfig, capture_scene, scene_labels
 from lapp_sim.rig import load_rig
 from pipelines.common import config_hash, int_at_least, producer_info, remove_leftovers
@@ -80,6 +85,8 @@ PROXY_STATEMENT = ("A PROXY for real recordings, not real data: rig twin scenes 
                    "(OpenGL) renderer instead of TinyRenderer, lit from 12-30 deg elevation (training: 35-85), "
                    "with sensor artefacts (calibration error, motion blur, exposure and white balance, noise, JPEG, "
                    "D435 depth); labels from the simulator's ground truth.")
+FORMATS = ("bag", "db3")
+"""``--format``: the recording's file (``NAME.bag``, the default, or ``NAME.db3``)."""
 LEFTOVER_PATTERNS = (".proxy_*.tmp-*", f".{SUMMARY_NAME}.*tmp-*", f".{STAGE}.run.json.*tmp-*")
 """What a killed run leaves (a label file, bag or summary being written); removed once its writer is gone."""
 
@@ -97,6 +104,9 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
                         default=ProxyRealConfig().frames_per_scene)
     parser.add_argument("--states-per-scene", type=int_at_least(1, MAX_STATES_PER_SCENE),
                         default=ConfigurationSamplerConfig().n_states)
+    parser.add_argument("--format", choices=FORMATS, default=FORMATS[0],
+                        help="bag: RealSense Viewer ROS 1 bags with the joint states (default); db3: librealsense "
+                             "recordings (rs.recorder) with the joint states in a CSV beside each")
     parser.add_argument("--test-scenes", type=some_scenes, default=0,
                         help="the first scenes, labelled split: test (default 0: every split by hash at build_shards)")
     parser.add_argument("--val-scenes", type=some_scenes, default=0,
@@ -125,9 +135,14 @@ def proxy_scene_seed(seed: int, index: int) -> int:
     return int(np.random.SeedSequence([seed, PROXY_SCENE_STREAM, index]).generate_state(1)[0])
 
 
+def recording_suffixes(fmt: str = FORMATS[0]) -> tuple[str, ...]:
+    """The files of one recording in ``--format fmt``; the recording itself first."""
+    return (f".{fmt}", ".labels.yaml", TRUTH_SUFFIX) + ((JOINTS_SUFFIX,) if fmt == "db3" else ())
+
+
 def write_scene(out: Path, index: int, seed: int, episode: EpisodeConfig, proxy: ProxyRealConfig,
-                states: ConfigurationSamplerConfig, split: str | None = None) -> None:
-    """One scene's recording: its truth, the label file, then the bag (each file whole)."""
+                states: ConfigurationSamplerConfig, split: str | None = None, fmt: str = FORMATS[0]) -> None:
+    """One scene's recording: its truth, (db3: the joint CSV,) the label file, then the recording (each whole)."""
     rig = episode.rig
     scene_seed = proxy_scene_seed(seed, index)
     spec = episode.scene_sampler().sample(scene_seed)
@@ -135,8 +150,14 @@ def write_scene(out: Path, index: int, seed: int, episode: EpisodeConfig, proxy:
     joints = np.vstack([np.asarray(spec.robot.home, dtype=np.float64), sampled])
     name = scene_name(index)
     write_text_atomic(out / f"{name}{TRUTH_SUFFIX}", spec.to_json(indent=1))
-    labels = scene_labels(spec, rig.camera.camera_spec(), joints, {"topic": JOINTS_TOPIC}, split)
+    if fmt == "db3":
+        write_joint_csv(out / f"{name}{JOINTS_SUFFIX}", joints)
+    source = joint_states_label(name) if fmt == "db3" else {"topic": JOINTS_TOPIC}
+    labels = scene_labels(spec, rig.camera.camera_spec(), joints, source, split)
     write_text_atomic(out / f"{name}.labels.yaml", yaml.safe_dump(labels, sort_keys=False))
+    if fmt == "db3":
+        write_viewer_db3(out / f"{name}.db3", capture_scene(spec, rig, proxy), rig.camera.render_intrinsics())
+        return
     bag = out / f"{name}.bag"
     partial = tmp_path(bag)
     try:
@@ -148,14 +169,15 @@ def write_scene(out: Path, index: int, seed: int, episode: EpisodeConfig, proxy:
 
 
 def _init_worker(out: Path, seed: int, episode: EpisodeConfig, proxy: ProxyRealConfig,
-                 states: ConfigurationSamplerConfig, held_out: tuple[int, int]) -> None:
-    _STATE.update(out=out, seed=seed, episode=episode, proxy=proxy, states=states, held_out=held_out)
+                 states: ConfigurationSamplerConfig, held_out: tuple[int, int], fmt: str = FORMATS[0]) -> None:
+    _STATE.update(out=out, seed=seed, episode=episode, proxy=proxy, states=states, held_out=held_out, fmt=fmt)
 
 
 def _run(index: int) -> int:
     """Write scene ``index`` (in a worker); an exception becomes the executor's ``TaskFailure``."""
     s = _STATE
-    write_scene(s["out"], index, s["seed"], s["episode"], s["proxy"], s["states"], scene_split(index, *s["held_out"]))
+    write_scene(s["out"], index, s["seed"], s["episode"], s["proxy"], s["states"], scene_split(index, *s["held_out"]),
+                s["fmt"])
     return index
 
 
@@ -168,8 +190,8 @@ def prepare_output(out: Path) -> None:
     remove_leftovers(out, LEFTOVER_PATTERNS, log)
 
 
-def complete_recordings(out: Path, sha: str) -> set[str]:
-    """The recordings of this config in ``out``: listed by its summary of ``sha``, bag, label file and truth there."""
+def complete_recordings(out: Path, sha: str, fmt: str = FORMATS[0]) -> set[str]:
+    """The recordings of this config in ``out``: listed by its summary of ``sha``, all their files there."""
     try:
         summary = json.loads((out / SUMMARY_NAME).read_text())
     except (OSError, ValueError):
@@ -178,13 +200,13 @@ def complete_recordings(out: Path, sha: str) -> set[str]:
         return set()
     listed = summary.get("recordings")
     return {name for name in (listed if isinstance(listed, list) else []) if isinstance(name, str)
-            and all((out / f"{name}{suffix}").is_file() for suffix in (".bag", ".labels.yaml", TRUTH_SUFFIX))}
+            and all((out / f"{name}{suffix}").is_file() for suffix in recording_suffixes(fmt))}
 
 
 def write_recordings(args, executor, episode, proxy, states, config: dict, sha: str):
     """Keep this config's complete recordings in ``--out``, write the rest, and keep the summary
     current after each; returns (failures, the scenes written or tried, seconds)."""
-    recordings = complete_recordings(args.out, sha)
+    recordings = complete_recordings(args.out, sha, args.format)
     todo = [i for i in range(args.scenes) if scene_name(i) not in recordings]
     log.info("%d recordings requested, %d already complete, %d to write", args.scenes, args.scenes - len(todo),
              len(todo))
@@ -200,7 +222,7 @@ def write_recordings(args, executor, episode, proxy, states, config: dict, sha: 
     start = time.perf_counter()
     with closing(map_jobs(_run, todo, executor, ordered=False, initializer=_init_worker,
                           initargs=(args.out, args.seed, episode, proxy, states,
-                                    (args.val_scenes, args.test_scenes)), desc=STAGE,
+                                    (args.val_scenes, args.test_scenes), args.format), desc=STAGE,
                           unit="recording")) as outcomes:
         for result in outcomes:
             if isinstance(result, TaskFailure):
@@ -228,7 +250,8 @@ def main(argv: list[str] | None = None) -> int:
     states = ConfigurationSamplerConfig(n_states=args.states_per_scene)
     # what makes one recording: --scenes is not part of it, so a rerun with more scenes keeps the others
     config = {"seed": args.seed, "val_scenes": args.val_scenes, "test_scenes": args.test_scenes, "rig": to_dict(rig),
-              "proxy": to_dict(proxy), "configurations": to_dict(states)}
+              "proxy": to_dict(proxy), "configurations": to_dict(states),
+              **({} if args.format == FORMATS[0] else {"format": args.format})}  # the default's hash as before
     sha = config_hash(config)
     prepare_output(args.out)
     with config_writers(args.out, STAGE, sha):
