@@ -210,11 +210,9 @@ def make_real_episode(recording: Recording, path: Path, config: RealEpisodeConfi
     what was read from the bag (its name, the label file, the topics, the joint source and
     the bag's frame count) is added to it.
     """
-    if config.reader == "librealsense":
-        # that module builds on this one's helpers (importing it at the top would be a cycle)
-        from lapp_sim.librealsense_episode import make_librealsense_episode
-
-        return make_librealsense_episode(recording, path, config, producer)
+    if config.reader != READERS[0]:
+        raise RealEpisodeError(f"reader: {config.reader}: make_real_episode is the {READERS[0]} reader's; "
+                               f"lapp_sim.librealsense_episode.make_librealsense_episode reads with librealsense")
     labels = load_labels(recording.labels)
     label_name = recording.labels.name
     _check_categories(labels, label_name)  # before opening a possibly huge bag

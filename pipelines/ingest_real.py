@@ -58,6 +58,7 @@ from lapp_data.files import sha256_file
 from lapp_data.real_labels import LABEL_SUFFIX, joint_csv_path, parse_labels
 from lapp_data.rosbag import DB3_SUFFIX, is_ros2_bag
 from lapp_data.specs import SpecError, document_text, parse_yaml
+from lapp_sim.librealsense_episode import make_librealsense_episode
 from lapp_sim.real_episodes import (
     DEFAULT_DEPTH_TOLERANCE_MS,
     EPISODE_PREFIX,
@@ -313,7 +314,8 @@ def _ingest_one(recording: Recording, out_path: Path, config: RealEpisodeConfig,
         log.info("%s: %s is incomplete or from other labels/options; redoing it", recording.name,
                  out_path.name)
     try:
-        result = make_real_episode(recording, out_path, config, producer_info(STAGE, digest))
+        make = make_real_episode if config.reader == READERS[0] else make_librealsense_episode
+        result = make(recording, out_path, config, producer_info(STAGE, digest))
     except UserInputError as exc:  # RealEpisodeError, BagError, EpisodeError, label-file and librealsense errors
         reason = str(exc)
         log.error("skipping %s: %s", recording.bag.name, exc)

@@ -244,5 +244,6 @@ class RealSenseFrames:
                               joints=joints)
 
 
-__all__ = ["COLOUR_CHANNELS", "DEPTH_TOLERANCE_MS", "POLL_MS", "WAIT_MS", "Joints", "RealSenseError", "RealSenseFrame", "RealSenseFrames",
+__all__ = ["COLOUR_CHANNELS", "DEPTH_TOLERANCE_MS", "POLL_MS", "WAIT_MS", "Joints", "RealSenseError", "RealSenseFrame",
+           "RealSenseFrames",
            "import_pyrealsense2"]

@@ -129,7 +129,8 @@ def write_recording(path: Path, geometry: Geometry = GEOMETRIES["d435_like"], *,
 
     def frames():
         for i in range(n_frames):
-            pair = (scene_colour(geometry, i, seed) if colour else None, scene_depth(geometry, i, seed) if depth else None)
+            pair = (scene_colour(geometry, i, seed) if colour else None,
+                    scene_depth(geometry, i, seed) if depth else None)
             if depth:
                 written.depth.append(pair[1])
             if colour:
