@@ -124,3 +124,18 @@ def test_a_capture_row_beyond_the_csv_is_one_line(tmp_path, caplog):
         assert run(src, tmp_path / "out") == 1
     assert any("scene.labels.yaml: joint_states.capture_row: row 3, but scene.joints.csv has 3 row(s)"
                in r.getMessage() for r in caplog.records)
+
+
+def test_two_recordings_of_the_same_frames_make_the_same_librealsense_episode(tmp_path):
+    """librealsense's recorder logs wall-clock times (no two ``.db3`` files of the same frames are alike);
+    the librealsense reader uses only the frames and their own timestamps, so the episodes are the same bytes."""
+    episodes = []
+    for run_name in ("a", "b"):
+        src = tmp_path / run_name
+        src.mkdir()
+        write_recording(src / "scene.db3", GEOMETRIES["d435_like"], n_frames=3)
+        labels(src, "scene")
+        assert run(src, tmp_path / f"{run_name}_out", "--reader", "librealsense") == 0
+        episodes.append((tmp_path / f"{run_name}_out" / "real_scene.mcap").read_bytes())
+    assert (tmp_path / "a" / "scene.db3").read_bytes() != (tmp_path / "b" / "scene.db3").read_bytes()
+    assert episodes[0] == episodes[1]
