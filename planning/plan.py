@@ -3,9 +3,15 @@
     python -m planning.plan --episode FILE.mcap --frame 0 --model models/laco_rgbd_quick \
         --prompt "you may push the mustard bottle" --goal-position 0.45 0.1 0.08 --out outputs/my_plan
 
-The frame (``--episode FILE --frame K``: a simulated or an ingested real episode) is what LACO is
-conditioned on, once, with the prompt (``lapp_data.language``'s grammar: ``"pringles, cheezit"``,
-``"the pringles and the cheez-it"``, ``"you may push the mustard bottle"``). The start is the frame's
+The frame is what LACO is conditioned on, once, with the prompt (``lapp_data.language``'s grammar:
+``"pringles, cheezit"``, ``"the pringles and the cheez-it"``, ``"you may push the mustard bottle"``). It comes
+from one of (``planning.frame_sources``): ``--episode FILE --frame K`` (a simulated or an ingested real episode);
+``--recording FILE --frame K --rig RIG.yaml`` (a RealSense recording, ``.db3``, ROS 1 ``.bag`` or ROS 2 bag
+folder, read as ``ingest_real`` reads it, no label file: the camera pose from the rig file, the intrinsics
+from the recording, the joints at capture from its joint-state topic, else ``--start-joints``, required
+then); ``--realsense [SERIAL] --rig RIG.yaml --start-joints Q..`` (a live camera through librealsense,
+the same code as a recording's playback but for one config line; ``--frame K`` framesets are skipped first,
+default 30, while its auto-exposure settles). The start is the frame's
 capture joints unless ``--start-joints`` (7 values, rad); the goal is ``--goal-joints`` (7 values) or
 ``--goal-position X Y Z`` (the tool tip, the end of the 12 cm tool, in the robot base frame, metres)
 with ``--goal-axis AX AY AZ`` (the tool's direction, default straight down), solved by IK from several
@@ -36,7 +42,14 @@ os.environ.setdefault("RERUN_ANALYTICS", "0")
 from lapp_data.cli import command_parser, setup_logging, user_errors
 from lapp_data.files import write_text_atomic
 from lapp_sim.xarm7 import N_JOINTS
-from planning.frame_sources import EpisodeFrame, FrameSource
+from planning.frame_sources import (
+    CAMERA_WARMUP_FRAMES,
+    EpisodeFrame,
+    FrameSource,
+    FrameSourceError,
+    LibrealsenseFrame,
+    RecordingFrame,
+)
 from planning.ik import DOWN
 from planning.recording import write_plan_recording
 from planning.results import versions, write_json_strict
@@ -64,8 +77,20 @@ def parser() -> argparse.ArgumentParser:
     p = command_parser("planning.plan", __doc__)
     defaults = PlanSettings()
     source = p.add_argument_group("the frame")
-    source.add_argument("--episode", type=Path, required=True, help="an episode MCAP (sim_render's or ingest_real's)")
-    source.add_argument("--frame", type=int, default=0, metavar="K", help="the episode's frame index (default 0)")
+    which = source.add_mutually_exclusive_group(required=True)
+    which.add_argument("--episode", type=Path, help="an episode MCAP (sim_render's or ingest_real's)")
+    which.add_argument("--recording", type=Path, metavar="FILE",
+                       help="a RealSense recording (.db3, ROS 1 .bag, ROS 2 bag folder), with --rig")
+    which.add_argument("--realsense", nargs="?", const="", metavar="SERIAL",
+                       help="a connected RealSense camera (default: the one connected), with --rig and --start-joints")
+    source.add_argument("--frame", type=int, default=None, metavar="K",
+                        help=f"the episode's or recording's frame index (default 0); --realsense: framesets skipped "
+                             f"first (default {CAMERA_WARMUP_FRAMES})")
+    source.add_argument("--rig", type=Path, metavar="RIG.yaml",
+                        help="--recording, --realsense: the rig file, whose calibrated camera pose is the frame's")
+    source.add_argument("--joint-topic", metavar="TOPIC",
+                        help="--recording: its sensor_msgs/JointState topic (default: the one it has)")
+    source.add_argument("--color-topic", metavar="TOPIC", help="--recording: its colour topic (default: detected)")
     p.add_argument("--prompt", required=True, help='what may be touched: "pringles, cheezit", "you may push the mug"')
     p.add_argument("--model", type=Path, required=True, help="exported LACO model directory (lapp_model.load)")
     p.add_argument("--start-joints", type=float, nargs=N_JOINTS, metavar="Q",
@@ -99,6 +124,31 @@ def settings_from_args(args) -> PlanSettings:
     return PlanSettings(planner=args.planner, laco_threshold=args.threshold,
                         support_plane_margin=args.support_plane_margin, speed_scale=args.speed_scale,
                         rate=args.rate, seed=args.seed, torch_threads=args.threads)
+
+
+def source_from_args(args) -> FrameSource:
+    """The frame source the arguments name; a combination that cannot work is one line."""
+    if args.episode is not None:
+        for flag, value in (("--rig", args.rig), ("--joint-topic", args.joint_topic),
+                            ("--color-topic", args.color_topic)):
+            if value is not None:
+                raise FrameSourceError(f"{flag}: goes with --recording or --realsense, not --episode")
+        return EpisodeFrame(args.episode, 0 if args.frame is None else args.frame)
+    flag = "--recording" if args.recording is not None else "--realsense"
+    if args.rig is None:
+        raise FrameSourceError(f"{flag}: needs --rig RIG.yaml, the rig file whose calibrated camera pose (camera-to-"
+                               f"base) places the frame (configs/rigs/xarm7_d435_table.yaml is the default rig's)")
+    if args.recording is not None:
+        return RecordingFrame(args.recording, 0 if args.frame is None else args.frame, args.rig,
+                              joints=args.start_joints, joint_topic=args.joint_topic, color_topic=args.color_topic)
+    for other, value in (("--joint-topic", args.joint_topic), ("--color-topic", args.color_topic)):
+        if value is not None:
+            raise FrameSourceError(f"{other}: goes with --recording, not --realsense")
+    if args.start_joints is None:
+        raise FrameSourceError("--realsense: needs --start-joints, the arm's joints now (7 values, rad): a camera "
+                               "gives none")
+    return LibrealsenseFrame.camera(args.realsense or None, args.rig, list(args.start_joints),
+                                    CAMERA_WARMUP_FRAMES if args.frame is None else args.frame)
 
 
 def goal_from_args(args, p: argparse.ArgumentParser):
@@ -158,7 +208,7 @@ def main(argv: list[str] | None = None) -> int:
     setup_logging(args.verbose, level=logging.WARNING, verbose_level=logging.INFO, timestamps=False)
     settings = settings_from_args(args)
     goal = goal_from_args(args, p)
-    result = run(EpisodeFrame(args.episode, args.frame), args.prompt, goal, args.model, settings, args.out,
+    result = run(source_from_args(args), args.prompt, goal, args.model, settings, args.out,
                  sys.argv[1:] if argv is None else argv, start=args.start_joints, record=not args.no_rerun)
     if not result.ok:
         print(f"no path: {result.status}: {result.reason}", file=sys.stderr)
