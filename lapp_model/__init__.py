@@ -8,7 +8,10 @@ of ``lapp_model`` is imported from outside it.
   camera's pose, the arm's joints at capture), what a model is conditioned on;
 - ``LacoPredictor``: what ``model.condition(frame, prompt)`` returns, ``prob`` and
   ``prob_and_grad`` over joint configurations; ``LacoLogits`` its raw outputs;
-- ``LacoModel`` (kind ``"rgb"``) and ``RgbdLacoModel`` (kind ``"rgbd"``), and ``MODEL_KINDS``.
+- ``LacoModel`` (kind ``"rgb"``) and ``RgbdLacoModel`` (kind ``"rgbd"``), and ``MODEL_KINDS``;
+- ``grounding_report(model, frame, prompt)``: per phrase, the trained names it snaps to, the share of the
+  frame's points it allows and its warnings (``GroundingReport``, ``PhraseGrounding``,
+  ``UNKNOWN_NAME_THRESHOLD``).
 
 Names resolve on first use, so ``import lapp_model`` stays cheap (no torch until needed).
 """
@@ -29,6 +32,10 @@ _FACE = {
     "LacoModel": "lapp_model.rgb.model",
     "RgbdLacoModel": "lapp_model.rgbd.model",
     "ScenePointsError": "lapp_model.rgbd.scene_points",
+    "grounding_report": "lapp_model.rgbd.grounding",
+    "GroundingReport": "lapp_model.rgbd.grounding",
+    "PhraseGrounding": "lapp_model.rgbd.grounding",
+    "UNKNOWN_NAME_THRESHOLD": "lapp_model.rgbd.grounding",
 }
 
 

@@ -13,6 +13,8 @@ from collections.abc import Sequence
 import numpy as np
 import torch
 
+from lapp_data.colours import COLOUR_NAMES
+
 
 MAX_CATEGORIES = 64
 """Width of the category head: the vocabulary's categories, by their sorted position (24 today)."""
@@ -61,3 +63,14 @@ def anchor_union(inherited: Sequence[str], vocabulary: Sequence[str]) -> tuple[s
     new data's (a twin rig's YCB objects); without an export this is ``vocabulary`` itself."""
     known = set(inherited)
     return (*inherited, *(phrase for phrase in vocabulary if phrase not in known))
+
+
+def anchor_names(anchors: Sequence[str]) -> tuple[str, ...]:
+    """Each anchor phrase's category name: ``"red mug"`` -> ``"mug"`` when ``"mug"`` is an anchor too (a
+    colour and a name, as :func:`training_vocabulary` writes them), else the phrase itself."""
+    known = set(anchors)
+    out = []
+    for phrase in anchors:
+        first, _, rest = phrase.partition(" ")
+        out.append(rest if first in COLOUR_NAMES and rest in known else phrase)
+    return tuple(out)
