@@ -18,6 +18,7 @@ A rig-based source has no scene (``SourcedFrame.scene`` None): what LACO sees is
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -42,6 +43,8 @@ from lapp_sim.rig import RigConfig, load_rig
 if TYPE_CHECKING:
     from lapp_data.scene import SceneSpec
     from lapp_model import RgbdFrame
+
+log = logging.getLogger(__name__)
 
 
 class FrameSourceError(UserInputError, ValueError):
@@ -145,6 +148,10 @@ class RecordingFrame:
             color_topic = bag.detect_color_topic(self.color_topic)
             info_topic = bag.detect_camera_info_topic(color_topic)
             info = bag.camera_info(info_topic)
+            if info.distorted:
+                log.warning("%s: %s has %s distortion %s; it is ignored (LACO's frames are pinhole, as the "
+                            "episodes')", path, info_topic, info.distortion_model or "unnamed",
+                            [round(c, 5) for c in info.distortion])
             stamps = bag.header_stamps(color_topic)
             if not 0 <= self.index < len(stamps):
                 raise FrameSourceError(f"{path}: --frame {self.index}: {color_topic} has {len(stamps)} colour "
@@ -173,6 +180,9 @@ class RecordingFrame:
     def _capture_joints(self, bag: RosbagSource, stamp_ns: int) -> tuple[np.ndarray, str]:
         """The joints at capture and where they came from."""
         topics = bag.topics_of([JOINT_STATE])
+        if self.joint_topic is not None and self.joint_topic not in topics:
+            raise FrameSourceError(f"{bag.path}: --joint-topic {self.joint_topic}: no such sensor_msgs/JointState "
+                                   f"topic (JointState topics: {', '.join(topics) or 'none'})")
         topic = self.joint_topic or (topics[0] if len(topics) == 1 else None)
         if topic is None and len(topics) > 1:
             raise FrameSourceError(f"{bag.path}: several sensor_msgs/JointState topics ({', '.join(topics)}); "

@@ -107,7 +107,7 @@ def recording(tmp_path_factory) -> tuple[Path, Path, np.ndarray]:
 @pytest.fixture(scope="module")
 def model_dir(tmp_path_factory) -> Path:
     """A random-weight RGB-D LACO (it measures the table plane from the frame's depth), exported."""
-    import torch
+    import torch  # heavy: only for the module's model
 
     from lapp_model.backbones import TextEncoderSpec
     from lapp_model.export import export_model
@@ -147,7 +147,7 @@ def test_a_recording_and_a_rig_plan_to_a_position_goal(recording, model_dir, tmp
     np.testing.assert_allclose(doc["trajectory"]["q"][0], HOME, atol=1e-12)
     assert doc["checks"]["min_table_clearance"] >= 0.01, "the table plane is measured from the recording's depth"
 
-    from lapp_model import load
+    from lapp_model import load  # heavy: torch, only for the API's check of the measured table
     from planning.collision import LacoCollision
     from planning.support_plane import measured_table_height
 
@@ -158,7 +158,14 @@ def test_a_recording_and_a_rig_plan_to_a_position_goal(recording, model_dir, tmp
 
 def test_the_recorded_frame_is_librealsenses_and_the_rigs_box_is_where_its_depth_says(recording):
     path, rig, truth = recording
-    live = LibrealsenseFrame.recording(path, rig, HOME).read()  # a camera's code path, on the recording
+    calls = []
+
+    def arm():  # as a controller's reader: called as each frameset arrives
+        calls.append(len(calls))
+        return HOME
+
+    live = LibrealsenseFrame.recording(path, rig, arm).read()  # a camera's code path, on the recording
+    assert calls, "the joints are read at capture"
     k = live.description["frame_number"]
     assert live.description["source"] == "recording_librealsense" and live.description["depth"] == "rs_align"
     ours = RecordingFrame(path, k, rig, joints=HOME).read().frame
@@ -199,6 +206,7 @@ def test_a_ros_bag_or_folder_gives_the_joints_of_its_joint_state_topic(tmp_path)
                          "give the arm's joints at capture with --start-joints")),
     ("frame 7", ("table_box.db3: --frame 7: /device_0/sensor_1/Color_0/image/data/compressed has 3 colour "
                  "frame(s) (0..2)")),
+    ("joint topic", "table_box.db3: --joint-topic /nope: no such sensor_msgs/JointState topic"),
     ("unreadable", "junk.db3: cannot open recording: truncated or corrupt?"),
     ("missing", "nothing.db3: no such recording"),
     ("camera without joints", "--realsense: needs --start-joints"),
@@ -211,10 +219,11 @@ def test_bad_input_is_one_line_exit_1(recording, model_dir, tmp_path, capsys, ca
     source = {"unreadable": ["--recording", str(tmp_path / "junk.db3")],
               "missing": ["--recording", str(tmp_path / "nothing.db3")],
               "frame 7": ["--recording", str(path), "--frame", "7"],
+              "joint topic": ["--recording", str(path), "--joint-topic", "/nope"],
               "no camera": ["--realsense"], "camera without joints": ["--realsense"],
               "no such camera": ["--realsense", "000000000000"]}.get(case, ["--recording", str(path)])
     if case.endswith("camera"):
-        import pyrealsense2 as rs
+        import pyrealsense2 as rs  # optional SDK, importorskip'd above: is a camera connected here?
 
         if len(rs.context().query_devices()):
             pytest.skip("a RealSense camera is connected")
