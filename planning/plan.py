@@ -22,9 +22,13 @@ xArm7's joint velocity and acceleration limits and sampled at ``--rate`` Hz (def
 Writes to ``--out``: ``plan.json`` (schema ``lapp.plan/1``: ``status`` ``ok`` or why not, ``reason``,
 the prompt as given and as conditioned, the allowed objects, ``start``, ``goal``, ``waypoints``,
 ``trajectory`` with ``t``, ``q``, ``qd``, ``qdd`` per sample, the frame's source, the model's folder,
-kind and weights' checksum, every setting, timings), ``trajectory.csv`` (``t,q1..q7``, only with a
+kind and weights' checksum, every setting, timings, ``grounding``: ``lapp_model.grounding_report`` of the
+conditioned prompt, its warnings included), ``trajectory.csv`` (``t,q1..q7``, only with a
 path) and ``plan.rrd`` (Rerun: ``rerun OUT/plan.rrd``). Exit 0 with a path; 2 with one line saying
 why when there is none (the start or goal not free, no IK solution, no path); 1 for a user error.
+Before that, stdout gets the grounding report, one line per phrase: the trained names it snaps to, how
+well it matches one, the share of the frame's points it allows, and a warning when it matches no
+trained name well or allows nothing in view (the plan is made all the same).
 The API is ``planning.plan(frame, prompt, goal, model)`` (``planning.scene_plan``).
 """
 
@@ -210,6 +214,8 @@ def main(argv: list[str] | None = None) -> int:
     goal = goal_from_args(args, p)
     result = run(source_from_args(args), args.prompt, goal, args.model, settings, args.out,
                  sys.argv[1:] if argv is None else argv, start=args.start_joints, record=not args.no_rerun)
+    if result.grounding is not None:
+        print("\n".join(result.grounding.lines()))
     if not result.ok:
         print(f"no path: {result.status}: {result.reason}", file=sys.stderr)
         return NO_PATH_EXIT

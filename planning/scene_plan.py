@@ -23,6 +23,12 @@ along the planned segments until it passes) and timed by TOPP-RA (``planning.tra
 that fails says why in ``status`` (``start_in_collision``, ``goal_unreachable``, ``goal_in_collision``,
 ``no_path``, ``trajectory_in_collision``) and ``reason`` (one line); bad input (a prompt the grammar
 cannot read, a start outside the limits) raises a ``UserInputError``.
+
+Beside the plan, ``Plan.grounding`` is ``lapp_model.grounding_report`` of the conditioned prompt on the
+frame (per phrase: the trained names it snaps to, the share of the frame's points it allows, a warning
+when it matches no trained name well or allows nothing in view), with the catalog's synonyms and
+descriptions of the model's trained names as their known phrases. It is read, not acted on: a flagged
+phrase is planned with all the same.
 """
 
 from __future__ import annotations
@@ -33,6 +39,7 @@ from pathlib import Path
 
 import numpy as np
 
+import lapp_model
 from lapp_data.cli import UserInputError
 from lapp_data.files import sha256_file
 from lapp_data.language import canonical_prompt, parse_prompt
@@ -142,6 +149,8 @@ class Plan:
     sample_prob: np.ndarray | None = None
     """LACO's P(forbidden collision) at each trajectory sample."""
     result: PlanResult | None = None
+    grounding: lapp_model.GroundingReport | None = None
+    """What each phrase of the conditioned prompt means to the model on the frame (the module docstring)."""
 
     @property
     def ok(self) -> bool:
@@ -155,7 +164,8 @@ class Plan:
                     goal_request=self.goal_request, model=self.model, settings=settings_json(self.settings),
                     waypoints=None if self.waypoints is None else self.waypoints.tolist(),
                     trajectory=None if self.trajectory is None else self.trajectory.to_json(),
-                    planner=self.planner, checks=self.checks, timings=self.timings)
+                    planner=self.planner, checks=self.checks, timings=self.timings,
+                    grounding=None if self.grounding is None else self.grounding.to_json())
 
 
 def settings_json(settings: PlanSettings) -> dict:
@@ -169,6 +179,11 @@ def model_record(model_dir: str | Path | None, model) -> dict:
         weights = sorted(Path(model_dir).glob("*.safetensors"))
         record["weights_sha256"] = {w.name: sha256_file(w) for w in weights}
     return record
+
+
+def catalog_phrases() -> dict[str, tuple[str, ...]]:
+    """Each catalog category's synonyms and descriptions: the known phrases of a model's trained names."""
+    return {name: (*terms.synonyms, *terms.descriptions) for name, terms in vocabulary().terms.items()}
 
 
 def joints_arg(values, what: str) -> np.ndarray:
@@ -338,6 +353,9 @@ def plan(frame, prompt: str, goal, model, start=None, settings: PlanSettings | N
     t0 = time.perf_counter()
     fn = collision_function(model, frame, conditioned, settings)
     timings["condition_s"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    base["grounding"] = lapp_model.grounding_report(model, frame, conditioned, known_phrases=catalog_phrases())
+    timings["grounding_s"] = time.perf_counter() - t0
     checks = StateChecks(fn, robot)
 
     def done(status: str, reason: str, goal_q=None, request=None, **extra) -> Plan:

@@ -133,14 +133,14 @@ class PhraseGrounding:
 
     def line(self) -> str:
         """One line: the snap, the match, the allowed share, the warnings."""
-        parts = [f"{self.phrase!r}"]
+        parts = []
         if self.snaps_to:
             parts.append("snaps to " + ", ".join(f"{n} {w:.2f}" for n, w in self.snaps_to[:3]))
         if self.match_score is not None:
             parts.append(f"match {self.match_score:.2f} ({self.match_name})")
         if self.allowed_points is not None:
             parts.append(f"allows {self.allowed_points} of {self.points} points ({100 * self.allowed_share:.1f} %)")
-        text = "; ".join(parts)
+        text = f"{self.phrase!r}: " + ("; ".join(parts) or "no per-phrase grounding")
         return text + "".join(f"  WARNING: {w}" for w in self.warnings)
 
     def to_json(self) -> dict:
@@ -215,8 +215,8 @@ def grounding_report(model, frame, prompt: str, known_phrases: Mapping[str, Sequ
     encoder = getattr(getattr(model, "text_encoder", None), "name", "")
     if kind != "rgbd":
         return GroundingReport(prompt, kind, tuple(PhraseGrounding(p) for p in phrases), text_encoder=encoder,
-                               note=f"a {kind} model has no training vocabulary to snap a phrase to and no points "
-                                    f"to allow: it grounds the prompt inside its network")
+                               note=f"an {kind.upper()} model has no training vocabulary to snap a phrase to and no "
+                                    f"points to allow: it grounds the prompt inside its network")
     model.eval()
     net = model.network
     if not model.config.network.use_language:

@@ -112,7 +112,7 @@ def test_models_without_a_vocabulary_say_so(model, frame, tmp_path):
     report = lapp_model.grounding_report(rgb, frame.colour, "duck, mug")
     assert report.model_kind == "rgb" and [p.phrase for p in report.phrases] == ["duck", "mug"]
     assert all(p.snaps_to == () and p.allowed_share is None and p.warnings == () for p in report.phrases)
-    assert "rgb model has no training vocabulary" in report.note and report.lines()[-1].endswith("network")
+    assert "an RGB model has no training vocabulary" in report.note and report.lines()[-1].endswith("network")
     assert report.to_json()["phrases"][0]["allowed_share"] is None
 
 
