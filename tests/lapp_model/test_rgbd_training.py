@@ -5,6 +5,7 @@ The dataset (``rgbd_shards``, 8 rendered scenes) is built once per run (``tests/
 from __future__ import annotations
 
 import json
+import re
 
 import numpy as np
 import pytest
@@ -168,13 +169,14 @@ def test_the_name_alignment_candidates_are_the_training_scenes_categories(rgbd_s
 
 
 @pytest.mark.slow
-def test_an_rgbd_model_refuses_a_colour_only_dataset(tmp_path):
-    from lapp_model.rgbd.scene_points import ScenePointsError
-
+def test_an_rgbd_model_refuses_a_colour_only_dataset(tmp_path, capsys):
+    """``fit`` reports it as a user's mistake: one line naming the image, no checkpoint written."""
     write_test_episodes(tmp_path / "rgb", 2)
     assert build_shards.main(["--episodes", str(tmp_path / "rgb"), "--out", str(tmp_path / "shards")]) == 0
-    with pytest.raises(ScenePointsError, match="no depth"):
-        _fit(tmp_path / "shards", tmp_path)
+    capsys.readouterr()
+    assert not _fit(tmp_path / "shards", tmp_path).exists()
+    errors = re.findall(r"error: [^\r\n]*", capsys.readouterr().err)  # after a progress bar's \r, if any
+    assert len(errors) == 1 and "has no depth; an RGB-D model needs RGB-D images" in errors[0], errors
 
 
 @pytest.mark.slow

@@ -126,8 +126,8 @@ def test_the_counts_are_refused_in_code_as_well():
 
 
 def test_the_recorded_configs_of_the_pipelines_datasets_still_load():
-    """The configs the pipeline's sim_render runs recorded (``datasets/*/sim_render.json``, where the
-    pipeline has run here) load unchanged: every bound is above what they set."""
+    """The configs the pipeline's sim_render runs recorded (each dataset folder's ``sim_render.json``,
+    where the pipeline has run here) load unchanged: every bound is above what they set."""
     records = sorted((ROOT / "datasets").glob("*/sim_render.json"))
     if not records:
         pytest.skip("no sim_render run here (datasets/ is the pipeline's output)")

@@ -215,7 +215,7 @@ def test_make_proxy_real_writes_recordings_that_ingest_real_reads(tmp_path, caps
                                  "--states-per-scene", "4", "--test-scenes", "1", "--out", str(out)]) == 0
     assert sorted(p.name for p in out.iterdir()) == sorted(
         [f"proxy_0000{i}{suffix}" for i in range(2) for suffix in (".bag", ".labels.yaml", ".truth.json")]
-        + ["make_proxy_real.json"])
+        + ["make_proxy_real.json", "make_proxy_real.run.json"])
     truth = SceneSpec.from_json((out / "proxy_00000.truth.json").read_text())
     assert truth.source == "twin" and all(o.pose is not None for o in truth.objects)
     assert [yaml.safe_load((out / f"proxy_0000{i}.labels.yaml").read_text()).get("split") for i in range(2)] == \

@@ -70,10 +70,12 @@ def test_the_db3_folder_beside_the_bag_folder(proxies):
 
 @pytest.mark.slow
 def test_librealsense_plays_a_proxy_db3(proxies):
-    with RealSenseFrames.recording(proxies / "db3" / "proxy_00000.db3") as frames:  # rs.pipeline, as a camera
+    # librealsense plays the sensors of the recording; every frame (rs.pipeline's syncer may drop the
+    # first framesets of a two-frame recording, at random: seen in CI under load)
+    with RealSenseFrames.recording(proxies / "db3" / "proxy_00000.db3", every_frame=True) as frames:
         played = list(frames)
         device = (frames.device_name, frames.device_serial)
-    assert played and device == ("Intel RealSense D435", "000000000000")
+    assert len(played) == 2 and device == ("Intel RealSense D435", "000000000000")
     episode = read_episode(proxies / "bag_rosbag" / "real_proxy_00000.mcap")
     for frame in played:
         assert frame.depth_units == pytest.approx(0.001) and frame.depth_mm.any()
