@@ -4,7 +4,10 @@
 (``lapp_data.realsense.record``: an ``rs.software_device`` recorded by ``rs.recorder``, the layout
 the RealSense Viewer writes): a colour stream (RGB8, the render's intrinsics) and a depth stream
 (Z16 in ``DEPTH_UNITS``, its ``Depth Units`` option), the depth-to-colour extrinsic and the device's
-name and serial number; frame ``i`` is stamped ``i / fps`` s. As in the ``.bag`` of
+name and serial number; frame ``i`` is stamped ``i / fps`` s. The recorder's file is then made
+canonical (``lapp_data.realsense.canonical``: each frame's messages at its own timestamp instead of
+the wall clock's, padding zeroed, pages rebuilt), so a seed's recording is the same bytes every run
+and librealsense still plays it. As in the ``.bag`` of
 ``lapp_sim.proxy_bag``, the depth is rendered aligned to colour, so the depth stream has the colour's
 intrinsics and an identity extrinsic (the simplification that module states).
 
@@ -26,6 +29,7 @@ import numpy as np
 from lapp_data.depth_alignment import PinholeIntrinsics
 from lapp_data.episode.schema import JOINT_NAMES
 from lapp_data.files import tmp_path, write_text_atomic
+from lapp_data.realsense.canonical import canonical_recording
 from lapp_data.realsense.record import RecordedDevice, record_frames
 from lapp_sim.proxy_bag import DEPTH_UNITS
 from lapp_sim.proxy_real import ProxyFrame
@@ -51,10 +55,11 @@ def write_joint_csv(path: Path, joint_states: np.ndarray) -> Path:
 
 
 def write_viewer_db3(path: Path, frames: list[ProxyFrame], intrinsics: PinholeIntrinsics, fps: int = 30) -> Path:
-    """Write ``frames`` to ``path`` as a librealsense ``.db3`` (module docstring), whole or not at all.
+    """Write ``frames`` to ``path`` as a canonical librealsense ``.db3`` (module docstring), whole or not at all.
 
     librealsense's recorder picks its format from the file's name, so it writes into a temporary
-    folder (a dead writer's is removed by ``make_proxy_real``) under the final name, then moves it."""
+    folder (a dead writer's is removed by ``make_proxy_real``) under the final name, where it is made
+    canonical, then moves it."""
     path = Path(path)
     folder = tmp_path(path)
     folder.mkdir()
@@ -63,7 +68,7 @@ def write_viewer_db3(path: Path, frames: list[ProxyFrame], intrinsics: PinholeIn
                                 serial=DEVICE_SERIAL, fps=fps)
         written = record_frames(folder / path.name, device,
                                 ((frame.colour, frame.depth_mm.astype(np.uint16)) for frame in frames))
-        os.replace(written, path)
+        os.replace(canonical_recording(written), path)
     finally:
         shutil.rmtree(folder, ignore_errors=True)
     return path
