@@ -4,10 +4,12 @@ recorder, played by librealsense, and ingested into the episodes the ``.bag`` of
 What differs between a ``.db3`` and a ``.bag`` episode of one scene, and why: the producer (the file, its
 topics, ``joint_states``: the CSV instead of the bag's topic, the device's name and serial number, the
 config hash); each image's capture configuration is the same home configuration, but its time offset is
-0 (the CSV's ``capture_row``) instead of the bag's (the joint message stamped mid-capture); the image and
-state times (the recorder's clock; the CSV's states have the episode's default times); the intrinsics are
-the bag's rounded to float32 (librealsense's ``rs2_intrinsics``, under 1e-5 px). Colour, depth, the
-camera pose, the scene, joint states and labels are equal."""
+0 (the CSV's ``capture_row``) instead of the bag's (the joint message stamped mid-capture); the state
+times (the CSV's states have the episode's default times); the intrinsics are the bag's rounded to
+float32 (librealsense's ``rs2_intrinsics``, under 1e-5 px). Colour, depth, the camera pose, the scene,
+joint states and labels are equal, and so are the image times but for the bag's epoch (frame ``i`` at
+``i / 30`` s: the recorder's wall-clock stamps are replaced by the frames' own,
+``lapp_data.realsense.canonical``), so two runs of a seed give the same ``.db3`` bytes and episodes."""
 
 from __future__ import annotations
 
@@ -44,8 +46,10 @@ def same_camera(db3, bag) -> None:
 def proxies(tmp_path_factory):
     root = tmp_path_factory.mktemp("proxy")
     assert make_proxy_real.main([*ARGS, "--out", str(root / "bag")]) == 0
-    assert make_proxy_real.main([*ARGS, "--format", "db3", "--out", str(root / "db3")]) == 0
-    for folder, reader in (("bag", "rosbag"), ("db3", "rosbag"), ("db3", "librealsense")):
+    for folder in ("db3", "db3_again"):
+        assert make_proxy_real.main([*ARGS, "--format", "db3", "--out", str(root / folder)]) == 0
+    for folder, reader in (("bag", "rosbag"), ("db3", "rosbag"), ("db3", "librealsense"), ("db3_again", "rosbag"),
+                           ("db3_again", "librealsense")):
         assert ingest_real.main(["--input", str(root / folder), "--out", str(root / f"{folder}_{reader}"),
                                  "--reader", reader]) == 0
     return root
@@ -109,3 +113,20 @@ def test_db3_proxy_episodes_agree_with_the_bag_ones(proxies, reader):
         assert within >= WITHIN_SHARE and masks >= MASK_SHARE and both.mean() > 0.5
         if reader == "rosbag":
             assert exact == 1.0  # the same Z16 frames, reprojected by the same code
+
+
+@pytest.mark.slow
+def test_two_db3_runs_of_a_seed_are_the_same_bytes_and_the_same_episodes(proxies):
+    made = {folder: {p.name: p.read_bytes() for p in (proxies / folder).iterdir() if not p.name.endswith(".run.json")}
+            for folder in ("db3", "db3_again")}
+    assert sorted(made["db3"]) == sorted(made["db3_again"])
+    assert [name for name in made["db3"] if made["db3"][name] != made["db3_again"][name]] == []
+    for reader in ("rosbag", "librealsense"):
+        episode = "real_proxy_00000.mcap"
+        assert (proxies / f"db3_{reader}" / episode).read_bytes() == \
+            (proxies / f"db3_again_{reader}" / episode).read_bytes(), reader
+    images = read_episode(proxies / "db3_rosbag" / "real_proxy_00000.mcap").images
+    bag_images = read_episode(proxies / "bag_rosbag" / "real_proxy_00000.mcap").images
+    bag_start = bag_images[0].timestamp_ns  # the bag's clock starts at its own epoch
+    assert [image.timestamp_ns for image in images] == [image.timestamp_ns - bag_start for image in bag_images] == \
+        [round(i * 1e9 / 30) for i in range(2)]
