@@ -11,7 +11,9 @@ of ``lapp_model`` is imported from outside it.
 - ``LacoModel`` (kind ``"rgb"``) and ``RgbdLacoModel`` (kind ``"rgbd"``), and ``MODEL_KINDS``;
 - ``grounding_report(model, frame, prompt)``: per phrase, the trained names it snaps to, the share of the
   frame's points it allows and its warnings (``GroundingReport``, ``PhraseGrounding``,
-  ``UNKNOWN_NAME_THRESHOLD``).
+  ``UNKNOWN_NAME_THRESHOLD``);
+- ``point_beliefs(model, frame, prompt)``: an RGB-D model's p(obstacle) and p(allowed) for each of the frame's
+  points (``PointBeliefs``), what a recording of a plan draws.
 
 Names resolve on first use, so ``import lapp_model`` stays cheap (no torch until needed).
 """
@@ -36,6 +38,8 @@ _FACE = {
     "GroundingReport": "lapp_model.rgbd.grounding",
     "PhraseGrounding": "lapp_model.rgbd.grounding",
     "UNKNOWN_NAME_THRESHOLD": "lapp_model.rgbd.grounding",
+    "point_beliefs": "lapp_model.rgbd.beliefs",
+    "PointBeliefs": "lapp_model.rgbd.beliefs",
 }
 
 
