@@ -120,7 +120,8 @@ stages:
       python -m pipelines.make_proxy_real --rig ${sim2real.rig} --scenes ${sim2real.proxy_scenes}
       --val-scenes ${sim2real.proxy_val_scenes} --test-scenes ${sim2real.proxy_test_scenes}
       --frames-per-scene ${sim2real.proxy_frames_per_scene}
-      --states-per-scene ${sim2real.proxy_states_per_scene} --seed ${seed} --out datasets/proxy_real
+      --states-per-scene ${sim2real.proxy_states_per_scene} --format ${sim2real.proxy_format} --seed ${seed}
+      --out datasets/proxy_real
     deps:
     - pipelines/make_proxy_real.py
     - pipelines/common.py

@@ -23,6 +23,7 @@ sim2real:                    # issue 14: one real rig, its twin scenes and proxy
   proxy_test_scenes: 10
   proxy_frames_per_scene: 8  # the paper: 20-30 images per real scene
   proxy_states_per_scene: 80
+  proxy_format: db3          # make_proxy_real --format: db3, what librealsense (a D435, the Viewer) records; bag: legacy
   twin_steps: 200            # the twin model: from the general sim model's export, twin splits only
                              # (its twin val accuracy: 94.7 % after 400 steps, 94.4 % after 100)
   finetune_steps: 200        # then fine-tuned on the recordings, half of every batch twin scenes
