@@ -66,13 +66,15 @@ def test_sim_render_makes_the_same_hashed_bytes_on_one_or_two_threads(tmp_path):
     assert "seconds" in json.loads(run_record.read_text())  # the timings are there, outside the hashed bytes
 
 
+@pytest.mark.parametrize("fmt", ["db3", "bag"])  # db3: the pipeline's (params.yaml sim2real.proxy_format)
 @pytest.mark.slow
-def test_make_proxy_real_makes_the_same_hashed_bytes_on_one_or_two_threads(tmp_path):
+def test_make_proxy_real_makes_the_same_hashed_bytes_on_one_or_two_threads(tmp_path, fmt):
+    """``db3``: librealsense's recorder stamps the wall clock; ``lapp_data.realsense.canonical`` rewrites it."""
     made = run_twice("pipelines.make_proxy_real", lambda machine: (
-        "--rig", str(RIG), "--scenes", "1", "--frames-per-scene", "1", "--states-per-scene", "3",
+        "--rig", str(RIG), "--scenes", "1", "--frames-per-scene", "2", "--states-per-scene", "3", "--format", fmt,
         "--workers", WORKERS[machine], "--out", str(tmp_path / machine.replace(" ", "_"))))
     assert_same_bytes(made)
-    assert {"make_proxy_real.json", "proxy_00000.bag"} <= set(next(iter(made.values())))
+    assert {"make_proxy_real.json", f"proxy_00000.{fmt}"} <= set(next(iter(made.values())))
 
 
 @pytest.mark.slow
