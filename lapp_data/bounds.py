@@ -115,6 +115,10 @@ MAX_PLAN_ITERATIONS = Bound("MAX_PLAN_ITERATIONS", 100_000, "iterations")
 and ``plan_motion_checks`` (100), the planning run's ``sampling.max_iterations`` (4000),
 ``rrtstar_iterations`` (6000) and ``rrtstar_improve_iterations`` (300). An RRT* tree keeps a state per
 iteration; 100,000 is minutes of one plan, where a few million are hours and a GB of tree."""
+MAX_MESH_FACES = Bound("MAX_MESH_FACES", 50_000, "triangles")
+"""Triangles of one of a rig's own object meshes (``lapp_sim.user_objects``): the convex decomposition's
+winding numbers cost samples x triangles (about a GB of scratch memory at this bound); a finer scan is
+decimated first (Blender's Decimate, MeshLab's quadric edge collapse)."""
 MAX_DEPTH_PATCHES = Bound("MAX_DEPTH_PATCHES", 1000, "patches")
 """Depth dropout patches per frame (``depth_noise.patch_count``: 0 to 3), drawn and cleared one by one."""
 MAX_WAYPOINTS = Bound("MAX_WAYPOINTS", 1000, "waypoints")

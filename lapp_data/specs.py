@@ -236,7 +236,7 @@ def _convert(tp: Any, value: Any, path: str) -> Any:
         options = get_args(tp)
         if value is None and type(None) in options:
             return None
-        errors = []
+        errors, shaped = [], []
         for option in options:
             if option is type(None):
                 continue
@@ -244,6 +244,10 @@ def _convert(tp: Any, value: Any, path: str) -> Any:
                 return _convert(option, value, path)
             except SpecError as exc:
                 errors.append(str(exc))
+                if dataclasses.is_dataclass(option) or get_origin(option) is dict:
+                    shaped.append(str(exc))
+        if isinstance(value, dict) and shaped:  # a mapping means a mapping form: its errors alone say what is wrong
+            errors = shaped
         raise SpecError(errors[0] if len(errors) == 1 else f"{path}: no accepted form matches: {'; '.join(errors)}")
     if origin is Literal:
         allowed = get_args(tp)

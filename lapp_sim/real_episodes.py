@@ -170,7 +170,8 @@ def _check_categories(labels: RealLabels, label_name: str) -> None:
         try:
             get_category(obj.category)
         except ValueError as exc:
-            raise RealEpisodeError(f"{label_name}: objects[{index}].category: {exc}") from None
+            raise RealEpisodeError(f"{label_name}: objects[{index}].category: {exc} (an object of your own is known "
+                                   f"from its rig file: ingest_real --rig RIG.yaml)") from None
 
 
 def _joint_states(labels: RealLabels, csv_joints: tuple[np.ndarray, list[str]] | None,

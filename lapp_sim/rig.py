@@ -18,7 +18,15 @@ by construction. Schema (``configs/rigs/xarm7_d435_table.yaml`` is the default):
       pose:                       # camera-to-base: the optical frame's pose in the base frame
         translation: [x, y, z]
         rotation: [x, y, z, w]
-    objects: [spam, cheez-it, pringles, windex, mustard, bleach]
+    objects:                      # what is on the table: catalog categories and your own meshes
+      - spam
+      - mustard
+      - name: blue widget box     # your own object (lapp_sim.user_objects)
+        mesh: meshes/widget.obj   # OBJ / STL / PLY / GLB, relative to this file
+        scale: 0.001              # metres per mesh unit (default 1.0)
+        colour: blue              # a colour name (lapp_data.colours) or RGB [r, g, b] in 0..1
+        synonyms: [widget]        # other words prompts may use (default none)
+        up: z                     # the mesh's up axis, z (default) or y (GLB's)
 
 Conventions: ``intrinsics`` are the calibrated colour stream's as librealsense or a ROS
 ``camera_info`` give them (OpenCV: pixel 0's centre at 0; ``lapp_data.depth_alignment``'s
@@ -31,6 +39,15 @@ Every field is checked on loading; an error is one line naming the file and the 
 
     configs/rigs/x.yaml: camera.pose.rotation: not a unit quaternion (norm 1.7)
 
+An ``objects`` entry is a catalog category's name (``lapp_sim.catalog``: ``real_twin`` or ``train``,
+never ``held_out``) or a mapping, one of your own objects given as a mesh (``lapp_sim.user_objects``:
+collision by the catalog's convex decomposition, the mesh itself rendered, its name and synonyms joining
+the vocabulary of the rig's scenes). Reading the rig reads and checks every mesh (missing, empty, not a
+mesh, a bounding box over 1 m or under 1 cm: ``objects[i].mesh``, with "looks like millimetres: set scale:
+0.001" where that fits) and registers the objects with the catalog (``register_user_categories``) for the
+process, so ``sim_render``, ``make_proxy_real`` and ``planning.plan`` given ``--rig`` know them, and
+``ingest_real``, ``build_shards`` and ``validate`` do given ``--rig`` too.
+
 This module is in ``lapp_sim`` rather than ``lapp_data`` because a rig names catalog
 categories, which only the simulator's catalog can check; nothing in the data contract needs it.
 """
@@ -40,7 +57,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, Iterable, Literal
 
 import numpy as np
 
@@ -49,7 +66,8 @@ from lapp_data.depth_alignment import PinholeIntrinsics, camera_spec
 from lapp_data.point_map import DepthError
 from lapp_data.scene import CameraSpec, Pose
 from lapp_data.specs import SpecError, document_from_dict, read_yaml
-from lapp_sim.catalog import get_category
+from lapp_sim.catalog import Category, get_category, register_user_categories
+from lapp_sim.user_objects import UserObject, UserObjectError, check_names, user_category
 
 QUATERNION_TOLERANCE = 1e-3
 """A hand-copied quaternion ([0.7071, 0, 0, 0.7071]) is renormalised when within this of unit norm;
@@ -159,25 +177,76 @@ class RigConfig:
 
     table: RigTable
     camera: RigCamera
-    objects: tuple[str, ...]
-    """Catalog categories, one entry per physical object (list a category twice for two copies);
-    a twin scene draws a subset, each at most once. Never a held-out class (``mug``, ...): twin
+    objects: tuple[str | UserObject, ...]
+    """One entry per physical object (list one twice for two copies): a catalog category's name, or
+    one of your own objects as a mesh (``UserObject``, module docstring); a twin scene draws a subset,
+    each at most once. Never a held-out class (``mug``, ...), by catalog name or as a mesh's name: twin
     scenes train the twin model, and a held-out class must stay unseen by training."""
     robot: Literal["xarm7"] = "xarm7"
 
     def __post_init__(self) -> None:
         if not self.objects:
-            raise RigError("objects: expected at least one catalog category")
-        for index, name in enumerate(self.objects):
+            raise RigError("objects: expected at least one catalog category or mesh entry")
+        mine: dict[str, UserObject] = {}
+        for index, entry in enumerate(self.objects):
+            if isinstance(entry, UserObject):
+                self._check_own_object(index, entry, mine)
+                continue
             try:
-                category = get_category(name)
+                category = get_category(entry)
             except ValueError as exc:
                 raise RigError(f"objects[{index}]: {exc}") from None
             if category.split == "held_out":
-                raise RigError(f"objects[{index}]: {name!r} is a held-out class (lapp_sim.catalog, split held_out): "
+                raise RigError(f"objects[{index}]: {entry!r} is a held-out class (lapp_sim.catalog, split held_out): "
                                f"twin scenes are training data, and the class is kept out of training for the "
                                f"unseen-class test; use a training or real_twin category")
         self._check_camera_sees_table()
+
+    @staticmethod
+    def _check_own_object(index: int, entry: UserObject, mine: dict[str, UserObject]) -> None:
+        """No catalog phrase, and one definition per name (a repeated entry is a second copy)."""
+        try:
+            check_names(entry)
+        except UserObjectError as exc:
+            raise RigError(f"objects[{index}].{exc}") from None
+        if entry.name in mine and mine[entry.name] != entry:
+            raise RigError(f"objects[{index}].name: {entry.name!r} is given twice with different fields; a second "
+                           f"copy repeats the entry as it is, another object needs another name")
+        for other in mine.values():
+            shared = set(entry.synonyms) & {other.name, *other.synonyms} if other.name != entry.name else set()
+            if shared or (entry.name in other.synonyms):
+                raise RigError(f"objects[{index}]: {entry.name!r} shares the phrase {sorted(shared or {entry.name})[0]!r} "
+                               f"with {other.name!r}; a phrase names one object")
+        mine[entry.name] = entry
+
+    @property
+    def object_names(self) -> tuple[str, ...]:
+        """Each entry's category name (a catalog name, or your object's ``name``)."""
+        return tuple(e.name if isinstance(e, UserObject) else e for e in self.objects)
+
+    def categories(self) -> tuple[Category, ...]:
+        """Each entry's ``Category``; your own objects' as ``parse_rig`` read their meshes (registered with
+        the catalog here too, so that a process handed the rig, a pool worker's, builds their worlds)."""
+        own: dict[str, Category] = getattr(self, "_own_categories", {})
+        missing = [e.name for e in self.objects if isinstance(e, UserObject) and e.name not in own]
+        if missing:
+            raise RigError(f"objects: {missing[0]!r}'s mesh was not read: a rig with mesh entries is read with "
+                           f"lapp_sim.rig.load_rig (which finds meshes beside the file)")
+        register_user_categories(own.values())
+        return tuple(own[name] if name in own else get_category(name) for name in self.object_names)
+
+    def read_meshes(self, folder: Path, name: str) -> None:
+        """Read and check every mesh entry's file (relative to ``folder``), and register the objects;
+        errors are ``RigError`` starting with ``name`` (the rig file) and ``objects[i].mesh``."""
+        own: dict[str, Category] = {}
+        for index, entry in enumerate(self.objects):
+            if isinstance(entry, UserObject) and entry.name not in own:
+                try:
+                    own[entry.name] = user_category(entry, Path(folder) / entry.mesh)
+                except UserObjectError as exc:
+                    raise RigError(f"{name}: objects[{index}].{exc}") from None
+        object.__setattr__(self, "_own_categories", own)  # not a field: the record (to_dict) holds the entries
+        register_user_categories(own.values())
 
     def _check_camera_sees_table(self) -> None:
         """The table's centre must be in view: catches a base-to-camera pose given as camera-to-base."""
@@ -231,15 +300,26 @@ def perturb_pose(pose: Pose, rng: np.random.Generator, config: CameraPerturbatio
     return Pose.from_matrix(pose.matrix() @ delta)
 
 
-def parse_rig(data: Any, name: str) -> RigConfig:
-    """``RigConfig`` from parsed YAML; errors start with ``name`` (the file)."""
-    return document_from_dict(RigConfig, data, name, RigError)
+def parse_rig(data: Any, name: str, folder: Path | None = None) -> RigConfig:
+    """``RigConfig`` from parsed YAML, its meshes read from ``folder`` (default: ``name``'s folder);
+    errors start with ``name`` (the file)."""
+    rig = document_from_dict(RigConfig, data, name, RigError)
+    rig.read_meshes(Path(name).parent if folder is None else folder, name)
+    return rig
 
 
 def load_rig(path: Path) -> RigConfig:
-    """Read and check a rig file; raises ``RigError`` naming the file (as given) and the field."""
+    """Read and check a rig file, and its meshes beside it; raises ``RigError`` naming the file (as given)
+    and the field. A rig's own objects are registered with the catalog for the process (module docstring)."""
     return parse_rig(read_yaml(path, "rig file", error=RigError), str(path))
 
 
+def read_rigs(paths: Iterable[Path]) -> tuple[RigConfig, ...]:
+    """Read the rig files a stage's ``--rig`` names, registering their own objects (their names, synonyms and
+    geometry) with the catalog for the process: ``ingest_real``, ``build_shards`` and ``validate`` of a rig's
+    scenes need its objects' words but no rig otherwise."""
+    return tuple(load_rig(Path(path)) for path in paths)
+
+
 __all__ = ["QUATERNION_TOLERANCE", "CameraPerturbationConfig", "RigCamera", "RigCameraPose", "RigConfig", "RigError",
-           "RigTable", "load_rig", "parse_rig", "perturb_pose"]
+           "RigTable", "UserObject", "load_rig", "parse_rig", "perturb_pose", "read_rigs"]

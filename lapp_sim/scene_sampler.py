@@ -29,7 +29,7 @@ from lapp_data.scene import (
 )
 from lapp_data.specs import SpecError
 from lapp_data.splits import CategorySplit, RenderSplit
-from lapp_sim.catalog import categories_in_split, get_category
+from lapp_sim.catalog import categories_in_split
 from lapp_sim.geometry import yaw_quat
 from lapp_sim.rig import CameraPerturbationConfig, RigConfig, RigTable, perturb_pose
 from lapp_sim.urdf import urdf_sha256
@@ -160,7 +160,7 @@ class SceneSampler:
             self.table = RigTable(size=self.config.table_size, centre=self.config.table_centre[:2],
                                   height=self.config.table_centre[2])
         else:
-            self.categories = tuple(get_category(name) for name in rig.objects)
+            self.categories = rig.categories()
             self.table = rig.table
         if not self.categories:
             raise ValueError(f"SamplerConfig.category_split: no categories in split {self.config.category_split!r}")
@@ -196,7 +196,8 @@ class SceneSampler:
             colour = str(rng.choice(category.palette))
             objects.append(ObjectSpec(category=category.name,
                                       instance=category.sample_instance(rng, held_out=cfg.held_out_instances),
-                                      colour=colour, rgb=_shade(colour_rgb(colour), rng, rand.object_shade_jitter),
+                                      colour=colour, rgb=_shade(category.rgb or colour_rgb(colour), rng,
+                                                                 rand.object_shade_jitter),
                                       pose=Pose((0.0, 0.0, 0.0))))
         spec = SceneSpec(
             source=cfg.source, seed=int(seed),

@@ -100,7 +100,8 @@ def _shape_arrays(geometry: ObjectGeometry) -> dict:
 
 
 def object_geometry(obj: ObjectSpec) -> ObjectGeometry:
-    """The exact geometry of a scene object, rebuilt from the catalog."""
+    """The exact geometry of a scene object, rebuilt from the catalog (a rig's own object's once its rig
+    is read: ``lapp_sim.rig.load_rig``)."""
     return get_category(obj.category).build(obj.instance).scaled(obj.scale)
 
 
@@ -181,10 +182,14 @@ class World:
             shapeTypes=a["shapeTypes"], radii=a["radii"], halfExtents=a["halfExtents"], lengths=a["lengths"],
             fileNames=a["fileNames"], meshScales=a["meshScales"], collisionFramePositions=a["framePositions"],
             collisionFrameOrientations=a["frameOrientations"], physicsClientId=c)
-        visual = pb.createVisualShapeArray(
-            shapeTypes=a["shapeTypes"], radii=a["radii"], halfExtents=a["halfExtents"], lengths=a["lengths"],
-            fileNames=a["fileNames"], meshScales=a["meshScales"], visualFramePositions=a["framePositions"],
-            visualFrameOrientations=a["frameOrientations"], physicsClientId=c)
+        drawn = get_category(obj.category).visual_mesh  # a rig's own object: its mesh, not its hulls
+        if drawn is not None:
+            visual = pb.createVisualShape(pb.GEOM_MESH, fileName=drawn, meshScale=[obj.scale] * 3, physicsClientId=c)
+        else:
+            visual = pb.createVisualShapeArray(
+                shapeTypes=a["shapeTypes"], radii=a["radii"], halfExtents=a["halfExtents"], lengths=a["lengths"],
+                fileNames=a["fileNames"], meshScales=a["meshScales"], visualFramePositions=a["framePositions"],
+                visualFrameOrientations=a["frameOrientations"], physicsClientId=c)
         volume = sum(p.volume() for p in geometry.parts)  # overlaps make this a slight overestimate
         body = pb.createMultiBody(baseMass=max(volume * self.config.object_density, 0.01),
                                   baseCollisionShapeIndex=collision, baseVisualShapeIndex=visual,

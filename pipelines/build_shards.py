@@ -38,7 +38,8 @@ from lapp_data.files import folder_lock, pid_alive, remove_dead_leftovers, sha25
 from lapp_data.shard_schema import TABLES
 from lapp_data.shards import DatasetStats, ShardConfig, episode_rows, manifest, shard_tables, write_table
 from lapp_data.specs import SpecError, from_dict, read_json
-from lapp_sim.catalog import CATALOG, vocabulary
+from lapp_sim.catalog import all_categories, vocabulary
+from lapp_sim.rig import read_rigs
 from pipelines.common import int_at_least, load_yaml_config, producer_info, write_json_atomic
 from pipelines.executor import ExecutorConfig, TaskFailure, add_executor_arguments, executor_config, map_jobs
 
@@ -119,7 +120,7 @@ def find_episodes(dirs: list[Path]) -> list[tuple[str, str, str]]:
 
 def vocabulary_card() -> dict:
     return {name: {"split": c.split, "synonyms": list(c.synonyms), "descriptions": list(c.descriptions),
-                   "palette": list(c.palette)} for name, c in CATALOG.items()}
+                   "palette": list(c.palette)} for name, c in all_categories().items()}
 
 
 # --- what --out may be ----------------------------------------------------------------------
@@ -307,10 +308,13 @@ def main(argv: list[str] | None = None) -> int:
                         help="dataset folder: absent, empty, or a dataset build_shards wrote (else refused)")
     parser.add_argument("--config", type=Path, help="YAML with ShardConfig fields (scenes_per_shard, prompts, ...)")
     parser.add_argument("--seed", type=int_at_least(0), help="prompt sampling seed, >= 0 (overrides the config)")
+    parser.add_argument("--rig", type=Path, action="append", default=[], metavar="RIG.yaml",
+                        help="a rig file (configs/rigs/*.yaml) whose own objects (mesh entries, lapp_sim.user_objects) the episodes hold: their names and synonyms join the vocabulary; repeat for several (catalog-only rigs change nothing)")
     add_executor_arguments(parser)
     parser.add_argument("-v", "--verbose", action="store_true")
     args = parser.parse_args(argv)
     setup_logging(args.verbose)
+    read_rigs(args.rig)
     data = load_yaml_config(args.config) if args.config else {}
     if args.seed is not None:
         data["seed"] = args.seed

@@ -26,7 +26,8 @@ config hash only when it is not the default, and the producer of a librealsense 
 ``reader: librealsense``.
 
 An episode with bad input (a truncated or corrupt bag, no colour stream, a label file naming
-an unknown category, the wrong number of flags or joint states, NaN joints, ...) is skipped
+an unknown category (a rig's own object is known given ``--rig RIG.yaml``), the wrong number of flags or
+joint states, NaN joints, ...) is skipped
 with an error naming the file and the field, and writes nothing; the others go on. An
 earlier episode of a skipped recording that was made from other labels or options is
 removed, so ``--out`` never offers ``build_shards`` an episode its current input no longer
@@ -59,6 +60,7 @@ from lapp_data.real_labels import LABEL_SUFFIX, joint_csv_path, parse_labels
 from lapp_data.rosbag import DB3_SUFFIX, is_ros2_bag
 from lapp_data.specs import SpecError, document_text, parse_yaml
 from lapp_sim.librealsense_episode import make_librealsense_episode
+from lapp_sim.rig import read_rigs
 from lapp_sim.real_episodes import (
     DEFAULT_DEPTH_TOLERANCE_MS,
     EPISODE_PREFIX,
@@ -246,6 +248,8 @@ def parse_args(argv=None) -> argparse.Namespace:
                         help="how far (header stamps) a colour frame's depth frame may be "
                              f"(default {DEFAULT_DEPTH_TOLERANCE_MS:g} ms)")
     parser.add_argument("--force", action="store_true", help="redo episodes whose output already exists")
+    parser.add_argument("--rig", type=Path, action="append", default=[], metavar="RIG.yaml",
+                        help="a rig file (configs/rigs/*.yaml) whose own objects (mesh entries, lapp_sim.user_objects) the label files may name; repeat for several (catalog-only rigs change nothing)")
     parser.add_argument("-v", "--verbose", action="store_true")
     args = parser.parse_args(argv)
     if not args.input.is_dir():
@@ -262,6 +266,7 @@ def parse_args(argv=None) -> argparse.Namespace:
 def main(argv=None) -> int:
     args = parse_args(argv)
     setup_logging(args.verbose)
+    read_rigs(args.rig)  # before anything is written: a bad rig is one line
     prepare_out(args.out)
     remove_leftovers(args.out, (PARTIAL_PATTERN,), log)  # never a concurrent ingest's partial episode
     config = RealEpisodeConfig(color_topic=args.color_topic, camera_info_topic=args.camera_info_topic,

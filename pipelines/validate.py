@@ -19,6 +19,7 @@ from lapp_data.cli import command_parser, setup_logging, user_errors
 from lapp_data.files import write_json_atomic
 from lapp_data.validation import validate_dataset
 from lapp_sim.catalog import vocabulary
+from lapp_sim.rig import read_rigs
 
 log = logging.getLogger("pipelines.validate")
 
@@ -28,9 +29,12 @@ def main(argv: list[str] | None = None) -> int:
     parser = command_parser("pipelines.validate", __doc__)
     parser.add_argument("dataset", type=Path)
     parser.add_argument("--report", type=Path, help="also write the counts and violations as JSON (a DVC metric)")
+    parser.add_argument("--rig", type=Path, action="append", default=[], metavar="RIG.yaml",
+                        help="a rig file (configs/rigs/*.yaml) whose own objects (mesh entries, lapp_sim.user_objects) the dataset's build_shards was given: the same vocabulary; repeat for several (catalog-only rigs change nothing)")
     parser.add_argument("-v", "--verbose", action="store_true", help="show the traceback of an error")
     args = parser.parse_args(argv)
     setup_logging(args.verbose, timestamps=False)
+    read_rigs(args.rig)
     report = validate_dataset(args.dataset, vocabulary())
     for split, n in sorted(report.counts.get("scenes", {}).items()):
         by_n = report.counts["samples_by_n_conditioned"].get(split, {})

@@ -42,6 +42,13 @@ class Category:
     variant_for: Optional[Callable[[int], BuildFn]] = field(default=None, repr=False, compare=False)
     """Optional: picks the builder for an instance id, for categories that mix sources
     (e.g. a mesh instance among procedural ones). ``None``: every instance uses ``build_fn``."""
+    rgb: Optional[tuple[float, float, float]] = None
+    """The object's true colour, when it has one a palette name only approximates (a rig's own object
+    given as RGB, ``lapp_sim.user_objects``): scenes paint it this, the palette name is what prompts say.
+    ``None``: the palette colour's RGB."""
+    visual_mesh: Optional[str] = field(default=None, compare=False)
+    """An OBJ file of what the object looks like, in the object frame at scale 1 (a rig's own mesh,
+    ``lapp_sim.user_objects``), rendered instead of the collision parts. ``None``: the parts are drawn."""
 
     def __post_init__(self) -> None:
         unknown = [c for c in self.palette if c not in COLOUR_NAMES]

@@ -70,20 +70,48 @@ CATALOG: dict[str, Category] = build_catalog()
 """Every category by name, in a fixed order: procedural, pybullet_data meshes, YCB twins."""
 
 
+USER_CATEGORIES: dict[str, Category] = {}
+"""A rig's own objects (``lapp_sim.user_objects``), registered when the rig file is read
+(``lapp_sim.rig.load_rig``) so that the process that rendered, ingests, builds or plans a rig's
+scenes knows their names and geometry. Empty unless a rig with mesh entries was read, so every
+process without one sees exactly ``CATALOG`` (the same labels, vocabulary and bytes as before)."""
+
+
+def register_user_categories(categories: Iterable[Category]) -> None:
+    """Add a rig's own objects; one of the same name replaces the earlier (the rig read last wins).
+    A name the catalog holds is refused by the rig before it gets here; checked again, as a bug."""
+    for cat in categories:
+        if cat.name in CATALOG:
+            raise ValueError(f"user category {cat.name!r}: the catalog already holds a category of that name")
+        USER_CATEGORIES[cat.name] = cat
+
+
+def clear_user_categories() -> None:
+    """Forget every registered rig object (tests that read several rigs in one process)."""
+    USER_CATEGORIES.clear()
+
+
+def all_categories() -> dict[str, Category]:
+    """The catalog, then the registered rig objects, by name."""
+    return {**CATALOG, **USER_CATEGORIES} if USER_CATEGORIES else CATALOG
+
+
 def get_category(name: str) -> Category:
     try:
-        return CATALOG[name]
+        return CATALOG[name] if name in CATALOG else USER_CATEGORIES[name]
     except KeyError:
-        raise ValueError(f"unknown category {name!r}; known: {', '.join(CATALOG)}") from None
+        raise ValueError(f"unknown category {name!r}; known: {', '.join(all_categories())}") from None
 
 
 def categories_in_split(split: str) -> tuple[Category, ...]:
+    """The catalog's categories of ``split`` (a rig's own objects are drawn from the rig, never by split)."""
     if split not in SPLITS:
         raise ValueError(f"unknown category split {split!r}; expected one of {', '.join(SPLITS)}")
     return tuple(cat for cat in CATALOG.values() if cat.split == split)
 
 
 def vocabulary():
-    """The catalog's language as a ``lapp_data.language.Vocabulary`` (for labels and prompts)."""
+    """The catalog's language, and the registered rig objects', as a ``lapp_data.language.Vocabulary``
+    (for labels and prompts)."""
     return Vocabulary.build(CategoryTerms(c.name, tuple(c.synonyms), tuple(c.descriptions), c.split)
-                            for c in CATALOG.values())
+                            for c in all_categories().values())
