@@ -24,7 +24,13 @@ the prompt as given and as conditioned, the allowed objects, ``start``, ``goal``
 ``trajectory`` with ``t``, ``q``, ``qd``, ``qdd`` per sample, the frame's source, the model's folder,
 kind and weights' checksum, every setting, timings, ``grounding``: ``lapp_model.grounding_report`` of the
 conditioned prompt, its warnings included), ``trajectory.csv`` (``t,q1..q7``, only with a
-path) and ``plan.rrd`` (Rerun: ``rerun OUT/plan.rrd``). Exit 0 with a path; 2 with one line saying
+path), ``plan.rrd`` (Rerun: ``rerun OUT/plan.rrd``; ``--no-rerun`` leaves it out) and ``plan.mcap`` (Foxglove,
+``planning.foxglove``: the frame's image and depth, the scene points with LACO's p(allowed) and
+p(obstacle), the arm's link frames on ``/tf`` along the trajectory on its own clock, for a 3-D panel with
+the URDF ``lapp_sim/assets/xarm7/xarm7.urdf``; ``--no-mcap`` leaves it out). Both recordings show what LACO
+believed (``planning.beliefs``): each scene point's p(allowed) and p(obstacle) for the conditioned prompt,
+the allowed points over the image, the arm coloured by its collision probability; an RGB model has no
+points, and they say so. Exit 0 with a path; 2 with one line saying
 why when there is none (the start or goal not free, no IK solution, no path); 1 for a user error.
 Before that, stdout gets the grounding report, one line per phrase: the trained names it snaps to, how
 well it matches one, the share of the frame's points it allows, and a warning when it matches no
@@ -54,6 +60,8 @@ from planning.frame_sources import (
     LibrealsenseFrame,
     RecordingFrame,
 )
+from planning.beliefs import frame_beliefs
+from planning.foxglove import write_plan_mcap
 from planning.ik import DOWN
 from planning.recording import write_plan_recording
 from planning.results import versions, write_json_strict
@@ -70,7 +78,7 @@ from planning.scene_plan import (
 
 NO_PATH_EXIT = 2
 """The exit status when the inputs are fine but there is no path (``plan.json`` says why)."""
-PLAN_FILES = ("plan.json", "trajectory.csv", "plan.rrd")
+PLAN_FILES = ("plan.json", "trajectory.csv", "plan.rrd", "plan.mcap")
 
 
 def _margin_or_none(text: str):
@@ -118,8 +126,10 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--rate", type=float, default=defaults.rate, help=f"samples per second (default {defaults.rate:g})")
     p.add_argument("--seed", type=int, default=defaults.seed, help="seeds IK's random seeds and OMPL (default 0)")
     p.add_argument("--threads", type=int, default=defaults.torch_threads, help="torch threads for LACO (default 1)")
-    p.add_argument("--out", type=Path, required=True, help="output directory (plan.json, trajectory.csv, plan.rrd)")
+    p.add_argument("--out", type=Path, required=True, help="output directory (plan.json, trajectory.csv, plan.rrd,"
+                                                                   " plan.mcap)")
     p.add_argument("--no-rerun", action="store_true", help="do not write plan.rrd")
+    p.add_argument("--no-mcap", action="store_true", help="do not write plan.mcap (Foxglove)")
     p.add_argument("-v", "--verbose", action="store_true", help="log progress; tracebacks with errors")
     return p
 
@@ -171,8 +181,11 @@ def trajectory_csv(result: Plan) -> str:
     return "\n".join([header, *rows]) + "\n"
 
 
-def write_outputs(out: Path, result: Plan, sourced, argv, record: bool) -> None:
-    """``plan.json``, ``trajectory.csv`` (removed when there is no trajectory) and ``plan.rrd``."""
+def write_outputs(out: Path, result: Plan, sourced, argv, record: bool, mcap: bool = True,
+                  beliefs=None) -> None:
+    """``plan.json``, ``trajectory.csv`` (removed when there is no trajectory), ``plan.rrd`` (``record``) and
+    ``plan.mcap`` (``mcap``), the recordings with ``beliefs`` (``planning.beliefs.frame_beliefs``); a file
+    not asked for is removed, so ``--out`` never holds an older plan's."""
     out.mkdir(parents=True, exist_ok=True)
     doc = result.to_json()
     doc.update(frame=sourced.description, argv=list(argv), versions=versions())
@@ -185,15 +198,25 @@ def write_outputs(out: Path, result: Plan, sourced, argv, record: bool) -> None:
     if record:
         robot = RobotModel(sourced.scene) if sourced.scene is not None else RobotModel.in_base_frame()
         write_plan_recording(rrd, result, image=sourced.frame.colour, scene=sourced.scene, robot=robot,
-                             laco_prob=result.sample_prob)
+                             laco_prob=result.sample_prob, beliefs=beliefs)
         doc["recording"] = str(rrd)
     else:
         rrd.unlink(missing_ok=True)
+    foxglove = out / "plan.mcap"
+    if mcap:
+        write_plan_mcap(foxglove, result, sourced.frame, beliefs)
+        doc["foxglove"] = str(foxglove)
+    else:
+        foxglove.unlink(missing_ok=True)
+    if beliefs is not None:
+        doc["beliefs"] = dict(points=None if beliefs.points is None else len(beliefs.points),
+                              allowed_points=None if beliefs.points is None else int(beliefs.allowed.sum()),
+                              note=beliefs.note)
     write_json_strict(out / "plan.json", doc)
 
 
 def run(source: FrameSource, prompt: str, goal, model_dir: Path, settings: PlanSettings, out: Path, argv,
-        start=None, record: bool = True) -> Plan:
+        start=None, record: bool = True, mcap: bool = True) -> Plan:
     """Read the frame, plan, write the outputs: the plan."""
     from lapp_model import load  # heavy: torch, only once the arguments are checked
 
@@ -201,7 +224,8 @@ def run(source: FrameSource, prompt: str, goal, model_dir: Path, settings: PlanS
     model = load(model_dir)
     result = plan(sourced.frame, prompt, goal, model, start=start, settings=settings)
     result.model = model_record(model_dir, model)
-    write_outputs(out, result, sourced, argv, record)
+    beliefs = frame_beliefs(model, sourced.frame, result.conditioned_prompt) if record or mcap else None
+    write_outputs(out, result, sourced, argv, record, mcap, beliefs)
     return result
 
 
@@ -213,7 +237,8 @@ def main(argv: list[str] | None = None) -> int:
     settings = settings_from_args(args)
     goal = goal_from_args(args, p)
     result = run(source_from_args(args), args.prompt, goal, args.model, settings, args.out,
-                 sys.argv[1:] if argv is None else argv, start=args.start_joints, record=not args.no_rerun)
+                 sys.argv[1:] if argv is None else argv, start=args.start_joints, record=not args.no_rerun,
+                 mcap=not args.no_mcap)
     if result.grounding is not None:
         print("\n".join(result.grounding.lines()))
     if not result.ok:
