@@ -57,10 +57,10 @@ from lapp_data.cli import UserInputError, setup_logging, user_errors
 from lapp_data.episode import is_complete_episode, read_producer
 from lapp_data.files import sha256_file
 from lapp_data.real_labels import LABEL_SUFFIX, joint_csv_path, parse_labels
+from lapp_data.realsense import import_pyrealsense2
 from lapp_data.rosbag import DB3_SUFFIX, is_ros2_bag
 from lapp_data.specs import SpecError, document_text, parse_yaml
 from lapp_sim.librealsense_episode import make_librealsense_episode
-from lapp_sim.rig import read_rigs
 from lapp_sim.real_episodes import (
     DEFAULT_DEPTH_TOLERANCE_MS,
     EPISODE_PREFIX,
@@ -70,6 +70,7 @@ from lapp_sim.real_episodes import (
     make_real_episode,
     real_scene_id,
 )
+from lapp_sim.rig import read_rigs
 from pipelines.common import config_hash, producer_info, remove_leftovers
 
 log = logging.getLogger("pipelines.ingest_real")
@@ -267,6 +268,8 @@ def main(argv=None) -> int:
     args = parse_args(argv)
     setup_logging(args.verbose)
     read_rigs(args.rig)  # before anything is written: a bad rig is one line
+    if args.reader == "librealsense":  # and so is a missing librealsense, once rather than per recording
+        import_pyrealsense2("ingest_real --reader librealsense (the default reader needs none)")
     prepare_out(args.out)
     remove_leftovers(args.out, (PARTIAL_PATTERN,), log)  # never a concurrent ingest's partial episode
     config = RealEpisodeConfig(color_topic=args.color_topic, camera_info_topic=args.camera_info_topic,

@@ -62,6 +62,7 @@ import yaml
 from lapp_data.bounds import MAX_FRAMES_PER_SCENE, MAX_SCENES, MAX_STATES_PER_SCENE
 from lapp_data.cli import UserInputError, command_parser, setup_logging, user_errors
 from lapp_data.files import config_writers, run_record_path, tmp_path, write_json_atomic, write_text_atomic
+from lapp_data.realsense import import_pyrealsense2
 from lapp_data.specs import to_dict
 from lapp_sim.episodes import EpisodeConfig
 from lapp_sim.joint_states import ConfigurationSamplerConfig, sample_configurations
@@ -244,6 +245,8 @@ def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     setup_logging(args.verbose)
     executor = executor_config(args)
+    if args.format == "db3":  # librealsense writes them: without it, one line before anything is written
+        import_pyrealsense2("make_proxy_real --format db3 (--format bag needs none)")
     rig = load_rig(args.rig)
     episode = EpisodeConfig(split="twin", rig=rig)
     proxy = ProxyRealConfig(frames_per_scene=args.frames_per_scene)

@@ -24,6 +24,8 @@ a planner can import it on its own.
 from __future__ import annotations
 
 import math
+import platform
+import sys
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -43,22 +45,30 @@ COLOUR_CHANNELS = {"rgb8": (0, 1, 2), "bgr8": (2, 1, 0), "rgba8": (0, 1, 2), "bg
 WAIT_MS = 5000
 """How long to wait for a frameset before a camera is taken as gone (a recording: as played out)."""
 POLL_MS = 50
+"""How often a recording's playback is asked whether it has stopped, while no frameset comes."""
 DEPTH_TOLERANCE_MS = 20.0
 """``every_frame``: how far (librealsense timestamps) a colour frame's depth frame may be (as ingest_real's)."""
-"""How often a recording's playback is asked whether it has stopped, while no frameset comes."""
+WHEEL_PLATFORMS = {("linux", "x86_64"), ("win32", "AMD64")}
+"""``(sys.platform, platform.machine())`` where PyPI has pyrealsense2 wheels (2.59.1; pyproject.toml's marker)."""
 
 
 class RealSenseError(UserInputError):
     """librealsense cannot give the frames: missing SDK, no such camera or file, unusable streams."""
 
 
-def import_pyrealsense2() -> Any:
-    """The pyrealsense2 module, or a ``RealSenseError`` naming how to install it."""
+def import_pyrealsense2(needed_by: str = "") -> Any:
+    """The pyrealsense2 module, or a ``RealSenseError`` (one line: what needs it, how to get it here)."""
     try:
         import pyrealsense2 as rs  # optional native SDK: only a source that talks to librealsense needs it
     except ImportError as exc:
-        raise RealSenseError(f"pyrealsense2 is not usable ({exc}); install it with `pip install pyrealsense2` "
-                             f"and Debian's libusb-1.0-0 (`apt-get install libusb-1.0-0`; `make venv` does both)"
+        machine = (sys.platform, platform.machine())
+        if machine in WHEEL_PLATFORMS:
+            how = ("install it with `pip install pyrealsense2` and Debian's libusb-1.0-0 (`apt-get install "
+                   "libusb-1.0-0`; `make venv` does both)")
+        else:  # pyproject.toml's marker leaves it out here
+            how = (f"PyPI has no pyrealsense2 wheel for {' '.join(machine)} (only Linux x86_64 and Windows x64): "
+                   f"build librealsense with BUILD_PYTHON_BINDINGS=ON and put its pyrealsense2 on the path")
+        raise RealSenseError(f"{needed_by + ': ' if needed_by else ''}pyrealsense2 is not usable ({exc}); {how}"
                              ) from None
     return rs
 
