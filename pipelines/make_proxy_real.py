@@ -1,4 +1,4 @@
-"""Proxy-real recordings of a rig: RealSense Viewer ROS 1 bags plus label files, for ``ingest_real``.
+"""Proxy-real recordings of a rig: RealSense recordings (``.db3`` or ``.bag``) plus label files, for ``ingest_real``.
 
     python -m pipelines.make_proxy_real --rig configs/rigs/xarm7_d435_table.yaml --scenes 20 --out DIR [--format db3]
 
@@ -10,8 +10,12 @@ sampled states). With ``--format db3`` it becomes ``DIR/proxy_NNNNN.db3`` instea
 librealsense's own recorder as the current SDK records a camera (``lapp_sim.proxy_db3``), with the
 joint states where a user of such a recording keeps them, ``proxy_NNNNN.joints.csv`` beside it (row 0
 the capture configuration, named by the label file's ``joint_states: {csv: ..., capture_row: 0}``);
-the frames, labels and truth are the same. ``python -m pipelines.ingest_real --input DIR`` reads
-either folder like any recordings. It is a proxy, not real
+the frames, labels and truth are the same. ``make run`` writes ``.db3`` (``params.yaml``
+``sim2real.proxy_format``: what a D435 records). librealsense's recorder stamps the wall clock, so
+each ``.db3`` is made canonical (``lapp_data.realsense.canonical``: the frames' own timestamps), and a
+seed's recordings are the same bytes every run in either format; ``--format db3`` needs pyrealsense2
+(without it, one line before anything is written). ``python -m pipelines.ingest_real --input DIR``
+reads either folder like any recordings. It is a proxy, not real
 data: the frames come from a second renderer (OpenGL through EGL, lit from outside the training
 range: ``lapp_sim.proxy_render``) with a camera's artefacts (``lapp_sim.sensor_artefacts``), and
 the scenes are the rig's twin scenes, drawn from their own seed stream. ``DIR/make_proxy_real.json``
@@ -107,7 +111,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
                         default=ConfigurationSamplerConfig().n_states)
     parser.add_argument("--format", choices=FORMATS, default=FORMATS[0],
                         help="bag: RealSense Viewer ROS 1 bags with the joint states (default); db3: librealsense "
-                             "recordings (rs.recorder) with the joint states in a CSV beside each")
+                             "recordings (rs.recorder, what make run writes) with the joint states in a CSV beside "
+                             "each")
     parser.add_argument("--test-scenes", type=some_scenes, default=0,
                         help="the first scenes, labelled split: test (default 0: every split by hash at build_shards)")
     parser.add_argument("--val-scenes", type=some_scenes, default=0,

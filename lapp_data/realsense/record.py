@@ -6,8 +6,9 @@ colour extrinsic and the device's name and serial number, and records it with ``
 file is what the RealSense SDK writes for a camera (the Viewer's topics, the options and extrinsics
 as text, PNG colour and ``compressedDepth`` depth, or raw images when ``compress`` is off), so every
 reader of recordings, librealsense's included, opens it as it opens a camera's. Frame ``i`` is
-stamped ``i / fps`` seconds (librealsense's hardware clock) and numbered ``i``. Used by
-``lapp_sim.proxy_db3`` (proxy-real recordings) and the tests' recordings.
+stamped ``i / fps`` seconds (librealsense's hardware clock) and numbered ``i``; the recorder adds
+its own wall-clock log times, which ``lapp_data.realsense.canonical`` replaces where the bytes must
+repeat. Used by ``lapp_sim.proxy_db3`` (proxy-real recordings) and the tests' recordings.
 """
 
 from __future__ import annotations
