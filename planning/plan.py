@@ -36,6 +36,11 @@ Before that, stdout gets the grounding report, one line per phrase: the trained 
 well it matches one, the share of the frame's points it allows, and a warning when it matches no
 trained name well or allows nothing in view (the plan is made all the same).
 The API is ``planning.plan(frame, prompt, goal, model)`` (``planning.scene_plan``).
+
+``--example`` plans the example that ships with the package (``planning.example``, which the pipeline
+makes: a held-out frame, the default RGB-D model, a prompt, a start and a goal it was checked on) into
+``--out`` (default ``example_plan``); a flag given beside it (``--prompt``, ``--goal-position``, ...) overrides
+the example's. Without the example folder it says in one line how to make it.
 """
 
 from __future__ import annotations
@@ -62,6 +67,7 @@ from planning.frame_sources import (
 )
 from planning.beliefs import frame_beliefs
 from planning.foxglove import write_plan_mcap
+from planning.example import example_source
 from planning.ik import DOWN
 from planning.recording import write_plan_recording
 from planning.results import versions, write_json_strict
@@ -95,6 +101,9 @@ def parser() -> argparse.ArgumentParser:
                        help="a RealSense recording (.db3, ROS 1 .bag, ROS 2 bag folder), with --rig")
     which.add_argument("--realsense", nargs="?", const="", metavar="SERIAL",
                        help="a connected RealSense camera (default: the one connected), with --rig and --start-joints")
+    which.add_argument("--example", action="store_true",
+                       help="the example shipped with the package (planning/example_data: a held-out frame, the "
+                            "default RGB-D model, a prompt, a start and a goal; each flag given overrides it)")
     source.add_argument("--frame", type=int, default=None, metavar="K",
                         help=f"the episode's or recording's frame index (default 0); --realsense: framesets skipped "
                              f"first (default {CAMERA_WARMUP_FRAMES})")
@@ -103,11 +112,11 @@ def parser() -> argparse.ArgumentParser:
     source.add_argument("--joint-topic", metavar="TOPIC",
                         help="--recording: its sensor_msgs/JointState topic (default: the one it has)")
     source.add_argument("--color-topic", metavar="TOPIC", help="--recording: its colour topic (default: detected)")
-    p.add_argument("--prompt", required=True, help='what may be touched: "pringles, cheezit", "you may push the mug"')
-    p.add_argument("--model", type=Path, required=True, help="exported LACO model directory (lapp_model.load)")
+    p.add_argument("--prompt", help='what may be touched: "pringles, cheezit", "you may push the mug"')
+    p.add_argument("--model", type=Path, help="exported LACO model directory (lapp_model.load)")
     p.add_argument("--start-joints", type=float, nargs=N_JOINTS, metavar="Q",
                    help="the start (rad; default: the frame's capture joints)")
-    goal = p.add_mutually_exclusive_group(required=True)
+    goal = p.add_mutually_exclusive_group()
     goal.add_argument("--goal-joints", type=float, nargs=N_JOINTS, metavar="Q", help="the goal joints (rad)")
     goal.add_argument("--goal-position", type=float, nargs=3, metavar=("X", "Y", "Z"),
                       help="the goal tool tip in the robot base frame (m), solved by IK")
@@ -115,7 +124,7 @@ def parser() -> argparse.ArgumentParser:
                    help="with --goal-position: the tool's direction (default straight down, 0 0 -1)")
     p.add_argument("--planner", choices=PLAN_PLANNERS, default=defaults.planner,
                    help=f"default {defaults.planner}")
-    p.add_argument("--threshold", type=float, default=defaults.laco_threshold,
+    p.add_argument("--threshold", type=float, default=None,
                    help=f"a state is free when LACO's P(forbidden collision) is below this (default "
                         f"{defaults.laco_threshold}, plan_eval's)")
     p.add_argument("--support-plane-margin", type=_margin_or_none, default=defaults.support_plane_margin,
@@ -126,7 +135,7 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--rate", type=float, default=defaults.rate, help=f"samples per second (default {defaults.rate:g})")
     p.add_argument("--seed", type=int, default=defaults.seed, help="seeds IK's random seeds and OMPL (default 0)")
     p.add_argument("--threads", type=int, default=defaults.torch_threads, help="torch threads for LACO (default 1)")
-    p.add_argument("--out", type=Path, required=True, help="output directory (plan.json, trajectory.csv, plan.rrd,"
+    p.add_argument("--out", type=Path, help="output directory (plan.json, trajectory.csv, plan.rrd,"
                                                                    " plan.mcap)")
     p.add_argument("--no-rerun", action="store_true", help="do not write plan.rrd")
     p.add_argument("--no-mcap", action="store_true", help="do not write plan.mcap (Foxglove)")
@@ -234,9 +243,10 @@ def main(argv: list[str] | None = None) -> int:
     p = parser()
     args = p.parse_args(argv)
     setup_logging(args.verbose, level=logging.WARNING, verbose_level=logging.INFO, timestamps=False)
+    example = example_source(args, p)  # --example fills the frame, model, prompt, start, goal; else they are required
     settings = settings_from_args(args)
     goal = goal_from_args(args, p)
-    result = run(source_from_args(args), args.prompt, goal, args.model, settings, args.out,
+    result = run(example or source_from_args(args), args.prompt, goal, args.model, settings, args.out,
                  sys.argv[1:] if argv is None else argv, start=args.start_joints, record=not args.no_rerun,
                  mcap=not args.no_mcap)
     if result.grounding is not None:
