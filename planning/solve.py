@@ -25,6 +25,7 @@ import numpy as np
 from lapp_data.files import partial_path
 from lapp_sim.depth_noise import DepthNoiseConfig
 from lapp_sim.ompl_space import OMPL_PLANNERS
+from planning.beliefs import frame_beliefs
 from planning.collision import GroundTruthCollision, LacoCollision, scene_frame
 from planning.journal import json_default
 from planning.judge import judge
@@ -144,13 +145,16 @@ def _plan_combos(problem: Problem, combos: list[tuple[str, str]], cfg: RunConfig
             if frame is None and _needs_frame(cfg):
                 frame = scene_frame(spec, gt.world, rendered_depth_noise(cfg))
             laco, condition_time = _condition_laco(problem, frame, cfg)
+            beliefs = (frame_beliefs(cached_model(cfg.model), frame, laco.prompt)
+                       if cfg.record and laco is not None else None)
         except Exception as exc:  # noqa: BLE001
             return [(_failed(problem, p, k, exc), None) for p, k in combos]
         for planner_name, kind in combos:
             final = out[(planner_name, kind)] / f"{problem.problem_id}.rrd"
             target = partial_path(final) if stage else final
             try:
-                row = _plan_one(problem, planner_name, kind, cfg, robot, gt, laco, condition_time, frame, target)
+                row = _plan_one(problem, planner_name, kind, cfg, robot, gt, laco, condition_time, frame, target,
+                                beliefs)
             except Exception as exc:  # noqa: BLE001
                 target.unlink(missing_ok=True)
                 results.append((_failed(problem, planner_name, kind, exc), None))
@@ -193,8 +197,9 @@ def with_support_plane(laco, spec, cfg: RunConfig):
 
 def _plan_one(problem: Problem, planner_name: str, kind: str, cfg: RunConfig, robot: RobotModel,
               gt: GroundTruthCollision, laco, condition_time: float, frame: RgbdFrame | None,
-              recording_path: Path) -> dict:
-    """Plan one combination, judge it by the ground truth, write its recording: the result row."""
+              recording_path: Path, beliefs=None) -> dict:
+    """Plan one combination, judge it by the ground truth, write its recording (with ``beliefs``, LACO's
+    per-point beliefs on the frame, ``planning.beliefs.frame_beliefs``): the result row."""
     spec = problem.scene
     world = gt.world
     if kind == "laco":
@@ -228,7 +233,9 @@ def _plan_one(problem: Problem, planner_name: str, kind: str, cfg: RunConfig, ro
         recording = write_recording(recording_path, problem, result, verdict,
                                     image=None if frame is None else frame.colour, world=world, robot=robot,
                                     gt_flags=gt_flags, gt_distance=gt_dist, laco_prob=laco_prob,
-                                    planner=planner_name, collision=kind)
+                                    planner=planner_name, collision=kind, beliefs=beliefs,
+                                    prob_fn=laco.prob if laco is not None else None,
+                                    laco_threshold=cfg.laco_threshold)
     push = verdict.push or {}
     return dict(
         problem_id=problem.problem_id, task=problem.task, planner=planner_name, collision=kind,
