@@ -309,6 +309,49 @@ stages:
     - outputs/eval/summary.json:
         cache: false
 
+  # The example that ships with the package (issue 27, planning/example.py): the default RGB-D model and
+  # one held-out frame with a prompt and a goal, made only when the model still scores on the frame and
+  # its plan passes the ground truth. planning/example_data is package data and a DVC output, never
+  # committed; it lies inside `planning`, so the stage lists the modules it runs (a test keeps the list
+  # whole) and the stages that depend on `planning` run after it.
+  example:
+    cmd: >-
+      python -m planning.example --model models/laco_rgbd_quick --episodes datasets/sim_unseen_instance
+      --out planning/example_data --min-agreement ${example.min_agreement}
+      --min-balanced-accuracy ${example.min_balanced_accuracy} --max-candidates ${example.max_candidates}
+      --seed ${example.seed}
+    deps:
+      - planning/__init__.py
+      - planning/example.py
+      - planning/plan_frames.py
+      - planning/scene_plan.py
+      - planning/collision.py
+      - planning/frame_sources.py
+      - planning/ik.py
+      - planning/journal.py
+      - planning/judge.py
+      - planning/ompl_planner.py
+      - planning/path.py
+      - planning/physics.py
+      - planning/problems.py
+      - planning/results.py
+      - planning/robot.py
+      - planning/run_config.py
+      - planning/scenes.py
+      - planning/support_plane.py
+      - planning/trajectory.py
+      - planning/trajopt.py
+      - planning/types.py
+      - lapp_sim
+      - lapp_data
+      - lapp_model
+      - models/laco_rgbd_quick
+      - datasets/sim_unseen_instance
+    params:
+      - example
+    outs:
+      - planning/example_data
+
   plan_eval:
     cmd: >-
       python -m planning.plan_eval --problems ${plan_eval.problems} --seed ${plan_eval.seed}
@@ -355,6 +398,32 @@ stages:
       - outputs/plan_eval_proxy
     metrics:
       - outputs/plan_eval_proxy.json:
+          cache: false
+
+  # Held-out proxy-real frames planned as a user plans them (issue 27, planning/plan_frames.py): each
+  # recording's frame read from the recording itself (the rig's camera pose), planning.plan with the
+  # fine-tuned model to a tool-tip position and to goal joints, judged by the recording's true scene.
+  plan_frames:
+    cmd: >-
+      python -m planning.plan_frames --recordings datasets/proxy_real --rig ${sim2real.rig}
+      --model models/laco_finetune --problems ${plan_frames.problems} --max-recordings ${plan_frames.recordings}
+      --frame ${plan_frames.frame} --seed ${plan_eval.seed} --out outputs/plan_frames
+      --metrics outputs/plan_frames.json
+    deps:
+      - planning
+      - lapp_sim
+      - lapp_data
+      - lapp_model
+      - models/laco_finetune
+      - datasets/proxy_real
+      - ${sim2real.rig}
+    params:
+      - plan_eval.seed
+      - plan_frames
+    outs:
+      - outputs/plan_frames
+    metrics:
+      - outputs/plan_frames.json:
           cache: false
 
   # The notebooks executed on the outputs above and rendered to HTML (pipelines/notebooks.py);

@@ -55,3 +55,14 @@ plan_eval_proxy:           # LACO TrajOpt with the fine-tuned model on the held-
   problems: 30
   tasks: reach_nolang,reach_1lang
   planners: trajopt
+
+plan_frames:               # planning.plan on held-out proxy-real frames, the fine-tuned model (issue 27)
+  problems: 3              # reach problems per recording, each to a tool-tip position and to goal joints
+  recordings: 10           # the held-out recordings (split: test), by name
+  frame: 0
+
+example:                   # the example that ships with the package, planning/example_data (issue 27)
+  min_agreement: 0.85      # share of the frame's labelled states the model decides right (at 0.5)
+  min_balanced_accuracy: 0.75
+  max_candidates: 10       # held-out-instance episodes tried, by name
+  seed: 0

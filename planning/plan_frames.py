@@ -48,7 +48,7 @@ os.environ.setdefault("RERUN_ANALYTICS", "0")
 from lapp_data.bounds import MAX_PROBLEMS, MAX_SCENES
 from lapp_data.cli import UserInputError, command_parser, one_line, setup_logging, user_errors
 from lapp_data.files import run_record_path, write_text_atomic
-from lapp_data.real_labels import load_labels
+from lapp_data.real_labels import RealLabels, joint_csv_path, load_labels, read_joint_csv
 from lapp_data.scene import SceneSpec
 from lapp_data.specs import read_document_text
 from lapp_sim.proxy_real import TRUTH_SUFFIX
@@ -146,6 +146,20 @@ def true_scene(held: HeldOut) -> SceneSpec:
     return SceneSpec.from_json(read_document_text(held.truth, "the true scene", str(held.truth)), str(held.truth))
 
 
+def capture_joints(label_file: Path, labels: RealLabels) -> np.ndarray:
+    """The arm's joints at capture for a recording without a joint-state topic (librealsense's ``.db3``): the
+    label file's joint CSV at its ``capture_row``, else its ``home``, else the xArm7's home (a recording
+    with a topic takes its joints from there, ``RecordingFrame``)."""
+    csv = joint_csv_path(label_file, labels)
+    if csv is not None and labels.joint_states.capture_row is not None:
+        joints, where = read_joint_csv(csv, label_file.name)
+        row = labels.joint_states.capture_row
+        if row >= len(joints):
+            raise ValueError(f"{label_file.name}: joint_states.capture_row {row}: {csv.name} has {len(joints)} rows")
+        return np.asarray(joints[row], dtype=np.float64)
+    return np.asarray(labels.home if labels.home is not None else HOME, dtype=np.float64)
+
+
 def user_prompt(naming: str) -> str:
     return USER_PROMPT.format(naming)
 
@@ -170,7 +184,7 @@ def judge_plan(problem: Problem, result: Plan, world: World, goal: JointGoal | P
                tip_tolerance: float, config: JudgeConfig | None = None) -> dict:
     """The true scene's verdict on a plan of ``problem`` (the module docstring): ``success``, ``reason`` and
     what was measured. A plan without a trajectory fails with its own status."""
-    verdict = dict(success=False, reason=f"{result.status}: {result.reason}", violation=False,
+    verdict = dict(success=False, reason=result.reason, violation=False,
                    through_target=False, tip_error_m=None, within_dynamics=None)
     if not result.ok:
         return verdict
@@ -207,8 +221,7 @@ def plan_recording(held: HeldOut, model, rig: RigConfig, config: PlanFramesConfi
     t0 = time.perf_counter()
     labels = load_labels(held.labels)
     spec = true_scene(held)
-    home = labels.home if labels.home is not None else tuple(HOME)
-    sourced = RecordingFrame(held.recording, config.frame, rig, joints=home).read()
+    sourced = RecordingFrame(held.recording, config.frame, rig, joints=capture_joints(held.labels, labels)).read()
     timings = dict(read_s=time.perf_counter() - t0, plans={})
     scenes = ProblemScenes([(held.name, spec)])
     generator = ProblemGenerator(TASK, config.seed, scenes, config.problem)
@@ -324,6 +337,8 @@ def parser():
     p.add_argument("--seed", type=int, default=d.seed, help=f"problem seed (default {d.seed})")
     p.add_argument("--tip-tolerance", type=float, default=d.tip_tolerance,
                    help=f"m: a position goal's tool tip error allowed (default {d.tip_tolerance})")
+    p.add_argument("--threshold", type=float, default=d.settings.laco_threshold,
+                   help=f"LACO's threshold (default {d.settings.laco_threshold}, plan_eval's)")
     p.add_argument("--threads", type=int, default=d.settings.torch_threads, help="torch threads for LACO")
     p.add_argument("--out", type=Path, required=True, help="output directory")
     p.add_argument("--metrics", type=Path, default=None, help="also write the headline counts to this JSON")
@@ -337,7 +352,7 @@ def main(argv: list[str] | None = None) -> int:
     setup_logging(args.verbose, level=logging.WARNING, verbose_level=logging.INFO, timestamps=False)
     config = PlanFramesConfig(problems=args.problems, max_recordings=args.max_recordings, frame=args.frame,
                               seed=args.seed, tip_tolerance=args.tip_tolerance,
-                              settings=PlanSettings(torch_threads=args.threads))
+                              settings=PlanSettings(laco_threshold=args.threshold, torch_threads=args.threads))
     metrics = run(args.recordings, args.rig, args.model, args.out, config, args.metrics)
     for kind in GOAL_KINDS:
         m = metrics[kind]
