@@ -2,8 +2,9 @@
 
 Open the file in Foxglove, add a 3-D panel with display frame ``link_base`` (the robot base frame, where
 the plan lives) and, in its "Custom layers", a URDF layer that loads ``lapp_sim/assets/xarm7/xarm7.urdf``
-(the project's xArm7: its links are named ``link_base``, ``link1`` .. ``link7``, ``tool``; the same text is
-attached to the file as ``xarm7.urdf``, ``mcap get attachment --name xarm7.urdf plan.mcap``). Playing the
+(the project's xArm7, primitives only, so it loads without mesh files: its links are named ``link_base``,
+``link1`` .. ``link7``, ``tool``; the same text is attached to the file as ``xarm7.urdf``, which the ``mcap``
+CLI's ``get attachment`` extracts). Playing the
 file moves the arm along the trajectory: ``/tf`` holds one ``foxglove.FrameTransforms`` per trajectory
 sample, logged at the sample's ``t`` (``log_time`` = ``t`` in nanoseconds, from 0), with every URDF
 joint's parent -> child transform at that sample's joints (what ``robot_state_publisher`` would publish)
@@ -149,7 +150,8 @@ def _colour_image(colour: np.ndarray) -> RawImage:
 
 
 class _Channels:
-    """Registers each channel on first use (a channel with no message is left out)."""
+    """Registers each channel on first use (a channel with no message is left out); a dict message is JSON
+    with ``COLLISION_JSON_SCHEMA`` (the file's one JSON channel), anything else a Foxglove protobuf."""
 
     def __init__(self, writer: Writer):
         self.writer, self.ids = writer, {}
