@@ -90,7 +90,8 @@ def urdf_joints(path: Path = URDF_PATH) -> tuple[UrdfJoint, ...]:
     for joint in ET.parse(path).getroot().iter("joint"):
         kind = joint.get("type")
         if kind not in ("revolute", "continuous", "fixed"):
-            raise ValueError(f"{path}: joint {joint.get('name')!r} is {kind!r}; only revolute and fixed joints move here")
+            raise ValueError(f"{path}: joint {joint.get('name')!r} is {kind!r}; only revolute and fixed joints "
+                             f"move here")
         origin = joint.find("origin")
         t = np.eye(4)
         t[:3, :3] = Rotation.from_euler("xyz", _vector(origin, "rpy", "0 0 0")).as_matrix()  # URDF rpy: fixed axes

@@ -145,7 +145,8 @@ def test_plan_mcap_has_the_frame_the_points_with_beliefs_and_the_arm_on_the_traj
     collision = fox["messages"]["/plan/collision"]
     assert [ns for ns, _ in collision] == [ns for ns, _ in tf]
     assert all(c["threshold"] == float(FREE) and 0 <= c["laco_prob"] < float(FREE) for _, c in collision)
-    assert fox["metadata"]["plan"]["status"] == "ok" and fox["metadata"]["plan"]["conditioned_prompt"] == "yellow bottle"
+    meta = fox["metadata"]["plan"]
+    assert meta["status"] == "ok" and meta["conditioned_prompt"] == "yellow bottle" and meta["base_frame"] == "link_base"
     assert fox["attachments"]["xarm7.urdf"] == URDF_PATH.read_bytes()
 
 
