@@ -68,7 +68,7 @@ def write_viewer_db3(path: Path, frames: list[ProxyFrame], intrinsics: PinholeIn
                                 serial=DEVICE_SERIAL, fps=fps)
         written = record_frames(folder / path.name, device,
                                 ((frame.colour, frame.depth_mm.astype(np.uint16)) for frame in frames))
-        os.replace(canonical_recording(written), path)
+        os.replace(canonical_recording(written, frames_per_stream=len(frames)), path)  # none dropped
     finally:
         shutil.rmtree(folder, ignore_errors=True)
     return path

@@ -67,8 +67,11 @@ def _with_stamp(message: Any, ns: int) -> Any:
     return dataclasses.replace(message, header=dataclasses.replace(message.header, stamp=stamp))
 
 
-def canonical_rows(source: Path) -> tuple[list[str], int, list[tuple], list[tuple]]:
-    """``(schema SQL, page size, topic rows, message rows)`` of ``source`` made canonical (module docstring)."""
+def canonical_rows(source: Path, frames_per_stream: int | None = None) -> tuple[list[str], int, list[tuple],
+                                                                               list[tuple]]:
+    """``(schema SQL, page size, topic rows, message rows)`` of ``source`` made canonical (module docstring);
+    with ``frames_per_stream``, a stream with another number of frames (one the recorder dropped) is a
+    ``CanonicalError``."""
     # rosbags (heavy): the CDR (de)serialiser, only when a recording is rewritten
     from rosbags.typesys import Stores, get_typestore
 
@@ -92,6 +95,14 @@ def canonical_rows(source: Path) -> tuple[list[str], int, list[tuple], list[tupl
     types = {int(t[0]): str(t[2]) for t in topics}
     store = get_typestore(Stores.ROS2_HUMBLE)
     frames = _frame_times(rows, names, store, where)
+    if frames_per_stream is not None:
+        counts: dict[str, int] = {}
+        for stream, _ in frames:
+            counts[stream] = counts.get(stream, 0) + 1
+        wrong = {stream: n for stream, n in sorted(counts.items()) if n != frames_per_stream}
+        if wrong or not counts:
+            raise CanonicalError(f"{where}: expected {frames_per_stream} frames a stream, got "
+                                 f"{', '.join(f'{n} of {s}' for s, n in wrong.items()) or 'no stream'}")
     first = min(frames.values(), default=0)
     rewritten = []
     for order, (_, topic_id, log_time, data) in enumerate(rows):
@@ -112,10 +123,11 @@ def canonical_rows(source: Path) -> tuple[list[str], int, list[tuple], list[tupl
     return schema, int(page_size), topics, messages
 
 
-def canonical_recording(path: Path) -> Path:
-    """Rewrite the librealsense ``.db3`` at ``path`` in place (whole or not at all; module docstring)."""
+def canonical_recording(path: Path, frames_per_stream: int | None = None) -> Path:
+    """Rewrite the librealsense ``.db3`` at ``path`` in place (whole or not at all; module docstring);
+    ``frames_per_stream``: how many frames each stream must hold (``canonical_rows``)."""
     path = Path(path)
-    schema, page_size, topics, messages = canonical_rows(path)
+    schema, page_size, topics, messages = canonical_rows(path, frames_per_stream)
     partial = tmp_path(path)
     try:
         db = sqlite3.connect(partial, isolation_level=None)

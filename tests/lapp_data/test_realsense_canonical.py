@@ -105,3 +105,21 @@ def test_what_it_cannot_make_canonical_is_one_line_and_the_file_is_kept(tmp_path
     with pytest.raises(CanonicalError, match=r"text\.db3: not an sqlite3 database"):
         canonical_recording(text)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["r.db3", "text.db3"]
+
+
+def test_a_stream_that_lost_a_frame_is_refused_when_the_count_is_given(tmp_path):
+    path = tmp_path / "r.db3"
+    write_recording(path, SMALL, n_frames=3)
+    kept = tmp_path / "kept.db3"
+    kept.write_bytes(path.read_bytes())
+    canonical_recording(kept, frames_per_stream=3)  # every frame there
+    with sqlite3.connect(path) as db:  # the recorder dropped colour frame 1 (all its messages)
+        (stamp,), = db.execute("SELECT timestamp FROM messages WHERE topic_id = (SELECT id FROM topics WHERE name = ?) "
+                               "ORDER BY id LIMIT 1 OFFSET 1", (COLOUR_TOPIC,)).fetchall()
+        db.execute("DELETE FROM messages WHERE timestamp = ? AND topic_id IN (SELECT id FROM topics WHERE name LIKE "
+                   "'/device_0/sensor_1/Color_0/image/%')", (stamp,))
+    before = path.read_bytes()
+    lost = r"^r\.db3: expected 3 frames a stream, got 2 of /device_0/sensor_1/Color_0$"
+    with pytest.raises(CanonicalError, match=lost):
+        canonical_recording(path, frames_per_stream=3)
+    assert path.read_bytes() == before
