@@ -53,13 +53,21 @@ def _frame_times(rows: list[tuple], names: dict[int, str], store: Any, where: st
         match = FRAME_TOPIC.match(topic)
         if not match or not topic.endswith(METADATA):
             continue
-        text = store.deserialize_cdr(data, "std_msgs/msg/String").data
+        text = _cdr(f"{where}: {topic}", store.deserialize_cdr, data, "std_msgs/msg/String").data
         try:
             stamp_ms = float(key_values(text, f"{where}: {topic}", strict=False)["timestamp"])
         except (KeyError, ValueError, BagError):
             raise CanonicalError(f"{where}: {topic} at {log_time} ns: no timestamp= in {text[:80]!r}") from None
         stamps[(match.group(1), int(log_time))] = round(stamp_ms * 1e6)
     return stamps
+
+
+def _cdr(where: str, step: Any, *args: Any) -> Any:
+    """``step(*args)``, a CDR (de)serialisation; a message it cannot handle is a ``CanonicalError`` naming it."""
+    try:
+        return step(*args)
+    except Exception as exc:  # noqa: BLE001 -- rosbags' own errors, KeyError for an unknown type, struct errors
+        raise CanonicalError(f"{where}: cannot rewrite it ({type(exc).__name__}: {exc})") from None
 
 
 def _with_stamp(message: Any, ns: int) -> Any:
@@ -106,7 +114,8 @@ def canonical_rows(source: Path, frames_per_stream: int | None = None) -> tuple[
     first = min(frames.values(), default=0)
     rewritten = []
     for order, (_, topic_id, log_time, data) in enumerate(rows):
-        topic, message = names[topic_id], store.deserialize_cdr(data, types[topic_id])
+        topic = names[topic_id]
+        message = _cdr(f"{where}: {topic} message {order}", store.deserialize_cdr, data, types[topic_id])
         match = FRAME_TOPIC.match(topic)
         if log_time == 0:
             time_ns = 0
@@ -117,7 +126,8 @@ def canonical_rows(source: Path, frames_per_stream: int | None = None) -> tuple[
         else:
             raise CanonicalError(f"{where}: {topic} at {log_time} ns belongs to no frame (no {METADATA} "
                                  f"of its stream at that time): it has no frame time to take")
-        rewritten.append((time_ns, order, topic_id, bytes(store.serialize_cdr(message, types[topic_id]))))
+        raw = _cdr(f"{where}: {topic} message {order}", store.serialize_cdr, message, types[topic_id])
+        rewritten.append((time_ns, order, topic_id, bytes(raw)))
     rewritten.sort(key=lambda row: row[:2])
     messages = [(k + 1, topic_id, time_ns, data) for k, (time_ns, _, topic_id, data) in enumerate(rewritten)]
     return schema, int(page_size), topics, messages

@@ -100,6 +100,11 @@ def test_what_it_cannot_make_canonical_is_one_line_and_the_file_is_kept(tmp_path
     with pytest.raises(CanonicalError, match=rf"r\.db3: {DEPTH_UNITS_TOPIC} at 12345 ns belongs to no frame") as err:
         canonical_recording(path)
     assert "\n" not in str(err.value) and path.read_bytes() == before
+    with sqlite3.connect(path) as db:  # a vendor message type rosbags does not know
+        db.execute("UPDATE messages SET timestamp = 0")
+        db.execute("UPDATE topics SET type = 'realsense_msgs/msg/Vendor' WHERE name = ?", (DEPTH_UNITS_TOPIC,))
+    with pytest.raises(CanonicalError, match=rf"r\.db3: {DEPTH_UNITS_TOPIC} message \d+: cannot rewrite it"):
+        canonical_recording(path)
     text = tmp_path / "text.db3"
     text.write_text("not a database")
     with pytest.raises(CanonicalError, match=r"text\.db3: not an sqlite3 database"):
