@@ -138,10 +138,10 @@ class Example:
         return EpisodeFrame(self.frame_path, int(self.record["frame"]["index"]))
 
 
-def load_example(folder: Path | str = EXAMPLE_DIR) -> Example:
-    """The example in ``folder`` (default: the package's); missing or of another schema is one line saying how
-    to make it."""
-    folder = Path(folder)
+def load_example(folder: Path | str | None = None) -> Example:
+    """The example in ``folder`` (default: the package's, ``EXAMPLE_DIR``); missing or of another schema is one
+    line saying how to make it."""
+    folder = Path(EXAMPLE_DIR if folder is None else folder)
     path = folder / EXAMPLE_FILE
     if not path.is_file():
         raise ExampleError(f"--example: no example in {folder} ({EXAMPLE_FILE} is missing): {HOW_TO_MAKE}")
