@@ -154,6 +154,8 @@ class Summary:
                     cells = []
                     for combo, m in combos.items():
                         cell = f"{combo} {m.get('successes', '?')}/{m.get('problems', '?')}"
+                        if m.get("refusals"):
+                            cell += f" ({m['refusals']} refused: unknown name)"
                         if task.endswith("_wrong") and m.get("accepted_through_target_rate") is not None:
                             cell += f" ({_pct(m['accepted_through_target_rate'])} % through the target)"
                         cells.append(cell)

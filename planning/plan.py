@@ -130,6 +130,9 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--support-plane-margin", type=_margin_or_none, default=defaults.support_plane_margin,
                    metavar="M|none", help=f"RGB-D model: keep the arm this far (m) above the measured table plane "
                                           f"(default {defaults.support_plane_margin}; none: LACO alone)")
+    p.add_argument("--allow-unknown", action="store_true",
+                   help="plan with a phrase that matches no trained name (default: it is left out, nothing it names "
+                        "is allowed, and a plan that fails then is refused as unknown_name)")
     p.add_argument("--speed-scale", type=float, default=defaults.speed_scale,
                    help=f"share of the joint velocity and acceleration limits, (0, 1] (default {defaults.speed_scale})")
     p.add_argument("--rate", type=float, default=defaults.rate, help=f"samples per second (default {defaults.rate:g})")
@@ -146,7 +149,7 @@ def parser() -> argparse.ArgumentParser:
 def settings_from_args(args) -> PlanSettings:
     return PlanSettings(planner=args.planner, laco_threshold=args.threshold,
                         support_plane_margin=args.support_plane_margin, speed_scale=args.speed_scale,
-                        rate=args.rate, seed=args.seed, torch_threads=args.threads)
+                        rate=args.rate, seed=args.seed, torch_threads=args.threads, allow_unknown=args.allow_unknown)
 
 
 def source_from_args(args) -> FrameSource:
@@ -251,6 +254,8 @@ def main(argv: list[str] | None = None) -> int:
                  mcap=not args.no_mcap)
     if result.grounding is not None:
         print("\n".join(result.grounding.lines()))
+    if result.names is not None and result.names.note():
+        print(f"unknown names: {result.names.note()}")
     if not result.ok:
         print(f"no path: {result.status}: {result.reason}", file=sys.stderr)
         return NO_PATH_EXIT

@@ -45,13 +45,13 @@ DESCRIPTION = ("The planning evaluation matrix (the DVC stage plan_eval): every 
 """``plan_eval``'s description in ``--help`` (plain text: the module docstring is reStructuredText)."""
 
 
-METRIC_FIELDS = ("problems", "successes", "success_rate", "plans", "violations", "violation_rate",
+METRIC_FIELDS = ("problems", "successes", "success_rate", "refusals", "failed", "plans", "violations", "violation_rate",
                  "accepted_violation_rate", "accepted_through_target_rate", "planner_solved_rate")
 """``<out>/metrics.json`` per task and combination. The plan times (``planning.results.TIME_FIGURES``)
 and the run's wall time go to ``<out>/metrics.run.json``: they change with the machine, so DVC does
 not hash them."""
 
-HEADLINE_FIELDS = ("problems", "successes", "accepted_violation_rate")
+HEADLINE_FIELDS = ("problems", "successes", "refusals", "accepted_violation_rate")
 """What ``--metrics`` keeps per task and combination (``dvc metrics show`` compares these across
 experiments; the other rates stay in ``<out>/metrics.json``, the plan times in ``<out>/metrics.run.json``)."""
 

@@ -114,6 +114,9 @@ def summarise(rows: list[dict], task: str, planner: str, collision: str) -> dict
     although their dense path penetrates the target; going around or reporting failure does not count.
     In ``reach_1lang_wrong`` the target is the forbidden blocking object: the wrong-prompt control.
 
+    ``refusals``: problems LACO refused to plan (a push naming what the model was never trained on,
+    ``planning.unknown_names``); ``failed``: the others that did not succeed. Both count in ``problems``.
+
     ``success_by_render_split``: successes and problems per render split of the problems' scenes
     (a dataset's test scenes mix seen instances, unseen instances and held-out classes, and a LACO
     that cannot ground a held-out class's name fails there alone); a problem that never got a
@@ -128,12 +131,14 @@ def summarise(rows: list[dict], task: str, planner: str, collision: str) -> dict
     accepted_violations = sum(r["violation"] for r in accepted)
     times = _finite_times([r["plan_time"] for r in rows])  # a failed row (an exception) has no plan time
     conditioning = _finite_times([r["condition_time"] for r in rows])
+    refused = [r for r in rows if r.get("refused")]
     reasons: dict[str, int] = {}
     for r in rows:
-        if not r["success"]:
+        if not r["success"] and not r.get("refused"):
             reasons[r["reason"]] = reasons.get(r["reason"], 0) + 1
     return dict(task=task, planner=planner, collision=collision, problems=n, successes=int(ok),
                 success_rate=float(ok / n) if n else float("nan"),
+                refusals=len(refused), failed=int(n - ok - len(refused)),
                 plans=len(plans), violations=int(violations),
                 violation_rate=float(violations / len(plans)) if plans else float("nan"),
                 accepted_plans=len(accepted), accepted_violations=int(accepted_violations),
@@ -173,14 +178,14 @@ def success_table(summaries: list[dict], with_times: bool = True) -> str:
     ``with_times=False`` leaves out the plan-time columns: the table written to a file that DVC
     hashes must not change with the machine (the terminal's copy has them)."""
     times = "median plan time (s) | p90 (s) | " if with_times else ""
-    lines = [("| task | planner | collision | success | rate | by render split | violations | "
+    lines = [("| task | planner | collision | success | rate | refused | failed | by render split | violations | "
               f"accepted plans violating | accepted through target | {times}paper (LACO, TrajOpt) |"),
-             "|---|---|---|---|---|---|---|---|---|---|" + ("---|---|" if with_times else "")]
+             "|---|---|---|---|---|---|---|---|---|---|---|---|" + ("---|---|" if with_times else "")]
     for s in summaries:
         by_split = ", ".join(f"{split} {c['successes']}/{c['problems']}" for split, c in
                              s["success_by_render_split"].items()) or "-"
         lines.append(f"| {s['task']} | {s['planner']} | {s['collision']} | {s['successes']}/{s['problems']} | "
-                     f"{s['success_rate']:.0%} | {by_split} | {s['violations']}/{s['plans']} ({s['violation_rate']:.0%}) | "
+                     f"{s['success_rate']:.0%} | {s['refusals']} | {s['failed']} | {by_split} | {s['violations']}/{s['plans']} ({s['violation_rate']:.0%}) | "
                      f"{s['accepted_violations']}/{s['accepted_plans']} ({s['accepted_violation_rate']:.0%}) | "
                      f"{s['accepted_through_target']}/{s['plans']} ({s['accepted_through_target_rate']:.0%}) | "
                      + (f"{s['median_plan_time']:.3f} | {s['p90_plan_time']:.3f} | " if with_times else "")

@@ -52,6 +52,7 @@ CLI_FIELDS = (
     ("laco_constraint", "laco_constraint", "--laco-constraint"),
     ("depth_noise", "depth_noise", "--depth-noise"),
     ("support_plane_margin", "support_plane_margin", "--support-plane-margin"),
+    ("allow_unknown", "allow_unknown", "--allow-unknown"),
 )
 CONFIG_LABEL = "RunConfig"
 """The root of the field paths in a settings error (``RunConfig.ground_truth.d_safe: ...``)."""
@@ -106,6 +107,9 @@ def add_common_arguments(parser: argparse.ArgumentParser) -> None:
                         help="LACO with an RGB-D model: keep the arm M metres above the table plane the model "
                              f"measured (planning.support_plane; default {defaults.support_plane_margin}); "
                              "none = LACO alone")
+    parser.add_argument("--allow-unknown", action="store_true", default=None,
+                        help="LACO: plan a phrase that matches no trained name as given (default: a push naming one "
+                             "is refused as unknown_name, another task plans as if it named nothing)")
     parser.add_argument("--depth-noise", choices=DEPTH_NOISE_PRESETS, default=None,
                         help="an RGB-D model on sampled scenes: depth noise of the rendered frame "
                              f"(default {defaults.depth_noise})")

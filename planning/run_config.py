@@ -68,6 +68,9 @@ class RunConfig:
     (30 problems per task) passed reach_nolang 50 %, push_1lang 67 % and the wrong-prompt
     control 30 %; at 0.1 / 0.03 (12 problems) 100 / 100 %, 83 / 92 % and 50 / 92 %;
     reach_1lang 100 % at each. The ground truth's 3 cm ``d_safe`` plays the same part."""
+    allow_unknown: bool = False
+    """LACO: plan a prompt's phrase that matches no trained name (``planning.unknown_names``) as given.
+    False: a push naming one is refused (status ``unknown_name``), any other task plans without it."""
     support_plane_margin: float | None = 0.01
     """LACO with an RGB-D model: TrajOpt and the sampling planners also keep the arm this far (m)
     above the table plane the model's front end measured (``planning.support_plane``, which says

@@ -27,8 +27,11 @@ cannot read, a start outside the limits) raises a ``UserInputError``.
 Beside the plan, ``Plan.grounding`` is ``lapp_model.grounding_report`` of the conditioned prompt on the
 frame (per phrase: the trained names it snaps to, the share of the frame's points it allows, a warning
 when it matches no trained name well or allows nothing in view), with the catalog's synonyms and
-descriptions of the model's trained names as their known phrases. It is read, not acted on: a flagged
-phrase is planned with all the same.
+descriptions of the model's trained names as their known phrases. A phrase it flags (it matches no
+trained name well) is left out of the conditioned prompt (``planning.unknown_names``): the plan goes
+as if nothing it names were allowed, ``Plan.names`` says so, and when that plan fails (typically a
+push, whose goal lies in the object) the status is ``unknown_name``, the reason naming the phrase
+and its nearest trained names. ``PlanSettings.allow_unknown`` plans with the phrase all the same.
 """
 
 from __future__ import annotations
@@ -56,6 +59,7 @@ from planning.support_plane import SupportPlaneConfig, WithSupportPlane, measure
 from planning.trajectory import TimedTrajectory, TimingError, spline_states, time_parameterise
 from planning.trajopt import TrajOpt, TrajOptConfig
 from planning.types import PlanResult, check_field
+from planning.unknown_names import UNKNOWN_NAME, NameScreen, catalog_phrases, screen_prompt
 
 PLAN_SCHEMA = "lapp.plan/1"
 """``plan.json``'s ``schema``: a reader checks it before reading the rest."""
@@ -106,6 +110,8 @@ class PlanSettings:
     seed: int = 0
     """Seeds the random IK seeds and OMPL."""
     torch_threads: int | None = _PIPELINE.torch_threads
+    allow_unknown: bool = _PIPELINE.allow_unknown
+    """Plan with a phrase that matches no trained name (``planning.unknown_names``) rather than leave it out."""
 
     def __post_init__(self) -> None:
         check_field(self.planner in PLAN_PLANNERS, "planner", f"must be one of {', '.join(PLAN_PLANNERS)}",
@@ -151,6 +157,8 @@ class Plan:
     result: PlanResult | None = None
     grounding: lapp_model.GroundingReport | None = None
     """What each phrase of the conditioned prompt means to the model on the frame (the module docstring)."""
+    names: NameScreen | None = None
+    """The prompt screened for names the model was never trained on: what was left out, and why."""
 
     @property
     def ok(self) -> bool:
@@ -165,7 +173,8 @@ class Plan:
                     waypoints=None if self.waypoints is None else self.waypoints.tolist(),
                     trajectory=None if self.trajectory is None else self.trajectory.to_json(),
                     planner=self.planner, checks=self.checks, timings=self.timings,
-                    grounding=None if self.grounding is None else self.grounding.to_json())
+                    grounding=None if self.grounding is None else self.grounding.to_json(),
+                    unknown_names=None if self.names is None else self.names.to_json())
 
 
 def settings_json(settings: PlanSettings) -> dict:
@@ -179,11 +188,6 @@ def model_record(model_dir: str | Path | None, model) -> dict:
         weights = sorted(Path(model_dir).glob("*.safetensors"))
         record["weights_sha256"] = {w.name: sha256_file(w) for w in weights}
     return record
-
-
-def catalog_phrases() -> dict[str, tuple[str, ...]]:
-    """Each catalog category's synonyms and descriptions: the known phrases of a model's trained names."""
-    return {name: (*terms.synonyms, *terms.descriptions) for name, terms in vocabulary().terms.items()}
 
 
 def joints_arg(values, what: str) -> np.ndarray:
@@ -351,15 +355,20 @@ def plan(frame, prompt: str, goal, model, start=None, settings: PlanSettings | N
 
         torch.set_num_threads(settings.torch_threads)
     t0 = time.perf_counter()
-    fn = collision_function(model, frame, conditioned, settings)
-    timings["condition_s"] = time.perf_counter() - t0
-    t0 = time.perf_counter()
     base["grounding"] = lapp_model.grounding_report(model, frame, conditioned, known_phrases=catalog_phrases())
     timings["grounding_s"] = time.perf_counter() - t0
+    names = base["names"] = screen_prompt(base["grounding"], settings.allow_unknown)
+    base["conditioned_prompt"] = names.prompt
+    t0 = time.perf_counter()
+    fn = collision_function(model, frame, names.prompt, settings)
+    timings["condition_s"] = time.perf_counter() - t0
     checks = StateChecks(fn, robot)
 
     def done(status: str, reason: str, goal_q=None, request=None, **extra) -> Plan:
         timings["total_s"] = time.perf_counter() - t_total
+        if status != "ok" and names.dropped:  # it failed without what the unknown phrase names: say that first
+            status, reason = UNKNOWN_NAME, f"{names.note()}, and then {status}: {reason}; allow unknown names " \
+                                           f"(--allow-unknown) to plan with it"
         return Plan(status=status, reason=reason, goal=goal_q, goal_request=request or {}, timings=timings,
                     **base, **extra)
 

@@ -8,6 +8,9 @@ conditioned on the scene's camera frame (the dataset's, or rendered for sampled 
 depth, camera pose and capture joints when the model is an RGB-D one. Whatever raises
 (generation, the scene's frame, LACO, a planner) becomes that combination's failed row
 (``failed_row``, its ``reason`` the exception's type and message), not the end of the run.
+LACO's prompt is screened for names the model never trained on (``planning.unknown_names``): a
+push naming one is refused (a row with ``refused`` true, status ``unknown_name``), any other task is
+planned without the flagged phrases (the row's ``unknown_names``).
 """
 
 from __future__ import annotations
@@ -39,6 +42,7 @@ from planning.run_config import PLANNERS, RunConfig
 from planning.scenes import ProblemScenes, SceneUnusableError, scenes_from_shards, scenes_from_truth
 from planning.support_plane import SupportPlaneConfig, WithSupportPlane, measured_table_height
 from planning.trajopt import TrajOpt
+from planning.unknown_names import UNKNOWN_NAME, NameScreen, refuses_push, screen_frame_prompt
 
 if TYPE_CHECKING:
     from lapp_model import RgbdFrame
@@ -115,7 +119,16 @@ def failed_row(task: str, planner: str, kind: str, problem_id: str, seed: int, r
         violation=False, through_target=False, planner_solved=False, plan_time=nan, condition_time=nan,
         judge_time=nan, collision_calls=0, n_solves=0,
         motion_checks=0, n_waypoints=0, path_length=nan, collision_free=False, min_forbidden_distance=nan,
-        push_displacement=nan, other_contacts=[], laco_prob_max=nan, recording=None, path=[], iterations="[]")
+        push_displacement=nan, other_contacts=[], laco_prob_max=nan, recording=None, path=[], iterations="[]",
+        refused=False, unknown_names=[])
+
+
+def refused_row(problem: Problem, planner: str, kind: str, screen: NameScreen) -> dict:
+    """The row of a push refused because its target's name matches no trained name: not planned."""
+    row = failed_row(problem.task, planner, kind, problem.problem_id, problem.seed, screen.refusal(), UNKNOWN_NAME,
+                     problem)
+    row.update(refused=True, unknown_names=list(screen.flagged))
+    return row
 
 
 def solve_problem(problem: Problem, combos: list[tuple[str, str]], cfg: RunConfig, out: dict[tuple[str, str], Path],
@@ -144,17 +157,22 @@ def _plan_combos(problem: Problem, combos: list[tuple[str, str]], cfg: RunConfig
         try:
             if frame is None and _needs_frame(cfg):
                 frame = scene_frame(spec, gt.world, rendered_depth_noise(cfg))
-            laco, condition_time = _condition_laco(problem, frame, cfg)
+            laco, condition_time, screen = _condition_laco(problem, frame, cfg)
             beliefs = (frame_beliefs(cached_model(cfg.model), frame, laco.prompt)
                        if cfg.record and laco is not None else None)
         except Exception as exc:  # noqa: BLE001
             return [(_failed(problem, p, k, exc), None) for p, k in combos]
         for planner_name, kind in combos:
+            if kind == "laco" and screen is not None and problem.task.startswith("push") and refuses_push(screen):
+                log.warning("%s %s-%s: %s", problem.problem_id, planner_name, kind, screen.refusal())
+                results.append((refused_row(problem, planner_name, kind, screen), None))
+                continue
             final = out[(planner_name, kind)] / f"{problem.problem_id}.rrd"
             target = partial_path(final) if stage else final
             try:
                 row = _plan_one(problem, planner_name, kind, cfg, robot, gt, laco, condition_time, frame, target,
                                 beliefs)
+                row["unknown_names"] = list(screen.dropped) if kind == "laco" and screen is not None else []
             except Exception as exc:  # noqa: BLE001
                 target.unlink(missing_ok=True)
                 results.append((_failed(problem, planner_name, kind, exc), None))
@@ -177,13 +195,16 @@ def _needs_frame(cfg: RunConfig) -> bool:
 
 
 def _condition_laco(problem: Problem, frame: RgbdFrame | None, cfg: RunConfig):
-    """LACO conditioned on the scene's frame and the prompt (None without a model) and the seconds it took."""
+    """LACO conditioned on the scene's frame and the prompt screened for unknown names (None without a
+    model), the seconds conditioning took, and the screen (None for a prompt without phrases)."""
     if cfg.model is None or frame is None:
-        return None, 0.0
+        return None, 0.0, None
+    model = cached_model(cfg.model)
+    screen = screen_frame_prompt(model, frame, problem.prompt, cfg.allow_unknown)[0] if problem.prompt else None
     t0 = time.perf_counter()
-    laco = LacoCollision.from_model(cached_model(cfg.model), frame, problem.prompt, threshold=cfg.laco_threshold,
-                                    constraint=cfg.laco_constraint)
-    return laco, time.perf_counter() - t0
+    laco = LacoCollision.from_model(model, frame, problem.prompt if screen is None else screen.prompt,
+                                    threshold=cfg.laco_threshold, constraint=cfg.laco_constraint)
+    return laco, time.perf_counter() - t0, screen
 
 
 def with_support_plane(laco, spec, cfg: RunConfig):
@@ -253,7 +274,8 @@ def _plan_one(problem: Problem, planner_name: str, kind: str, cfg: RunConfig, ro
         other_contacts=list(push.get("other_contacts", [])),
         laco_prob_max=float(np.max(laco_prob)) if laco_prob is not None else float("nan"),
         recording=str(recording) if recording else None,
-        path=np.asarray(result.path).tolist(), iterations=json.dumps(nan_to_null(result.iterations), default=json_default))
+        path=np.asarray(result.path).tolist(), iterations=json.dumps(nan_to_null(result.iterations), default=json_default),
+        refused=False, unknown_names=[])
 
 
 @dataclass

@@ -53,7 +53,8 @@ def test_plan_json_carries_the_grounding_and_stdout_a_line_per_phrase(episode, m
     printed = capsys.readouterr().out.strip().splitlines()
     assert code == 0, printed
     doc = json.loads((out / "plan.json").read_text())
-    assert doc["status"] == "ok" and doc["conditioned_prompt"] == "lego brick, duck"
+    assert doc["status"] == "ok" and doc["conditioned_prompt"] == "duck", "the unknown name is left out"
+    assert doc["unknown_names"]["dropped"] == ["lego brick"] and doc["unknown_names"]["allowed_anyway"] is False
     grounding = doc["grounding"]
     assert grounding["prompt"] == "lego brick, duck" and grounding["model_kind"] == "rgbd"
     assert grounding["vocabulary"] == ["duck", "laptop", "bottle"]
@@ -72,6 +73,8 @@ def test_plan_json_carries_the_grounding_and_stdout_a_line_per_phrase(episode, m
     assert len(lines) == 2 and lines[0].startswith("grounding: 'lego brick': snaps to ")
     assert "WARNING: 'lego brick' matches no trained name well" in lines[0]
     assert "match 1.00 (duck)" in lines[1] and printed[-1].startswith("ok: ")
+    (note,) = [line for line in printed if line.startswith("unknown names: ")]
+    assert "'lego brick' matches no trained name well" in note and "planned as if nothing it names were allowed" in note
 
 
 def test_a_synonym_of_a_trained_name_is_known_through_the_catalog(episode, model_dir, tmp_path):
