@@ -55,9 +55,10 @@ categories, which only the simulator's catalog can check; nothing in the data co
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Iterable, Literal
+from typing import Any, Literal
 
 import numpy as np
 
@@ -215,7 +216,7 @@ class RigConfig:
         for other in mine.values():
             shared = set(entry.synonyms) & {other.name, *other.synonyms} if other.name != entry.name else set()
             if shared or (entry.name in other.synonyms):
-                raise RigError(f"objects[{index}]: {entry.name!r} shares the phrase {sorted(shared or {entry.name})[0]!r} "
+                raise RigError(f"objects[{index}]: {entry.name!r} shares the phrase {min(shared or {entry.name})!r} "
                                f"with {other.name!r}; a phrase names one object")
         mine[entry.name] = entry
 

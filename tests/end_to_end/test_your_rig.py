@@ -61,7 +61,7 @@ def _twin_train_start(seed: int) -> int:
 
 def _fit(config: str, shards: Path, out: Path, *extra: str) -> Path:
     """``python -m lapp_model fit -c CONFIG`` with the tiny RGB-D network and a few steps, then ``export``."""
-    from lapp_model.__main__ import main
+    from lapp_model.__main__ import main  # heavy (torch, Lightning): only when the test trains
 
     out.mkdir(parents=True)
     profile = yaml.safe_load((ROOT / config).read_text())
@@ -79,7 +79,7 @@ def _fit(config: str, shards: Path, out: Path, *extra: str) -> Path:
 
 
 def test_your_rig_from_recordings_to_a_trajectory(tmp_path, capsys):
-    from planning import plan as plan_cli
+    from planning import plan as plan_cli  # heavy (torch, cvxpy): imported by the one test that plans
 
     rig = _user_rig(tmp_path / "my_rig")
 

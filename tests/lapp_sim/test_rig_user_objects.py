@@ -18,6 +18,7 @@ from lapp_data.episode import read_episode
 from lapp_data.language import parse_prompt
 from lapp_data.specs import to_dict
 from lapp_sim.catalog import CATALOG, clear_user_categories, get_category, vocabulary
+from lapp_sim.episodes import EpisodeConfig
 from lapp_sim.rig import RigError, load_rig
 from pipelines import build_shards, sim_render, validate
 from tests.support.paths import DEFAULT_RIG
@@ -94,7 +95,7 @@ def test_a_closed_non_convex_mesh_is_decomposed_into_parts_that_cover_it_and_cac
     # every point of the solid (its surface, sampled) lies in some part: no collision can be missed
     canonical = ring.copy()
     canonical.apply_translation(-np.array([*(canonical.bounds.mean(axis=0)[:2]), canonical.bounds[0, 2]]))
-    from scipy.spatial import ConvexHull
+    from scipy.spatial import ConvexHull  # heavy: scipy.spatial, for this test's containment check only
 
     points, _ = trimesh.sample.sample_surface(canonical, 400, seed=0)
     inside = np.zeros(len(points), dtype=bool)
@@ -103,7 +104,7 @@ def test_a_closed_non_convex_mesh_is_decomposed_into_parts_that_cover_it_and_cac
         inside |= (points @ planes[:, :3].T + planes[:, 3]).max(axis=1) <= 1e-7
     assert inside.all()
     # a second read takes the parts from the cache: the decomposition is not run again
-    import lapp_sim.user_objects as user_objects
+    from lapp_sim import user_objects  # the module itself, to replace its decomposition
 
     def _not_again(*_args, **_kwargs):
         raise AssertionError("decomposed again: the cache was not read")
@@ -137,8 +138,6 @@ def test_the_user_words_join_the_vocabulary_only_while_the_rig_is_read(tmp_path)
 
 
 def test_the_rig_record_holds_the_mesh_checksum_so_a_changed_mesh_changes_the_config(tmp_path):
-    from lapp_sim.episodes import EpisodeConfig
-
     path = _rig(tmp_path, _widget(_box(tmp_path)))
     first = EpisodeConfig(split="twin", rig=load_rig(path)).record()
     entry = first["rig"]["objects"][2]
@@ -186,8 +185,8 @@ NAME_CASES = {
     "catalog name": ({"name": "Duck"}, "objects[2].name: 'duck' already names the catalog category 'duck'"),
     "comma": ({"name": "box, small"}, "objects[2].name: 'box, small' holds a comma"),
     "colour": ({"colour": "orange"}, "objects[2].colour: 'orange' is not one of red"),
-    "rgb 0..255": ({"colour": [200, 100, 0]}, "objects[2].colour: RGB values must lie in 0..1, got [200.0, 100.0, 0.0]: "
-                                              "divide 0..255 values by 255"),
+    "rgb 0..255": ({"colour": [200, 100, 0]},
+                   "objects[2].colour: RGB values must lie in 0..1, got [200.0, 100.0, 0.0]: divide 0..255 values by 255"),
     "scale": ({"scale": -1}, "objects[2].scale: must be a positive number"),
     "up": ({"up": "x"}, "objects[2].up: 'x' is not one of 'z', 'y'"),
     "unknown field": ({"color": "red"}, "objects[2]: unknown field(s) color for UserObject"),
