@@ -171,6 +171,14 @@ def test_a_bad_mesh_file_is_one_line_naming_the_rig_file_and_the_field(tmp_path,
     assert message.startswith(f"{tmp_path / 'rig.yaml'}: {expected.format(dir=tmp_path)}"), message
 
 
+def test_a_mesh_over_the_triangle_bound_is_refused_before_it_is_decomposed(tmp_path):
+    fine = trimesh.creation.icosphere(subdivisions=6, radius=50.0)  # 81,920 triangles
+    fine.export(tmp_path / "scan.ply")
+    message = _refusal(_rig(tmp_path, _widget("scan.ply")))
+    assert f"objects[2].mesh: {tmp_path}/scan.ply: 81920 triangles is over the bound of 50000 " \
+           "(lapp_data.bounds.MAX_MESH_FACES)" in message, message
+
+
 def test_a_mesh_in_millimetres_is_refused_saying_so(tmp_path):
     message = _refusal(_rig(tmp_path, _widget(_box(tmp_path), scale=1.0)))
     assert "objects[2].mesh:" in message and "80 x 60 x 100 m, over 1 m" in message
