@@ -67,7 +67,7 @@ from lapp_data.depth_alignment import PinholeIntrinsics, camera_spec
 from lapp_data.point_map import DepthError
 from lapp_data.scene import CameraSpec, Pose
 from lapp_data.specs import SpecError, document_from_dict, read_yaml
-from lapp_sim.catalog import Category, get_category, register_user_categories
+from lapp_sim.catalog import Category, get_category, register_user_categories, vocabulary
 from lapp_sim.user_objects import UserObject, UserObjectError, check_names, user_category
 
 QUATERNION_TOLERANCE = 1e-3
@@ -319,7 +319,23 @@ def read_rigs(paths: Iterable[Path]) -> tuple[RigConfig, ...]:
     """Read the rig files a stage's ``--rig`` names, registering their own objects (their names, synonyms and
     geometry) with the catalog for the process: ``ingest_real``, ``build_shards`` and ``validate`` of a rig's
     scenes need its objects' words but no rig otherwise."""
-    return tuple(load_rig(Path(path)) for path in paths)
+    rigs: list[RigConfig] = []
+    defined: dict[str, tuple[Path, UserObject]] = {}
+    for path in map(Path, paths):
+        rig = load_rig(path)
+        for index, entry in enumerate(rig.objects):
+            if not isinstance(entry, UserObject):
+                continue
+            first, earlier = defined.setdefault(entry.name, (path, entry))
+            if earlier != entry:
+                raise RigError(f"{path}: objects[{index}].name: {entry.name!r} is also defined, differently, by {first}; "
+                               f"the rigs given together must agree on each object")
+        try:
+            vocabulary()
+        except ValueError as exc:  # a synonym of one rig's object is another rig's object's word
+            raise RigError(f"{path}: objects: {exc}; the rigs given together must not share a phrase") from None
+        rigs.append(rig)
+    return tuple(rigs)
 
 
 __all__ = ["QUATERNION_TOLERANCE", "CameraPerturbationConfig", "RigCamera", "RigCameraPose", "RigConfig", "RigError",

@@ -220,6 +220,23 @@ def test_one_name_is_one_object(tmp_path):
     assert two_copies.object_names.count("widget box") == 2
 
 
+def test_rigs_given_together_must_agree_on_their_objects(tmp_path):
+    from lapp_sim.rig import read_rigs
+
+    mesh = _box(tmp_path)
+    first = _rig(tmp_path, _widget(mesh), name="a.yaml")
+    assert [r.object_names for r in read_rigs([first, first])] == [("mustard", "spam", "widget box")] * 2
+    clear_user_categories()
+    other = _rig(tmp_path, _widget(mesh, colour="red"), name="b.yaml")
+    with pytest.raises(RigError, match=rf"^{tmp_path}/b.yaml: objects\[2\].name: 'widget box' is also defined, "
+                                       rf"differently, by {tmp_path}/a.yaml"):
+        read_rigs([first, other])
+    clear_user_categories()
+    sharing = _rig(tmp_path, {"name": "gizmo", "mesh": mesh, "scale": 0.001, "synonyms": ["widget"]}, name="c.yaml")
+    with pytest.raises(RigError, match=rf"^{tmp_path}/c.yaml: objects: vocabulary: phrase 'widget' names both"):
+        read_rigs([first, sharing])
+
+
 def test_sim_render_refuses_a_bad_mesh_in_one_line_and_writes_nothing(tmp_path, capsys):
     rig = _rig(tmp_path, _widget(_box(tmp_path), scale=1.0))
     assert sim_render.main(["--split", "twin", "--rig", str(rig), "--scenes", "1", "--out", str(tmp_path / "out")]) == 1
