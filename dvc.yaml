@@ -323,7 +323,7 @@ stages:
     deps:
       - planning/__init__.py
       - planning/example.py
-      - planning/plan_frames.py
+      - planning/frame_problems.py
       - planning/scene_plan.py
       - planning/collision.py
       - planning/frame_sources.py

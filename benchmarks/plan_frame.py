@@ -37,11 +37,12 @@ import numpy as np
 
 os.environ.setdefault("RERUN_ANALYTICS", "0")
 
-import planning.scene_plan as scene_plan
 from lapp_data.real_labels import load_labels
 from lapp_sim.rig import load_rig
+from planning import scene_plan
+from planning.frame_problems import TASK, position_goal, user_prompt
 from planning.frame_sources import RecordingFrame
-from planning.plan_frames import TASK, capture_joints, held_out_recordings, position_goal, true_scene, user_prompt
+from planning.plan_frames import capture_joints, held_out_recordings, true_scene
 from planning.problems import ProblemGenerator
 from planning.scene_plan import PlanSettings, plan
 from planning.scenes import ProblemScenes

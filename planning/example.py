@@ -46,13 +46,13 @@ os.environ.setdefault("RERUN_ANALYTICS", "0")
 
 from lapp_data.cli import UserInputError, command_parser, one_line, setup_logging, user_errors
 from lapp_data.episode import ContactTable, EpisodeWriter, read_episode
-from lapp_data.files import partial_path, sha256_file, tmp_path
+from lapp_data.files import partial_path, tmp_path
 from lapp_data.language import collision_labels
 from lapp_data.specs import read_document_text
 from lapp_sim.world import World
 from planning.collision import LacoCollision
+from planning.frame_problems import TASK, judge_plan, position_goal, user_prompt
 from planning.frame_sources import EpisodeFrame
-from planning.plan_frames import TASK, judge_plan, position_goal, user_prompt
 from planning.problems import ProblemConfig, ProblemGenerator
 from planning.results import write_json_strict
 from planning.scene_plan import PlanSettings, PositionGoal, model_record, plan
@@ -200,7 +200,7 @@ def frame_scores(model, frame, episode, prompt: str, allowed) -> dict:
     predicted = laco.prob(np.asarray(episode.joints, dtype=np.float64)) > DECISION
     _, y_l = collision_labels(episode.object_collision, episode.table_collision, allowed)
     rates = [float((predicted[y_l == label] == label).mean()) for label in (True, False) if (y_l == label).any()]
-    return dict(states=int(len(y_l)), agreement=round(float((predicted == y_l).mean()), 6),
+    return dict(states=len(y_l), agreement=round(float((predicted == y_l).mean()), 6),
                 balanced_accuracy=round(float(np.mean(rates)), 6), collision_rate=round(float(y_l.mean()), 6),
                 decision_threshold=DECISION)
 

@@ -38,7 +38,7 @@ import os
 import sys
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -55,24 +55,20 @@ from lapp_sim.proxy_real import TRUTH_SUFFIX
 from lapp_sim.rig import RigConfig, load_rig
 from lapp_sim.world import World
 from lapp_sim.xarm7 import HOME
+from planning.frame_problems import TASK, USER_PROMPT, judge_plan, position_goal, user_prompt
 from planning.frame_sources import RecordingFrame
-from planning.ik import DOWN
-from planning.judge import JudgeConfig, judge
-from planning.problems import Problem, ProblemConfig, ProblemGenerator, problem_id
+from planning.judge import JudgeConfig
+from planning.plan import trajectory_csv
+from planning.problems import ProblemConfig, ProblemGenerator, problem_id
 from planning.results import write_json_strict
-from planning.robot import RobotModel
-from planning.scene_plan import JointGoal, Plan, PlanSettings, PositionGoal, plan
+from planning.scene_plan import JointGoal, Plan, PlanSettings, plan
 from planning.scenes import ProblemScenes
 
 log = logging.getLogger(__name__)
 
 LABEL_SUFFIX = ".labels.yaml"
 RECORDING_SUFFIXES = (".bag", ".db3")
-USER_PROMPT = "you may touch the {}"
-"""A problem's prompt (its object's name, ``planning.problems.naming_prompt``) as a user says it."""
 GOAL_KINDS = ("position", "joints")
-TASK = "reach_1lang"
-"""The paper's real-robot case: a reach whose straight path goes through the one object the prompt allows."""
 
 
 class PlanFramesError(UserInputError, ValueError):
@@ -152,55 +148,12 @@ def capture_joints(label_file: Path, labels: RealLabels) -> np.ndarray:
     with a topic takes its joints from there, ``RecordingFrame``)."""
     csv = joint_csv_path(label_file, labels)
     if csv is not None and labels.joint_states.capture_row is not None:
-        joints, where = read_joint_csv(csv, label_file.name)
+        joints, _ = read_joint_csv(csv, label_file.name)
         row = labels.joint_states.capture_row
         if row >= len(joints):
             raise ValueError(f"{label_file.name}: joint_states.capture_row {row}: {csv.name} has {len(joints)} rows")
         return np.asarray(joints[row], dtype=np.float64)
     return np.asarray(labels.home if labels.home is not None else HOME, dtype=np.float64)
-
-
-def user_prompt(naming: str) -> str:
-    return USER_PROMPT.format(naming)
-
-
-def position_goal(problem: Problem) -> PositionGoal:
-    """The problem's tool-tip goal (``info["tool_goal"]``, in the scene's world frame) in the robot base frame,
-    the tool pointing down (as the problem's goal joints have it)."""
-    world_from_base = problem.scene.robot.base_pose.matrix()
-    tip = np.linalg.inv(world_from_base) @ np.append(np.asarray(problem.info["tool_goal"], dtype=np.float64), 1.0)
-    axis = world_from_base[:3, :3].T @ DOWN
-    return PositionGoal(tuple(tip[:3].tolist()), tuple(axis.tolist()))
-
-
-def within_dynamics(result: Plan) -> bool:
-    """Every sample of the plan's trajectory within its scaled velocity and acceleration limits."""
-    traj = result.trajectory
-    return bool((np.abs(traj.qd) <= traj.velocity_limit + 1e-9).all()
-                and (np.abs(traj.qdd) <= traj.acceleration_limit + 1e-9).all())
-
-
-def judge_plan(problem: Problem, result: Plan, world: World, goal: JointGoal | PositionGoal,
-               tip_tolerance: float, config: JudgeConfig | None = None) -> dict:
-    """The true scene's verdict on a plan of ``problem`` (the module docstring): ``success``, ``reason`` and
-    what was measured. A plan without a trajectory fails with its own status."""
-    verdict = dict(success=False, reason=result.reason, violation=False,
-                   through_target=False, tip_error_m=None, within_dynamics=None)
-    if not result.ok:
-        return verdict
-    reached = replace(problem, goal=np.asarray(result.goal, dtype=np.float64))
-    truth = judge(reached, result.trajectory.q, world, config)
-    verdict.update(reason=truth.reason, violation=truth.violation, through_target=truth.through_target,
-                   within_dynamics=within_dynamics(result), success=truth.success)
-    if isinstance(goal, PositionGoal):
-        tip = RobotModel.in_base_frame().tool_tip(result.trajectory.q[-1])[0]
-        verdict["tip_error_m"] = float(np.linalg.norm(tip - np.asarray(goal.position)))
-        if verdict["success"] and not verdict["tip_error_m"] <= tip_tolerance:
-            verdict.update(success=False, reason=f"the tool tip ends {verdict['tip_error_m'] * 1000:.1f} mm from "
-                                                 f"the goal position (tolerance {tip_tolerance * 1000:g} mm)")
-    if verdict["success"] and not verdict["within_dynamics"]:
-        verdict.update(success=False, reason="a sample exceeds the scaled velocity or acceleration limits")
-    return verdict
 
 
 def _row(held: HeldOut, pid: str, kind: str, **fields) -> dict:
@@ -277,8 +230,6 @@ def headline(metrics: dict) -> dict:
 
 def write_trajectories(folder: Path, planned: Sequence[tuple[str, Plan]]) -> None:
     """``folder/ID.csv`` per plan with a trajectory; CSVs of earlier runs that this one did not write are removed."""
-    from planning.plan import trajectory_csv  # the command's module: the one writer of trajectory.csv
-
     folder.mkdir(parents=True, exist_ok=True)
     keep = set()
     for plan_id, result in planned:

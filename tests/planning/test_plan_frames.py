@@ -13,17 +13,9 @@ import numpy as np
 import pytest
 
 from lapp_sim.world import World
+from planning.frame_problems import TASK, judge_plan, position_goal
 from planning.frame_sources import RecordingFrame
-from planning.plan_frames import (
-    GOAL_KINDS,
-    TASK,
-    PlanFramesConfig,
-    held_out_recordings,
-    judge_plan,
-    main,
-    position_goal,
-    true_scene,
-)
+from planning.plan_frames import GOAL_KINDS, PlanFramesConfig, held_out_recordings, main, true_scene
 from planning.problems import ProblemGenerator
 from planning.robot import JOINT_ACCELERATION_LIMIT, JOINT_VELOCITY_LIMIT
 from planning.scene_plan import PlanSettings, plan

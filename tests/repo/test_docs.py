@@ -30,7 +30,8 @@ from tests.support.paths import ROOT
 MARKDOWN = ("README.md", "datasets/README.md", "planning/README.md", "docs/*.md")
 """The Markdown docs (patterns relative to the repository root)."""
 NOT_PART_OF_THE_REPOSITORY = {".git", ".venv", ".pytest_cache", ".ruff_cache", "__pycache__", "build", "dist"}
-GENERATED = ("outputs/", "models/", "datasets/shards", "datasets/sim_", "datasets/real", "datasets/proxy_real")
+GENERATED = ("outputs/", "models/", "datasets/shards", "datasets/sim_", "datasets/real", "datasets/proxy_real",
+             "planning/example_data")
 """Written by the pipeline (DVC outputs), so absent from a fresh clone."""
 GENERATED_NAMES = {"tables.md", "success_table.md"}
 """Markdown files the pipeline writes (``lapp_model.evaluation.cli``, ``planning.run``), named alone."""
