@@ -342,6 +342,7 @@ stages:
       - planning/trajectory.py
       - planning/trajopt.py
       - planning/types.py
+      - planning/unknown_names.py
       - lapp_sim
       - lapp_data
       - lapp_model
