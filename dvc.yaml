@@ -355,7 +355,7 @@ stages:
 
   plan_eval:
     cmd: >-
-      python -m planning.plan_eval --problems ${plan_eval.problems} --seed ${plan_eval.seed}
+      python -m planning.plan_eval --tasks ${plan_eval.tasks} --problems ${plan_eval.problems} --seed ${plan_eval.seed}
       --planners ${plan_eval.planners} --workers ${workers} --model models/laco_rgbd_quick
       --scenes datasets/shards --out outputs/plan_eval --metrics outputs/plan_eval.json
     deps:

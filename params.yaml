@@ -50,6 +50,9 @@ plan_eval:
   seed: 0
   problems: 30            # per task and planner; success judged by the ground truth
   planners: trajopt,rrtconnect
+  # pushes drawn apart for seen and held-out classes (issue 28), each 30 problems: push_1lang draws
+  # its target from either, so its figure mixed the two
+  tasks: reach_nolang,reach_1lang,push_seen_class,push_held_out_class,reach_1lang_wrong
 
 plan_eval_proxy:           # LACO TrajOpt with the fine-tuned model on the held-out proxy-real recordings
   problems: 30

@@ -25,6 +25,7 @@ import numpy as np
 from lapp_sim.xarm7 import JOINT_LOWER, JOINT_UPPER
 from planning.path import densify
 from planning.physics import PhysicsConfig, execute_path
+from planning.problems import PUSH_TASKS
 
 
 @dataclass(frozen=True)
@@ -83,7 +84,7 @@ def judge(problem, path: np.ndarray, world, config: JudgeConfig | None = None) -
                       self_collision=selfc, within_limits=limits, violation=violation,
                       through_target=bool(labels.object_collision[:, problem.target].any()))
     kinematic = [(not hits.any(), f"hit forbidden objects {verdict.forbidden_hits}"), (not table, "hit the table")]
-    if problem.task == "push_1lang":
+    if problem.task in PUSH_TASKS:
         outcome = execute_path(problem.scene, path, problem.target, problem.push_direction, cfg.physics)
         verdict.push = dict(displacement=outcome.displacement, other_contacts=outcome.other_contacts,
                             table_contact=outcome.table_contact, target_contact=outcome.target_contact,

@@ -7,6 +7,11 @@ Tasks (paper section 4.5):
   prompt (which names it: its category, with its colour where the category repeats);
 - ``push_1lang``: push an object forward; the prompt names it (contact is desired), the
   trajectory is initialised through it, and success is judged by a physics run;
+- ``push_seen_class`` / ``push_held_out_class``: ``push_1lang`` whose target is drawn among the
+  scene's objects of a class the models trained on (``lapp_sim.catalog`` split other than
+  ``held_out``: seen instances and unseen instances of seen classes) / of a held-out class, so the
+  two are reported apart: a LACO that cannot ground a held-out class's name fails (or, with
+  ``planning.unknown_names``, refuses) there alone, and the seen-class figure is the paper's push;
 - ``reach_1lang_wrong`` (a control, not in the paper): ``reach_1lang``'s problem with a prompt
   that names another object of the scene, so the blocking object is forbidden: the planner must
   go around it or report failure. A planner (or a LACO) that ignores the prompt, or passes through
@@ -46,6 +51,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from lapp_data.scene import Pose, SceneSpec
+from lapp_sim.catalog import get_category
+from lapp_sim.scene_sampler import SamplerConfig
 from lapp_sim.xarm7 import HOME, TOOL_RADIUS
 from planning.collision import GroundTruthCollision, GroundTruthConfig, allowed_for_prompt
 from planning.ik import DOWN, IKConfig, solve_ik
@@ -56,15 +63,21 @@ from planning.scenes import ProblemScenes
 
 log = logging.getLogger(__name__)
 
-TASKS = ("reach_nolang", "reach_1lang", "push_1lang", "reach_1lang_wrong")
+TASKS = ("reach_nolang", "reach_1lang", "push_1lang", "reach_1lang_wrong", "push_seen_class", "push_held_out_class")
 """Appended, never reordered: a task's index seeds its problems."""
 TASK_SUMMARIES = {
     "reach_nolang": "reach with no object allowed",
     "reach_1lang": "reach where the prompt allows one object",
     "push_1lang": "push the one allowed object",
     "reach_1lang_wrong": "reach_1lang with a prompt naming another object (a control)",
+    "push_seen_class": "push_1lang, the target of a class the models trained on",
+    "push_held_out_class": "push_1lang, the target of a held-out class",
 }
 """Each task in a few words (the CLIs' help), in ``TASKS`` order."""
+PUSH_TASKS = ("push_1lang", "push_seen_class", "push_held_out_class")
+"""The tasks whose goal is a push (planned through the target, judged by a physics run)."""
+TARGET_CLASSES = {"push_seen_class": False, "push_held_out_class": True}
+"""Tasks whose target is drawn among one group of classes: whether that is the held-out classes."""
 GEOMETRY_TASK = {"reach_1lang_wrong": "reach_1lang"}
 """Tasks that draw another task's problems (scene, start, goal) and change only the prompt."""
 
@@ -173,6 +186,23 @@ def _object_shapes(gt: GroundTruthCollision) -> list[_ObjectShape]:
     return out
 
 
+def sampled_scenes(task: str | None) -> SamplerConfig | None:
+    """Fresh scenes for a task without a dataset: held-out-class scenes (``ProblemScenes``' default), but
+    training-class scenes for ``push_seen_class``, which held-out-class scenes could never serve."""
+    if TARGET_CLASSES.get(task) is False:
+        return SamplerConfig(category_split="train", split_name="train")
+    return None
+
+
+def is_held_out_class(category: str) -> bool:
+    """Whether ``category`` is a held-out class (``lapp_sim.catalog`` split ``held_out``); a name the
+    catalog does not know (a user's own object) counts as held out: no default model trained on it."""
+    try:
+        return get_category(category).split == "held_out"
+    except ValueError:
+        return True
+
+
 def naming_prompt(spec: SceneSpec, index: int) -> str | None:
     """A prompt that allows exactly object ``index`` (category, or colour + category), or None."""
     obj = spec.objects[index]
@@ -203,7 +233,7 @@ class ProblemGenerator:
             raise ValueError(f"task {task!r}: expected one of {', '.join(TASKS)}")
         self.task = task
         self.seed = int(seed)
-        self.scenes = scenes or ProblemScenes()
+        self.scenes = scenes or ProblemScenes(sampler_config=sampled_scenes(task))
         self.config = config or ProblemConfig()
         self.gt_config = gt_config or GroundTruthConfig()
         self.ik_config = ik_config or IKConfig()
@@ -249,8 +279,16 @@ class ProblemGenerator:
             shapes = _object_shapes(gt)
             for _ in range(self.config.attempts_per_scene):
                 self.stats["attempts"] += 1
-                target = int(rng.integers(len(spec.objects)))
-                if self.task == "push_1lang":
+                if self.task in TARGET_CLASSES:
+                    candidates = [i for i, o in enumerate(spec.objects)
+                                  if is_held_out_class(o.category) == TARGET_CLASSES[self.task]]
+                    if not candidates:
+                        self._reject("no object of the task's classes")
+                        return None
+                    target = int(candidates[int(rng.integers(len(candidates)))])
+                else:
+                    target = int(rng.integers(len(spec.objects)))
+                if self.task in PUSH_TASKS:
                     found = self._push(spec, gt, robot, shapes, target, rng)
                 else:
                     found = self._reach(spec, gt, robot, shapes, target, rng)

@@ -34,7 +34,7 @@ convex solve and the evaluation of its candidate."""
 TIME_FIGURES = ("median_plan_time", "mean_plan_time", "p90_plan_time", "max_plan_time", "median_condition_time")
 """The summary's figures made of wall-clock times."""
 
-PAPER_SUCCESS = {"reach_nolang": "7/10", "reach_1lang": "8/10", "push_1lang": "9/10"}
+PAPER_SUCCESS = {"reach_nolang": "7/10", "reach_1lang": "8/10", "push_1lang": "9/10", "push_seen_class": "9/10"}
 """LAPP-TrajOpt with LACO in the paper (table "success rates of LAPP-TrajOpt")."""
 
 

@@ -29,9 +29,10 @@ from planning.types import check_field
 PLANNERS = ("trajopt", *OMPL_PLANNERS)
 COLLISIONS = ("ground_truth", "laco")
 
-ROW_FORMAT = 3
+ROW_FORMAT = 4
 """The result row's columns, in the key: rows of an older format (2 added ``violation`` and
-``through_target``, 3 ``render_split``) are planned again, never mixed with new ones in a summary."""
+``through_target``, 3 ``render_split``, 4 ``refused`` and ``unknown_names``) are planned again, never
+mixed with new ones in a summary."""
 RESUME_NEUTRAL_FIELDS = ("problems", "workers")
 """``RunConfig`` fields that cannot change any problem's row: a rerun that changes only these
 keeps the finished rows (more problems plan only the new ones, fewer keep the first ones)."""

@@ -201,7 +201,7 @@ class ProblemScenes:
             cfg = self._sampler_config or SamplerConfig(category_split="held_out", split_name="unseen_class")
             self._sampler = SceneSampler(cfg)
         seed = int(key)
-        return f"sampled-held_out-{seed}", self._sampler.sample(seed)
+        return f"sampled-{self._sampler.config.category_split}-{seed}", self._sampler.sample(seed)
 
     def __len__(self) -> int:
         return len(self.scenes) if self.scenes is not None else 2**31 - 1

@@ -34,7 +34,7 @@ from planning.journal import json_default
 from planning.judge import judge
 from planning.ompl_planner import OmplPlanner
 from planning.path import path_length
-from planning.problems import Problem, ProblemGenerator, problem_id
+from planning.problems import PUSH_TASKS, Problem, ProblemGenerator, problem_id, sampled_scenes
 from planning.recording import write_recording
 from planning.results import nan_to_null
 from planning.robot import RobotModel
@@ -53,16 +53,18 @@ _CACHE: dict = {}
 """Scene sources and loaded models, once per process (a worker solves many problems)."""
 
 
-def scene_source(cfg: RunConfig) -> ProblemScenes:
+def scene_source(cfg: RunConfig, task: str | None = None) -> ProblemScenes:
     """The run's scenes: its shards' test split, its held-out recordings in their true scenes
-    (``cfg.truth``), or fresh held-out-class scenes (cached)."""
-    key = ("scenes", cfg.scenes, cfg.truth)
+    (``cfg.truth``), or fresh scenes (held-out classes; ``task``'s own where it needs others:
+    ``planning.problems.sampled_scenes``) (cached)."""
+    sampler = None if cfg.scenes else sampled_scenes(task)
+    key = ("scenes", cfg.scenes, cfg.truth, repr(sampler))
     if key not in _CACHE:
         if cfg.truth:
             _CACHE[key] = ProblemScenes(scenes_from_truth(cfg.scenes, cfg.truth), shard_dir=cfg.scenes)
         else:
             _CACHE[key] = (ProblemScenes(scenes_from_shards(cfg.scenes), shard_dir=cfg.scenes) if cfg.scenes
-                           else ProblemScenes())
+                           else ProblemScenes(sampler_config=sampler))
     return _CACHE[key]
 
 
@@ -163,7 +165,7 @@ def _plan_combos(problem: Problem, combos: list[tuple[str, str]], cfg: RunConfig
         except Exception as exc:  # noqa: BLE001
             return [(_failed(problem, p, k, exc), None) for p, k in combos]
         for planner_name, kind in combos:
-            if kind == "laco" and screen is not None and problem.task.startswith("push") and refuses_push(screen):
+            if kind == "laco" and screen is not None and problem.task in PUSH_TASKS and refuses_push(screen):
                 log.warning("%s %s-%s: %s", problem.problem_id, planner_name, kind, screen.refusal())
                 results.append((refused_row(problem, planner_name, kind, screen), None))
                 continue
@@ -296,7 +298,7 @@ def solve_job(args) -> JobResult:
         import torch  # heavy: torch, only to set its threads (planning is torch-free without a model)
 
         torch.set_num_threads(1 if cfg.workers > 1 else cfg.torch_threads)
-    gen = ProblemGenerator(task, cfg.seed, scene_source(cfg), cfg.problem, cfg.ground_truth)
+    gen = ProblemGenerator(task, cfg.seed, scene_source(cfg, task), cfg.problem, cfg.ground_truth)
     try:
         problem = gen.problem(index)
     except Exception as exc:  # noqa: BLE001 - a generation failure is a failed row, not a crash of the run

@@ -16,7 +16,7 @@ from lapp_data.dataset import DatasetError
 from planning.collision import GroundTruthCollision, allowed_for_prompt
 from planning.judge import judge
 from planning.physics import execute_path
-from planning.problems import TASKS, ProblemGenerator
+from planning.problems import PUSH_TASKS, TASKS, TARGET_CLASSES, ProblemGenerator, is_held_out_class
 from planning.journal import TIMINGS_NAME
 from planning.recording import ENTITY_PATHS
 from planning.results import PAPER_SUCCESS, success_table, summarise
@@ -33,6 +33,11 @@ def _entity_paths(rrd: Path) -> set[str]:
     return set(re.findall(r" - (/[^ ]+) - data columns", out.stdout))
 
 
+def _sampled_split(task: str) -> str:
+    """The render split of a task's fresh scenes: held-out classes, but training classes for push_seen_class."""
+    return "train" if task == "push_seen_class" else "unseen_class"
+
+
 @pytest.mark.parametrize("task", TASKS)
 def test_problems_are_seeded_blocked_and_valid(task):
     gen = ProblemGenerator(task, seed=5)
@@ -41,12 +46,14 @@ def test_problems_are_seeded_blocked_and_valid(task):
     np.testing.assert_array_equal(p.start, again.start)
     np.testing.assert_array_equal(p.goal, again.goal)
     assert p.scene.to_json() == again.scene.to_json() and p.prompt == again.prompt
-    assert p.scene.render_split == "unseen_class"
+    assert p.scene.render_split == _sampled_split(task)
+    if task in TARGET_CLASSES:
+        assert is_held_out_class(p.scene.objects[p.target].category) == TARGET_CLASSES[task]
     with GroundTruthCollision(p.scene, "", allowed=()) as everything:
         ends = everything.distances(np.stack([p.start, p.goal]))
         straight = everything.world.query(np.linspace(p.start, p.goal, 60))
     assert straight.object_collision[:, p.target].any(), "the direct path is blocked by the target"
-    if task == "push_1lang":
+    if task in PUSH_TASKS:
         assert p.allowed == (p.target,) and p.push_direction is not None
         assert np.delete(ends[0], p.target).min() >= 0.02  # the start touches nothing
     else:
@@ -142,8 +149,8 @@ def test_scenes_from_a_shard_directory(tmp_path):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("task", TASKS)
-def test_run_cli_ground_truth_succeeds_and_writes_verified_recordings(task, tmp_path):
+@pytest.mark.parametrize("task", [t for t in TASKS if t != "push_held_out_class"])  # on fresh (held-out-class)
+def test_run_cli_ground_truth_succeeds_and_writes_verified_recordings(task, tmp_path):  # scenes: push_1lang's run
     from planning.run import main
 
     out = tmp_path / task
@@ -155,9 +162,9 @@ def test_run_cli_ground_truth_succeeds_and_writes_verified_recordings(task, tmp_
     summary = json.loads((out / "summary.json").read_text())
     assert summary["success_rate"] == 1.0 and summary["paper_laco_trajopt"] == PAPER_SUCCESS.get(task)
     assert summary["violation_rate"] == 0.0 and all(not r["violation"] for r in rows)
-    # sampled scenes are drawn from the held-out classes: every row says so
-    assert all(r["render_split"] == "unseen_class" for r in rows)
-    assert summary["success_by_render_split"] == {"unseen_class": {"successes": 2, "problems": 2}}
+    # sampled scenes are drawn from the held-out classes (the training classes for push_seen_class): every row says so
+    assert all(r["render_split"] == _sampled_split(task) for r in rows)
+    assert summary["success_by_render_split"] == {_sampled_split(task): {"successes": 2, "problems": 2}}
     assert "| " + task in (out / "success_table.md").read_text()
     assert json.loads((out / "config.json").read_text())["run"]["trajopt"]["mu0"] == 2.0
     rrds = sorted(out.glob("*.rrd"))
