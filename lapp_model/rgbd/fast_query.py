@@ -87,18 +87,21 @@ class _SoftCounts(torch.autograd.Function):
             lo, hi = box
             active = torch.nonzero(((links > lo) & (links < hi)).all(dim=1)).flatten()
             a = links[active]
-            if near is None:
-                # squared distances by one product, only to choose the pairs (with a margin for its
-                # rounding); the chosen pairs' distances are then taken exactly
-                d2 = torch.addmm((xyz * xyz).sum(1)[None], a, xyz.T, alpha=-2.0).add_((a * a).sum(1)[:, None])
-                rows, pi = torch.nonzero(d2 < (cutoff + 1e-3) ** 2, as_tuple=True)
-            else:
-                # the exact path's choice of each link point's ``near`` nearest (its cdist, its mask), then
-                # those within the cutoff: what is dropped is still farther than the cutoff
-                dist = torch.cdist(a, xyz).masked_fill_(weights[None, :, 1] <= 0, float("inf"))
-                index = dist.topk(near, dim=-1, largest=False, sorted=False).indices
-                rows, j = torch.nonzero(dist.gather(1, index) < cutoff + 1e-3, as_tuple=True)
-                pi = index[rows, j]
+            # squared distances by one product, only to choose the pairs (with a margin for its
+            # rounding); the chosen pairs' distances are then taken exactly
+            d2 = torch.addmm((xyz * xyz).sum(1)[None], a, xyz.T, alpha=-2.0).add_((a * a).sum(1)[:, None])
+            within = d2 < (cutoff + 1e-3) ** 2
+            if near is not None:
+                # the exact path counts each link point's ``near`` nearest: a link point with no more than
+                # ``near`` points within the cutoff has them all among those, so only a crowded one needs
+                # the exact path's choice (its cdist, its mask), of which those within the cutoff count
+                crowded = torch.nonzero(within.sum(1) > near).flatten()
+                if len(crowded):
+                    dist = torch.cdist(a[crowded], xyz).masked_fill_(weights[None, :, 1] <= 0, float("inf"))
+                    index = dist.topk(near, dim=-1, largest=False, sorted=False).indices
+                    chosen = torch.zeros_like(within[crowded]).scatter_(1, index, True)
+                    within[crowded] = chosen & (dist < cutoff + 1e-3)
+            rows, pi = torch.nonzero(within, as_tuple=True)
             lp = active.index_select(0, rows)  # non-decreasing: nonzero is row-major, active ascending
             diff = links.index_select(0, lp) - xyz.index_select(0, pi)  # (M, 3)
             d = torch.linalg.vector_norm(diff, dim=1)
@@ -158,6 +161,7 @@ class FastQuery:
             self.box = (self.xyz.min(0).values - self.cutoff - 1e-3, self.xyz.max(0).values + self.cutoff + 1e-3)
         else:
             self.box = (self.xyz.new_zeros(3), self.xyz.new_zeros(3))
+        self.moving, self.fixed_logits = self._fixed_link_points()
 
     def cutoff_for(self, lipschitz: float, total_weight: float, tolerance: float) -> float:
         """The smallest ``d_c`` whose bound (module docstring) is ``tolerance``, at least ``r* + 6 s``."""
@@ -172,17 +176,45 @@ class FastQuery:
         return (self.lipschitz * math.sqrt(2 * len(cfg.radii)) * float(self.weights[:, 1].sum())
                 * math.exp(-(self.cutoff - max(cfg.radii)) / self.softness) / 4.0)
 
-    def y_l_logit(self, q: torch.Tensor) -> torch.Tensor:
-        """``(S,)`` the ``y_l`` logit, as :meth:`RgbdLacoNetwork.state_logits` computes it but for the counts."""
+    def _fixed_link_points(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """The link points that move with the state (indices) and the others' ``y_l`` logits, computed once.
+
+        Why: in the xArm7's DH table the first two frames' origins (and the points between them) sit
+        above the base whatever the joints: 5 of 29 link points, whose counts and head output are the
+        same for every state. A point is taken as fixed when 8 random configurations put it at the same
+        place (a point that moves is a trigonometric polynomial of the joints: equal at 8 random draws
+        only on a set of measure zero)."""
         net = self.network
-        s = q.shape[0]
-        links = net.link_points(q.to(self.xyz.dtype)).reshape(s, -1, 3)  # (S, K, 3)
-        k = links.shape[1]
+        probe = torch.rand(8, net.cfg.state_dim, generator=torch.Generator().manual_seed(0), dtype=torch.float64)
+        with torch.no_grad():
+            places = net.link_points((probe * 2 - 1) * math.pi).reshape(8, -1, 3)
+            fixed = (places - places[:1]).abs().amax(dim=(0, 2)) < 1e-12
+            moving = torch.nonzero(~fixed).flatten()
+            if not bool(fixed.any()):
+                return moving, self.xyz.new_zeros(0)
+            at = places[0, fixed].to(self.xyz.dtype)
+            return moving, self._per_link(at[None], torch.nonzero(fixed).flatten())[0]
+
+    def _per_link(self, links: torch.Tensor, which: torch.Tensor) -> torch.Tensor:
+        """``(S, k)`` the head's ``y_l`` output at link points ``links`` (S, k, 3), link indices ``which``."""
+        net = self.network
+        s, k = links.shape[:2]
         counts = _SoftCounts.apply(links.reshape(s * k, 3), self.xyz, self.weights, self.decay, self.softness,
                                    self.cutoff, self.box, self.near).reshape(s, k, -1)
         height = links[..., 2:] - self.table_height
-        feats = torch.cat([torch.log1p(counts), height / 0.1, net.link_embed[None].expand(s, -1, -1)], dim=-1)
-        per_link = net.head(feats)[..., 0]  # (S, K): y_l only
+        embed = net.link_embed.index_select(0, which)[None].expand(s, -1, -1)
+        hidden = net.head[:-1](torch.cat([torch.log1p(counts), height / 0.1, embed], dim=-1))
+        last = net.head[-1]
+        return torch.nn.functional.linear(hidden, last.weight[:1], last.bias[:1])[..., 0]  # y_l only
+
+    def y_l_logit(self, q: torch.Tensor) -> torch.Tensor:
+        """``(S,)`` the ``y_l`` logit, as :meth:`RgbdLacoNetwork.state_logits` computes it but for the counts."""
+        s = q.shape[0]
+        links = self.network.link_points(q.to(self.xyz.dtype)).reshape(s, -1, 3)  # (S, K, 3)
+        k = links.shape[1]
+        per_link = self._per_link(links.index_select(1, self.moving), self.moving)
+        if len(self.fixed_logits):
+            per_link = torch.cat([per_link, self.fixed_logits[None].expand(s, -1)], dim=1)
         return torch.logsumexp(per_link, dim=1) - math.log(k)
 
     def prob(self, q: torch.Tensor) -> torch.Tensor:

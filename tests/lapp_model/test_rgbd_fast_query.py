@@ -89,6 +89,10 @@ def test_fast_query_matches_the_exact_head(predictor, states, where, batch):
     q = states[where][:batch]
     assert len(q) == batch
     _compare(predictor, q)
+    if predictor.fast.near is not None and where == "touching" and batch == 256:  # the crowded branch ran
+        links = predictor.network.link_points(torch.as_tensor(q, dtype=torch.float32)).reshape(-1, 3)
+        within = (torch.cdist(links, predictor.fast.xyz) < predictor.fast.cutoff).sum(1)
+        assert int((within > predictor.fast.near).sum()) > 0
 
 
 def test_touching_states_are_not_trivially_equal(predictor, states):
@@ -142,3 +146,28 @@ def test_logits_and_training_keep_the_exact_head(predictor, states):
     with torch.no_grad():
         ref = predictor.network.state_logits(predictor.ctx, torch.as_tensor(q, dtype=torch.float32)[None])
     torch.testing.assert_close(out.y_l, ref.y_l[0], rtol=0, atol=0)
+
+
+def test_the_fixed_link_points_are_the_ones_above_the_base(predictor, states):
+    """The xArm7's first two frames (and the 3 points between them) never move: 24 of 29 link points do,
+    and the fixed ones' logits, computed once, are the exact head's at any state."""
+    fast = predictor.fast
+    assert len(fast.moving) == 24 and len(fast.fixed_logits) == 5
+    q = torch.as_tensor(states["mixed"][:3], dtype=torch.float32)
+    links = predictor.network.link_points(q).reshape(3, -1, 3)
+    fixed = torch.ones(links.shape[1], dtype=torch.bool)
+    fixed[fast.moving] = False
+    assert torch.equal(links[0, fixed], links[2, fixed]) and not torch.equal(links[0, ~fixed], links[2, ~fixed])
+
+
+def test_a_frame_without_kept_points_answers_as_the_exact_head(predictor):
+    from lapp_model.rgbd.network import RgbdPredictor, SceneContext
+
+    empty = SceneContext(torch.zeros(1, 0, 3), torch.zeros(1, 0), torch.zeros(1, 0), torch.zeros(1))
+    pred = RgbdPredictor(predictor.network, empty, None)
+    q = np.random.default_rng(5).uniform(-2, 2, (7, 7))
+    p, g = pred.prob_and_grad(q)
+    p_exact, g_exact = pred.exact().prob_and_grad(q)
+    assert float((p - p_exact).abs().max()) <= 1e-6
+    torch.testing.assert_close(g, g_exact, rtol=1e-4, atol=1e-6)
+    torch.testing.assert_close(pred.prob(q), p, rtol=0, atol=1e-6)
