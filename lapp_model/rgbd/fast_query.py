@@ -51,7 +51,7 @@ import warnings
 import torch
 from torch import nn
 
-__all__ = ["FastQuery", "GELU_MAX_SLOPE", "head_lipschitz"]
+__all__ = ["FastPrediction", "FastQuery", "GELU_MAX_SLOPE", "head_lipschitz"]
 
 GELU_MAX_SLOPE = 1.1290
 """``max_x d/dx (x Phi(x))`` = 1.12899 at x ~ 0.75 (exact GELU, rounded up): its Lipschitz constant."""
@@ -227,3 +227,39 @@ class FastQuery:
             p = torch.sigmoid(self.y_l_logit(q))
             (g,) = torch.autograd.grad(p.sum(), q)
         return p.detach(), g
+
+
+class FastPrediction:
+    """The conditioned predictor's ``prob`` / ``prob_and_grad`` by a :class:`FastQuery` (mixed into
+    :class:`lapp_model.rgbd.network.RgbdPredictor` before ``LacoPredictor``, whose checks and chunks it
+    uses). The query is built at the first call (~2 ms: the head's spectral norms, the fixed link
+    points), so a conditioning that only asks for ``logits`` never pays for it; ``use_fast`` False or
+    :meth:`exact` answer by the exact head."""
+
+    use_fast: bool = True
+    _fast_query: FastQuery | None = None
+
+    @property
+    def fast(self) -> FastQuery | None:
+        if not self.use_fast:
+            return None
+        if self._fast_query is None:
+            self._fast_query = FastQuery(self.network, self.ctx)
+        return self._fast_query
+
+    def exact(self):
+        """The same conditioning answered by the exact head: the fast path's reference."""
+        return type(self)(self.network, self.ctx, self.chunk_size, fast=False)
+
+    def prob(self, q) -> torch.Tensor:
+        if not self.use_fast:
+            return super().prob(q)
+        q = self._as_states(q, f"{type(self).__name__}.prob")
+        return torch.cat([self.fast.prob(c) for c in self._chunks(q)])
+
+    def prob_and_grad(self, q) -> tuple[torch.Tensor, torch.Tensor]:
+        if not self.use_fast:
+            return super().prob_and_grad(q)
+        q = self._as_states(q, f"{type(self).__name__}.prob_and_grad")
+        parts = [self.fast.prob_and_grad(c) for c in self._chunks(q)]
+        return torch.cat([p for p, _ in parts]), torch.cat([g for _, g in parts])

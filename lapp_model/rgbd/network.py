@@ -61,7 +61,7 @@ from torch import nn
 
 from lapp_model.core.kinematics import KinematicChain, LinkPoints
 from lapp_model.core.predictor import LacoLogits, LacoPredictor
-from lapp_model.rgbd.fast_query import FastQuery
+from lapp_model.rgbd.fast_query import FastPrediction
 from lapp_model.rgbd.scene_points import ScenePointsConfig
 
 __all__ = ["FrameEncoding", "PointLogits", "RgbdLacoNetwork", "RgbdNetworkConfig", "SceneContext"]
@@ -468,7 +468,7 @@ class FrameEncoding:
     """(1, N, d): refined when :attr:`RgbdLacoNetwork.refines_without_prompt`, else object features."""
 
 
-class RgbdPredictor(LacoPredictor):
+class RgbdPredictor(FastPrediction, LacoPredictor):
     """The RGB-D network conditioned on one (frame, prompt): the weighted points are fixed. ``prob`` /
     ``prob_and_grad`` take :mod:`lapp_model.rgbd.fast_query` (within 1e-4, proven there); ``logits``,
     ``exact()`` keep :meth:`state_logits`."""
@@ -476,22 +476,7 @@ class RgbdPredictor(LacoPredictor):
     def __init__(self, network: RgbdLacoNetwork, ctx: SceneContext, chunk_size: int | None, fast: bool = True):
         super().__init__(network, chunk_size)
         self.ctx = ctx
-        self.fast = FastQuery(network, ctx) if fast else None
-
-    def exact(self) -> "RgbdPredictor":  # the same conditioning by the exact head: the fast path's reference
-        return RgbdPredictor(self.network, self.ctx, self.chunk_size, fast=False)
-
-    def prob(self, q) -> torch.Tensor:
-        if self.fast is None:
-            return super().prob(q)
-        return torch.cat([self.fast.prob(c) for c in self._chunks(self._as_states(q, "RgbdPredictor.prob"))])
-
-    def prob_and_grad(self, q) -> tuple[torch.Tensor, torch.Tensor]:
-        if self.fast is None:
-            return super().prob_and_grad(q)
-        q = self._as_states(q, "RgbdPredictor.prob_and_grad")
-        parts = [self.fast.prob_and_grad(c) for c in self._chunks(q)]
-        return torch.cat([p for p, _ in parts]), torch.cat([g for _, g in parts])
+        self.use_fast = fast
 
     def _logits(self, q: torch.Tensor) -> LacoLogits:
         out = self.network.state_logits(self.ctx, q[None])
