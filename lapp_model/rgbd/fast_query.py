@@ -19,9 +19,10 @@ the same weights) and computes the counts differently:
 3. **One exponential per pair, not one sigmoid per radius**: ``sigmoid((r - d) / s) =
    1 / (1 + exp(d / s) exp(-r / s))``; ``d < d_c`` keeps ``exp(d / s)`` finite in float32.
 4. **An analytic backward of the counts** (:class:`_SoftCounts`): ``d sigmoid / d d = -sigma
-   (1 - sigma) / s`` and ``d d / d l = (l - p) / d``, summed per link point by one ``index_add``;
-   autograd still runs through the forward kinematics and the head (small, and exactly the
-   exact path's ops).
+   (1 - sigma) / s`` and ``d d / d l = (l - p) / d``, summed per link point by one sparse product;
+   autograd still runs through the head (the exact path's modules); from the link points to the
+   joints the revolute-joint Jacobian takes over (:mod:`lapp_model.rgbd.link_jacobian`).
+5. **The link points fixed above the base** (5 of the xArm7's 29) are counted once per frame.
 
 The bound behind the cutoff (why 1e-4 holds). Let ``W = sum_i w_y(i)`` (``w_y_l <= w_y``),
 ``r* = max(radii)``, ``s`` the softness. For a dropped pair, ``d >= d_c``, so each radius's
@@ -50,6 +51,8 @@ import warnings
 
 import torch
 from torch import nn
+
+from lapp_model.rgbd.link_jacobian import LinkJacobian
 
 __all__ = ["FastPrediction", "FastQuery", "GELU_MAX_SLOPE", "head_lipschitz"]
 
@@ -162,6 +165,7 @@ class FastQuery:
         else:
             self.box = (self.xyz.new_zeros(3), self.xyz.new_zeros(3))
         self.moving, self.fixed_logits = self._fixed_link_points()
+        self.jacobian = LinkJacobian(cfg.kinematics, self.xyz.dtype)
 
     def cutoff_for(self, lipschitz: float, total_weight: float, tolerance: float) -> float:
         """The smallest ``d_c`` whose bound (module docstring) is ``tolerance``, at least ``r* + 6 s``."""
@@ -209,9 +213,11 @@ class FastQuery:
 
     def y_l_logit(self, q: torch.Tensor) -> torch.Tensor:
         """``(S,)`` the ``y_l`` logit, as :meth:`RgbdLacoNetwork.state_logits` computes it but for the counts."""
-        s = q.shape[0]
-        links = self.network.link_points(q.to(self.xyz.dtype)).reshape(s, -1, 3)  # (S, K, 3)
-        k = links.shape[1]
+        return self._logit_at(self.network.link_points(q.to(self.xyz.dtype)).reshape(q.shape[0], -1, 3))
+
+    def _logit_at(self, links: torch.Tensor) -> torch.Tensor:
+        """``(S,)`` the ``y_l`` logit of the states whose link points are ``links`` (S, K, 3)."""
+        s, k = links.shape[:2]
         per_link = self._per_link(links.index_select(1, self.moving), self.moving)
         if len(self.fixed_logits):
             per_link = torch.cat([per_link, self.fixed_logits[None].expand(s, -1)], dim=1)
@@ -222,11 +228,15 @@ class FastQuery:
             return torch.sigmoid(self.y_l_logit(q))
 
     def prob_and_grad(self, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Autograd from the probability to the link points only; from there to the joints by the
+        revolute-joint Jacobian (:mod:`lapp_model.rgbd.link_jacobian`)."""
+        with torch.no_grad():
+            points, origins, axes = self.jacobian.points_and_frames(q.detach().to(self.xyz.dtype))
         with torch.enable_grad():
-            q = q.detach().clone().requires_grad_(True)
-            p = torch.sigmoid(self.y_l_logit(q))
-            (g,) = torch.autograd.grad(p.sum(), q)
-        return p.detach(), g
+            links = points.requires_grad_(True)
+            p = torch.sigmoid(self._logit_at(links))
+            (g_links,) = torch.autograd.grad(p.sum(), links)
+        return p.detach(), self.jacobian.grad(points.detach(), origins, axes, g_links).to(q.dtype)
 
 
 class FastPrediction:

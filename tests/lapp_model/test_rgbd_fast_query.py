@@ -171,3 +171,18 @@ def test_a_frame_without_kept_points_answers_as_the_exact_head(predictor):
     assert float((p - p_exact).abs().max()) <= 1e-6
     torch.testing.assert_close(g, g_exact, rtol=1e-4, atol=1e-6)
     torch.testing.assert_close(pred.prob(q), p, rtol=0, atol=1e-6)
+
+
+def test_the_link_jacobian_is_the_kinematics_gradient(predictor, states):
+    """The revolute-joint Jacobian's points are LinkPoints' and its gradient autograd's, for any point weights."""
+    from lapp_model.rgbd.link_jacobian import LinkJacobian
+
+    chain = predictor.network.cfg.kinematics
+    jac = LinkJacobian(chain, torch.float64)
+    q = torch.as_tensor(states["mixed"][:32], dtype=torch.float64).requires_grad_(True)
+    points, origins, axes = jac.points_and_frames(q.detach())
+    reference = predictor.network.link_points(q).reshape(32, -1, 3)
+    torch.testing.assert_close(points, reference.detach(), rtol=0, atol=1e-12)
+    g_points = torch.randn(points.shape, generator=torch.Generator().manual_seed(2), dtype=torch.float64)
+    (g_q,) = torch.autograd.grad((reference * g_points).sum(), q)
+    torch.testing.assert_close(jac.grad(points, origins, axes, g_points), g_q, rtol=1e-9, atol=1e-10)
