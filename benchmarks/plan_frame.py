@@ -41,7 +41,7 @@ from lapp_data.real_labels import load_labels
 from lapp_sim.rig import load_rig
 from planning import scene_plan
 from planning.frame_problems import TASK, position_goal, user_prompt
-from planning.frame_sources import RecordingFrame
+from planning.frame_sources import EpisodeFrame, RecordingFrame
 from planning.plan_frames import capture_joints, held_out_recordings, true_scene
 from planning.problems import ProblemGenerator
 from planning.scene_plan import PlanSettings, plan
@@ -94,6 +94,18 @@ def cases(recordings: Path, rig: Path, n: int) -> list[tuple]:
     return out
 
 
+def episode_cases(episodes: Path, n: int) -> list[tuple]:
+    """(frame, prompt, position goal, start) of problem 0 in each of the first ``n`` episodes (by name) of a
+    folder of simulated held-out scenes (``datasets/sim_unseen_instance``): frames whose names a model trained
+    on the simulated catalog knows."""
+    out = []
+    for path in sorted(Path(episodes).glob("*.mcap"))[:n]:
+        sourced = EpisodeFrame(path, 0).read()
+        problem = ProblemGenerator(TASK, 0, ProblemScenes([(path.stem, sourced.scene)])).problem(0)
+        out.append((sourced.frame, user_prompt(problem.prompt), position_goal(problem), problem.start))
+    return out
+
+
 def run_all(model, frames: list[tuple], settings: PlanSettings) -> list[dict]:
     rows = []
     for frame, prompt, goal, start in frames:
@@ -118,12 +130,14 @@ def unbatched(fn):
 
 
 def summary(rows: list[dict]) -> dict:
+    with_path = [r["wall_s"] for r in rows if r["status"] == "ok"]
     wall = np.array([r["wall_s"] for r in rows])
     parts = {key: float(np.median([r.get(key, 0.0) for r in rows])) for key, _ in PARTS}
     total = float(np.median(wall))
     return dict(median_s=total, p90_s=float(np.quantile(wall, 0.9)), n=len(rows), median_parts_s=parts,
                 share={key: float(np.sum([r.get(key, 0.0) for r in rows]) / wall.sum()) for key, _ in PARTS},
-                ok=sum(r["status"] == "ok" for r in rows))
+                ok=sum(r["status"] == "ok" for r in rows),
+                median_ok_s=float(np.median(with_path)) if with_path else None)
 
 
 def main(argv=None) -> int:
@@ -131,6 +145,9 @@ def main(argv=None) -> int:
     p.add_argument("--model", type=Path, default=None)
     p.add_argument("--recordings", type=Path, default=Path("datasets/proxy_real"))
     p.add_argument("--rig", type=Path, default=DEFAULT_RIG)
+    p.add_argument("--episodes", type=Path, default=None,
+                   help="plan on these simulated held-out episodes instead of --recordings (a model trained on "
+                        "the simulated catalog, models/laco_rgbd_quick, knows their names)")
     p.add_argument("--frames", type=int, default=10)
     p.add_argument("--repeats", type=int, default=2, help="batched passes over the frames (the median over all)")
     p.add_argument("--threads", type=int, default=1, help="torch threads (plan_eval's default: 1)")
@@ -149,7 +166,7 @@ def main(argv=None) -> int:
             model_dir = random_rgbd_model(Path(tmp) / "model")
             print(f"no trained model: a random-weight RGB-D model of the quick profile's size ({model_dir})")
         recordings = args.recordings
-        if not recordings.is_dir():
+        if args.episodes is None and not recordings.is_dir():
             recordings = proxy_recordings(Path(tmp) / "proxy_real", min(args.frames, 4))
             print(f"no {args.recordings}: {min(args.frames, 4)} proxy recordings made in {recordings}")
         threshold = args.threshold or (0.6 if random else PlanSettings().laco_threshold)
@@ -157,11 +174,13 @@ def main(argv=None) -> int:
         t0 = time.perf_counter()
         model = load(model_dir)
         load_s = time.perf_counter() - t0
-        frames = cases(recordings, args.rig, args.frames)
+        frames = (episode_cases(args.episodes, args.frames) if args.episodes is not None
+                  else cases(recordings, args.rig, args.frames))
         cold = run_all(model, frames[:1], settings)[0]
         batched = [row for _ in range(args.repeats) for row in run_all(model, frames, settings)]
         single = unbatched(partial(run_all, model, frames, settings))
-    report.update(model=str(model_dir), random_model=random, laco_threshold=threshold, recordings=str(args.recordings), frames=len(frames), load_s=load_s,
+    report.update(model=str(model_dir), random_model=random, laco_threshold=threshold,
+                  frames_from=str(args.episodes or args.recordings), frames=len(frames), load_s=load_s,
                   cold_first_call_s=cold["wall_s"], batched=summary(batched), unbatched=summary(single),
                   load_average_after=os.getloadavg())
     b, u = report["batched"], report["unbatched"]
@@ -174,7 +193,8 @@ def main(argv=None) -> int:
         print(f"| {name} | {b['median_parts_s'][key]:.3f} | {b['share'][key]:.0%} | {u['median_parts_s'][key]:.3f} | "
               f"{u['share'][key]:.0%} |")
     print(f"| **planning.plan per frame** | **{b['median_s']:.3f}** (p90 {b['p90_s']:.3f}) | | {u['median_s']:.3f} | |")
-    print(f"plans ok: batched {b['ok']}/{b['n']}, unbatched {u['ok']}/{u['n']}; cold first call {cold['wall_s']:.3f} s")
+    print(f"plans ok: batched {b['ok']}/{b['n']} (median of those {b['median_ok_s'] or float('nan'):.3f} s), "
+          f"unbatched {u['ok']}/{u['n']}; cold first call {cold['wall_s']:.3f} s")
     print(f"target: median <= {TARGET_S} s per frame: {'met' if b['median_s'] <= TARGET_S else 'NOT met'}")
     print(f"load average {report['load_average_before'][0]:.2f} before, {report['load_average_after'][0]:.2f} after, "
           f"on {report['cpus']} cores")
