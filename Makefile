@@ -6,7 +6,7 @@ BIN := $(VENV)/bin
 export DVC_NO_ANALYTICS := 1
 export RERUN_ANALYTICS := 0
 
-.PHONY: run test venv system-packages clean
+.PHONY: run test venv system-packages constraints clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -39,6 +39,14 @@ run: venv
 TEST_WORKERS ?= 2
 test: venv
 	$(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist loadfile
+
+## Pin every installed package at its version (after an upgrade): the pins above the marker line of
+## constraints.txt stay, the rest is pip freeze; then re-record dvc.lock with `make run`.
+PINNED_APART := torch|torchvision|hypothesis|pyrealsense2|toppra
+constraints: venv
+	{ sed -n '1,/^# --- below: pinned by make constraints ---$$/p' constraints.txt; \
+	  $(BIN)/python -m pip freeze --exclude-editable | grep -v -i -E '^($(PINNED_APART))=='; } > constraints.txt.new
+	mv constraints.txt.new constraints.txt
 
 clean:
 	rm -rf $(VENV) .pytest_cache
