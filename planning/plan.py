@@ -127,6 +127,9 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--threshold", type=float, default=None,
                    help=f"a state is free when LACO's P(forbidden collision) is below this (default "
                         f"{defaults.laco_threshold}, plan_eval's)")
+    p.add_argument("--accept-threshold", type=float, default=None,
+                   help="the goal and every sample of the smoothed path are accepted when LACO's P is below this "
+                        "(default 0.1, or --threshold when higher; the start, where the arm is, is never refused by LACO)")
     p.add_argument("--support-plane-margin", type=_margin_or_none, default=defaults.support_plane_margin,
                    metavar="M|none", help=f"RGB-D model: keep the arm this far (m) above the measured table plane "
                                           f"(default {defaults.support_plane_margin}; none: LACO alone)")
@@ -149,7 +152,8 @@ def parser() -> argparse.ArgumentParser:
 def settings_from_args(args) -> PlanSettings:
     return PlanSettings(planner=args.planner, laco_threshold=args.threshold,
                         support_plane_margin=args.support_plane_margin, speed_scale=args.speed_scale,
-                        rate=args.rate, seed=args.seed, torch_threads=args.threads, allow_unknown=args.allow_unknown)
+                        rate=args.rate, seed=args.seed, torch_threads=args.threads, allow_unknown=args.allow_unknown,
+                        accept_threshold=args.accept_threshold)
 
 
 def source_from_args(args) -> FrameSource:

@@ -16,8 +16,10 @@ LACO's threshold 0.03, the support plane's 1 cm margin, LAPP-TrajOpt's settings,
 Steps: the start (the frame's capture joints unless given) and the goal (7 joints, or a tool-tip
 position solved by IK from several seeds: the start, the capture and home configurations and
 ``ik_seeds`` seeded random ones; the solution within the joint limits that LACO calls free and
-closest to the start) must be valid, i.e. within the limits, clear of the arm itself and called
-free by LACO (and above the table plane). The planner (``trajopt`` or ``rrtconnect``) plans between
+closest to the start) must be valid: the start within the limits and clear of the arm itself (it is
+where the arm is, so LACO's view of it is recorded, ``start_laco_prob``, never a reason to refuse),
+the goal that and called free by LACO (P below ``accept_threshold``, default 0.1) and above the
+table plane. The planner (``trajopt`` or ``rrtconnect``) plans between
 them; a spline through its waypoints is checked state by state with the same checks (and refined
 along the planned segments until it passes) and timed by TOPP-RA (``planning.trajectory``). A plan
 that fails says why in ``status`` (``start_in_collision``, ``goal_unreachable``, ``goal_in_collision``,
@@ -68,6 +70,9 @@ REFINE_STEPS = (None, 0.1, 0.05, 0.02)
 """rad: the planned path handed to the spline as it is, then densified along its segments to these steps."""
 _PIPELINE = RunConfig()
 """``plan_eval``'s defaults, which these follow."""
+ACCEPT_THRESHOLD = 0.1
+"""``PlanSettings.accept_threshold``'s default: LACO's P below which a goal or a path sample is accepted
+(``plan_eval`` judges by the ground truth and never asks; its threshold study is in ``RunConfig``)."""
 
 
 class PlanInputError(UserInputError, ValueError):
@@ -112,6 +117,13 @@ class PlanSettings:
     torch_threads: int | None = _PIPELINE.torch_threads
     allow_unknown: bool = _PIPELINE.allow_unknown
     """Plan with a phrase that matches no trained name (``planning.unknown_names``) rather than leave it out."""
+    accept_threshold: float | None = None
+    """A goal and every sample of the smoothed path are accepted when LACO's P(forbidden collision) is
+    below this; None: :data:`ACCEPT_THRESHOLD`, or ``laco_threshold`` when that is higher. The planner
+    aims below ``laco_threshold`` at its constrained states only, so a path it calls free peaks just
+    over it between them (0.031-0.033 on the held-out proxy-real frames), and a goal within a few
+    millimetres of an object it may touch sits at 0.04-0.12: refused at 0.03, they were most of
+    ``plan_frames``' failures, while the recordings' true scenes judged such plans free."""
 
     def __post_init__(self) -> None:
         check_field(self.planner in PLAN_PLANNERS, "planner", f"must be one of {', '.join(PLAN_PLANNERS)}",
@@ -121,6 +133,8 @@ class PlanSettings:
                     f"must be one of {', '.join(LACO_CONSTRAINTS)}", self.laco_constraint)
         check_field(self.support_plane_margin is None or self.support_plane_margin >= 0, "support_plane_margin",
                     "must be >= 0 (m), or None for LACO alone", self.support_plane_margin)
+        check_field(self.accept_threshold is None or 0 < self.accept_threshold < 1, "accept_threshold",
+                    "must lie in (0, 1), or None for the default", self.accept_threshold)
         check_field(0 < self.speed_scale <= 1, "speed_scale", "must lie in (0, 1]", self.speed_scale)
         check_field(0 < self.rate <= 10_000, "rate", "must lie in (0, 10000] Hz", self.rate)
         check_field(0 < self.check_resolution <= 0.2, "check_resolution", "must lie in (0, 0.2] rad",
@@ -157,6 +171,8 @@ class Plan:
     result: PlanResult | None = None
     grounding: lapp_model.GroundingReport | None = None
     """What each phrase of the conditioned prompt means to the model on the frame (the module docstring)."""
+    start_laco_prob: float | None = None
+    """LACO's P(forbidden collision) at the start: recorded, never a reason to refuse (the arm is there)."""
     names: NameScreen | None = None
     """The prompt screened for names the model was never trained on: what was left out, and why."""
 
@@ -174,7 +190,8 @@ class Plan:
                     trajectory=None if self.trajectory is None else self.trajectory.to_json(),
                     planner=self.planner, checks=self.checks, timings=self.timings,
                     grounding=None if self.grounding is None else self.grounding.to_json(),
-                    unknown_names=None if self.names is None else self.names.to_json())
+                    unknown_names=None if self.names is None else self.names.to_json(),
+                    start_laco_prob=self.start_laco_prob)
 
 
 def settings_json(settings: PlanSettings) -> dict:
@@ -204,17 +221,26 @@ def joints_arg(values, what: str) -> np.ndarray:
 
 
 class StateChecks:
-    """The checks every state of a plan passes: joint limits, self-clearance, the collision function."""
+    """The checks every state of a plan passes: joint limits, self-clearance, the collision function
+    (LACO's P below ``accept``, and above the support plane when there is one)."""
 
-    def __init__(self, fn, robot: RobotModel):
-        self.fn, self.robot = fn, robot
+    def __init__(self, fn, robot: RobotModel, accept: float):
+        self.fn, self.robot, self.accept = fn, robot, accept
+
+    def kinematic(self, q: np.ndarray) -> np.ndarray:
+        """Within the joint limits and clear of the arm itself: what the start must be (it is where the arm is)."""
+        q = np.atleast_2d(q)
+        return self.robot.within_limits(q) & ~self.robot.self_collides(q)
 
     def valid(self, q: np.ndarray) -> np.ndarray:
         q = np.atleast_2d(q)
-        ok = self.robot.within_limits(q) & ~self.robot.self_collides(q)
+        ok = self.kinematic(q)
         if ok.any():
             idx = np.flatnonzero(ok)
-            ok[idx] = ~self.fn.collides(q[idx])
+            hit = self.fn.prob(q[idx]) >= self.accept
+            if isinstance(self.fn, WithSupportPlane):
+                hit |= self.fn.clearance(q[idx]) < self.fn.config.margin
+            ok[idx] = ~hit
         return ok
 
     def why(self, q: np.ndarray) -> str:
@@ -225,9 +251,8 @@ class StateChecks:
         if self.robot.self_collides(q)[0]:
             return "the arm touches itself"
         p = float(self.fn.prob(q)[0])
-        threshold = self.fn.inner.threshold if isinstance(self.fn, WithSupportPlane) else self.fn.threshold
-        if p >= threshold:
-            return f"LACO's P(forbidden collision) {p:.3g} >= threshold {threshold:g}"
+        if p >= self.accept:
+            return f"LACO's P(forbidden collision) {p:.3g} >= the accepted {self.accept:g}"
         if isinstance(self.fn, WithSupportPlane):
             return (f"{self.fn.clearance(q)[0] * 100:.1f} cm above the table plane, below the "
                     f"{self.fn.config.margin * 100:g} cm margin")
@@ -362,7 +387,9 @@ def plan(frame, prompt: str, goal, model, start=None, settings: PlanSettings | N
     t0 = time.perf_counter()
     fn = collision_function(model, frame, names.prompt, settings)
     timings["condition_s"] = time.perf_counter() - t0
-    checks = StateChecks(fn, robot)
+    accept = max(settings.laco_threshold, ACCEPT_THRESHOLD if settings.accept_threshold is None
+                 else settings.accept_threshold)
+    checks = StateChecks(fn, robot, accept)
 
     def done(status: str, reason: str, goal_q=None, request=None, **extra) -> Plan:
         timings["total_s"] = time.perf_counter() - t_total
@@ -372,8 +399,9 @@ def plan(frame, prompt: str, goal, model, start=None, settings: PlanSettings | N
         return Plan(status=status, reason=reason, goal=goal_q, goal_request=request or {}, timings=timings,
                     **base, **extra)
 
-    if not checks.valid(start_q)[0]:
-        return done("start_in_collision", f"the start is not free: {checks.why(start_q)}")
+    if not checks.kinematic(start_q)[0]:
+        return done("start_in_collision", f"the start is not valid: {checks.why(start_q)}")
+    base["start_laco_prob"] = float(fn.prob(start_q[None])[0])  # where the arm is: recorded, never refused
     t0 = time.perf_counter()
     goal_q, request, status, reason = _goal(goal, start_q, capture, checks, settings)
     timings["goal_s"] = time.perf_counter() - t0

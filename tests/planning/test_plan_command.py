@@ -126,12 +126,17 @@ def test_a_goal_under_the_table_plane_is_no_path_exit_2_with_one_line(episode, m
     assert not (out / "trajectory.csv").exists()
 
 
-def test_a_start_laco_calls_forbidden_is_no_path(episode, model_dir, tmp_path, capsys):
-    """At plan_eval's threshold the random model (P ~0.5) calls every state forbidden: the start already is."""
-    code = main(_args(episode, model_dir, tmp_path / "o", "--prompt", "mug", "--goal-joints", "0.3", "-0.3", "0",
+def test_a_goal_laco_calls_forbidden_is_no_path_and_the_start_is_never_refused_by_laco(episode, model_dir, tmp_path,
+                                                                                       capsys):
+    """At plan_eval's threshold the random model (P ~0.5) calls every state forbidden: the goal is refused at the
+    accepted 0.1; the start, where the arm is, only has its P recorded."""
+    out = tmp_path / "o"
+    code = main(_args(episode, model_dir, out, "--prompt", "mug", "--goal-joints", "0.3", "-0.3", "0",
                       "0.6", "0", "0.9", "0"))
     err = capsys.readouterr().err
-    assert code == NO_PATH_EXIT and "no path: start_in_collision: " in err and ">= threshold 0.03" in err
+    assert code == NO_PATH_EXIT and "no path: goal_in_collision: " in err and ">= the accepted 0.1" in err
+    doc = json.loads((out / "plan.json").read_text())
+    assert doc["start_laco_prob"] > 0.1 and doc["settings"]["accept_threshold"] is None
 
 
 @pytest.mark.parametrize("extra, says", [

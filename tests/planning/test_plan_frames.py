@@ -120,11 +120,11 @@ def test_a_rerun_writes_the_same_bytes(free_run, recordings, model_dir, tmp_path
         assert (again / "trajectories" / p.name).read_bytes() == p.read_bytes()
 
 
-def test_plans_whose_start_laco_calls_forbidden_fail_with_their_status(recordings, model_dir, tmp_path):
-    """At plan_eval's threshold the random model (0.5-0.55 everywhere) calls every start forbidden: no success."""
+def test_plans_whose_goal_laco_calls_forbidden_fail_with_their_status(recordings, model_dir, tmp_path):
+    """At plan_eval's threshold the random model (0.5-0.55 everywhere) calls every goal forbidden: no success."""
     assert main(_args(recordings, model_dir, tmp_path, "--problems", "1")) == 0
     rows = json.loads((tmp_path / "plans.json").read_text())["rows"]
-    assert rows and all(r["status"] == "start_in_collision" and not r["success"] for r in rows)
+    assert rows and all(r["status"] == "goal_in_collision" and not r["success"] for r in rows)
     assert "P(forbidden collision)" in rows[0]["reason"]
     assert not list((tmp_path / "trajectories").glob("*.csv"))
 

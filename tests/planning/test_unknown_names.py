@@ -57,7 +57,7 @@ def _plan(episode, model_dir, out, prompt, threshold, *extra):
 def test_a_plan_that_fails_without_the_unknown_name_is_refused_as_unknown_name(episode, model_dir, tmp_path, capsys):
     assert _plan(episode, model_dir, tmp_path / "known", "duck", NOTHING_FREE) == NO_PATH_EXIT
     known = json.loads((tmp_path / "known" / "plan.json").read_text())
-    assert known["status"] == "start_in_collision", "the control: a known name fails as it is"
+    assert known["status"] == "goal_in_collision", "the control: a known name fails as it is"
     capsys.readouterr()
 
     assert _plan(episode, model_dir, tmp_path / "unknown", "lego brick", NOTHING_FREE) == NO_PATH_EXIT
@@ -65,7 +65,7 @@ def test_a_plan_that_fails_without_the_unknown_name_is_refused_as_unknown_name(e
     doc = json.loads((tmp_path / "unknown" / "plan.json").read_text())
     assert doc["status"] == UNKNOWN_NAME and doc["conditioned_prompt"] == ""
     assert "'lego brick' matches no trained name well (nearest" in doc["reason"]
-    assert "and then start_in_collision" in doc["reason"] and "--allow-unknown" in doc["reason"]
+    assert "and then goal_in_collision" in doc["reason"] and "--allow-unknown" in doc["reason"]
     assert err.strip().splitlines()[-1].startswith("no path: unknown_name: 'lego brick' matches no trained name well")
 
 
