@@ -31,7 +31,11 @@ log = logging.getLogger(__name__)
 
 LIMIT_MARGIN = 0.98
 """The share of each scaled limit handed to TOPP-RA (its grid-point constraints hold only at the grid)."""
-RETIME_TRIES = 3
+RETIME_TRIES = 4
+"""Timings tried before giving up: TOPP-RA's own grid, then ever finer grids with a smaller margin."""
+RETIME_GRID = 400
+"""Grid points of the first retry (doubled at each next one): the limits hold at the grid points only, and
+a path that bends hard between two of TOPP-RA's own (its default grid is coarse) overshoots there."""
 
 
 class TimingError(RuntimeError):
@@ -107,11 +111,12 @@ def time_parameterise(waypoints: np.ndarray, velocity_limit: np.ndarray, acceler
     path = _spline(waypoints)
     goal = np.asarray(waypoints, dtype=np.float64)[-1]
     margin = LIMIT_MARGIN
-    for _ in range(RETIME_TRIES):
+    for attempt in range(RETIME_TRIES):
         vm, am = v * margin, a * margin
+        grid = None if attempt == 0 else np.linspace(*path.path_interval, RETIME_GRID * 2 ** (attempt - 1) + 1)
         instance = algo.TOPPRA([constraint.JointVelocityConstraint(np.stack([-vm, vm], axis=1)),
                                 constraint.JointAccelerationConstraint(np.stack([-am, am], axis=1))],
-                               path, parametrizer="ParametrizeConstAccel")
+                               path, gridpoints=grid, parametrizer="ParametrizeConstAccel")
         timed = instance.compute_trajectory(0.0, 0.0)
         if timed is None:
             raise TimingError("TOPP-RA found no timing along the path within the limits")
@@ -129,5 +134,6 @@ def time_parameterise(waypoints: np.ndarray, velocity_limit: np.ndarray, acceler
             return TimedTrajectory(t=t, q=q, qd=qd, qdd=qdd, duration=float(t[-1]), velocity_limit=v,
                                    acceleration_limit=a)
         margin *= 0.95
-        log.debug("TOPP-RA's samples exceed the limits between its grid points: retimed at %.3f", margin)
+        log.debug("TOPP-RA's samples exceed the limits between its grid points: retimed at %.3f, a finer grid",
+                  margin)
     raise TimingError("TOPP-RA's timing exceeds the joint limits between its grid points")
