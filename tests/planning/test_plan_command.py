@@ -13,6 +13,7 @@ from planning.plan import NO_PATH_EXIT, main
 from planning.robot import JOINT_ACCELERATION_LIMIT, JOINT_VELOCITY_LIMIT, RobotModel
 from planning.run_config import RunConfig
 from planning.scene_plan import PLAN_SCHEMA, JointGoal, PlanSettings
+from tests.support.trained_models import random_rgbd_laco
 
 FREE = "0.6"
 """A threshold above every probability of the random-weight model (0.50-0.55 on this frame): LACO calls
@@ -39,20 +40,7 @@ def episode(tmp_path_factory) -> Path:
 @pytest.fixture(scope="module")
 def model_dir(tmp_path_factory) -> Path:
     """A random-weight RGB-D LACO (it measures the table plane from the frame's depth), exported."""
-    import torch
-
-    from lapp_model.backbones import TextEncoderSpec
-    from lapp_model.export import export_model
-    from lapp_model.rgbd.model import RgbdLacoConfig, RgbdLacoModel
-    from lapp_model.rgbd.network import RgbdNetworkConfig
-
-    torch.manual_seed(0)
-    cfg = RgbdLacoConfig(text_encoder=TextEncoderSpec(kind="sentence_transformers", granularity="phrases"),
-                         network=RgbdNetworkConfig(d_point=16, neighbours=4, point_layers=1, n_heads=2,
-                                                   head_hidden=(16,)))
-    out = tmp_path_factory.mktemp("plan_model")
-    export_model(RgbdLacoModel(cfg), out)
-    return out
+    return random_rgbd_laco(tmp_path_factory.mktemp("plan_model"))
 
 
 def _args(episode, model_dir, out, *extra) -> list[str]:

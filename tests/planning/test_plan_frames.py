@@ -21,6 +21,7 @@ from planning.robot import JOINT_ACCELERATION_LIMIT, JOINT_VELOCITY_LIMIT
 from planning.scene_plan import PlanSettings, plan
 from planning.scenes import ProblemScenes
 from tests.support.paths import DEFAULT_RIG
+from tests.support.trained_models import random_rgbd_laco
 
 FREE = "0.6"
 """Above every probability of the random-weight model: LACO calls every state free (test_plan_command's)."""
@@ -46,20 +47,7 @@ def recordings(tmp_path_factory) -> Path:
 @pytest.fixture(scope="module")
 def model_dir(tmp_path_factory) -> Path:
     """A random-weight RGB-D LACO with the MiniLM phrase encoder, exported (test_plan_command's)."""
-    import torch
-
-    from lapp_model.backbones import TextEncoderSpec
-    from lapp_model.export import export_model
-    from lapp_model.rgbd.model import RgbdLacoConfig, RgbdLacoModel
-    from lapp_model.rgbd.network import RgbdNetworkConfig
-
-    torch.manual_seed(0)
-    cfg = RgbdLacoConfig(text_encoder=TextEncoderSpec(kind="sentence_transformers", granularity="phrases"),
-                         network=RgbdNetworkConfig(d_point=16, neighbours=4, point_layers=1, n_heads=2,
-                                                   head_hidden=(16,)))
-    out = tmp_path_factory.mktemp("plan_frames_model")
-    export_model(RgbdLacoModel(cfg), out)
-    return out
+    return random_rgbd_laco(tmp_path_factory.mktemp("plan_frames_model"))
 
 
 def _args(recordings, model_dir, out, *extra) -> list[str]:

@@ -9,6 +9,10 @@ from pathlib import Path
 import pytest
 
 from planning.plan import main
+from tests.support.trained_models import random_rgbd_laco
+
+VOCABULARY = ("duck", "yellow duck", "laptop", "bottle", "yellow bottle")
+"""The tiny model's anchor phrases: its trained names are the duck, the laptop and the bottle."""
 
 FREE = "0.6"
 """Above every probability of the random-weight model: LACO calls every state free."""
@@ -28,21 +32,7 @@ def episode(tmp_path_factory) -> Path:
 @pytest.fixture(scope="module")
 def model_dir(tmp_path_factory) -> Path:
     """A random-weight RGB-D LACO whose vocabulary is the duck, the laptop and the bottle, exported."""
-    import torch
-
-    from lapp_model.backbones import TextEncoderSpec
-    from lapp_model.export import export_model
-    from lapp_model.rgbd.model import RgbdLacoConfig, RgbdLacoModel
-    from lapp_model.rgbd.network import RgbdNetworkConfig
-
-    torch.manual_seed(0)
-    spec = TextEncoderSpec(kind="sentence_transformers", granularity="phrases", phrase_template="a photo of a {}.")
-    cfg = RgbdLacoConfig(text_encoder=spec, network=RgbdNetworkConfig(
-        d_point=16, neighbours=4, point_layers=1, n_heads=2, head_hidden=(16,),
-        anchor_phrases=("duck", "yellow duck", "laptop", "bottle", "yellow bottle")))
-    out = tmp_path_factory.mktemp("grounding_model")
-    export_model(RgbdLacoModel(cfg), out)
-    return out
+    return random_rgbd_laco(tmp_path_factory.mktemp("grounding_model"), VOCABULARY, phrase_template="a photo of a {}.")
 
 
 def test_plan_json_carries_the_grounding_and_stdout_a_line_per_phrase(episode, model_dir, tmp_path, capsys):

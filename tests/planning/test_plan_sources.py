@@ -25,6 +25,7 @@ from planning.frame_sources import LibrealsenseFrame, RecordingFrame
 from planning.plan import main
 from tests.support.bags import JOINTS_TOPIC, realsense_ros_episode, ros2_episode
 from tests.support.realsense import SERIAL
+from tests.support.trained_models import random_rgbd_laco
 
 DEFAULT_RIG = Path(__file__).parents[2] / "configs" / "rigs" / "xarm7_d435_table.yaml"
 RIG_CAMERA_ROTATION = Rotation.from_matrix([[0.0, -1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, -1.0]]) \
@@ -107,20 +108,7 @@ def recording(tmp_path_factory) -> tuple[Path, Path, np.ndarray]:
 @pytest.fixture(scope="module")
 def model_dir(tmp_path_factory) -> Path:
     """A random-weight RGB-D LACO (it measures the table plane from the frame's depth), exported."""
-    import torch  # heavy: only for the module's model
-
-    from lapp_model.backbones import TextEncoderSpec
-    from lapp_model.export import export_model
-    from lapp_model.rgbd.model import RgbdLacoConfig, RgbdLacoModel
-    from lapp_model.rgbd.network import RgbdNetworkConfig
-
-    torch.manual_seed(0)
-    cfg = RgbdLacoConfig(text_encoder=TextEncoderSpec(kind="sentence_transformers", granularity="phrases"),
-                         network=RgbdNetworkConfig(d_point=16, neighbours=4, point_layers=1, n_heads=2,
-                                                   head_hidden=(16,)))
-    out = tmp_path_factory.mktemp("plan_sources_model")
-    export_model(RgbdLacoModel(cfg), out)
-    return out
+    return random_rgbd_laco(tmp_path_factory.mktemp("plan_sources_model"))
 
 
 def agreement(ours: np.ndarray, theirs: np.ndarray) -> float:

@@ -14,10 +14,10 @@ import pytest
 
 from lapp_data.dataset import DatasetError
 from planning.collision import GroundTruthCollision, allowed_for_prompt
+from planning.journal import TIMINGS_NAME
 from planning.judge import judge
 from planning.physics import execute_path
-from planning.problems import PUSH_TASKS, TASKS, TARGET_CLASSES, ProblemGenerator, is_held_out_class
-from planning.journal import TIMINGS_NAME
+from planning.problems import PUSH_TASKS, TARGET_CLASSES, TASKS, ProblemGenerator, is_held_out_class
 from planning.recording import ENTITY_PATHS
 from planning.results import PAPER_SUCCESS, success_table, summarise
 from planning.robot import RobotModel

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-import planning.trajectory as trajectory
+from planning import trajectory
 from planning.robot import RobotModel
 
 WAYPOINTS = np.array([[0.0, -0.3, 0.0, 0.6, 0.0, 0.9, 0.0], [0.4, -0.1, 0.2, 0.9, 0.1, 1.0, 0.2],

@@ -12,6 +12,10 @@ import pytest
 from planning.plan import NO_PATH_EXIT, main
 from planning.results import success_table, summarise
 from planning.unknown_names import UNKNOWN_NAME, refuses_push, screen_prompt
+from tests.support.trained_models import random_rgbd_laco
+
+VOCABULARY = ("duck", "yellow duck", "laptop", "bottle", "yellow bottle")
+"""The tiny model's anchor phrases: its trained names are the duck, the laptop and the bottle."""
 
 FREE = "0.6"
 """Above every probability of the random-weight model: LACO calls every state free."""
@@ -32,21 +36,7 @@ def episode(tmp_path_factory) -> Path:
 
 @pytest.fixture(scope="module")
 def model_dir(tmp_path_factory) -> Path:
-    import torch
-
-    from lapp_model.backbones import TextEncoderSpec
-    from lapp_model.export import export_model
-    from lapp_model.rgbd.model import RgbdLacoConfig, RgbdLacoModel
-    from lapp_model.rgbd.network import RgbdNetworkConfig
-
-    torch.manual_seed(0)
-    spec = TextEncoderSpec(kind="sentence_transformers", granularity="phrases", phrase_template="a photo of a {}.")
-    cfg = RgbdLacoConfig(text_encoder=spec, network=RgbdNetworkConfig(
-        d_point=16, neighbours=4, point_layers=1, n_heads=2, head_hidden=(16,),
-        anchor_phrases=("duck", "yellow duck", "laptop", "bottle", "yellow bottle")))
-    out = tmp_path_factory.mktemp("unknown_model")
-    export_model(RgbdLacoModel(cfg), out)
-    return out
+    return random_rgbd_laco(tmp_path_factory.mktemp("unknown_model"), VOCABULARY, phrase_template="a photo of a {}.")
 
 
 def _plan(episode, model_dir, out, prompt, threshold, *extra):
@@ -80,11 +70,11 @@ def test_allow_unknown_conditions_on_the_name_as_given(episode, model_dir, tmp_p
 def _fresh_problem(task: str, wanted_unknown: bool, model, limit: int = 12):
     """The first fresh problem of ``task`` (seed 0) whose prompt the model flags (or not), and its screen."""
     from lapp_sim.depth_noise import DepthNoiseConfig
+    from planning.collision import GroundTruthCollision
     from planning.problems import ProblemGenerator
+    from planning.run_config import RunConfig
     from planning.solve import scene_frame
     from planning.unknown_names import screen_frame_prompt
-    from planning.collision import GroundTruthCollision
-    from planning.run_config import RunConfig
 
     gen = ProblemGenerator(task, seed=0)
     for index in range(limit):
@@ -139,8 +129,8 @@ def test_plan_eval_plans_a_reach_without_the_unknown_name(model_dir, tmp_path):
 
 
 def _row(**kw):
-    row = dict(success=False, n_waypoints=5, violation=False, planner_solved=True, through_target=False,
-               plan_time=0.1, condition_time=0.0, reason="x", render_split="train", refused=False)
+    row = {"success": False, "n_waypoints": 5, "violation": False, "planner_solved": True, "through_target": False,
+               "plan_time": 0.1, "condition_time": 0.0, "reason": "x", "render_split": "train", "refused": False}
     row.update(kw)
     return row
 

@@ -98,3 +98,26 @@ def random_rgb_laco(out: Path, state_hidden=(64,), head_hidden=(32,), seed: int 
     if seed is not None:
         torch.manual_seed(seed)
     return export_model(LacoModel(cfg), out)
+
+
+def random_rgbd_laco(out: Path, anchor_phrases: tuple[str, ...] = (), phrase_template: str | None = None) -> Path:
+    """A random-weight RGB-D LACO (seeded: torch seed 0) with the MiniLM phrase encoder and a tiny point network,
+    exported to ``out``: it measures the table plane from a frame's depth like a trained one. ``anchor_phrases``
+    gives it a training vocabulary (snapping and the grounding report); ``phrase_template`` words the phrases."""
+    import torch
+
+    from lapp_model.backbones import TextEncoderSpec
+    from lapp_model.export import export_model
+    from lapp_model.rgbd.model import RgbdLacoConfig, RgbdLacoModel
+    from lapp_model.rgbd.network import RgbdNetworkConfig
+
+    torch.manual_seed(0)
+    text = {"kind": "sentence_transformers", "granularity": "phrases"}
+    if phrase_template is not None:
+        text["phrase_template"] = phrase_template
+    network = {"d_point": 16, "neighbours": 4, "point_layers": 1, "n_heads": 2, "head_hidden": (16,)}
+    if anchor_phrases:
+        network["anchor_phrases"] = tuple(anchor_phrases)
+    cfg = RgbdLacoConfig(text_encoder=TextEncoderSpec(**text), network=RgbdNetworkConfig(**network))
+    export_model(RgbdLacoModel(cfg), out)
+    return out
