@@ -239,6 +239,7 @@ class ProblemGenerator:
         self.ik_config = ik_config or IKConfig()
         self.physics_config = physics_config
         self.stats = dict(scenes=0, attempts=0, rejected={})
+        self._eligible: list[int] | None = None
         self._prompt_rng: np.random.Generator | None = None
         """The wrong-prompt control's draw of the object its prompt names: the task's own stream per
         problem, apart from the geometry's (``problem`` sets it)."""
@@ -255,11 +256,12 @@ class ProblemGenerator:
         geometry = GEOMETRY_TASK.get(self.task, self.task)
         rng = np.random.default_rng([self.seed, TASKS.index(geometry), index])
         self._prompt_rng = np.random.default_rng([self.seed, TASKS.index(self.task), index])
-        n_scenes = len(self.scenes)
+        keys = self._eligible_keys()
+        n_scenes = len(self.scenes) if keys is None else len(keys)
         offset = int(rng.integers(0, n_scenes)) if self.scenes.scenes is not None else None
         for k in range(cfg.max_scenes_per_problem):
             if offset is not None:
-                key = offset + k
+                key = offset + k if keys is None else keys[(offset + k) % len(keys)]
             else:
                 key = _stable_seed("planning", geometry, self.seed, index, k)
             scene_id, spec = self.scenes.get(key)
@@ -269,6 +271,23 @@ class ProblemGenerator:
                 return problem
         raise ProblemGenerationError(f"task {self.task}, seed {self.seed}, problem {index}: no valid problem in "
                                      f"{cfg.max_scenes_per_problem} scenes (rejections: {self.stats['rejected']})")
+
+    def _eligible_keys(self) -> list[int] | None:
+        """For a task whose target is of one group of classes, on a dataset's scene list: the places of the
+        scenes holding such an object (a list ordered by render split may hold none of them for many
+        scenes in a row, which a window of ``max_scenes_per_problem`` scenes from a random place would
+        miss); None for every other task and for sampled scenes."""
+        if self.task not in TARGET_CLASSES or self.scenes.scenes is None:
+            return None
+        if self._eligible is None:
+            wanted = TARGET_CLASSES[self.task]
+            self._eligible = [i for i, (_, spec) in enumerate(self.scenes.scenes)
+                              if isinstance(spec, SceneSpec)
+                              and any(is_held_out_class(o.category) == wanted for o in spec.objects)]
+            if not self._eligible:
+                raise ProblemGenerationError(f"task {self.task}: none of the {len(self.scenes)} scenes has an object "
+                                             f"of {'a held-out' if wanted else 'a seen'} class")
+        return self._eligible
 
     def _from_scene(self, scene_id: str, spec: SceneSpec, rng: np.random.Generator, index: int) -> Problem | None:
         if not spec.objects:

@@ -17,7 +17,14 @@ from planning.collision import GroundTruthCollision, allowed_for_prompt
 from planning.journal import TIMINGS_NAME
 from planning.judge import judge
 from planning.physics import execute_path
-from planning.problems import PUSH_TASKS, TARGET_CLASSES, TASKS, ProblemGenerator, is_held_out_class
+from planning.problems import (
+    PUSH_TASKS,
+    TARGET_CLASSES,
+    TASKS,
+    ProblemGenerationError,
+    ProblemGenerator,
+    is_held_out_class,
+)
 from planning.recording import ENTITY_PATHS
 from planning.results import PAPER_SUCCESS, success_table, summarise
 from planning.robot import RobotModel
@@ -235,3 +242,20 @@ def test_run_cli_rejects_bad_input(tmp_path, capsys):
 
 def test_rerun_cli_is_available():
     assert RERUN.exists(), f"{RERUN}: the rerun CLI ships with rerun-sdk (pip install rerun-sdk)"
+
+
+def test_a_class_group_push_finds_its_scenes_in_a_long_list_of_others():
+    """A dataset's scene list ordered by render split: the held-out-class scenes come after 45 others, further
+    than one problem's window of scenes from most places; the push of a held-out class is drawn among them."""
+    from lapp_sim.scene_sampler import SamplerConfig, SceneSampler
+
+    seen = SceneSampler(SamplerConfig(category_split="train", split_name="train"))
+    held_out = SceneSampler(SamplerConfig(category_split="held_out", split_name="unseen_class"))
+    scenes = [(f"train-{i}", seen.sample(i)) for i in range(45)] + \
+             [(f"held-{i}", held_out.sample(100 + i)) for i in range(3)]
+    gen = ProblemGenerator("push_held_out_class", seed=0, scenes=ProblemScenes(scenes))
+    p = gen.problem(0)
+    assert p.scene_id.startswith("held-") and is_held_out_class(p.scene.objects[p.target].category)
+    assert "no object of the task's classes" not in gen.stats["rejected"], "only scenes of its classes are tried"
+    with pytest.raises(ProblemGenerationError, match="none of the 45 scenes has an object of a held-out class"):
+        ProblemGenerator("push_held_out_class", seed=0, scenes=ProblemScenes(scenes[:45])).problem(0)
