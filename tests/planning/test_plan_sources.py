@@ -102,7 +102,8 @@ def recording(tmp_path_factory) -> tuple[Path, Path, np.ndarray]:
     folder = tmp_path_factory.mktemp("plan_recording")
     rig = write_rig(folder / "overhead.yaml")
     path = folder / "table_box.db3"
-    return path, rig, scene_recording(path, rig)
+    return path, rig, scene_recording(path, rig, n_frames=6)  # librealsense's playback may drop the first
+    # framesets on a loaded machine (a fresh-clone make test beside the pipeline got none of 3); frame 7 stays past the end
 
 
 @pytest.fixture(scope="module")
@@ -192,8 +193,8 @@ def test_a_ros_bag_or_folder_gives_the_joints_of_its_joint_state_topic(tmp_path)
     ("no rig", "--recording: needs --rig RIG.yaml"),
     ("no start joints", ("table_box.db3: the recording has no joint states (no sensor_msgs/JointState topic): "
                          "give the arm's joints at capture with --start-joints")),
-    ("frame 7", ("table_box.db3: --frame 7: /device_0/sensor_1/Color_0/image/data/compressed has 3 colour "
-                 "frame(s) (0..2)")),
+    ("frame 7", ("table_box.db3: --frame 7: /device_0/sensor_1/Color_0/image/data/compressed has 6 colour "
+                 "frame(s) (0..5)")),
     ("joint topic", "table_box.db3: --joint-topic /nope: no such sensor_msgs/JointState topic"),
     ("unreadable", "junk.db3: cannot open recording: truncated or corrupt?"),
     ("missing", "nothing.db3: no such recording"),
